@@ -1,0 +1,217 @@
+"""A time-aligned traverse: what one pass of a robot along a route becomes once read from a bag log."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from datasets.errors import InputError
+
+_FORMAT = "vprfuse-traverse/1"
+
+
+def path_length_m(xy: np.ndarray) -> np.ndarray:
+    """Cumulative planar path length of a polyline.
+
+    Parameters
+    ----------
+    xy : ndarray, shape (N, 2) or (N, >=2)
+        Positions in metres; only the first two columns are used.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        ``s[0] = 0`` and ``s[i] = s[i-1] + ||xy[i] - xy[i-1]||`` in metres.
+    """
+    xy = np.asarray(xy, dtype=np.float64)[:, :2]
+    if len(xy) == 0:
+        return np.zeros(0)
+    steps = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(steps)])
+
+
+@dataclass
+class Traverse:
+    """One traverse of a route, sampled at image times.
+
+    Parameters
+    ----------
+    times_s : ndarray, shape (N,)
+        Image header stamps in seconds, strictly increasing.
+    odom_xyyaw : ndarray, shape (N, 3)
+        Wheel-odometry pose (x m, y m, yaw rad) in the odometry frame.
+    gt_xyyaw : ndarray, shape (N, 3), optional
+        Ground-truth pose (x m, y m, yaw rad) in the map frame.
+    descriptors : ndarray, shape (N, d), optional
+        Image descriptors (float32, usually L2-normalised).
+    images : ndarray, shape (N, H, W) or (N, H, W, 3), optional
+        uint8 images (mono or BGR).
+    metadata : dict
+        JSON-serialisable facts: ``source``, ``topics``, ``descriptor``, ``rate_hz`` and anything else.
+    """
+
+    times_s: np.ndarray
+    odom_xyyaw: np.ndarray
+    gt_xyyaw: np.ndarray | None = None
+    descriptors: np.ndarray | None = None
+    images: np.ndarray | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.times_s = np.asarray(self.times_s, dtype=np.float64)
+        self.odom_xyyaw = np.asarray(self.odom_xyyaw, dtype=np.float64)
+        if self.gt_xyyaw is not None:
+            self.gt_xyyaw = np.asarray(self.gt_xyyaw, dtype=np.float64)
+        if self.descriptors is not None:
+            self.descriptors = np.asarray(self.descriptors)
+        if self.images is not None:
+            self.images = np.asarray(self.images)
+        self.validate()
+
+    def __len__(self) -> int:
+        return int(self.times_s.shape[0])
+
+    @property
+    def source(self) -> str:
+        return str(self.metadata.get("source", "<memory>"))
+
+    def validate(self) -> None:
+        """Check shapes, finiteness and time order; raise :class:`InputError` naming the field."""
+        src = self.source
+        t = self.times_s
+        if t.ndim != 1:
+            raise InputError(f"{src}: field 'times_s' must have shape (N,), got {t.shape}")
+        n = t.shape[0]
+        if not np.all(np.isfinite(t)):
+            raise InputError(f"{src}: field 'times_s' has non-finite stamps at rows {_bad_rows(t)}")
+        if n > 1 and np.any(np.diff(t) <= 0):
+            row = int(np.argmax(np.diff(t) <= 0)) + 1
+            raise InputError(
+                f"{src}: field 'times_s' must be strictly increasing; row {row} has {t[row]!r} "
+                f"after {t[row - 1]!r} (unsorted or duplicate stamps)"
+            )
+        for name in ("odom_xyyaw", "gt_xyyaw"):
+            a = getattr(self, name)
+            if a is None:
+                continue
+            if a.shape != (n, 3):
+                raise InputError(f"{src}: field '{name}' must have shape ({n}, 3), got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise InputError(f"{src}: field '{name}' has NaN or infinite values at rows {_bad_rows(a)}")
+        if self.descriptors is not None:
+            d = self.descriptors
+            if d.ndim != 2 or d.shape[0] != n:
+                raise InputError(f"{src}: field 'descriptors' must have shape ({n}, d), got {d.shape}")
+            if not np.all(np.isfinite(d)):
+                raise InputError(f"{src}: field 'descriptors' has NaN or infinite values at rows {_bad_rows(d)}")
+        if self.images is not None:
+            im = self.images
+            if im.ndim not in (3, 4) or im.shape[0] != n or im.dtype != np.uint8:
+                raise InputError(
+                    f"{src}: field 'images' must be uint8 of shape ({n}, H, W[, 3]), got {im.dtype} {im.shape}"
+                )
+
+    # ---- derived quantities ----
+    @property
+    def odometer_m(self) -> np.ndarray:
+        """Cumulative wheel-odometry path length, shape (N,), metres (the paper's odometer)."""
+        return path_length_m(self.odom_xyyaw)
+
+    @property
+    def gt_arclength_m(self) -> np.ndarray:
+        """Cumulative ground-truth path length, shape (N,), metres; raises when there is no ground truth."""
+        if self.gt_xyyaw is None:
+            raise InputError(f"{self.source}: field 'gt_xyyaw' is missing; ground truth is needed here")
+        return path_length_m(self.gt_xyyaw)
+
+    @property
+    def rate_hz(self) -> float | None:
+        r = self.metadata.get("rate_hz")
+        return None if r is None else float(r)
+
+    def subset(self, index: np.ndarray | slice) -> Traverse:
+        """Rows ``index`` of this traverse as a new traverse (metadata copied)."""
+
+        def take(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else a[index]
+
+        return Traverse(
+            times_s=self.times_s[index],
+            odom_xyyaw=self.odom_xyyaw[index],
+            gt_xyyaw=take(self.gt_xyyaw),
+            descriptors=take(self.descriptors),
+            images=take(self.images),
+            metadata=dict(self.metadata),
+        )
+
+    # ---- persistence ----
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the traverse as one ``.npz`` (atomically: temporary name, then rename)."""
+        path = Path(path)
+        arrays: dict[str, np.ndarray] = {
+            "format": np.array(_FORMAT),
+            "times_s": self.times_s,
+            "odom_xyyaw": self.odom_xyyaw,
+            "metadata_json": np.array(json.dumps(self.metadata, sort_keys=True, default=_json_default)),
+        }
+        for name in ("gt_xyyaw", "descriptors", "images"):
+            a = getattr(self, name)
+            if a is not None:
+                arrays[name] = a
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Traverse:
+        """Read a traverse written by :meth:`save` (``allow_pickle=False``)."""
+        path = Path(path)
+        if not path.exists():
+            raise InputError(f"{path}: traverse file not found")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                files = set(z.files)
+                missing = [k for k in ("format", "times_s", "odom_xyyaw", "metadata_json") if k not in files]
+                if missing:
+                    raise InputError(f"{path}: not a vprfuse traverse file; missing field(s) {', '.join(missing)}")
+                if str(z["format"]) != _FORMAT:
+                    raise InputError(f"{path}: field 'format' is {str(z['format'])!r}, expected {_FORMAT!r}")
+                meta = json.loads(str(z["metadata_json"]))
+                meta["source"] = str(path)
+                opt = {k: (z[k] if k in files else None) for k in ("gt_xyyaw", "descriptors", "images")}
+                return cls(times_s=z["times_s"], odom_xyyaw=z["odom_xyyaw"], metadata=meta, **opt)
+        except InputError:
+            raise
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+            raise InputError(f"{path}: cannot read traverse file ({type(exc).__name__}: {exc})") from None
+
+
+def _bad_rows(a: np.ndarray, limit: int = 5) -> str:
+    finite = np.isfinite(a) if a.ndim == 1 else np.isfinite(a).all(axis=tuple(range(1, a.ndim)))
+    rows = np.flatnonzero(~finite)
+    text = ", ".join(str(int(r)) for r in rows[:limit])
+    return text + (", ..." if len(rows) > limit else "")
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"metadata value of type {type(obj).__name__} is not JSON-serialisable")

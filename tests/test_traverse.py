@@ -1,0 +1,58 @@
+import numpy as np
+import pytest
+
+from datasets.errors import InputError
+from datasets.traverse import Traverse, path_length_m
+
+
+def _traverse(n=20, with_images=True):
+    rng = np.random.default_rng(0)
+    t = np.arange(n) * 0.1
+    odom = np.c_[np.arange(n) * 0.05, np.zeros(n), np.zeros(n)]
+    gt = odom + rng.normal(0, 0.01, odom.shape)
+    desc = rng.normal(size=(n, 8)).astype(np.float32)
+    ims = rng.integers(0, 255, (n, 4, 6, 3), dtype=np.uint8) if with_images else None
+    return Traverse(t, odom, gt, desc, ims, {"descriptor": "test", "rate_hz": 10.0})
+
+
+def test_save_load_round_trip(tmp_path):
+    tr = _traverse()
+    p = tr.save(tmp_path / "a.npz")
+    back = Traverse.load(p)
+    for name in ("times_s", "odom_xyyaw", "gt_xyyaw", "descriptors", "images"):
+        np.testing.assert_array_equal(getattr(tr, name), getattr(back, name))
+    assert back.metadata["descriptor"] == "test"
+    assert back.descriptors.dtype == np.float32
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_odometer_is_cumulative_path_length():
+    tr = _traverse()
+    np.testing.assert_allclose(tr.odometer_m, np.arange(20) * 0.05)
+    np.testing.assert_allclose(path_length_m(np.array([[0, 0], [3, 4], [3, 5]])), [0, 5, 6])
+
+
+def test_unsorted_stamps_rejected():
+    with pytest.raises(InputError, match="times_s.*strictly increasing"):
+        Traverse(np.array([0.0, 0.2, 0.1]), np.zeros((3, 3)))
+
+
+def test_nan_odometry_rejected_with_row():
+    odom = np.zeros((3, 3))
+    odom[1, 0] = np.nan
+    with pytest.raises(InputError, match="odom_xyyaw.*rows 1"):
+        Traverse(np.arange(3.0), odom)
+
+
+def test_missing_fields_and_missing_file(tmp_path):
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, times_s=np.arange(3.0))
+    with pytest.raises(InputError, match="missing field"):
+        Traverse.load(bad)
+    with pytest.raises(InputError, match="not found"):
+        Traverse.load(tmp_path / "nope.npz")
+    trunc = tmp_path / "trunc.npz"
+    _traverse().save(trunc)
+    trunc.write_bytes(trunc.read_bytes()[:100])
+    with pytest.raises(InputError, match="cannot read"):
+        Traverse.load(trunc)
