@@ -1,0 +1,166 @@
+"""What the localizer consumes: one query traverse's VPR matches against a reference, and the monitors' verdicts.
+
+Every localizer in :mod:`fusion` (factor graph, Kalman filter, HoQ) reads a :class:`VPRObservations` and returns an
+:class:`Estimate`, so policies are compared on exactly the same input.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from datasets.errors import InputError
+from datasets.traverse import path_length_m
+
+
+@dataclass
+class VPRObservations:
+    """Per-query VPR output against a reference traverse.
+
+    Parameters
+    ----------
+    times_s : ndarray, shape (N,)
+        Query frame stamps, seconds, strictly increasing.
+    odom_xyyaw : ndarray, shape (N, 3)
+        Query wheel-odometry poses (x m, y m, yaw rad) in the odometry frame.
+    match_index : ndarray of int, shape (N,)
+        Best-matching reference index per query (argmin of the distance vector).
+    match_distance : ndarray, shape (N,)
+        Descriptor distance of that best match.
+    ref_xyyaw : ndarray, shape (n_ref, 3)
+        Reference ground-truth poses in the map frame; a VPR fix for query i sits at ``ref_xyyaw[match_index[i]]``.
+    tolerance_m : float
+        Localization tolerance, metres (0.5 office, 1.0 campus in the paper).
+    probability : ndarray, shape (N,), optional
+        The primary monitor's probability that the match is within tolerance.
+    verdicts : dict of str to ndarray of bool, shape (N,)
+        Accept/reject per gate. Conventional keys: ``"monitor"`` (primary monitor), ``"svm"``, ``"np"``, ``"nr"``,
+        ``"oracle"`` (ground-truth labels). ``"vpr"`` (accept everything) is always available.
+    gt_xyyaw : ndarray, shape (N, 3), optional
+        Query ground truth in the map frame, for metrics and the oracle.
+    odom_covariance : ndarray, shape (N, 3, 3), optional
+        Per-frame odometry pose covariance, if the bag carried it.
+    metadata : dict
+        Free-form provenance (reference/query sources, monitor kind, descriptor).
+    """
+
+    times_s: np.ndarray
+    odom_xyyaw: np.ndarray
+    match_index: np.ndarray
+    match_distance: np.ndarray
+    ref_xyyaw: np.ndarray
+    tolerance_m: float
+    probability: np.ndarray | None = None
+    verdicts: dict[str, np.ndarray] = field(default_factory=dict)
+    gt_xyyaw: np.ndarray | None = None
+    odom_covariance: np.ndarray | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.times_s = np.asarray(self.times_s, dtype=np.float64)
+        self.odom_xyyaw = np.asarray(self.odom_xyyaw, dtype=np.float64)
+        self.match_index = np.asarray(self.match_index, dtype=np.int64)
+        self.match_distance = np.asarray(self.match_distance, dtype=np.float64)
+        self.ref_xyyaw = np.asarray(self.ref_xyyaw, dtype=np.float64)
+        if self.probability is not None:
+            self.probability = np.asarray(self.probability, dtype=np.float64)
+        if self.gt_xyyaw is not None:
+            self.gt_xyyaw = np.asarray(self.gt_xyyaw, dtype=np.float64)
+        self.verdicts = {k: np.asarray(v, dtype=bool) for k, v in self.verdicts.items()}
+        self.verdicts.setdefault("vpr", np.ones(len(self.times_s), dtype=bool))
+        self.validate()
+
+    def __len__(self) -> int:
+        return int(self.times_s.shape[0])
+
+    def validate(self) -> None:
+        n = len(self.times_s)
+        if n == 0:
+            raise InputError("query: the log is empty (no frames); nothing to localize")
+        checks: list[tuple[str, np.ndarray | None, tuple[int, ...]]] = [
+            ("odom_xyyaw", self.odom_xyyaw, (n, 3)),
+            ("match_index", self.match_index, (n,)),
+            ("match_distance", self.match_distance, (n,)),
+            ("probability", self.probability, (n,)),
+            ("gt_xyyaw", self.gt_xyyaw, (n, 3)),
+            ("odom_covariance", self.odom_covariance, (n, 3, 3)),
+        ]
+        checks += [(f"verdicts[{k!r}]", v, (n,)) for k, v in self.verdicts.items()]
+        for name, a, shape in checks:
+            if a is None:
+                continue
+            if a.shape != shape:
+                raise InputError(
+                    f"observations: field '{name}' has shape {a.shape}, expected {shape} (lengths disagree)"
+                )
+            if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+                bad = np.flatnonzero(~np.isfinite(a).reshape(n, -1).all(axis=1))[:5]
+                raise InputError(f"observations: field '{name}' has NaN or infinite values at rows {bad.tolist()}")
+        if self.ref_xyyaw.ndim != 2 or self.ref_xyyaw.shape[1] != 3 or len(self.ref_xyyaw) == 0:
+            raise InputError(
+                f"reference: ground-truth poses must have shape (n_ref, 3) with n_ref > 0, got {self.ref_xyyaw.shape}"
+            )
+        if not np.all(np.isfinite(self.ref_xyyaw)):
+            raise InputError("reference: ground-truth poses contain NaN or infinite values")
+        if np.any(self.match_index < 0) or np.any(self.match_index >= len(self.ref_xyyaw)):
+            raise InputError(f"observations: field 'match_index' must lie in [0, {len(self.ref_xyyaw)})")
+        if not np.isfinite(self.tolerance_m) or self.tolerance_m <= 0:
+            raise InputError(f"observations: tolerance_m must be a positive number of metres, got {self.tolerance_m}")
+
+    @property
+    def odometer_m(self) -> np.ndarray:
+        """Cumulative wheel-odometry path length of the query, shape (N,), metres."""
+        return path_length_m(self.odom_xyyaw)
+
+    @property
+    def ref_arclength_m(self) -> np.ndarray:
+        """Cumulative ground-truth arc length of the reference, shape (n_ref,), metres."""
+        return path_length_m(self.ref_xyyaw)
+
+    @property
+    def match_xyyaw(self) -> np.ndarray:
+        """Pose of the matched reference frame per query, shape (N, 3): where each VPR fix says the robot is."""
+        return self.ref_xyyaw[self.match_index]
+
+    def gate(self, name: str) -> np.ndarray:
+        """Accept flags of gate ``name``, shape (N,); a clear error when that gate was not computed."""
+        if name not in self.verdicts:
+            raise InputError(f"observations: no verdicts for gate {name!r}; available: {sorted(self.verdicts)}")
+        return self.verdicts[name]
+
+
+@dataclass
+class Estimate:
+    """A localizer's output over one query traverse.
+
+    Parameters
+    ----------
+    times_s : ndarray, shape (N,)
+        Query frame stamps, seconds.
+    xyyaw : ndarray, shape (N, 3)
+        Estimated pose per frame in the map frame (x m, y m, yaw rad); NaN where not localized.
+    localized : ndarray of bool, shape (N,)
+        False for frames with no estimate (before the first accepted fix, or HoQ with nothing verified).
+    position_sigma_m : ndarray, shape (N,), optional
+        Per-frame 1-sigma position uncertainty, metres (sqrt of the mean of the x and y variances).
+    ref_index : ndarray of int, shape (N,), optional
+        Estimated reference index per frame (HoQ-style localizers), -1 where not localized.
+    policy, mode : str
+        How it was made, e.g. ``"gated"``, ``"smooth"``.
+    info : dict
+        Diagnostics: timings (s), number of fixes used, optimiser iterations, ...
+    """
+
+    times_s: np.ndarray
+    xyyaw: np.ndarray
+    localized: np.ndarray
+    position_sigma_m: np.ndarray | None = None
+    ref_index: np.ndarray | None = None
+    policy: str = ""
+    mode: str = ""
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.times_s.shape[0])
