@@ -1,0 +1,563 @@
+"""Localization metrics: along-/cross-track error to the reference route, unaligned APE, the paper's Experiment-2
+precision and recall, and the precision/recall of the accepted VPR fixes.
+
+Conventions (spec §2, §6.8, §8; ``../shared/spec/library-facts.md`` §4):
+
+* Along-track positions are arc lengths of the reference ground-truth path (no loop wrap-around anywhere).
+* A HoQ-style estimate (with ``ref_index``) is scored as the authors' code does, ``|s_ref[true] − s_ref[est]|`` with
+  ``true`` the reference frame nearest the query's ground truth; any other estimate by projecting both the estimate
+  and the ground truth onto the reference polyline.
+* Single-query labels use ``error <= tolerance`` (§2); Experiment-2 ground truth uses strict ``<`` (the code's own
+  small inconsistency, kept).
+* Every statistic is over the *evaluated* frames: the HoQ decision frames, i.e. from
+  :func:`fusion.hoq.first_decision_index` on (the first ≈``start_m`` of odometry is skipped, as in the paper).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from datasets.errors import InputError
+from fusion.hoq import first_decision_index, hoq_windows
+from fusion.observations import Estimate, VPRObservations
+
+__all__ = [
+    "FrameEvaluation",
+    "PathProjection",
+    "along_track_error_index_m",
+    "along_track_error_m",
+    "ape_statistics",
+    "evaluate",
+    "evaluate_frames",
+    "exp2_precision_recall",
+    "fix_precision_recall",
+    "history_possible",
+    "nearest_index",
+    "project_to_path",
+    "summarize",
+    "write_tum",
+]
+
+EVALUATE_KEYS = (
+    "along_track_mean_m",
+    "along_track_median_m",
+    "along_track_max_m",
+    "cross_track_mean_m",
+    "ape_rmse_m",
+    "ape_mean_m",
+    "ape_median_m",
+    "ape_max_m",
+    "precision",
+    "recall",
+    "strict_precision",
+    "localized_fraction",
+    "fix_precision",
+    "fix_recall",
+    "n_frames",
+)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# geometry
+# ---------------------------------------------------------------------------------------------------------------------
+def _xy(name: str, a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] < 2:
+        raise InputError(
+            f"metrics: argument '{name}' must have shape (N, 2) or (N, 3) (x m, y m[, yaw]), got {a.shape}"
+        )
+    return a[:, :2]
+
+
+def nearest_index(points_xy: np.ndarray, ref_xy: np.ndarray) -> np.ndarray:
+    """Index of the nearest reference position (Euclidean, first index on ties) for every point.
+
+    Parameters
+    ----------
+    points_xy : ndarray, shape (N, 2) or (N, 3)
+        Positions, metres (only x, y are used).
+    ref_xy : ndarray, shape (n_ref, 2) or (n_ref, 3)
+        Reference positions, metres.
+
+    Returns
+    -------
+    ndarray of int64, shape (N,)
+        What ``argmin_j ||ref_xy[j] − p||²`` gives for each point (a k-d tree for the candidates, then the exact
+        squared distances with ties to the first index, as :func:`integrity.matching.ground_truth`), without an
+        (N, n_ref) matrix.
+    """
+    p = _xy("points_xy", points_xy)
+    r = _xy("ref_xy", ref_xy)
+    if r.shape[0] == 0:
+        raise InputError("metrics: argument 'ref_xy' is empty; the reference needs at least one frame")
+    if p.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    tree = cKDTree(r)
+    dist, _ = tree.query(p, k=1)
+    # every reference within a hair of the nearest distance, then the exact first-index argmin among them
+    groups = tree.query_ball_point(p, dist * (1 + 1e-9) + 1e-12)
+    counts = np.fromiter((len(g) for g in groups), dtype=np.int64, count=len(groups))
+    cand = np.fromiter((i for g in groups for i in g), dtype=np.int64, count=int(counts.sum()))
+    owner = np.repeat(np.arange(p.shape[0]), counts)
+    dx, dy = p[owner, 0] - r[cand, 0], p[owner, 1] - r[cand, 1]
+    d2 = dx * dx + dy * dy  # the squared distance integrity.matching.ground_truth minimises: same tie-breaking
+    order = np.lexsort((cand, d2, owner))
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    return cand[order][first]
+
+
+@dataclass
+class PathProjection:
+    """Points projected onto a polyline.
+
+    Attributes
+    ----------
+    arclength_m : ndarray, shape (N,)
+        Arc length of the foot point along the polyline, metres from its first vertex.
+    cross_track_m : ndarray, shape (N,)
+        Signed perpendicular offset, metres: positive to the left of the direction of travel.
+    segment : ndarray of int64, shape (N,)
+        Segment ``k`` (vertices k, k+1) holding the foot point.
+    """
+
+    arclength_m: np.ndarray
+    cross_track_m: np.ndarray
+    segment: np.ndarray
+
+
+def project_to_path(points_xy: np.ndarray, path_xy: np.ndarray) -> PathProjection:
+    """Project points onto the nearest point of a polyline (the reference route).
+
+    The nearest segment over the whole route is used (first segment on equal distances), so on a route that passes
+    the same place twice a point may project to either pass; there is no loop wrap-around.
+
+    Parameters
+    ----------
+    points_xy : ndarray, shape (N, 2) or (N, 3)
+        Positions, metres.
+    path_xy : ndarray, shape (n, 2) or (n, 3)
+        Route vertices in travel order, metres.
+
+    Returns
+    -------
+    PathProjection
+        Arc length (m), signed cross-track offset (m, left positive) and segment index per point.
+    """
+    p = _xy("points_xy", points_xy)
+    v = _xy("path_xy", path_xy)
+    n = v.shape[0]
+    if n == 0:
+        raise InputError("metrics: argument 'path_xy' is empty; the route needs at least one vertex")
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+        raise InputError("metrics: arguments 'points_xy' and 'path_xy' must be finite (project localized frames only)")
+    m = p.shape[0]
+    s_vert = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(v, axis=0).T))])
+    if n == 1 or m == 0:
+        r = np.hypot(p[:, 0] - v[0, 0], p[:, 1] - v[0, 1]) if n == 1 else np.zeros(0)
+        return PathProjection(np.zeros(m), r, np.zeros(m, dtype=np.int64))
+    a, b = v[:-1], v[1:]
+    seg = b - a
+    seg_len2 = np.einsum("ij,ij->i", seg, seg)
+    max_half = 0.5 * float(np.sqrt(seg_len2.max()))
+    # The foot point on segment (a, b) lies within half its length of a vertex, so a segment closer than the nearest
+    # vertex must have a vertex within (nearest-vertex distance + half the longest segment): only those are tried.
+    tree = cKDTree(v)
+    d_vert, _ = tree.query(p, k=1)
+    groups = tree.query_ball_point(p, d_vert + max_half + 1e-9)
+    counts = np.fromiter((len(g) for g in groups), dtype=np.int64, count=m)
+    verts = np.fromiter((i for g in groups for i in g), dtype=np.int64, count=int(counts.sum()))
+    owner = np.repeat(np.arange(m), counts)
+    segs = np.concatenate([np.clip(verts - 1, 0, n - 2), np.clip(verts, 0, n - 2)])
+    owner = np.concatenate([owner, owner])
+    pair = np.unique(owner * (n - 1) + segs)  # de-duplicate (point, segment) pairs, sorted by point then segment
+    owner, segs = pair // (n - 1), pair % (n - 1)
+    rel = p[owner] - a[segs]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(seg_len2[segs] > 0, np.einsum("ij,ij->i", rel, seg[segs]) / seg_len2[segs], 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    foot = a[segs] + t[:, None] * seg[segs]
+    dist = np.hypot(p[owner, 0] - foot[:, 0], p[owner, 1] - foot[:, 1])
+    order = np.lexsort((segs, dist, owner))
+    first = np.searchsorted(owner[order], np.arange(m), side="left")
+    k = order[first]
+    best_seg = segs[k]
+    seg_len = np.sqrt(seg_len2[best_seg])
+    cross = seg[best_seg, 0] * rel[k, 1] - seg[best_seg, 1] * rel[k, 0]
+    sign = np.where(cross > 0, 1.0, np.where(cross < 0, -1.0, 1.0))
+    return PathProjection(
+        arclength_m=s_vert[best_seg] + t[k] * seg_len,
+        cross_track_m=sign * dist[k],
+        segment=best_seg.astype(np.int64),
+    )
+
+
+def along_track_error_m(est_xy: np.ndarray, gt_xy: np.ndarray, path_xy: np.ndarray) -> np.ndarray:
+    """``|s(est) − s(gt)|``: both positions projected onto the reference route, shape (N,), metres (NaN stays NaN).
+
+    Parameters
+    ----------
+    est_xy, gt_xy : ndarray, shape (N, 2) or (N, 3)
+        Estimated and true positions, metres.
+    path_xy : ndarray, shape (n, 2) or (n, 3)
+        Reference route, metres.
+    """
+    e = _xy("est_xy", est_xy)
+    g = _xy("gt_xy", gt_xy)
+    if e.shape != g.shape:
+        raise InputError(f"metrics: arguments 'est_xy' {e.shape} and 'gt_xy' {g.shape} must have the same shape")
+    out = np.full(e.shape[0], np.nan)
+    ok = np.isfinite(e).all(axis=1) & np.isfinite(g).all(axis=1)
+    if ok.any():
+        out[ok] = np.abs(project_to_path(e[ok], path_xy).arclength_m - project_to_path(g[ok], path_xy).arclength_m)
+    return out
+
+
+def along_track_error_index_m(true_index: np.ndarray, est_index: np.ndarray, ref_arclength_m: np.ndarray) -> np.ndarray:
+    """The authors' Experiment-2 error ``|s_ref[true] − s_ref[est]|`` (spec §6.7), shape (N,), metres.
+
+    Parameters
+    ----------
+    true_index : ndarray of int, shape (N,)
+        Reference frame nearest each query's ground truth.
+    est_index : ndarray of int, shape (N,)
+        Estimated reference frame, -1 = no estimate (gives NaN).
+    ref_arclength_m : ndarray, shape (n_ref,)
+        Reference ground-truth arc length, metres.
+    """
+    s_ref = np.asarray(ref_arclength_m, dtype=np.float64)
+    t = np.asarray(true_index, dtype=np.int64)
+    e = np.asarray(est_index, dtype=np.int64)
+    if t.shape != e.shape:
+        raise InputError(f"metrics: 'true_index' {t.shape} and 'est_index' {e.shape} must have the same shape")
+    if np.any(t < 0) or np.any(t >= s_ref.size) or np.any(e >= s_ref.size):
+        raise InputError(f"metrics: reference indices must lie in [0, {s_ref.size}) (est_index may be -1)")
+    out = np.full(t.shape, np.nan)
+    ok = e >= 0
+    out[ok] = np.abs(s_ref[t[ok]] - s_ref[e[ok]])
+    return out
+
+
+def ape_statistics(est_xy: np.ndarray, gt_xy: np.ndarray) -> dict[str, float]:
+    """Unaligned absolute position error (translation, planar): rmse, mean, median, max in metres.
+
+    No alignment is applied: VPR fixes live in the map frame, and aligning would hide a global bias. Rows with NaN
+    are ignored; with none left every statistic is NaN.
+    """
+    e = _xy("est_xy", est_xy)
+    g = _xy("gt_xy", gt_xy)
+    err = np.hypot(e[:, 0] - g[:, 0], e[:, 1] - g[:, 1])
+    err = err[np.isfinite(err)]
+    if err.size == 0:
+        return {"rmse": np.nan, "mean": np.nan, "median": np.nan, "max": np.nan}
+    return {
+        "rmse": float(np.sqrt(np.mean(err**2))),
+        "mean": float(err.mean()),
+        "median": float(np.median(err)),
+        "max": float(err.max()),
+    }
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# classification-style metrics
+# ---------------------------------------------------------------------------------------------------------------------
+def _ratio(num: int, den: int) -> float:
+    return float(num) / float(den) if den > 0 else float("nan")
+
+
+def history_possible(in_tolerance: np.ndarray, window_start: np.ndarray) -> np.ndarray:
+    """Experiment-2 ``possible_j``: some in-tolerance match among queries ``[s_j, j)`` (spec §6.8).
+
+    The decision frame itself is excluded, as in the authors' ``create_confusion_columns`` (while the HoQ estimate
+    window includes it).
+
+    Parameters
+    ----------
+    in_tolerance : ndarray of bool, shape (N,)
+        Per-query ground truth of the VPR match (Exp-2 uses ``error < tolerance``).
+    window_start : ndarray of int, shape (N,)
+        Window start per frame (:func:`fusion.hoq.hoq_windows`).
+    """
+    g = np.asarray(in_tolerance, dtype=bool)
+    s = np.asarray(window_start, dtype=np.int64)
+    c = np.concatenate([[0], np.cumsum(g)])
+    j = np.arange(g.shape[0])
+    return (c[j] - c[s]) > 0
+
+
+def exp2_precision_recall(localized: np.ndarray, possible: np.ndarray) -> dict[str, float]:
+    """The paper's Experiment-2 confusion (spec §6.8) over the frames given.
+
+    TP = possible ∧ localized, FP = ¬possible ∧ localized, FN = possible ∧ ¬localized, TN = the rest. Precision =
+    TP/(TP+FP) is the share of localizations made while a correct match lay in the history; it does not check the
+    estimate itself (see ``strict_precision`` in :func:`summarize`). NaN where a denominator is 0.
+    """
+    loc = np.asarray(localized, dtype=bool)
+    pos = np.asarray(possible, dtype=bool)
+    tp = int(np.sum(loc & pos))
+    fp = int(np.sum(loc & ~pos))
+    fn = int(np.sum(~loc & pos))
+    tn = int(np.sum(~loc & ~pos))
+    return {"tp": tp, "fp": fp, "fn": fn, "tn": tn, "precision": _ratio(tp, tp + fp), "recall": _ratio(tp, tp + fn)}
+
+
+def fix_precision_recall(accepted: np.ndarray, labels: np.ndarray) -> dict[str, float]:
+    """Precision and recall of the accepted single-query VPR fixes, the authors' way (spec §5.2).
+
+    TP = accepted ∧ in tolerance, FP = accepted ∧ out of tolerance, FN = *every* rejected query (a correct reference
+    always exists, so a correctly rejected bad match also counts against recall). Precision = TP/(TP+FP), recall =
+    TP/(TP+FN); the accept-all baseline has recall 1. NaN where a denominator is 0.
+    """
+    acc = np.asarray(accepted, dtype=bool)
+    y = np.asarray(labels, dtype=bool)
+    tp = int(np.sum(acc & y))
+    fp = int(np.sum(acc & ~y))
+    fn = int(np.sum(~acc))
+    return {"tp": tp, "fp": fp, "fn": fn, "precision": _ratio(tp, tp + fp), "recall": _ratio(tp, tp + fn)}
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# per-frame evaluation and summary
+# ---------------------------------------------------------------------------------------------------------------------
+@dataclass
+class FrameEvaluation:
+    """Per-frame results of one estimate against one query's ground truth (all arrays shape (N,)).
+
+    Attributes
+    ----------
+    evaluated : bool
+        Decision frames (from the first HoQ decision index on); every statistic uses only these.
+    localized : bool
+        The estimate has a finite position.
+    along_track_m, cross_track_m, position_error_m : float
+        Along-track error (m), signed cross-track offset of the estimate from the route (m, left positive) and
+        planar position error (m); NaN where not localized.
+    possible : bool
+        Experiment-2 ``possible`` (a ground-truth in-tolerance match, strict ``<``, in the history window).
+    fix_accepted, fix_label : bool
+        The gate's verdict on the frame's VPR match and the match's label (``<=`` tolerance).
+    tolerance_m : float
+        Localization tolerance, metres.
+    along_track_form : str
+        ``"index"`` (authors' ``|s_ref[true] − s_ref[est]|``) or ``"polyline"``.
+    """
+
+    evaluated: np.ndarray
+    localized: np.ndarray
+    along_track_m: np.ndarray
+    cross_track_m: np.ndarray
+    position_error_m: np.ndarray
+    possible: np.ndarray
+    fix_accepted: np.ndarray
+    fix_label: np.ndarray
+    tolerance_m: float
+    along_track_form: str
+
+
+def _resolve_gate(estimate: Estimate, obs: VPRObservations, gate: str | None) -> str:
+    if gate is not None:
+        return gate
+    g = estimate.info.get("gate") if isinstance(estimate.info, dict) else None
+    if isinstance(g, str) and g in obs.verdicts:
+        return g
+    return "monitor" if "monitor" in obs.verdicts else "vpr"
+
+
+def evaluate_frames(
+    estimate: Estimate,
+    obs: VPRObservations,
+    history_m: float = 1.5,
+    start_m: float = 10.0,
+    gate: str | None = None,
+    along_track: str = "auto",
+) -> FrameEvaluation:
+    """Per-frame errors and labels of ``estimate`` on ``obs``; see :func:`evaluate` for the parameters."""
+    n = len(obs)
+    if obs.gt_xyyaw is None:
+        raise InputError("observations: field 'gt_xyyaw' is missing; metrics need the query ground truth")
+    if len(estimate) != n or np.asarray(estimate.xyyaw).shape != (n, 3) or np.asarray(estimate.localized).shape != (n,):
+        raise InputError(
+            f"estimate: fields 'times_s', 'xyyaw', 'localized' must have {n} rows (one per query frame), got "
+            f"{len(estimate)}, {np.asarray(estimate.xyyaw).shape}, {np.asarray(estimate.localized).shape}"
+        )
+    if along_track not in ("auto", "index", "polyline"):
+        raise InputError(f"metrics: argument 'along_track' must be 'auto', 'index' or 'polyline', got {along_track!r}")
+    form = along_track
+    if form == "auto":
+        form = "index" if estimate.ref_index is not None else "polyline"
+    if form == "index" and estimate.ref_index is None:
+        raise InputError("estimate: field 'ref_index' is missing; along_track='index' needs a HoQ-style estimate")
+
+    xy = np.asarray(estimate.xyyaw, dtype=np.float64)[:, :2]
+    localized = np.asarray(estimate.localized, dtype=bool) & np.isfinite(xy).all(axis=1)
+    gt_xy = obs.gt_xyyaw[:, :2]
+    ref_xy = obs.ref_xyyaw[:, :2]
+    s_ref = obs.ref_arclength_m
+
+    j0 = first_decision_index(obs.odometer_m, history_m, start_m)
+    evaluated = np.arange(n) >= j0
+
+    true_index = nearest_index(gt_xy, ref_xy)
+    ref_error = np.hypot(*(ref_xy[true_index] - ref_xy[obs.match_index]).T)  # reference-to-reference, spec §2
+    possible = history_possible(ref_error < obs.tolerance_m, hoq_windows(obs.odometer_m, history_m))
+
+    along = np.full(n, np.nan)
+    cross = np.full(n, np.nan)
+    pos_err = np.full(n, np.nan)
+    if localized.any():
+        proj = project_to_path(xy[localized], ref_xy)
+        cross[localized] = proj.cross_track_m
+        pos_err[localized] = np.hypot(*(xy[localized] - gt_xy[localized]).T)
+        if form == "index":
+            ref_index = np.asarray(estimate.ref_index, dtype=np.int64)
+            if ref_index.shape != (n,) or np.any(ref_index[localized] < 0):
+                raise InputError("estimate: field 'ref_index' must be (N,) and >= 0 on every localized frame")
+            along[localized] = along_track_error_index_m(true_index[localized], ref_index[localized], s_ref)
+        else:
+            gt_s = project_to_path(gt_xy[localized], ref_xy).arclength_m
+            along[localized] = np.abs(proj.arclength_m - gt_s)
+    return FrameEvaluation(
+        evaluated=evaluated,
+        localized=localized,
+        along_track_m=along,
+        cross_track_m=cross,
+        position_error_m=pos_err,
+        possible=possible,
+        fix_accepted=obs.gate(_resolve_gate(estimate, obs, gate)).copy(),
+        fix_label=ref_error <= obs.tolerance_m,
+        tolerance_m=float(obs.tolerance_m),
+        along_track_form=form,
+    )
+
+
+def _stat(x: np.ndarray, fn) -> float:
+    return float(fn(x)) if x.size else float("nan")
+
+
+def summarize(frames: Sequence[FrameEvaluation]) -> dict[str, float]:
+    """Pool per-frame evaluations (e.g. the four test sets of an experiment) into the :func:`evaluate` dict.
+
+    Errors are over evaluated, localized frames; counts are summed before any ratio is taken.
+    """
+    if len(frames) == 0:
+        raise InputError("metrics: nothing to summarize (no frame evaluations given)")
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(f, name)[f.evaluated] for f in frames])
+
+    loc = cat("localized")
+    along = cat("along_track_m")[loc]
+    cross = np.abs(cat("cross_track_m")[loc])
+    pos = cat("position_error_m")[loc]
+    tol = np.concatenate([np.full(int(f.evaluated.sum()), f.tolerance_m) for f in frames])[loc]
+    pr = exp2_precision_recall(loc, cat("possible"))
+    fix = fix_precision_recall(cat("fix_accepted"), cat("fix_label"))
+    n_eval = int(loc.size)
+    return {
+        "along_track_mean_m": _stat(along, np.mean),
+        "along_track_median_m": _stat(along, np.median),
+        "along_track_max_m": _stat(along, np.max),
+        "cross_track_mean_m": _stat(cross, np.mean),
+        "cross_track_max_m": _stat(cross, np.max),
+        "ape_rmse_m": _stat(pos, lambda e: np.sqrt(np.mean(e**2))),
+        "ape_mean_m": _stat(pos, np.mean),
+        "ape_median_m": _stat(pos, np.median),
+        "ape_max_m": _stat(pos, np.max),
+        "precision": pr["precision"],
+        "recall": pr["recall"],
+        "strict_precision": _ratio(int(np.sum(along < tol)), int(along.size)),
+        "localized_fraction": _ratio(int(loc.sum()), n_eval) if n_eval else float("nan"),
+        "fix_precision": fix["precision"],
+        "fix_recall": fix["recall"],
+        "n_frames": float(n_eval),
+        "n_localized": float(loc.sum()),
+    }
+
+
+def evaluate(
+    estimate: Estimate,
+    obs: VPRObservations,
+    history_m: float = 1.5,
+    start_m: float = 10.0,
+    gate: str | None = None,
+    along_track: str = "auto",
+) -> dict[str, float]:
+    """Score one estimate against the query ground truth ``obs.gt_xyyaw``.
+
+    Parameters
+    ----------
+    estimate : Estimate
+        The localizer's output, N frames.
+    obs : VPRObservations
+        What it was given (with ``gt_xyyaw``).
+    history_m, start_m : float
+        HoQ window and start offset, metres: define the evaluated frames (from the first decision index) and the
+        Experiment-2 ``possible`` window.
+    gate : str, optional
+        Verdicts scored by ``fix_precision``/``fix_recall``; default ``estimate.info["gate"]`` when present, else
+        ``"monitor"`` when computed, else ``"vpr"``.
+    along_track : {"auto", "index", "polyline"}
+        ``"index"`` = the authors' ``|s_ref[true] − s_ref[est]|`` (needs ``estimate.ref_index``), ``"polyline"`` =
+        projection of estimate and ground truth onto the reference route; ``"auto"`` picks ``"index"`` when the
+        estimate carries ``ref_index``.
+
+    Returns
+    -------
+    dict of str to float
+        ``along_track_{mean,median,max}_m``, ``cross_track_mean_m`` (mean |signed offset| of the estimate from the
+        route) and ``cross_track_max_m``, ``ape_{rmse,mean,median,max}_m`` (unaligned, planar), ``precision`` and
+        ``recall`` (Experiment 2, §6.8), ``strict_precision`` (share of localized frames with along-track error
+        < tolerance), ``localized_fraction``, ``fix_precision``/``fix_recall`` (the gate's accepted fixes, labels
+        ``<=`` tolerance, FN = every rejected query), ``n_frames`` (evaluated) and ``n_localized``. Errors are NaN
+        when nothing is localized.
+    """
+    return summarize([evaluate_frames(estimate, obs, history_m, start_m, gate, along_track)])
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# output
+# ---------------------------------------------------------------------------------------------------------------------
+def write_tum(path: str | os.PathLike[str], estimate: Estimate) -> Path:
+    """Write the localized frames of ``estimate`` as a TUM trajectory (``t x y z qx qy qz qw``), atomically.
+
+    z = 0 and the quaternion is the yaw rotation about z (file order x, y, z, w). Frames that are not localized (or
+    have a non-finite pose) are left out.
+
+    Parameters
+    ----------
+    path : path-like
+        Output file; written under a temporary name in the same folder, then renamed.
+    estimate : Estimate
+        The trajectory, map frame.
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
+    path = Path(path)
+    xyyaw = np.asarray(estimate.xyyaw, dtype=np.float64)
+    t = np.asarray(estimate.times_s, dtype=np.float64)
+    if xyyaw.shape != (t.shape[0], 3):
+        raise InputError(f"estimate: field 'xyyaw' must have shape ({t.shape[0]}, 3), got {xyyaw.shape}")
+    ok = np.asarray(estimate.localized, dtype=bool) & np.isfinite(xyyaw).all(axis=1) & np.isfinite(t)
+    yaw = xyyaw[ok, 2]
+    zeros = np.zeros(int(ok.sum()))
+    rows = np.column_stack([t[ok], xyyaw[ok, 0], xyyaw[ok, 1], zeros, zeros, zeros, np.sin(yaw / 2), np.cos(yaw / 2)])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write("# timestamp x y z qx qy qz qw\n")
+            np.savetxt(fh, rows, fmt="%.9f")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
