@@ -1,0 +1,143 @@
+"""Speed and accuracy of the gated EKF (fusion.kalman) on a 36,000-frame synthetic log.
+
+Run ``python -m benchmarks.bench_kalman``. Prints two tables:
+
+* speed: frames/s of the forward filter and of filter + RTS, with filterpy's ``ExtendedKalmanFilter.update``
+  (the default) beside the same update written in numpy (the baseline, measured in the same run);
+* accuracy: mean / max position error of each policy, filtered and smoothed, beside filterpy's own
+  ``KalmanFilter.rts_smoother`` run on the same forward pass (it recomputes the prior as F·x and drops the odometry,
+  ``../shared/spec/library-facts.md`` §5).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from fusion.kalman import EKFConfig, localize_ekf, motion_jacobians, odometry_increments
+from fusion.observations import Estimate, VPRObservations
+
+STEP_M = 0.5
+SIM_SIGMA = (0.01, 0.005, 0.004)  # per-step odometry noise of library-facts §3.3 (along m, lateral m, yaw rad)
+
+
+def make_log(n: int, seed: int = 0, outlier_fraction: float = 0.25, recall: float = 0.9, precision: float = 0.95):
+    """A curvy route at 0.5 m steps, noisy odometry, a reference pass and one VPR match per frame (see tests)."""
+    rng = np.random.default_rng(seed)
+    sub = 10
+    s = np.arange((n + 2) * sub) * (STEP_M / sub)
+    yaw = 0.6 * np.sin(s / 25.0) + 0.4 * np.sin(s / 9.0 + 1.0) + 0.2 * np.sin(s / 230.0)
+    xy = np.zeros((len(s), 2))
+    xy[1:, 0] = np.cumsum(np.cos(yaw[:-1])) * (STEP_M / sub)
+    xy[1:, 1] = np.cumsum(np.sin(yaw[:-1])) * (STEP_M / sub)
+    fine = np.column_stack([xy, yaw])
+    gt = fine[: n * sub : sub]
+    ref = fine[np.clip(np.arange(n) * sub + rng.integers(-4, 5, size=n), 0, None)].copy()
+    ref[:, :2] += np.column_stack([-np.sin(ref[:, 2]), np.cos(ref[:, 2])]) * rng.normal(0.0, 0.1, size=(n, 1))
+    u = odometry_increments(gt) + rng.normal(size=(n - 1, 3)) * np.asarray(SIM_SIGMA)
+    odom = np.zeros((n, 3))
+    odom[1:, 2] = np.cumsum(u[:, 2])
+    c, sn = np.cos(odom[:-1, 2]), np.sin(odom[:-1, 2])
+    odom[1:, 0] = np.cumsum(c * u[:, 0] - sn * u[:, 1])
+    odom[1:, 1] = np.cumsum(sn * u[:, 0] + c * u[:, 1])
+    # the query frame i sits closest to reference frame i; outliers are 20-400 places away
+    match = np.arange(n)
+    out = rng.random(n) < outlier_fraction
+    match[out] = (match[out] + rng.integers(20, 400, size=out.sum()) * rng.choice([-1, 1], size=out.sum())) % n
+    labels = np.linalg.norm(ref[match, :2] - gt[:, :2], axis=1) <= 1.0
+    p_in = labels.mean()
+    fa = recall * p_in * (1 - precision) / (precision * (1 - p_in))
+    monitor = np.where(labels, rng.random(n) < recall, rng.random(n) < fa)
+    return VPRObservations(
+        times_s=np.arange(n) * 0.1,
+        odom_xyyaw=odom,
+        match_index=match,
+        match_distance=rng.random(n),
+        ref_xyyaw=ref,
+        tolerance_m=1.0,
+        verdicts={"monitor": monitor, "oracle": labels},
+        gt_xyyaw=gt,
+    )
+
+
+def _errors(xy: np.ndarray, obs: VPRObservations, mask: np.ndarray) -> tuple[float, float]:
+    e = np.linalg.norm(xy[mask, :2] - obs.gt_xyyaw[mask, :2], axis=1)
+    return float(e.mean()), float(e.max())
+
+
+def filterpy_rts(est: Estimate, obs: VPRObservations) -> np.ndarray:
+    """filterpy's KalmanFilter.rts_smoother on our forward pass (Jacobians as F, the odometry noise as Q)."""
+    k0 = est.info["init_frame"]
+    u = odometry_increments(obs.odom_xyyaw)
+    m = len(obs) - k0
+    Fs = np.repeat(np.eye(3)[None], m, axis=0)
+    Qs = np.zeros((m, 3, 3))
+    for j in range(1, m):
+        k = k0 + j
+        _, Fs[j], G = motion_jacobians(est.xyyaw[k - 1], u[k - 1])
+        Qs[j] = G @ np.diag(np.asarray(SIM_SIGMA) ** 2) @ G.T
+    kf = KalmanFilter(dim_x=3, dim_z=2)
+    xs, _, _, _ = kf.rts_smoother(est.xyyaw[k0:].copy(), est.info["covariance"][k0:], Fs, Qs)
+    out = np.full_like(est.xyyaw, np.nan)
+    out[k0:] = xs
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=36_000)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args(argv)
+    obs = make_log(args.frames)
+    cfg = EKFConfig(odom_sigma0=SIM_SIGMA, odom_sigma_per_m=(0.0, 0.0, 0.0))
+    cfg_np = dataclasses.replace(cfg, update_backend="numpy")
+
+    print(f"EKF speed, {args.frames} frames (one VPR match per frame), best of {args.repeats}, backends interleaved")
+    print("| policy         | pass       | updates | filterpy update s | frames/s | numpy update s | frames/s |"
+          " filterpy/numpy | RTS part s |")  # fmt: skip
+    print("|----------------|------------|---------|-------------------|----------|----------------|----------|"
+          "----------------|------------|")  # fmt: skip
+    for policy in ("ekf-gated+chi2", "ekf-ungated"):
+        for smooth in (False, True):
+            best = {"filterpy": np.inf, "numpy": np.inf}
+            rts_s = np.inf
+            for _ in range(args.repeats):
+                for name, c in (("filterpy", cfg), ("numpy", cfg_np)):
+                    t0 = time.perf_counter()
+                    est = localize_ekf(obs, policy, smooth=smooth, config=c)
+                    best[name] = min(best[name], time.perf_counter() - t0)
+                    rts_s = min(rts_s, est.info["smooth_s"])
+            kind = "filter+RTS" if smooth else "filter"
+            fp, nu = best["filterpy"], best["numpy"]
+            print(
+                f"| {policy:14s} | {kind:10s} | {est.info['n_updates']:7d} | {fp:17.3f} | {args.frames / fp:8.0f} |"
+                f" {nu:14.3f} | {args.frames / nu:8.0f} | {fp / nu:14.2f} | {rts_s if smooth else 0.0:10.3f} |"
+            )
+
+    print(f"\nPosition error, m (mean / max), {args.frames} frames, 25 % gross outliers, monitor R 0.90 / P 0.95")
+    print(f"| {'policy':16s} | {'filter mean':>11s} | {'filter max':>10s} | {'RTS mean':>8s} | {'RTS max':>8s} |"
+          f" {'filterpy RTS mean':>17s} | {'updates':>7s} |")  # fmt: skip
+    print(f"|{'-' * 18}|{'-' * 13}|{'-' * 12}|{'-' * 10}|{'-' * 10}|{'-' * 19}|{'-' * 9}|")
+    for policy in ("ekf-ungated", "ekf-gated", "ekf-chi2", "ekf-gated+chi2", "ekf-oracle"):
+        f = localize_ekf(obs, policy, config=cfg_np)
+        s = localize_ekf(obs, policy + "+rts", config=cfg_np)
+        fm, fx = _errors(f.xyyaw, obs, f.localized)
+        sm, sx = _errors(s.xyyaw, obs, s.localized)
+        pm, _ = _errors(filterpy_rts(f, obs), obs, f.localized)
+        n_up = f.info["n_updates"]
+        print(f"| {policy:16s} | {fm:11.3f} | {fx:10.2f} | {sm:8.3f} | {sx:8.2f} | {pm:17.2f} | {n_up:7d} |")
+    # dead reckoning from the true first pose, for scale
+    dyaw = obs.gt_xyyaw[0, 2] - obs.odom_xyyaw[0, 2]
+    c, sn = np.cos(dyaw), np.sin(dyaw)
+    rel = obs.odom_xyyaw[:, :2] - obs.odom_xyyaw[0, :2]
+    dr = obs.gt_xyyaw[0, :2] + rel @ np.array([[c, sn], [-sn, c]])
+    dm, dx = _errors(dr, obs, np.ones(len(obs), dtype=bool))
+    print(f"| {'dead reckoning':16s} | {dm:11.3f} | {dx:10.2f} | {'':8s} | {'':8s} | {'':17s} | {0:7d} |")
+
+
+if __name__ == "__main__":
+    main()
