@@ -1,0 +1,344 @@
+"""The one monitor interface: fit on features of one layout, say how likely a VPR match is in tolerance, save/load.
+
+Every integrity monitor (the MLP of the paper, the SVM of Carson et al. 2022, the naive distance thresholds) is a
+:class:`Monitor`. A monitor reads the feature matrix of its own layout, ``X = vpr_matches.features[monitor.layout]``
+(layouts and widths in :data:`integrity.features.LAYOUTS`), and returns ``P(in tolerance)`` per row.
+
+Files: one ``.npz`` per monitor, read with ``np.load(allow_pickle=False)`` only. It holds the string fields
+``kind``, ``layout`` and ``metadata`` (a JSON object: format, kind, layout, threshold, hyperparameters, library
+versions and whatever else the subclass records) plus the subclass's numeric arrays under ``a__<name>``. Files are
+written to a temporary name in the target folder and renamed, so an interrupted save leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import platform
+import tempfile
+import zipfile
+from abc import ABC, abstractmethod
+from pathlib import Path
+from typing import Any, ClassVar, Self
+
+import numpy as np
+
+from datasets.errors import InputError
+from integrity.features import LAYOUTS
+
+#: Value of the ``format`` metadata field of every monitor file.
+FILE_FORMAT = "vprfuse-monitor"
+#: Version of the file layout; bumped when a reader could no longer understand older files.
+FORMAT_VERSION = 1
+#: Monitor kind -> (module, class) implementing it; imported lazily so that this module stays the base.
+KINDS: dict[str, tuple[str, str]] = {
+    "mlp": ("integrity.mlp", "MLPMonitor"),
+    "svm": ("integrity.svm", "SVMMonitor"),
+    "threshold": ("integrity.thresholds", "ThresholdMonitor"),
+}
+_ARRAY_PREFIX = "a__"
+
+
+def library_versions() -> dict[str, str]:
+    """Versions of the libraries a saved monitor depends on (recorded in every file, for provenance)."""
+    import sklearn
+    import torch
+
+    versions = {"python": platform.python_version(), "numpy": np.__version__, "scikit-learn": sklearn.__version__}
+    versions["torch"] = torch.__version__
+    try:
+        from importlib.metadata import version
+
+        versions["vprfuse"] = version("vprfuse")
+    except Exception:  # not installed as a distribution (running from a checkout)
+        versions["vprfuse"] = "unknown"
+    return versions
+
+
+def check_layout(layout: str, name: str = "layout") -> str:
+    """Return ``layout`` if it is a key of :data:`~integrity.features.LAYOUTS`, else raise :class:`InputError`."""
+    if not isinstance(layout, str) or layout not in LAYOUTS:
+        raise InputError(f"{name}: unknown feature layout {layout!r}, expected one of {sorted(LAYOUTS)}")
+    return layout
+
+
+def check_labels(y: Any, n_rows: int, name: str = "y") -> np.ndarray:
+    """Validate binary labels (1 = best match in tolerance) and return them as int64, shape (n_rows,).
+
+    Raises
+    ------
+    InputError
+        If ``y`` is not 1-D of length ``n_rows`` or holds anything other than 0/1 (``bool`` is accepted).
+    """
+    try:
+        arr = np.asarray(y)
+    except Exception as exc:
+        raise InputError(f"{name}: labels must be an array of 0/1 values ({exc})") from None
+    if arr.ndim != 1:
+        raise InputError(f"{name}: labels must be 1-D with one value per row, got shape {arr.shape}")
+    if arr.shape[0] != n_rows:
+        raise InputError(f"{name}: expected {n_rows} labels (one per row of X), got {arr.shape[0]}")
+    if arr.dtype == bool:
+        return arr.astype(np.int64)
+    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
+        raise InputError(f"{name}: labels must be 0 or 1, got dtype {arr.dtype}")
+    bad = np.flatnonzero((arr != 0) & (arr != 1))
+    if bad.size:
+        first = arr[bad[0]].item()
+        raise InputError(f"{name}: labels must be 0 or 1, got {first!r} at row {bad[0]} ({bad.size} bad rows)")
+    return arr.astype(np.int64)
+
+
+def check_features(X: Any, layout: str, name: str = "X") -> np.ndarray:
+    """Validate a feature matrix of ``layout`` and return it as float64, shape (N, LAYOUTS[layout]).
+
+    A 1-D array is accepted only for one-column layouts (``"distance"``) and read as one column.
+
+    Raises
+    ------
+    InputError
+        On a wrong width (naming the expected layout and width), a non-numeric array, or a non-finite row.
+    """
+    width = LAYOUTS[layout]
+    try:
+        arr = np.asarray(X, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name}: features must be a numeric array ({exc})") from None
+    if arr.ndim == 1 and width == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2:
+        raise InputError(
+            f"{name}: monitor expects layout {layout!r} ({width} features) as a 2-D array (rows x features), "
+            f"got shape {arr.shape}"
+        )
+    if arr.shape[1] != width:
+        raise InputError(f"{name}: monitor expects layout {layout!r} ({width} features), got {arr.shape[1]} columns")
+    bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
+    if bad.size:
+        more = f" ({bad.size} rows in all)" if bad.size > 1 else ""
+        raise InputError(f"{name}: row {bad[0]} holds a NaN or infinite feature{more}; features must be finite")
+    return arr
+
+
+def _monitor_class(kind: str, path: Path) -> type[Monitor]:
+    if kind not in KINDS:
+        raise InputError(f"{path}: field 'kind' is {kind!r}, expected one of {sorted(KINDS)}")
+    module, name = KINDS[kind]
+    return getattr(importlib.import_module(module), name)
+
+
+def _read_file(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Read a monitor file: (metadata dict, arrays by name). Anything that is not one raises InputError."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: monitor file not found")
+    not_monitor = f"{path}: not a vprfuse monitor file"
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise InputError(f"{not_monitor} (expected an .npz archive; {exc})") from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise InputError(f"{not_monitor} (a single .npy array, expected an .npz archive)")
+    try:
+        with z:
+            if "metadata" not in z.files:
+                raise InputError(f"{not_monitor} (field 'metadata' missing)")
+            meta = json.loads(str(z["metadata"][()]))
+            arrays = {k[len(_ARRAY_PREFIX) :]: z[k] for k in z.files if k.startswith(_ARRAY_PREFIX)}
+    except InputError:
+        raise
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError, TypeError) as exc:
+        raise InputError(f"{path}: monitor file is truncated or corrupt ({type(exc).__name__}: {exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FILE_FORMAT:
+        raise InputError(f"{not_monitor} (field 'metadata.format' is not {FILE_FORMAT!r})")
+    if int(meta.get("format_version", -1)) > FORMAT_VERSION:
+        raise InputError(
+            f"{path}: field 'format_version' is {meta.get('format_version')}, this vprfuse reads up to "
+            f"{FORMAT_VERSION}; upgrade vprfuse"
+        )
+    for field in ("kind", "layout"):
+        if not isinstance(meta.get(field), str):
+            raise InputError(f"{path}: field 'metadata.{field}' missing or not a string")
+    return meta, arrays
+
+
+class Monitor(ABC):
+    """Integrity monitor: ``P(best VPR match in tolerance)`` from the features of one layout.
+
+    Subclasses set the class attribute :attr:`kind` and the instance attributes :attr:`layout` and
+    :attr:`threshold`, and implement :meth:`fit`, :meth:`predict_proba`, :meth:`_state` and :meth:`_from_state`.
+
+    Attributes
+    ----------
+    kind : str
+        ``"mlp"``, ``"svm"`` or ``"threshold"`` (the key stored in files; see :data:`KINDS`).
+    layout : str
+        Feature layout read from ``VPRMatches.features`` (a key of :data:`~integrity.features.LAYOUTS`).
+    threshold : float
+        Decision threshold on :meth:`predict_proba`: a match is accepted where ``P >= threshold``.
+    """
+
+    kind: ClassVar[str]
+    layout: str
+    threshold: float
+
+    @property
+    def n_features(self) -> int:
+        """Width of the feature rows this monitor reads (``LAYOUTS[self.layout]``)."""
+        return LAYOUTS[self.layout]
+
+    @property
+    def is_fitted(self) -> bool:
+        """Whether the monitor has been fitted (or loaded) and can predict."""
+        return self._is_fitted()
+
+    # --- the estimator interface -------------------------------------------------------------------------------
+    @abstractmethod
+    def fit(self, X: np.ndarray, y: np.ndarray) -> Self:
+        """Fit on features ``X`` (N, n_features) of :attr:`layout` and labels ``y`` (N,), 1 = in tolerance."""
+
+    @abstractmethod
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """Probability that each row's best match is in tolerance, shape (N,), float64 in [0, 1]."""
+
+    def predict(self, X: np.ndarray, threshold: float | None = None) -> np.ndarray:
+        """Accept (True) or reject each row's best match, shape (N,), bool.
+
+        Parameters
+        ----------
+        X : ndarray, shape (N, n_features)
+        threshold : float, optional
+            Accept where ``predict_proba(X) >= threshold``; default :attr:`threshold`.
+        """
+        t = self.threshold if threshold is None else check_probability_threshold(threshold)
+        return self.predict_proba(X) >= t
+
+    # --- persistence ---------------------------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the fitted monitor to one ``.npz`` file (atomically: temporary name, then rename).
+
+        Returns
+        -------
+        Path
+            The written path (exactly ``path``; no suffix is added).
+        """
+        self._require_fitted()
+        path = Path(path)
+        if not path.parent.is_dir():
+            raise InputError(f"{path}: folder {path.parent} does not exist")
+        extra, arrays = self._state()
+        meta = {
+            "format": FILE_FORMAT,
+            "format_version": FORMAT_VERSION,
+            "kind": self.kind,
+            "layout": self.layout,
+            "threshold": float(self.threshold),
+            "versions": library_versions(),
+            **extra,
+        }
+        payload: dict[str, np.ndarray] = {
+            "kind": np.array(self.kind),
+            "layout": np.array(self.layout),
+            "metadata": np.array(json.dumps(meta)),
+        }
+        for name, arr in arrays.items():
+            payload[_ARRAY_PREFIX + name] = np.asarray(arr)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(fh, **payload)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Monitor:
+        """Read a monitor written by :meth:`save`.
+
+        Called on :class:`Monitor` itself it returns whichever subclass the file's ``kind`` names (as
+        :func:`load_monitor`); called on a subclass it also checks that the file holds that kind.
+        """
+        meta, arrays = _read_file(path)
+        target = _monitor_class(meta["kind"], Path(path))
+        if cls is not Monitor and not issubclass(target, cls):
+            raise InputError(f"{path}: field 'kind' is {meta['kind']!r}, expected {cls.kind!r}")
+        check_layout(meta["layout"], name=f"{path}: field 'layout'")
+        try:
+            monitor = target._from_state(meta, arrays)
+        except InputError:
+            raise
+        except (KeyError, ValueError, TypeError, IndexError, RuntimeError) as exc:
+            raise InputError(f"{path}: monitor file is incomplete or corrupt ({type(exc).__name__}: {exc})") from None
+        return monitor
+
+    @abstractmethod
+    def _state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """What to save: (JSON-serialisable metadata, numeric arrays by name)."""
+
+    @classmethod
+    @abstractmethod
+    def _from_state(cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> Self:
+        """Rebuild a fitted monitor from what :meth:`_state` returned."""
+
+    @abstractmethod
+    def _is_fitted(self) -> bool: ...
+
+    # --- helpers for subclasses ----------------------------------------------------------------------------------
+    def _require_fitted(self) -> None:
+        if not self._is_fitted():
+            raise InputError(f"{type(self).__name__}: monitor is not fitted; call fit(X, y) or load a saved one")
+
+    def _check_X(self, X: Any, name: str = "X") -> np.ndarray:
+        return check_features(X, self.layout, name)
+
+    def _check_Xy(self, X: Any, y: Any) -> tuple[np.ndarray, np.ndarray]:
+        X = self._check_X(X)
+        if X.shape[0] == 0:
+            raise InputError("X: no rows to fit on")
+        return X, check_labels(y, X.shape[0])
+
+    def __repr__(self) -> str:
+        state = "fitted" if self._is_fitted() else "not fitted"
+        return f"{type(self).__name__}(layout={self.layout!r}, threshold={self.threshold!r}, {state})"
+
+
+def check_probability_threshold(threshold: Any, name: str = "threshold") -> float:
+    """Return ``threshold`` as a float in [0, 1], else raise :class:`InputError`."""
+    try:
+        t = float(threshold)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected a probability in [0, 1], got {threshold!r}") from None
+    if not 0.0 <= t <= 1.0:
+        raise InputError(f"{name}: expected a probability in [0, 1], got {t}")
+    return t
+
+
+def load_monitor(path: str | os.PathLike) -> Monitor:
+    """Load any saved monitor; returns the subclass named by the file's ``kind`` field.
+
+    Raises
+    ------
+    InputError
+        If the file is missing, is not a monitor file, is truncated, or names an unknown kind.
+    """
+    return Monitor.load(path)
+
+
+def fit_standard_scaler(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and scale of scikit-learn's ``StandardScaler`` (ddof 0; near-constant columns get scale 1).
+
+    Returns
+    -------
+    mean, scale : ndarray, shape (n_features,), float64
+        Apply as ``(X - mean) / scale``; kept as plain arrays so files need no pickled scikit-learn object.
+    """
+    from sklearn.preprocessing import StandardScaler
+
+    sc = StandardScaler().fit(X)
+    return np.asarray(sc.mean_, dtype=np.float64).copy(), np.asarray(sc.scale_, dtype=np.float64).copy()
