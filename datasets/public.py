@@ -5,10 +5,14 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from datasets.errors import InputError
+
+if TYPE_CHECKING:
+    from datasets.synthetic import TraversePair
 
 #: Environment variable that overrides where the shared data lives.
 DATA_ENV = "VPRFUSE_SHARED_DATA"
@@ -77,3 +81,144 @@ def load_spedtest(technique: str, root: Path | None = None) -> SpedTestScores:
     lo, hi = float(np.min(sim)), float(np.max(sim))
     dist = (hi - sim) / (hi - lo) if hi > lo else np.zeros_like(sim)
     return SpedTestScores(technique=technique, distances=dist, correct=correct)
+
+
+# ---- Nordland (real appearance, synthetic poses) ----
+_NORDLAND_T0_S = 1_700_000_000.0
+
+
+def nordland_places(root: Path | None = None, reference: str = "summer", query: str = "winter") -> list[str]:
+    """Sorted image file names present in both seasons' folders (the same name is the same place)."""
+    folder = _require((root or shared_data_root()) / "nordland", "Nordland folder")
+    ref_dir = _require(folder / reference, f"Nordland season folder {reference!r}")
+    qry_dir = _require(folder / query, f"Nordland season folder {query!r}")
+    names = sorted({p.name for p in ref_dir.glob("*.png")} & {p.name for p in qry_dir.glob("*.png")})
+    if not names:
+        raise InputError(f"{folder}: no image names common to seasons {reference!r} and {query!r} (*.png)")
+    return names
+
+
+def _read_grey(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise InputError(f"{path}: cannot decode image (expected a PNG)")
+    return img
+
+
+def load_nordland_pair(
+    n_places: int | None = None,
+    spacing_m: float = 1.0,
+    reference: str = "summer",
+    query: str = "winter",
+    root: Path | None = None,
+    start: int = 0,
+    rate_hz: float = 10.0,
+    seed: int = 0,
+) -> TraversePair:
+    """The Nordland images of two seasons laid along a synthetic route: real appearance change, synthetic poses.
+
+    Place ``k`` (the ``k``-th common file name from ``start``) is put at ``(k * spacing_m, 0)`` on a straight
+    route, heading 0, in both traverses, and stamped ``k / rate_hz`` seconds after the traverse's start. The real
+    frames are ~240 m of train travel apart and carry no metric pose, so the spacing is a free scale: with the
+    default 1 m, a 3576-place route is 3.6 km long. ``tolerance_m = 1.5 * spacing_m``: a match one place away is
+    in tolerance and two places away is not, i.e. the usual "±1 frame" of Nordland R@1 (spec §2 labels use
+    ``<=``, and the half-spacing margin keeps rounding out of it). Wheel odometry for both traverses comes from
+    :func:`datasets.synthetic.simulate_wheel_odometry` (1-2 % scale error, heading drift, noise).
+
+    Parameters
+    ----------
+    n_places : int, optional
+        Number of consecutive places (default: all from ``start``).
+    spacing_m : float
+        Distance between consecutive places, metres (> 0).
+    reference, query : str
+        Season folder names under ``<root>/nordland`` (``summer`` and ``winter`` in the shared data).
+    root : Path, optional
+        Folder holding ``nordland/``; default :func:`shared_data_root`.
+    start : int
+        Index of the first place among the sorted common names.
+    rate_hz : float
+        Frame rate of the synthetic time stamps.
+    seed : int
+        Seed of the odometry errors.
+
+    Returns
+    -------
+    TraversePair
+        ``preset="nordland"``, ``condition=f"{reference}-{query}"``; traverses with grey uint8 images
+        ``(N, 32, 64)``, odometry and ground truth; ``metadata["places"]`` holds the file names used.
+
+    Raises
+    ------
+    InputError
+        Data absent (the message names the folder expected, see :data:`DATA_ENV`), or a bad argument.
+    """
+    from datasets.synthetic import TraversePair, simulate_wheel_odometry
+    from datasets.traverse import Traverse
+
+    if not (isinstance(spacing_m, int | float) and np.isfinite(spacing_m) and spacing_m > 0):
+        raise InputError(f"argument 'spacing_m': expected a positive distance in metres, got {spacing_m!r}")
+    if not (isinstance(rate_hz, int | float) and np.isfinite(rate_hz) and rate_hz > 0):
+        raise InputError(f"argument 'rate_hz': expected a positive rate in Hz, got {rate_hz!r}")
+    if isinstance(start, bool) or not isinstance(start, int | np.integer) or start < 0:
+        raise InputError(f"argument 'start': expected a non-negative integer, got {start!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise InputError(f"argument 'seed': expected a non-negative integer, got {seed!r}")
+    folder = (root or shared_data_root()) / "nordland"
+    names = nordland_places(root, reference, query)
+    if start >= len(names):
+        raise InputError(f"argument 'start': {start} is past the last of {len(names)} places in {folder}")
+    if n_places is not None:
+        if isinstance(n_places, bool) or not isinstance(n_places, int | np.integer) or n_places < 2:
+            raise InputError(f"argument 'n_places': expected an integer >= 2 or None, got {n_places!r}")
+        if start + n_places > len(names):
+            raise InputError(
+                f"argument 'n_places': {n_places} places from start={start} exceed the {len(names)} in {folder}"
+            )
+        names = names[start : start + int(n_places)]
+    else:
+        names = names[start:]
+    n = len(names)
+    gt = np.column_stack([np.arange(n) * float(spacing_m), np.zeros(n), np.zeros(n)])
+    times = np.arange(n) / float(rate_hz)
+    rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(7,)))
+    ref_rng, qry_rng = (np.random.default_rng(s) for s in rng.bit_generator.seed_seq.spawn(2))
+    tolerance_m = 1.5 * float(spacing_m)
+    traverses = []
+    for k, (season, r) in enumerate(((reference, ref_rng), (query, qry_rng))):
+        images = np.stack([_read_grey(folder / season / name) for name in names])
+        odom, odom_params = simulate_wheel_odometry(gt, r)
+        meta = {
+            "source": str(folder / season),
+            "preset": "nordland",
+            "role": ("reference", "query")[k],
+            "condition": season,
+            "rate_hz": float(rate_hz),
+            "spacing_m": float(spacing_m),
+            "tolerance_m": tolerance_m,
+            "route_length_m": float(gt[-1, 0]),
+            "odometry_error": odom_params,
+            "image_encoding": "mono8",
+            "places": names,
+        }
+        traverses.append(
+            Traverse(
+                times_s=_NORDLAND_T0_S + 86_400.0 * k + times,
+                odom_xyyaw=odom,
+                gt_xyyaw=gt.copy(),
+                images=images,
+                metadata=meta,
+            )
+        )
+    shapes = {t.images.shape[1:] for t in traverses}
+    if len(shapes) != 1:
+        raise InputError(f"{folder}: seasons {reference!r} and {query!r} have different image sizes {sorted(shapes)}")
+    return TraversePair(
+        reference=traverses[0],
+        query=traverses[1],
+        tolerance_m=tolerance_m,
+        preset="nordland",
+        condition=f"{reference}-{query}",
+    )

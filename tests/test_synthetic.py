@@ -1,0 +1,208 @@
+"""Synthetic worlds: determinism, route geometry and speed, odometry errors, VPR behaviour, bag export."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from datasets.descriptors import get_descriptor
+from datasets.errors import InputError
+from datasets.synthetic import (
+    CONDITIONS,
+    PRESETS,
+    TraversePair,
+    make_pair,
+    make_route,
+    preset_spec,
+    simulate_wheel_odometry,
+    write_world,
+)
+from datasets.traverse import Traverse, path_length_m
+
+
+def _in_tolerance(pair: TraversePair, descriptor: str) -> tuple[np.ndarray, np.ndarray]:
+    """Spec §2 labels of the best match (numpy here: datasets must not import integrity); (labels, error_m)."""
+    d = get_descriptor(descriptor)
+    q, r = d.compute(pair.query.images), d.compute(pair.reference.images)
+    m = np.argmin(2.0 - 2.0 * q.astype(np.float64) @ r.T.astype(np.float64), axis=1)
+    rxy, qxy = pair.reference.gt_xyyaw[:, :2], pair.query.gt_xyyaw[:, :2]
+    t = np.argmin(((qxy[:, None] - rxy[None]) ** 2).sum(-1), axis=1)
+    err = np.linalg.norm(rxy[t] - rxy[m], axis=1)
+    return err <= pair.tolerance_m, err
+
+
+@pytest.fixture(scope="module")
+def full_pairs() -> dict[str, TraversePair]:
+    """One full-length normal pair per preset (a few seconds in all)."""
+    return {p: make_pair(p, "normal", seed=0) for p in PRESETS}
+
+
+@pytest.fixture(scope="module")
+def short_pairs() -> dict[str, TraversePair]:
+    """A 40 m office loop under both conditions, same seed (same world and reference)."""
+    return {c: make_pair("office", c, seed=0, length_m=40.0) for c in CONDITIONS}
+
+
+def _arrays(pair: TraversePair) -> list[np.ndarray]:
+    return [a for t in (pair.reference, pair.query) for a in (t.times_s, t.odom_xyyaw, t.gt_xyyaw, t.images)]
+
+
+def test_deterministic_for_a_seed() -> None:
+    a = make_pair("campus", "adverse", seed=5, length_m=20.0)
+    b = make_pair("campus", "adverse", seed=5, length_m=20.0)
+    for x, y in zip(_arrays(a), _arrays(b), strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert a.query.metadata == b.query.metadata
+    c = make_pair("campus", "adverse", seed=6, length_m=20.0)
+    assert not np.array_equal(a.reference.gt_xyyaw[:50], c.reference.gt_xyyaw[:50])
+    assert not np.array_equal(a.query.images[:50], c.query.images[:50])
+
+
+def test_reference_shared_between_conditions(short_pairs) -> None:
+    n, a = short_pairs["normal"], short_pairs["adverse"]
+    np.testing.assert_array_equal(n.reference.images, a.reference.images)
+    np.testing.assert_array_equal(n.reference.gt_xyyaw, a.reference.gt_xyyaw)
+    assert not np.array_equal(n.query.gt_xyyaw[:20], a.query.gt_xyyaw[:20])
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_route_lengths_speeds_and_rate(full_pairs, preset: str) -> None:
+    spec = preset_spec(preset)
+    pair = full_pairs[preset]
+    route = make_route(preset, seed=0)
+    loop = np.vstack([route.xy, route.xy[:1]])
+    assert path_length_m(loop)[-1] == pytest.approx(spec.length_m, rel=0.01)
+    assert {"office": 70, "office-train": 60, "campus": 160, "campus-train": 210}[preset] == spec.length_m
+    assert pair.tolerance_m == (0.5 if spec.kind == "office" else 1.0)
+    for tr in (pair.reference, pair.query):
+        assert isinstance(tr, Traverse) and tr.gt_xyyaw is not None and tr.images is not None
+        assert tr.images.shape[1:] == (32, 64) and tr.images.dtype == np.uint8
+        dt = np.diff(tr.times_s)
+        assert np.all(np.abs(dt - 0.1) < 0.005)  # 10 Hz
+        speed = np.linalg.norm(np.diff(tr.gt_xyyaw[:, :2], axis=0), axis=1) / dt
+        # Speed profile clipped to 0.3-0.7 m/s; stamp jitter (±2 ms) and swerving widen the measured range a bit.
+        assert 0.45 < np.mean(speed) < 0.55 and speed.min() > 0.25 and speed.max() < 0.8
+        assert 0.93 * spec.length_m < tr.gt_arclength_m[-1] < 1.03 * spec.length_m
+        json.dumps(tr.metadata)  # serialisable: Traverse.save and bags keep it
+    # The query retraces the route: small lateral deviation from the reference path.
+    rxy, qxy = pair.reference.gt_xyyaw[:, :2], pair.query.gt_xyyaw[::5, :2]
+    cross = np.sqrt(((qxy[:, None] - rxy[None]) ** 2).sum(-1).min(axis=1))
+    assert np.percentile(cross, 99) < (0.4 if spec.kind == "office" else 0.8)
+    assert np.median(cross) > 0.005  # but not a copy of it
+
+
+def test_presets_are_different_worlds(full_pairs) -> None:
+    office, train = full_pairs["office"], full_pairs["office-train"]
+    assert not np.allclose(make_route("office").xy[:100], make_route("office-train").xy[:100])
+    d = get_descriptor("sad")
+    # Appearance differs too: the training world's places do not match the test world's closely.
+    a, b = d.compute(office.reference.images[::20]), d.compute(train.reference.images[::20])
+    cross = np.sqrt(np.maximum(2 - 2 * a @ b.T, 0)).min(axis=1)
+    own = np.linalg.norm(a - d.compute(office.query.images[::20][: len(a)]), axis=1)
+    assert np.median(cross) > 0.9 and np.median(cross) > np.median(own) - 0.3
+
+
+def test_wheel_odometry_error_statistics(full_pairs) -> None:
+    for pair in full_pairs.values():
+        for tr in (pair.reference, pair.query):
+            err = tr.metadata["odometry_error"]
+            assert 0.01 <= abs(err["scale_error"]) <= 0.02
+            assert 0.1 <= abs(err["heading_drift_deg_per_m"]) <= 0.4
+            np.testing.assert_allclose(tr.odom_xyyaw[0], 0.0)  # odometry frame starts at the first pose
+            ratio = tr.odometer_m[-1] / tr.gt_arclength_m[-1] - 1
+            assert 0.008 < abs(ratio) < 0.022 and np.sign(ratio) == np.sign(err["scale_error"])
+            # Accumulated heading error = drift per metre x distance + turn-rate scale error x total turn, up to
+            # the heading random walk (~2 deg over 200 m); never zero.
+            d_true = np.unwrap(tr.gt_xyyaw[:, 2]) - tr.gt_xyyaw[0, 2]
+            d_odom = np.unwrap(tr.odom_xyyaw[:, 2])
+            drift_deg = np.rad2deg(d_odom[-1] - d_true[-1])
+            expected_deg = err["heading_drift_deg_per_m"] * tr.gt_arclength_m[-1] + np.rad2deg(
+                err["yaw_scale_error"] * d_true[-1]
+            )
+            assert abs(drift_deg - expected_deg) < 4.0
+            assert abs(drift_deg) > 1.0
+
+
+def test_odometry_integration_is_exact_without_errors(full_pairs) -> None:
+    gt = full_pairs["campus"].query.gt_xyyaw
+    odom, _ = simulate_wheel_odometry(
+        gt,
+        np.random.default_rng(0),
+        scale_error=0.0,
+        yaw_scale_error=0.0,
+        heading_drift_rad_per_m=0.0,
+        step_noise=0.0,
+        yaw_noise_rad_per_sqrt_m=0.0,
+    )
+    # The odometry frame is the map frame moved to the first pose.
+    c, s = np.cos(gt[0, 2]), np.sin(gt[0, 2])
+    rel = gt[:, :2] - gt[0, :2]
+    expected = np.column_stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]])
+    np.testing.assert_allclose(odom[:, :2], expected, atol=1e-9)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (odom[:, 2] - (gt[:, 2] - gt[0, 2])))), 0.0, atol=1e-9)
+
+
+def test_adverse_has_lower_in_tolerance_rate_and_gross_failures(short_pairs) -> None:
+    rates = {}
+    for c, pair in short_pairs.items():
+        for name in ("sad", "hog"):
+            ok, err = _in_tolerance(pair, name)
+            rates[c, name] = ok.mean()
+            if c == "adverse":
+                # Failures are gross (aliasing, occlusion), not near misses just outside tolerance.
+                assert np.mean(err[~ok] > 5 * pair.tolerance_m) > 0.7
+    for name in ("sad", "hog"):
+        assert rates["normal", name] > 0.8
+        assert rates["adverse", name] < rates["normal", name] - 0.1
+    assert short_pairs["adverse"].query.metadata["events"]  # glare/occlusion/... bursts were applied
+
+
+def test_aliased_segments_cause_gross_normal_failures(full_pairs) -> None:
+    pair = full_pairs["office"]
+    ok, err = _in_tolerance(pair, "sad")
+    assert 0.8 < ok.mean() < 0.99
+    assert np.mean(err[~ok] > 5.0) > 0.8  # failures land on the far copy (>= 10 m away)
+    assert pair.reference.metadata["alias_segments_m"]
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(InputError, match="preset"):
+        make_pair("kitchen")
+    with pytest.raises(InputError, match="condition"):
+        make_pair("office", "foggy")
+    with pytest.raises(InputError, match="seed"):
+        make_pair("office", seed=-1)
+    with pytest.raises(InputError, match="length_m"):
+        make_pair("office", length_m=3.0)
+    with pytest.raises(InputError, match="gt_xyyaw"):
+        simulate_wheel_odometry(np.zeros((4, 2)), np.random.default_rng(0))
+    with pytest.raises(InputError, match="format"):
+        write_world("/nonexistent-never-written", format="ros3")
+
+
+def test_descriptor_option_fills_traverses() -> None:
+    pair = make_pair("office", "normal", seed=1, length_m=10.0, descriptor="hog")
+    assert pair.reference.descriptors.shape == (len(pair.reference), 756)
+    assert pair.query.metadata["descriptor"] == "hog"
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap"])
+def test_write_world_round_trip(tmp_path, fmt: str) -> None:
+    from datasets.bags import read_traverse
+
+    paths = write_world(tmp_path, format=fmt, seed=4, presets=["office"], conditions=["adverse"], length_m=10.0)
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert [p.name for p in paths] == [manifest["pairs"][0]["reference"], manifest["pairs"][0]["query"]]
+    assert manifest["pairs"][0]["tolerance_m"] == 0.5 and manifest["seed"] == 4
+    pair = make_pair("office", "adverse", seed=4, length_m=10.0)
+    for path, expected in zip(paths, (pair.reference, pair.query), strict=True):
+        assert path.exists()
+        t = manifest["topics"]
+        back = read_traverse(path, t["image"], t["odom"], gt_topic=t["gt"], rate_hz=None)
+        assert len(back) == len(expected)
+        np.testing.assert_array_equal(back.images, expected.images)
+        np.testing.assert_allclose(back.odom_xyyaw, expected.odom_xyyaw, atol=1e-6)
+        np.testing.assert_allclose(back.gt_xyyaw, expected.gt_xyyaw, atol=1e-6)
+        np.testing.assert_allclose(back.times_s, expected.times_s, atol=1e-6)
