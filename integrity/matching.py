@@ -1,0 +1,418 @@
+"""Single-frame VPR matching: descriptor distances, best matches, ground-truth labels and monitor features.
+
+Follows the authors' code (``../shared/spec/reference-implementation.md`` §2): Euclidean distances between the
+stored descriptors (not cosine), best match = ``argmin`` over all references (first index on ties), no sequence
+matching. The label of a match compares two **reference** positions: the reference nearest to the query's
+ground-truth position and the matched reference.
+
+Distances come from one BLAS matrix product, ``||q||^2 + ||r||^2 - 2 q.r`` clamped at 0, then square-rooted,
+computed a chunk of queries at a time so that the full query x reference matrix never exists at once.
+
+GEMM precision: the product ``q.r`` runs in the descriptors' common dtype -- float32 for float32 descriptors (what
+makes thousands of queries per second reachable: float32 GEMM is twice as fast and the matrices half the size),
+float64 otherwise. The squared norms, the sum and the square root are float64. For L2-normalised float32
+descriptors the squared distance is then accurate to about 1e-6 absolute (``d = 4096``), so a distance ``D`` is
+accurate to about ``1e-6 / D`` (``tests/test_matching.py`` checks the bound against a float64 computation); two
+references closer than that to a tie may swap as best match relative to an exact computation, and the distance
+of a query to an identical reference comes out near 1e-3 rather than 0. Cast the descriptors to float64 for an
+exact computation (at about half the speed).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from functools import partial
+
+import numpy as np
+from tqdm import tqdm
+
+from datasets.errors import InputError
+from integrity.features import (
+    LAYOUTS,
+    N_FEATURES,
+    _as_real_array,
+    _check_finite,
+    _features_and_svm,
+    _features_blocks,
+)
+
+__all__ = [
+    "DEFAULT_MAX_ELEMENTS",
+    "GroundTruth",
+    "VPRMatches",
+    "distance_matrix",
+    "ground_truth",
+    "iter_distance_chunks",
+    "match",
+]
+
+DEFAULT_MAX_ELEMENTS = 2**24
+"""Default bound on the query x reference matrix elements held at once (128 MiB of float64)."""
+
+# Rows of one feature task in :func:`match`: about 2**18 distance elements (2 MiB float64), near the L2 size.
+_TASK_ELEMENTS = 1 << 18
+# Rows x references per block of the ground-truth nearest-reference search.
+_GT_BLOCK_ELEMENTS = 1 << 22
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Ground truth of a set of matches (spec §2).
+
+    Attributes
+    ----------
+    true_index : ndarray, shape (N,), int64
+        Index of the reference whose position is nearest to each query's ground-truth position.
+    error_m : ndarray, shape (N,), float64
+        Distance (m) between the true reference's position and the matched reference's position.
+    labels : ndarray, shape (N,), int64
+        1 where ``error_m <= tolerance_m`` (the match is in tolerance), else 0.
+    """
+
+    true_index: np.ndarray
+    error_m: np.ndarray
+    labels: np.ndarray
+
+
+@dataclass
+class VPRMatches:
+    """Best matches of a query set against a reference set, with the monitor features of each query.
+
+    Attributes
+    ----------
+    match_index : ndarray, shape (N,), int64
+        Index of each query's best-match (minimum-distance) reference.
+    match_distance : ndarray, shape (N,), float64
+        The best-match distance.
+    features : dict of str to ndarray, each shape (N, k)
+        One entry per requested layout (keys of :data:`integrity.features.LAYOUTS`); a monitor reads
+        ``features[monitor.layout]``.
+    """
+
+    match_index: np.ndarray
+    match_distance: np.ndarray
+    features: dict[str, np.ndarray]
+
+
+def distance_matrix(query_desc: np.ndarray, ref_desc: np.ndarray) -> np.ndarray:
+    """Euclidean distances between every query and every reference descriptor.
+
+    Parameters
+    ----------
+    query_desc : ndarray, shape (Nq, d)
+        Query descriptors.
+    ref_desc : ndarray, shape (Nr, d)
+        Reference descriptors, ``Nr >= 1``.
+
+    Returns
+    -------
+    ndarray, shape (Nq, Nr), float64
+        ``sqrt(max(0, ||q||^2 + ||r||^2 - 2 q.r))``; see the module docstring for the GEMM precision.
+    """
+    qry, ref = _check_descriptors(query_desc, ref_desc)
+    out = np.empty((qry.shape[0], ref.shape[0]))
+    ref_sq = _squared_norms(ref)
+    rows = _chunk_rows(ref.shape[0], DEFAULT_MAX_ELEMENTS)
+    for sl, gram in _gram_chunks(qry, ref, rows):
+        _finish_distances(gram, _squared_norms(qry[sl]), ref_sq, out[sl])
+    return out
+
+
+def iter_distance_chunks(
+    query_desc: np.ndarray, ref_desc: np.ndarray, max_elements: int = DEFAULT_MAX_ELEMENTS
+) -> Iterator[tuple[slice, np.ndarray]]:
+    """Distances a chunk of consecutive queries at a time.
+
+    Parameters
+    ----------
+    query_desc : ndarray, shape (Nq, d)
+        Query descriptors.
+    ref_desc : ndarray, shape (Nr, d)
+        Reference descriptors, ``Nr >= 1``.
+    max_elements : int
+        Bound on the elements of each yielded chunk: chunks hold ``max(1, max_elements // Nr)`` queries. The
+        matrix product behind a chunk uses one scratch buffer of the same shape in the descriptor dtype.
+
+    Yields
+    ------
+    slice
+        The query rows of the chunk.
+    ndarray, shape (chunk, Nr), float64
+        Their distances to every reference (a new array each time).
+
+    Raises
+    ------
+    InputError
+        On bad descriptors or when ``max_elements < Nr`` (one query's distances would not fit).
+    """
+    qry, ref = _check_descriptors(query_desc, ref_desc)  # checked now, not at the first next()
+    rows = _chunk_rows(ref.shape[0], max_elements)
+
+    def chunks() -> Iterator[tuple[slice, np.ndarray]]:
+        ref_sq = _squared_norms(ref)
+        for sl, gram in _gram_chunks(qry, ref, rows):
+            chunk = np.empty(gram.shape)
+            _finish_distances(gram, _squared_norms(qry[sl]), ref_sq, chunk)
+            yield sl, chunk
+
+    return chunks()
+
+
+def ground_truth(query_xy: np.ndarray, ref_xy: np.ndarray, match_index: np.ndarray, tolerance_m: float) -> GroundTruth:
+    """True reference, match error and in-tolerance label of each query (spec §2).
+
+    The true reference is the reference nearest (Euclidean, x-y) to the query's ground-truth position, first
+    index on ties. The error is measured between two reference positions, ``||ref_xy[true] - ref_xy[match]||``,
+    as the authors' code does (not query pose to match pose, not along-track), and the label uses ``<=``.
+
+    Parameters
+    ----------
+    query_xy : ndarray, shape (N, 2)
+        Ground-truth query positions (m).
+    ref_xy : ndarray, shape (Nr, 2)
+        Reference positions (m), ``Nr >= 1``.
+    match_index : ndarray, shape (N,), integer
+        Each query's matched reference, in ``[0, Nr)``.
+    tolerance_m : float
+        In-tolerance distance (m), finite, ``>= 0`` (0.5 Office, 1.0 Campus in the paper).
+
+    Returns
+    -------
+    GroundTruth
+    """
+    qxy = _check_xy(query_xy, "query_xy")
+    rxy = _check_xy(ref_xy, "ref_xy")
+    if rxy.shape[0] == 0:
+        raise InputError("ref_xy: shape (0, 2); expected at least one reference position")
+    idx = np.asarray(match_index)
+    if idx.ndim != 1 or idx.shape[0] != qxy.shape[0]:
+        raise InputError(f"match_index: shape {idx.shape}; expected ({qxy.shape[0]},), one index per query")
+    if idx.size and idx.dtype.kind not in "iu":
+        raise InputError(f"match_index: dtype {idx.dtype}; expected integer reference indices")
+    idx = idx.astype(np.int64)
+    bad = np.flatnonzero((idx < 0) | (idx >= rxy.shape[0]))
+    if bad.size:
+        raise InputError(
+            f"match_index: row {bad[0]} is {idx[bad[0]]}; expected an index in [0, {rxy.shape[0]}) of ref_xy"
+        )
+    tol = float(tolerance_m)
+    if not np.isfinite(tol) or tol < 0:
+        raise InputError(f"tolerance_m: {tolerance_m!r}; expected a finite distance >= 0 (m)")
+
+    true_index = np.empty(qxy.shape[0], dtype=np.int64)
+    step = max(1, _GT_BLOCK_ELEMENTS // rxy.shape[0])
+    for start in range(0, qxy.shape[0], step):
+        block = qxy[start : start + step]
+        dx = block[:, None, 0] - rxy[None, :, 0]
+        dy = block[:, None, 1] - rxy[None, :, 1]
+        true_index[start : start + step] = np.argmin(dx * dx + dy * dy, axis=1)
+    error_m = np.hypot(*(rxy[true_index] - rxy[idx]).T)
+    labels = (error_m <= tol).astype(np.int64)
+    return GroundTruth(true_index=true_index, error_m=error_m, labels=labels)
+
+
+def match(
+    query_desc: np.ndarray,
+    ref_desc: np.ndarray,
+    layouts: Iterable[str] = ("192", "48", "svm", "distance"),
+    max_elements: int = DEFAULT_MAX_ELEMENTS,
+    progress: bool = False,
+    workers: int | None = None,
+) -> VPRMatches:
+    """Best match of every query and the monitor features of the requested layouts, chunk by chunk.
+
+    For each chunk of queries the distances to all references come from one matrix product; the best match,
+    its distance and the features are then computed from that chunk (split over ``workers`` threads: numpy
+    releases the GIL in its sorts and loops), so the full distance matrix never exists. The R block depends on
+    the matched reference alone, so it is computed once per distinct reference a chunk matched.
+
+    Parameters
+    ----------
+    query_desc : ndarray, shape (Nq, d)
+        Query descriptors, used as given (L2-normalised by the networks in the paper).
+    ref_desc : ndarray, shape (Nr, d)
+        Reference descriptors, ``Nr >= 1``.
+    layouts : iterable of str
+        Which feature layouts to compute, keys of :data:`integrity.features.LAYOUTS`: ``"192"``
+        (:func:`~integrity.features.monitor_features`), ``"48"`` (the distance block alone), ``"svm"``
+        (:func:`~integrity.features.svm_factors`), ``"distance"`` (the best-match distance, shape (N, 1)).
+    max_elements : int
+        Bound on the query x reference elements of one chunk (``max(1, max_elements // Nr)`` queries); the
+        matrix product of a chunk is held in the descriptor dtype, its float64 distances one task at a time.
+    progress : bool
+        Show a tqdm bar over the queries.
+    workers : int or None
+        Threads for the per-chunk work; default: the CPUs this process may use.
+
+    Returns
+    -------
+    VPRMatches
+        ``features`` holds exactly the requested layouts. D statistics are float64, R, Q, V statistics in the
+        descriptor dtype, as the reference computes them. The best-match distance is recomputed directly as
+        ``||q - r_best||`` in float64 (and written into the distance vector before its statistics), so it is
+        exact even for near-identical descriptors; the other distances carry the GEMM error of the module
+        docstring.
+    """
+    qry, ref = _check_descriptors(query_desc, ref_desc)
+    wanted = _check_layouts(layouts)
+    rows = _chunk_rows(ref.shape[0], max_elements)
+    n_q = qry.shape[0]
+    match_index = np.empty(n_q, dtype=np.int64)
+    match_distance = np.empty(n_q)
+    features = {name: np.empty((n_q, LAYOUTS[name])) for name in wanted}
+    ref_sq = _squared_norms(ref)
+    n_workers = max(1, int(workers) if workers is not None else _available_cpus())
+    task_rows = max(1, min(rows, _TASK_ELEMENTS // ref.shape[0]))
+    ref_task_rows = max(1, _TASK_ELEMENTS // ref.shape[1])
+    want_192 = "192" in features
+    want_d_block = want_192 or "48" in features or "svm" in features
+
+    def query_task(chunk: slice, gram: np.ndarray, start: int) -> None:
+        """Distances, best match and every per-query feature block except R, for some rows of a chunk."""
+        local = slice(start, min(start + task_rows, gram.shape[0]))
+        rows_q = slice(chunk.start + local.start, chunk.start + local.stop)
+        dist = np.empty((local.stop - local.start, ref.shape[0]))
+        _finish_distances(gram[local], _squared_norms(qry[rows_q]), ref_sq, dist)
+        best = np.argmin(dist, axis=1)
+        match_index[rows_q] = best
+        # The best match's distance, recomputed directly in float64 (exact where the GEMM form cancels).
+        best_ref = ref[best]
+        q = qry[rows_q]
+        diff = np.subtract(q, best_ref, dtype=np.float64)
+        best_d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        dist[np.arange(best.size), best] = best_d
+        match_distance[rows_q] = best_d
+        if "distance" in features:
+            features["distance"][rows_q, 0] = best_d
+        if want_d_block:
+            d_block, svm = _features_and_svm(dist)
+            for name, value in (("48", d_block), ("svm", svm)):
+                if name in features:
+                    features[name][rows_q] = value
+        if want_192:
+            out = features["192"]
+            out[rows_q, :N_FEATURES] = d_block
+            out[rows_q, 2 * N_FEATURES : 3 * N_FEATURES] = _features_blocks(q)
+            out[rows_q, 3 * N_FEATURES :] = _features_blocks(np.subtract(best_ref, q))
+
+    def ref_task(unique: np.ndarray, store: np.ndarray, start: int) -> None:
+        """R-block statistics of some of the distinct references a chunk matched."""
+        store[start : start + ref_task_rows] = _features_blocks(ref[unique[start : start + ref_task_rows]])
+
+    def run(fn: Callable[[int], None], starts: range) -> None:
+        if n_workers == 1:
+            for start in starts:
+                fn(start)
+        else:
+            list(pool.map(fn, starts))  # list() waits for every task and re-raises the first failure
+
+    with (
+        ThreadPoolExecutor(max_workers=n_workers) as pool,
+        tqdm(total=n_q, unit="query", desc="VPR matching", disable=not progress) as bar,
+    ):
+        for chunk, gram in _gram_chunks(qry, ref, rows):
+            run(partial(query_task, chunk, gram), range(0, gram.shape[0], task_rows))
+            if want_192:
+                # The R block depends on the matched reference alone: once per distinct reference of the chunk.
+                unique, inverse = np.unique(match_index[chunk], return_inverse=True)
+                store = np.empty((unique.size, N_FEATURES))
+                run(partial(ref_task, unique, store), range(0, unique.size, ref_task_rows))
+                features["192"][chunk, N_FEATURES : 2 * N_FEATURES] = store[inverse]
+            bar.update(gram.shape[0])
+    return VPRMatches(match_index=match_index, match_distance=match_distance, features=features)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Internals.
+
+
+def _available_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _chunk_rows(n_ref: int, max_elements: int) -> int:
+    try:
+        limit = int(max_elements)
+    except (TypeError, ValueError):
+        raise InputError(f"max_elements: {max_elements!r}; expected a positive integer") from None
+    if limit < n_ref:
+        raise InputError(
+            f"max_elements: {limit} is below the {n_ref} references; expected at least one query's distances"
+        )
+    return limit // n_ref
+
+
+def _squared_norms(desc: np.ndarray) -> np.ndarray:
+    """Float64 squared row norms, cast a block at a time (no float64 copy of a large float32 matrix)."""
+    out = np.empty(desc.shape[0])
+    step = max(1, (1 << 20) // max(desc.shape[1], 1))
+    for start in range(0, desc.shape[0], step):
+        block = desc[start : start + step].astype(np.float64, copy=False)
+        out[start : start + step] = np.einsum("ij,ij->i", block, block)
+    return out
+
+
+def _gram_chunks(qry: np.ndarray, ref: np.ndarray, rows: int) -> Iterator[tuple[slice, np.ndarray]]:
+    """Yield (query rows, q.r products) per chunk; the product buffer is reused, so consume it before the next."""
+    buffer = np.empty((min(rows, qry.shape[0]), ref.shape[0]), dtype=qry.dtype)
+    ref_t = ref.T
+    for start in range(0, qry.shape[0], rows):
+        stop = min(start + rows, qry.shape[0])
+        gram = buffer[: stop - start]
+        np.matmul(qry[start:stop], ref_t, out=gram)
+        yield slice(start, stop), gram
+
+
+def _finish_distances(gram: np.ndarray, qry_sq: np.ndarray, ref_sq: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``out = sqrt(max(0, ||q||^2 + ||r||^2 - 2 q.r))`` in float64, from the products ``gram``."""
+    np.multiply(gram, -2.0, out=out)
+    out += qry_sq[:, None]
+    out += ref_sq[None, :]
+    if out.size and out.min() < 0.0:  # rounding below 0 happens only for near-identical descriptors
+        np.maximum(out, 0.0, out=out)
+    np.sqrt(out, out=out)
+    return out
+
+
+def _check_descriptors(query_desc: object, ref_desc: object) -> tuple[np.ndarray, np.ndarray]:
+    """Validate a query/reference descriptor pair and bring both to one float dtype."""
+    qry = _as_real_array(query_desc, "query_desc")
+    ref = _as_real_array(ref_desc, "ref_desc")
+    for arr, name, rows in ((qry, "query_desc", "Nq"), (ref, "ref_desc", "Nr")):
+        if arr.ndim != 2:
+            raise InputError(f"{name}: shape {arr.shape}; expected a 2-D array ({rows}, d)")
+    if ref.shape[0] == 0:
+        raise InputError(f"ref_desc: shape {ref.shape}; expected a non-empty reference set (Nr >= 1)")
+    if ref.shape[1] == 0:
+        raise InputError(f"ref_desc: shape {ref.shape}; expected descriptors of dimension d >= 1")
+    if qry.shape[1] != ref.shape[1]:
+        raise InputError(
+            f"query_desc: descriptor dimension {qry.shape[1]} differs from ref_desc's {ref.shape[1]}; "
+            "expected the same d"
+        )
+    _check_finite(ref, "ref_desc")
+    _check_finite(qry, "query_desc")
+    common = np.result_type(qry.dtype, ref.dtype)
+    return qry.astype(common, copy=False), ref.astype(common, copy=False)
+
+
+def _check_layouts(layouts: Iterable[str] | str) -> tuple[str, ...]:
+    names = (layouts,) if isinstance(layouts, str) else tuple(layouts)
+    for name in names:
+        if name not in LAYOUTS:
+            raise InputError(f"layouts: unknown layout {name!r}; expected some of {sorted(LAYOUTS)}")
+    return tuple(dict.fromkeys(names))
+
+
+def _check_xy(values: object, name: str) -> np.ndarray:
+    arr = _as_real_array(values, name).astype(np.float64, copy=False)
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise InputError(f"{name}: shape {arr.shape}; expected (N, 2) x, y positions (m)")
+    _check_finite(arr, name)
+    return arr

@@ -1,0 +1,140 @@
+"""Training sets for the monitors: one sample per query of each (reference, query) traverse pair.
+
+As in the paper (spec §3), several pairs — each with its own tolerance — are fused into one training set.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from datasets.errors import InputError
+from datasets.traverse import Traverse
+from integrity.matching import VPRMatches, ground_truth, match
+
+
+@dataclass
+class LabelledMatches:
+    """VPR matches of one query traverse against its reference, with ground-truth labels.
+
+    Attributes
+    ----------
+    matches : VPRMatches
+        Best match per query and the feature layouts that were asked for.
+    true_index : ndarray of int, shape (N,)
+        Reference frame nearest to each query's ground-truth position.
+    error_m : ndarray, shape (N,)
+        Reference-to-reference error ``||ref_xy[true] - ref_xy[match]||`` in metres (spec §2).
+    labels : ndarray of int, shape (N,)
+        1 where ``error_m <= tolerance_m``.
+    tolerance_m : float
+    """
+
+    matches: VPRMatches
+    true_index: np.ndarray
+    error_m: np.ndarray
+    labels: np.ndarray
+    tolerance_m: float
+
+
+def check_pair(reference: Traverse, query: Traverse, need_query_gt: bool = True) -> None:
+    """Raise :class:`InputError` unless both traverses carry compatible descriptors and the needed ground truth."""
+    for role, tr in (("reference", reference), ("query", query)):
+        if tr.descriptors is None:
+            raise InputError(f"{tr.source}: {role} traverse has no field 'descriptors'; extract it with --descriptor")
+    if reference.descriptors.shape[1] != query.descriptors.shape[1]:
+        raise InputError(
+            f"{query.source}: query descriptors have dimension {query.descriptors.shape[1]}, "
+            f"the reference {reference.source} has {reference.descriptors.shape[1]}; use the same descriptor for both"
+        )
+    if reference.gt_xyyaw is None:
+        raise InputError(f"{reference.source}: reference traverse has no ground-truth poses (field 'gt_xyyaw')")
+    if need_query_gt and query.gt_xyyaw is None:
+        raise InputError(f"{query.source}: query traverse has no ground-truth poses (field 'gt_xyyaw'), needed here")
+
+
+def label_pair(
+    reference: Traverse,
+    query: Traverse,
+    tolerance_m: float,
+    layouts: Sequence[str] = ("192",),
+    max_elements: int = 2**24,
+    progress: bool = False,
+) -> LabelledMatches:
+    """Match ``query`` against ``reference`` and label each best match against ground truth (spec §2)."""
+    check_pair(reference, query)
+    m = match(
+        query.descriptors, reference.descriptors, layouts=tuple(layouts), max_elements=max_elements, progress=progress
+    )
+    gt = ground_truth(query.gt_xyyaw[:, :2], reference.gt_xyyaw[:, :2], m.match_index, tolerance_m)
+    return LabelledMatches(m, gt.true_index, gt.error_m, gt.labels, float(tolerance_m))
+
+
+def fused_training_set(
+    pairs: Sequence[tuple[Traverse, Traverse, float]],
+    layouts: Sequence[str] = ("192",),
+    max_elements: int = 2**24,
+    progress: bool = False,
+) -> tuple[dict[str, np.ndarray], np.ndarray, list[LabelledMatches]]:
+    """Stack the labelled matches of several ``(reference, query, tolerance_m)`` pairs into one training set.
+
+    Returns
+    -------
+    features : dict of str to ndarray, shape (N_total, k)
+        One matrix per requested layout.
+    labels : ndarray of int, shape (N_total,)
+    per_pair : list of LabelledMatches
+    """
+    if not pairs:
+        raise InputError("training: at least one (reference, query) pair is needed")
+    per_pair = [label_pair(r, q, tol, layouts, max_elements, progress) for r, q, tol in pairs]
+    features = {k: np.concatenate([p.matches.features[k] for p in per_pair]) for k in layouts}
+    labels = np.concatenate([p.labels for p in per_pair])
+    return features, labels, per_pair
+
+
+def train_monitor(
+    pairs: Sequence[tuple[Traverse, Traverse, float]],
+    kind: str = "mlp",
+    layout: str = "192",
+    alpha: float = 3.0,
+    epochs: int = 50,
+    seed: int = 0,
+    progress: bool = True,
+):
+    """Fit one monitor of ``kind`` ("mlp", "svm" or "threshold") on the fused training set of ``pairs``.
+
+    Returns
+    -------
+    monitor : Monitor
+    summary : str
+        One line: samples, in-tolerance share, in-sample precision/recall.
+    """
+    from integrity.mlp import MLPMonitor
+    from integrity.svm import SVMMonitor
+    from integrity.thresholds import ThresholdMonitor
+
+    if kind == "mlp":
+        monitor = MLPMonitor(layout=layout, alpha=alpha, epochs=epochs, seed=seed, progress=progress)
+    elif kind == "svm":
+        monitor = SVMMonitor()
+    elif kind == "threshold":
+        monitor = ThresholdMonitor()
+    else:
+        raise InputError(f"--kind must be one of mlp, svm, threshold; got {kind!r}")
+    features, labels, _ = fused_training_set(pairs, layouts=(monitor.layout,), progress=progress)
+    monitor.fit(features[monitor.layout], labels)
+    accepted = monitor.predict(features[monitor.layout])
+    return monitor, _summary(kind, labels, accepted)
+
+
+def _summary(kind: str, labels: np.ndarray, accepted: np.ndarray) -> str:
+    tp = int(np.sum(accepted & (labels == 1)))
+    prec = tp / max(int(accepted.sum()), 1)
+    rec = tp / max(int(labels.sum()), 1)
+    return (
+        f"{kind} monitor on {len(labels)} samples ({labels.mean():.1%} in tolerance); "
+        f"in-sample precision {prec:.3f}, recall {rec:.3f}"
+    )

@@ -1,0 +1,189 @@
+"""Tests of integrity.matching: distances (and their float32 GEMM error), chunking, best matches, labels,
+features per layout and bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from datasets.errors import InputError
+from integrity.features import distance_features, monitor_features, svm_factors
+from integrity.matching import (
+    GroundTruth,
+    VPRMatches,
+    distance_matrix,
+    ground_truth,
+    iter_distance_chunks,
+    match,
+)
+
+
+def _unit_rows(rng: np.random.Generator, n: int, d: int, dtype: type = np.float32) -> np.ndarray:
+    x = rng.standard_normal((n, d))
+    return (x / np.linalg.norm(x, axis=1, keepdims=True)).astype(dtype)
+
+
+def _exact_distances(q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Float64 distances by explicit differences (no cancellation)."""
+    diff = q.astype(np.float64)[:, None, :] - r.astype(np.float64)[None, :, :]
+    return np.sqrt((diff * diff).sum(axis=-1))
+
+
+def test_example192_distances_and_match_reproduce_reference(reference_examples: dict) -> None:
+    ex = reference_examples["example192"]
+    refs = np.array(ex["ref_feats"])
+    query = np.array(ex["qry_feat"])[None]
+    np.testing.assert_allclose(distance_matrix(query, refs)[0], ex["distance_vector"], rtol=0, atol=1e-9)
+    result = match(query, refs)
+    assert isinstance(result, VPRMatches)
+    assert result.match_index.tolist() == [ex["match_index_0based"]]
+    np.testing.assert_allclose(result.features["192"][0], ex["features192"], rtol=0, atol=1e-9)
+
+
+def test_float64_descriptors_match_explicit_differences() -> None:
+    rng = np.random.default_rng(0)
+    q, r = _unit_rows(rng, 30, 64, np.float64), _unit_rows(rng, 50, 64, np.float64)
+    np.testing.assert_allclose(distance_matrix(q, r), _exact_distances(q, r), rtol=0, atol=1e-7)
+
+
+def test_float32_gemm_error_is_bounded_against_float64() -> None:
+    """The documented precision: squared distances within 4e-6 absolute for L2-normalised float32 (d = 4096)."""
+    rng = np.random.default_rng(1)
+    q, r = _unit_rows(rng, 40, 4096), _unit_rows(rng, 120, 4096)
+    r[:3] = q[:3]  # identical descriptors: the worst case for the GEMM form
+    r[3:6] = q[3:6] + np.float32(1e-3) * rng.standard_normal((3, 4096)).astype(np.float32)
+    got = distance_matrix(q, r)
+    exact = _exact_distances(q, r)
+    assert got.dtype == np.float64
+    assert np.abs(got**2 - exact**2).max() <= 4e-6
+    assert np.abs(got - exact)[exact > 0.5].max() <= 4e-6
+    # The best-match distance from match() is recomputed directly: exact even for identical descriptors.
+    result = match(q, r, layouts=("distance",))
+    np.testing.assert_allclose(result.match_distance, exact.min(axis=1), rtol=0, atol=1e-12)
+    assert result.match_index[:3].tolist() == [0, 1, 2]
+    np.testing.assert_array_equal(result.features["distance"][:, 0], result.match_distance)
+
+
+def test_chunks_equal_unchunked_and_respect_max_elements() -> None:
+    """BLAS picks kernels by matrix shape, so chunks agree with the whole to rounding, not bit for bit."""
+    rng = np.random.default_rng(2)
+    q, r = _unit_rows(rng, 23, 16, np.float64), _unit_rows(rng, 7, 16, np.float64)
+    full = distance_matrix(q, r)
+    for max_elements in (7, 20, 50, 7 * 23, 10**6):
+        chunks = list(iter_distance_chunks(q, r, max_elements=max_elements))
+        for sl, chunk in chunks:
+            assert chunk.shape == (sl.stop - sl.start, 7)
+            assert chunk.size <= max_elements
+        assert [sl.start for sl, _ in chunks] == list(range(0, 23, max(1, max_elements // 7)))
+        np.testing.assert_allclose(np.concatenate([c for _, c in chunks]), full, rtol=0, atol=1e-12)
+    q32, r32 = q.astype(np.float32), r.astype(np.float32)
+    chunks32 = np.concatenate([c for _, c in iter_distance_chunks(q32, r32, max_elements=7)])
+    np.testing.assert_allclose(chunks32, distance_matrix(q32, r32), rtol=0, atol=1e-6)
+    # Each yielded chunk is its own array, safe to keep.
+    kept = list(iter_distance_chunks(q, r, max_elements=14))
+    assert len({id(c) for _, c in kept}) == len(kept)
+    with pytest.raises(InputError, match="max_elements: 6 is below the 7 references"):
+        iter_distance_chunks(q, r, max_elements=6)  # raised at the call, before any iteration
+
+
+def test_match_features_equal_monitor_features_and_chunking_changes_nothing() -> None:
+    rng = np.random.default_rng(3)
+    q, r = _unit_rows(rng, 37, 32, np.float64), _unit_rows(rng, 60, 32, np.float64)
+    whole = match(q, r, max_elements=10**6, workers=1)
+    assert set(whole.features) == {"192", "48", "svm", "distance"}
+    assert whole.match_index.dtype == np.int64 and whole.match_distance.dtype == np.float64
+    dist = distance_matrix(q, r)
+    np.testing.assert_array_equal(whole.match_index, np.argmin(dist, axis=1))
+    rows = np.arange(len(q))
+    dist[rows, whole.match_index] = whole.match_distance  # match() refines the best distance
+    np.testing.assert_allclose(
+        whole.features["192"], monitor_features(dist, r[whole.match_index], q), rtol=1e-12, atol=1e-12
+    )
+    np.testing.assert_allclose(whole.features["48"], distance_features(dist), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(whole.features["svm"], svm_factors(dist), rtol=1e-12, atol=1e-12)
+    # float32 descriptors: the R, Q, V blocks do not depend on the GEMM and match monitor_features exactly.
+    q32, r32 = q.astype(np.float32), r.astype(np.float32)
+    m32 = match(q32, r32, layouts=("192",))
+    np.testing.assert_array_equal(m32.match_index, whole.match_index)
+    ref_blocks = monitor_features(dist, r32[m32.match_index], q32)[:, 48:]
+    np.testing.assert_array_equal(m32.features["192"][:, 48:], ref_blocks)
+    for max_elements, workers in ((60, 1), (60 * 5, 2), (60 * 36, 3)):
+        part = match(q, r, max_elements=max_elements, workers=workers)
+        np.testing.assert_array_equal(part.match_index, whole.match_index)
+        np.testing.assert_allclose(part.match_distance, whole.match_distance, rtol=0, atol=1e-14)
+        for name in whole.features:
+            np.testing.assert_allclose(part.features[name], whole.features[name], rtol=1e-9, atol=1e-9)
+
+
+def test_match_computes_only_requested_layouts_and_shows_progress(capsys: pytest.CaptureFixture) -> None:
+    rng = np.random.default_rng(4)
+    q, r = _unit_rows(rng, 5, 8), _unit_rows(rng, 9, 8)
+    result = match(q, r, layouts=("svm",), progress=True)
+    assert set(result.features) == {"svm"} and result.features["svm"].shape == (5, 2)
+    assert "VPR matching" in capsys.readouterr().err
+    assert set(match(q, r, layouts="48").features) == {"48"}
+    empty = match(q[:0], r)
+    assert empty.match_index.shape == (0,) and empty.features["192"].shape == (0, 192)
+
+
+def test_ties_pick_the_first_reference() -> None:
+    r = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 1.0], [1.0, 0.0]])
+    q = np.array([[0.0, 1.0], [1.0, 0.0]])
+    assert match(q, r, layouts=()).match_index.tolist() == [1, 0]
+
+
+def test_ground_truth_hand_case_labels_use_less_or_equal() -> None:
+    ref_xy = np.array([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0], [1.5, 0.0], [1.5, 2.0]])
+    query_xy = np.array([[0.1, 0.2], [0.9, -0.1], [1.4, 0.0], [1.6, 1.9], [0.26, 0.0]])
+    match_index = np.array([0, 1, 0, 3, 4])
+    gt = ground_truth(query_xy, ref_xy, match_index, tolerance_m=0.5)
+    assert isinstance(gt, GroundTruth)
+    assert gt.true_index.tolist() == [0, 2, 3, 4, 1]
+    np.testing.assert_allclose(gt.error_m, [0.0, 0.5, 1.5, 2.0, np.hypot(1.0, 2.0)])
+    assert gt.labels.tolist() == [1, 1, 0, 0, 0]  # error exactly 0.5 m is in tolerance (<=)
+    assert gt.labels.dtype == np.int64 and gt.true_index.dtype == np.int64
+    # The error is reference-to-reference: the query's own offset from the route does not count.
+    assert ground_truth(query_xy + [0.0, 0.04], ref_xy, match_index, 0.5).labels.tolist() == [1, 1, 0, 0, 0]
+
+
+def test_ground_truth_many_queries_in_blocks_matches_brute_force() -> None:
+    rng = np.random.default_rng(5)
+    ref_xy = np.cumsum(rng.random((3000, 2)), axis=0)
+    query_xy = ref_xy[rng.integers(0, 3000, 2500)] + rng.normal(0, 0.3, (2500, 2))
+    match_index = rng.integers(0, 3000, 2500)
+    gt = ground_truth(query_xy, ref_xy, match_index, 1.0)
+    brute = np.argmin(np.linalg.norm(query_xy[:, None] - ref_xy[None], axis=-1), axis=1)
+    np.testing.assert_array_equal(gt.true_index, brute)
+    np.testing.assert_allclose(gt.error_m, np.linalg.norm(ref_xy[brute] - ref_xy[match_index], axis=1))
+
+
+def test_bad_input_raises_input_error() -> None:
+    rng = np.random.default_rng(6)
+    q, r = _unit_rows(rng, 4, 8), _unit_rows(rng, 6, 8)
+    with pytest.raises(InputError, match="ref_desc: .*non-empty reference set"):
+        match(q, r[:0])
+    with pytest.raises(InputError, match="query_desc: descriptor dimension 7 differs"):
+        distance_matrix(q[:, :7], r)
+    with pytest.raises(InputError, match="query_desc: shape \\(8,\\)"):
+        match(q[0], r)
+    bad = r.copy()
+    bad[4, 2] = np.nan
+    with pytest.raises(InputError, match="ref_desc: row 4 contains NaN"):
+        match(q, bad)
+    with pytest.raises(InputError, match="layouts: unknown layout '96'"):
+        match(q, r, layouts=("192", "96"))
+    xy = np.zeros((4, 2))
+    with pytest.raises(InputError, match="match_index: row 2 is 6"):
+        ground_truth(xy, xy[:6], np.array([0, 1, 6, 0]), 0.5)
+    with pytest.raises(InputError, match="match_index: dtype float64"):
+        ground_truth(xy, xy, np.zeros(4), 0.5)
+    with pytest.raises(InputError, match="match_index: shape \\(3,\\)"):
+        ground_truth(xy, xy, np.zeros(3, dtype=int), 0.5)
+    with pytest.raises(InputError, match="tolerance_m"):
+        ground_truth(xy, xy, np.zeros(4, dtype=int), -1.0)
+    with pytest.raises(InputError, match="query_xy: shape \\(4, 3\\)"):
+        ground_truth(np.zeros((4, 3)), xy, np.zeros(4, dtype=int), 0.5)
+    nan_xy = xy.copy()
+    nan_xy[3, 1] = np.inf
+    with pytest.raises(InputError, match="query_xy: row 3"):
+        ground_truth(nan_xy, xy, np.zeros(4, dtype=int), 0.5)
