@@ -85,7 +85,25 @@ DESCRIPTOR_BATCH = 256
 GNSS_MIN_STEP_M = 0.05
 
 _NS = 1_000_000_000
-_GT_WORDS = ("ground_truth", "groundtruth", "gt", "true", "truth", "global", "gps", "gnss", "fix", "amcl", "map")
+_GT_WORDS = (
+    "ground_truth",
+    "groundtruth",
+    "gt",
+    "true",
+    "truth",
+    "global",
+    "gps",
+    "gnss",
+    "fix",
+    "amcl",
+    "map",
+    "mocap",
+    "vicon",
+    "optitrack",
+    "localization",
+    "localisation",
+    "slam",
+)
 _TOPIC_KEYS = ("image_topic", "odom_topic", "gt_topic", "descriptor_topic")
 
 # encoding -> (channels, bytes per channel, channel order); "8UC3" is taken as BGR as cv_bridge does.

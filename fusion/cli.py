@@ -1,16 +1,293 @@
-"""The ``vprfuse`` command line: a thin layer over the library.
+"""The ``vprfuse`` command line: a thin layer over the library (see :mod:`fusion.runs`, :mod:`fusion.demo`).
 
-Exit codes: 0 success, 2 a user error (one line on stderr), 1 an internal error.
+Exit codes: 0 success, 2 a user error (one line on stderr saying what and how to fix it), 1 an internal error.
+Topic names and other defaults may come from a TOML file given with ``--config``::
+
+    [topics]
+    image = "/camera/image_raw/compressed"
+    odom = "/odometry/wheel"
+    gt = "/ground_truth/pose"
+    [extract]
+    descriptor = "hog"
+    rate_hz = 10.0
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import tomllib
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
 from datasets.errors import InputError
 from fusion import __version__
+
+_BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# helpers shared by the subcommands
+def _load_config(path: str | None) -> dict[str, Any]:
+    if not path:
+        return {}
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{p}: config file not found")
+    try:
+        return tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{p}: not valid TOML ({exc})") from None
+
+
+def _topics(args: argparse.Namespace) -> dict[str, Any]:
+    cfg = _load_config(getattr(args, "config", None))
+    topics = dict(cfg.get("topics", {}))
+    ext = dict(cfg.get("extract", {}))
+    for key in ("image", "odom", "gt", "descriptor"):
+        flag = getattr(args, f"{key}_topic", None)
+        if flag:
+            topics[key] = flag
+    if getattr(args, "descriptor", None):
+        ext["descriptor"] = args.descriptor
+    if getattr(args, "rate", None) is not None:
+        ext["rate_hz"] = args.rate
+    return {"topics": topics, "extract": ext}
+
+
+def _load_traverse(path: str, args: argparse.Namespace, role: str):
+    """A traverse file (.npz) or a bag read with the topic flags/config."""
+    from datasets.traverse import Traverse
+
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{p}: {role} not found (expected a traverse .npz from 'vprfuse extract' or a bag)")
+    if p.suffix == ".npz":
+        return Traverse.load(p)
+    if p.is_dir() or p.suffix in _BAG_SUFFIXES:
+        from datasets.bags import read_traverse
+
+        cfg = _topics(args)
+        t, e = cfg["topics"], cfg["extract"]
+        if not t.get("odom") or (not t.get("image") and not t.get("descriptor")):
+            raise InputError(
+                f"{p}: {role} is a bag; give --image-topic and --odom-topic (or a --config with [topics]) "
+                "so it can be read, or extract it first with 'vprfuse extract'"
+            )
+        return read_traverse(
+            p,
+            image_topic=t.get("image"),
+            odom_topic=t["odom"],
+            gt_topic=t.get("gt"),
+            descriptor_topic=t.get("descriptor"),
+            rate_hz=e.get("rate_hz", 10.0),
+            descriptor=e.get("descriptor", "hog") if t.get("image") and not t.get("descriptor") else None,
+            progress=True,
+        )
+    raise InputError(f"{p}: {role} must be a .npz traverse file or a bag (.bag, .mcap, .db3 or a ROS2 bag folder)")
+
+
+def _tolerance(args: argparse.Namespace, *traverses) -> float:
+    if getattr(args, "tolerance", None) is not None:
+        if args.tolerance <= 0:
+            raise InputError(f"--tolerance must be a positive number of metres, got {args.tolerance}")
+        return float(args.tolerance)
+    for tr in traverses:
+        tol = tr.metadata.get("tolerance_m")
+        if tol:
+            return float(tol)
+    raise InputError("--tolerance is required (the traverses do not record one), e.g. --tolerance 1.0")
+
+
+def _monitors(args: argparse.Namespace) -> dict[str, Any]:
+    from integrity.monitor import load_monitor
+
+    p = Path(args.monitor)
+    if not p.exists():
+        raise InputError(f"{p}: monitor file not found; train one with 'vprfuse train'")
+    monitors = {"monitor": load_monitor(p)}
+    for spec in getattr(args, "baseline", None) or []:
+        name, sep, path = spec.partition("=")
+        if not sep or name not in ("svm", "np", "nr"):
+            raise InputError(f"--baseline {spec!r}: expected NAME=PATH with NAME one of svm, np, nr")
+        if not Path(path).exists():
+            raise InputError(f"{path}: baseline monitor file not found")
+        monitors[name] = load_monitor(path)
+    return monitors
+
+
+def _check_out_dir(args: argparse.Namespace) -> None:
+    """Fail before any expensive work when the output directory is taken."""
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise InputError(f"{out}: output directory already exists; choose another --out or pass --force")
+
+
+def _check_policies(policies: Sequence[str]) -> None:
+    from fusion.localizers import available_policies
+
+    known = set(available_policies())
+    for p in policies:
+        if p not in known and not p.startswith(("robust:", "soft:", "hoq:")):
+            raise InputError(f"unknown policy {p!r}; choose from: {', '.join(sorted(known))}")
+
+
+def _observe(args: argparse.Namespace):
+    from fusion.observe import observe
+
+    ref = _load_traverse(args.reference, args, "reference")
+    qry = _load_traverse(args.query, args, "query")
+    if ref.gt_xyyaw is None:
+        raise InputError(f"{args.reference}: the reference has no ground-truth poses; extract it with --gt-topic")
+    return observe(ref, qry, _monitors(args), _tolerance(args, qry, ref), progress=True)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# subcommands
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from datasets.bags import inspect
+
+    info = inspect(args.bag)
+    print(info)
+    print("\nsuggested topics:")
+    suggestion = {k: v for k, v in info.suggest_topics().items() if v}
+    if not suggestion:
+        print("  (no image, odometry or ground-truth topic recognised)")
+    for k, v in suggestion.items():
+        print(f"  --{k.removesuffix('_topic')}-topic {v}")
+    return 0
+
+
+def cmd_extract(args: argparse.Namespace) -> int:
+    from datasets.bags import read_traverse
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise InputError(f"{out}: output file already exists; choose another --out or pass --force")
+    cfg = _topics(args)
+    t, e = cfg["topics"], cfg["extract"]
+    if not t.get("odom"):
+        raise InputError("--odom-topic is required (or [topics] odom in --config); see 'vprfuse inspect BAG'")
+    if not t.get("image") and not t.get("descriptor"):
+        raise InputError("--image-topic (or --descriptor-topic) is required; see 'vprfuse inspect BAG'")
+    tr = read_traverse(
+        args.bag,
+        image_topic=t.get("image"),
+        odom_topic=t["odom"],
+        gt_topic=t.get("gt"),
+        descriptor_topic=t.get("descriptor"),
+        rate_hz=e.get("rate_hz", 10.0),
+        descriptor=e.get("descriptor", "hog") if t.get("image") and not t.get("descriptor") else None,
+        keep_images=args.keep_images,
+        progress=True,
+    )
+    if args.tolerance:
+        tr.metadata["tolerance_m"] = float(args.tolerance)
+    tr.save(out)
+    d = "none" if tr.descriptors is None else f"{tr.descriptors.shape[1]}-d {tr.metadata.get('descriptor', '')}"
+    print(f"wrote {out}: {len(tr)} frames, descriptors {d}, ground truth {'yes' if tr.gt_xyyaw is not None else 'no'}")
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from integrity.training import train_monitor
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise InputError(f"{out}: monitor file already exists; choose another --out or pass --force")
+    pairs = []
+    tols = args.tolerance or []
+    if tols and len(tols) not in (1, len(args.pair)):
+        raise InputError(f"--tolerance: give one value, or one per --pair ({len(args.pair)}), got {len(tols)}")
+    for i, (ref, qry) in enumerate(args.pair):
+        r = _load_traverse(ref, args, "reference")
+        q = _load_traverse(qry, args, "query")
+        tol = tols[i if len(tols) > 1 else 0] if tols else q.metadata.get("tolerance_m")
+        if not tol:
+            raise InputError(f"--tolerance is required for pair {ref} {qry} (the traverses do not record one)")
+        pairs.append((r, q, float(tol)))
+    monitor, summary = train_monitor(
+        pairs, kind=args.kind, layout=args.layout, alpha=args.alpha, epochs=args.epochs, seed=args.seed
+    )
+    monitor.save(out)
+    print(f"wrote {out}: {summary}")
+    return 0
+
+
+def cmd_smooth(args: argparse.Namespace) -> int:
+    from fusion.runs import METRIC_COLUMNS, run_policy, write_smooth
+
+    _check_out_dir(args)
+    _check_policies([args.policy])
+    obs = _observe(args)
+    result = run_policy(obs, args.policy, mode=args.mode)
+    write_smooth(args.out, obs, result, force=args.force)
+    print(f"{args.policy} ({result.estimate.mode or args.mode}):")
+    for k in METRIC_COLUMNS:
+        if k in result.metrics:
+            print(f"  {k:22s} {result.metrics[k]:.3f}")
+    print(f"wrote {args.out}/trajectory.tum, frames.csv, metrics.json, figures/")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from fusion.localizers import DEFAULT_COMPARE
+    from fusion.runs import compare, write_comparison
+
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()] if args.policies else list(DEFAULT_COMPARE)
+    _check_out_dir(args)
+    _check_policies(policies)
+    obs = _observe(args)
+    if "oracle" in policies and "oracle" not in obs.verdicts:
+        raise InputError(f"{args.query}: policy 'oracle' needs the query's ground truth; extract it with --gt-topic")
+    comp = compare(obs, policies, mode=args.mode)
+    write_comparison(args.out, comp, force=args.force, extra={"policies": policies, "mode": args.mode})
+    print(comp.markdown())
+    print(f"\nwrote {args.out}/metrics.json, comparison.csv, trajectories/, figures/")
+    return 0
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from fusion.experiment_cli import run_experiment_cli
+
+    return run_experiment_cli(args, _load_traverse, _monitors)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from fusion.demo import run_demo
+
+    run_demo(args.out, quick=args.quick, seed=args.seed, force=args.force)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------------------
+def _add_topic_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("bag topics (when an input is a bag rather than a .npz traverse)")
+    g.add_argument("--image-topic", help="sensor_msgs/Image or CompressedImage topic")
+    g.add_argument("--odom-topic", help="nav_msgs/Odometry wheel-odometry topic")
+    g.add_argument("--gt-topic", help="ground truth: Odometry, PoseStamped, PoseWithCovarianceStamped or NavSatFix")
+    g.add_argument("--descriptor-topic", help="precomputed descriptors (std_msgs/Float32MultiArray)")
+    g.add_argument("--descriptor", help="image descriptor for image topics: hog (default) or sad")
+    g.add_argument("--rate", type=float, help="sampling rate in Hz (default 10)")
+    g.add_argument("--config", help="TOML file with [topics] image/odom/gt/descriptor and [extract] defaults")
+
+
+def _add_run_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--reference", required=True, help="reference traverse (.npz) or bag")
+    p.add_argument("--query", required=True, help="query traverse (.npz) or bag")
+    p.add_argument("--monitor", required=True, help="monitor file from 'vprfuse train'")
+    p.add_argument(
+        "--baseline",
+        action="append",
+        metavar="NAME=PATH",
+        help="extra gate for the svm/np/nr policies, e.g. svm=svm.npz (repeatable)",
+    )
+    p.add_argument("--tolerance", type=float, help="localization tolerance in m (default: recorded in the traverse)")
+    p.add_argument("--mode", choices=("smooth", "causal"), default="smooth", help="batch smoothing or causal")
+    p.add_argument("--out", required=True, help="output directory (must not exist unless --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing output directory")
+    _add_topic_flags(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -19,7 +296,82 @@ def build_parser() -> argparse.ArgumentParser:
         description="Robot localization that trusts VPR only where a learned integrity monitor verifies it.",
     )
     parser.add_argument("--version", action="version", version=f"vprfuse {__version__}")
-    parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("inspect", help="topics, types, counts, rates and duration of a bag")
+    p.add_argument("bag", help="ROS1 .bag, ROS2 folder, .db3 or .mcap")
+    p.set_defaults(func=cmd_inspect)
+
+    p = sub.add_parser("extract", help="read a bag into a traverse file (descriptors, odometry, ground truth)")
+    p.add_argument("bag")
+    p.add_argument("--out", required=True, help="traverse file to write (.npz)")
+    p.add_argument("--keep-images", action="store_true", help="also store the images in the traverse file")
+    p.add_argument("--tolerance", type=float, help="record a localization tolerance (m) in the traverse")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
+    _add_topic_flags(p)
+    p.set_defaults(func=cmd_extract)
+
+    p = sub.add_parser("train", help="train an integrity monitor on (reference, query) pairs")
+    p.add_argument(
+        "--pair",
+        nargs=2,
+        action="append",
+        required=True,
+        metavar=("REF", "QRY"),
+        help="reference and query traverse (.npz) or bags; repeat to fuse several pairs",
+    )
+    p.add_argument(
+        "--tolerance", type=float, action="append", help="tolerance in m: one for all pairs or one per --pair, in order"
+    )
+    p.add_argument("--kind", choices=("mlp", "svm", "threshold"), default="mlp")
+    p.add_argument("--layout", choices=("192", "48"), default="192", help="MLP input: full 192 or distance-only 48")
+    p.add_argument("--alpha", type=float, default=3.0, help="weight of out-of-tolerance samples in the MLP loss")
+    p.add_argument("--epochs", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="monitor file to write (.npz)")
+    p.add_argument("--force", action="store_true")
+    _add_topic_flags(p)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("smooth", help="localize a query against a reference with one policy")
+    p.add_argument("--policy", default="gated", help="localization policy (default gated); see 'compare'")
+    _add_run_flags(p)
+    p.set_defaults(func=cmd_smooth)
+
+    p = sub.add_parser("compare", help="run several policies on the same data; table, CSV, JSON and figures")
+    p.add_argument(
+        "--policies",
+        help="comma-separated policies (default: ungated, gated, soft, robust:cauchy, gnc, "
+        "hoq, hoq-reference, ekf-gated, oracle)",
+    )
+    _add_run_flags(p)
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("experiment", help="the paper's Experiment 1 (goal-zone missions) or 2 (HoQ)")
+    p.add_argument("number", type=int, choices=(1, 2))
+    p.add_argument(
+        "--set",
+        nargs=3,
+        action="append",
+        required=True,
+        metavar=("REF", "QRY", "TOL"),
+        help="a test set: reference, query and tolerance in m (repeatable)",
+    )
+    p.add_argument("--monitor", required=True)
+    p.add_argument("--baseline", action="append", metavar="NAME=PATH")
+    p.add_argument("--iterations", type=int, default=50, help="Experiment 1: missions per slice length")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", help="directory for the tables (JSON, CSV, markdown)")
+    p.add_argument("--force", action="store_true")
+    _add_topic_flags(p)
+    p.set_defaults(func=cmd_experiment)
+
+    p = sub.add_parser("demo", help="the whole job on embedded synthetic worlds: bags, training, comparison, report")
+    p.add_argument("--out", default="demo_out", help="output directory (default demo_out)")
+    p.add_argument("--quick", action="store_true", help="smaller worlds and fewer epochs (a smoke run)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--force", action="store_true", help="replace an existing output directory")
+    p.set_defaults(func=cmd_demo)
     return parser
 
 
@@ -31,12 +383,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     try:
         return int(args.func(args) or 0)
-    except (InputError, FileNotFoundError, FileExistsError) as exc:
-        print(f"vprfuse: error: {exc}", file=sys.stderr)
+    except (InputError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError) as exc:
+        msg = " ".join(str(exc).split())
+        print(f"vprfuse: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("vprfuse: interrupted; no output was written", file=sys.stderr)
         return 130
+    except Exception as exc:  # an internal error: say so plainly, keep the traceback for a bug report
+        import traceback
+
+        traceback.print_exc()
+        print(
+            f"vprfuse: internal error ({type(exc).__name__}); please report it with the traceback above",
+            file=sys.stderr,
+        )
+        return 1
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ from datasets.traverse import Traverse, path_length_m
 from fusion.hoq import localize_hoq_reference, nearest_value_index
 from fusion.metrics import FrameEvaluation, evaluate_frames, nearest_index, summarize
 from fusion.observations import Estimate, VPRObservations
+from fusion.observe import accept, observe
 
 __all__ = [
     "METHODS",
@@ -80,34 +81,6 @@ class ExperimentSet:
 # ---------------------------------------------------------------------------------------------------------------------
 # observations from traverses and monitors
 # ---------------------------------------------------------------------------------------------------------------------
-def accept(monitor: Any, features: Mapping[str, np.ndarray], match_distance: np.ndarray, comparison: str) -> np.ndarray:
-    """Verdicts of one monitor on one query set, shape (N,) bool.
-
-    Parameters
-    ----------
-    monitor : Monitor or None
-        None accepts everything (the ``vpr`` baseline).
-    features : dict of str to ndarray
-        ``VPRMatches.features``; the monitor reads ``features[monitor.layout]``.
-    match_distance : ndarray, shape (N,)
-        Best-match distances.
-    comparison : {"strict", "inclusive", "monitor"}
-        For distance-threshold monitors (``kind == "threshold"``): accept ``d < tau`` (Experiment 1), ``d <= tau``
-        (Experiment 2) or the monitor's own rule. Other monitors always use their own :meth:`predict`.
-    """
-    n = match_distance.shape[0]
-    if monitor is None:
-        return np.ones(n, dtype=bool)
-    if comparison not in ("strict", "inclusive", "monitor"):
-        raise InputError(f"experiments: argument 'comparison' must be strict, inclusive or monitor, got {comparison!r}")
-    if getattr(monitor, "kind", None) == "threshold" and comparison != "monitor":
-        tau = float(monitor.threshold_distance)
-        return match_distance < tau if comparison == "strict" else match_distance <= tau
-    if monitor.layout not in features:
-        raise InputError(f"experiments: features of layout {monitor.layout!r} were not computed for this set")
-    return np.asarray(monitor.predict(features[monitor.layout]), dtype=bool)
-
-
 def _check_set(name: str, s: Any) -> tuple[Traverse, Traverse, float]:
     try:
         ref, qry, tol = s.reference, s.query, float(s.tolerance_m)
@@ -160,32 +133,15 @@ def build_observations(
     -------
     VPRObservations
     """
-    from integrity.matching import ground_truth, match  # the matching module of issue 2
-
-    layouts = sorted({m.layout for m in monitors.values() if m is not None} | {"distance"})
-    vm = match(query.descriptors, reference.descriptors, layouts=tuple(layouts))
-    gt = ground_truth(query.gt_xyyaw[:, :2], reference.gt_xyyaw[:, :2], vm.match_index, tolerance_m)
-    verdicts: dict[str, np.ndarray] = {"vpr": np.ones(len(query), dtype=bool)}
-    for method, mon in monitors.items():
-        verdicts[method] = accept(mon, vm.features, vm.match_distance, comparison)
-    for method, gate in GATE_ALIASES.items():
-        if method in verdicts and gate not in verdicts:
-            verdicts[gate] = verdicts[method]
-    verdicts.setdefault("oracle", np.asarray(gt.labels, dtype=bool))
-    probability = None
-    if monitors.get(primary) is not None:
-        probability = monitors[primary].predict_proba(vm.features[monitors[primary].layout])
-    return VPRObservations(
-        times_s=query.times_s,
-        odom_xyyaw=query.odom_xyyaw,
-        match_index=vm.match_index,
-        match_distance=vm.match_distance,
-        ref_xyyaw=reference.gt_xyyaw,
-        tolerance_m=tolerance_m,
-        probability=probability,
-        verdicts=verdicts,
-        gt_xyyaw=query.gt_xyyaw,
-        metadata={"set": name, "reference": reference.source, "query": query.source, "comparison": comparison},
+    return observe(
+        reference,
+        query,
+        monitors,
+        tolerance_m,
+        comparison=comparison,
+        primary=primary,
+        aliases=GATE_ALIASES,
+        metadata={"set": name, "comparison": comparison},
     )
 
 

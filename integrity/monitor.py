@@ -182,6 +182,9 @@ class Monitor(ABC):
     kind: ClassVar[str]
     layout: str
     threshold: float
+    #: What the monitor was trained on (descriptor name and dimension, tolerances, sources); saved with it, so a
+    #: user cannot silently apply a monitor to features of another descriptor.
+    training_context: dict[str, Any]
 
     @property
     def n_features(self) -> int:
@@ -235,6 +238,7 @@ class Monitor(ABC):
             "layout": self.layout,
             "threshold": float(self.threshold),
             "versions": library_versions(),
+            "training_context": dict(getattr(self, "training_context", {}) or {}),
             **extra,
         }
         payload: dict[str, np.ndarray] = {
@@ -271,6 +275,7 @@ class Monitor(ABC):
         check_layout(meta["layout"], name=f"{path}: field 'layout'")
         try:
             monitor = target._from_state(meta, arrays)
+            monitor.training_context = dict(meta.get("training_context") or {})
         except InputError:
             raise
         except (KeyError, ValueError, TypeError, IndexError, RuntimeError) as exc:

@@ -126,6 +126,7 @@ def train_monitor(
         raise InputError(f"--kind must be one of mlp, svm, threshold; got {kind!r}")
     features, labels, _ = fused_training_set(pairs, layouts=(monitor.layout,), progress=progress)
     monitor.fit(features[monitor.layout], labels)
+    monitor.training_context = descriptor_context(pairs)
     accepted = monitor.predict(features[monitor.layout])
     return monitor, _summary(kind, labels, accepted)
 
@@ -138,3 +139,32 @@ def _summary(kind: str, labels: np.ndarray, accepted: np.ndarray) -> str:
         f"{kind} monitor on {len(labels)} samples ({labels.mean():.1%} in tolerance); "
         f"in-sample precision {prec:.3f}, recall {rec:.3f}"
     )
+
+
+def descriptor_context(pairs: Sequence[tuple[Traverse, Traverse, float]]) -> dict:
+    """The facts a monitor must be applied consistently with: descriptor name and dimension, tolerances, sources."""
+    ref = pairs[0][0]
+    return {
+        "descriptor": ref.metadata.get("descriptor"),
+        "descriptor_dim": int(ref.descriptors.shape[1]),
+        "tolerances_m": [float(t) for _, _, t in pairs],
+        "pairs": [[r.source, q.source] for r, q, _ in pairs],
+        "samples": int(sum(len(q) for _, q, _ in pairs)),
+    }
+
+
+def check_monitor_fits(monitor, traverse: Traverse, name: str = "monitor") -> None:
+    """Raise :class:`InputError` when ``traverse``'s descriptors are not the kind ``monitor`` was trained on.
+
+    The 192 statistics have the same width for any descriptor, so a mismatch would otherwise pass silently and
+    give meaningless verdicts.
+    """
+    ctx = getattr(monitor, "training_context", None) or {}
+    want, dim = ctx.get("descriptor"), ctx.get("descriptor_dim")
+    have = traverse.metadata.get("descriptor")
+    have_dim = None if traverse.descriptors is None else int(traverse.descriptors.shape[1])
+    if (want and have and want != have) or (dim and have_dim and dim != have_dim):
+        raise InputError(
+            f"{name}: trained on {want!r} descriptors ({dim}-d) but {traverse.source} has {have!r} ({have_dim}-d); "
+            f"extract the traverses with --descriptor {want} or train a monitor on {have!r} features"
+        )

@@ -1,0 +1,248 @@
+"""``vprfuse demo``: the whole job on embedded synthetic worlds, as a user would do it with real bags.
+
+1. Build the synthetic office and campus worlds (training routes and test routes, normal and adverse queries) and
+   write them as bags: office as ROS1 with raw images, campus as ROS2 mcap with compressed images.
+2. Read every bag back into a traverse with HOG descriptors (``vprfuse extract``).
+3. Train the MLP monitor on the fused training pairs, plus the SVM and the N_P / N_R thresholds (``vprfuse train``).
+4. Compare every localization policy on each test pair (``vprfuse compare``) and run the paper's Experiments 1
+   and 2; print the tables and write ``report.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from fusion.outputs import atomic_output_dir, markdown_table, write_json
+
+DESCRIPTOR = "hog"
+TEST_SETS = (("office", "normal"), ("office", "adverse"), ("campus", "normal"), ("campus", "adverse"))
+# Both conditions of each training route: normal-only training sets are ~95 % in tolerance, too few failures for
+# the monitor to learn what a wrong match looks like (the paper's training sets were 13-47 % out of tolerance).
+TRAIN_SETS = (
+    ("office-train", "normal"),
+    ("office-train", "adverse"),
+    ("campus-train", "normal"),
+    ("campus-train", "adverse"),
+)
+DEMO_POLICIES = (
+    "ungated",
+    "gated",
+    "soft",
+    "robust:cauchy",
+    "gnc",
+    "gated+cauchy",
+    "svm",
+    "np",
+    "nr",
+    "hoq",
+    "hoq-reference",
+    "ekf-gated+chi2+rts",
+    "oracle",
+)
+SUMMARY_COLUMNS = (
+    "along_track_mean_m",
+    "along_track_median_m",
+    "along_track_max_m",
+    "ape_rmse_m",
+    "precision",
+    "recall",
+    "strict_precision",
+    "localized_fraction",
+)
+
+
+def _log(msg: str) -> None:
+    print(msg, flush=True)
+
+
+def run_demo(
+    out_dir: str | os.PathLike[str] = "demo_out",
+    quick: bool = False,
+    seed: int = 0,
+    force: bool = False,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run the demo; returns ``{"tables": {set: {policy: metrics}}, "experiment_1": ..., "experiment_2": ...}``.
+
+    Parameters
+    ----------
+    out_dir : path-like
+        Written atomically (all or nothing); must not exist unless ``force``.
+    quick : bool
+        Short routes (40 m) and few epochs: a smoke run of the same steps in well under a minute.
+    seed : int
+        Seeds the worlds, the training and the missions; the same seed gives the same numbers.
+    """
+    from datasets.bags import read_traverse
+    from datasets.synthetic import write_world
+    from fusion.experiments import exp1_table, exp2_table, experiment_1, experiment_2, format_markdown
+    from fusion.observe import observe
+    from fusion.runs import compare, write_comparison
+    from integrity.mlp import MLPMonitor
+    from integrity.svm import SVMMonitor
+    from integrity.thresholds import calibrate_naive_thresholds
+    from integrity.training import fused_training_set
+
+    t_start = time.perf_counter()
+    length_m = 40.0 if quick else None
+    epochs = 5 if quick else 40
+    iterations = 5 if quick else 25
+    with atomic_output_dir(out_dir, force=force) as tmp:
+        # 1. worlds -> bags
+        _log("[1/4] building synthetic worlds and writing them as bags")
+        bags = tmp / "bags"
+        worlds = {}
+        for env, fmt, image_format in (("office", "ros1", "raw"), ("campus", "ros2-mcap", "compressed")):
+            for preset in (f"{env}-train", env):
+                conds = ("normal", "adverse")
+                write_world(
+                    bags / preset,
+                    format=fmt,
+                    seed=seed,
+                    presets=(preset,),
+                    conditions=conds,
+                    image_format=image_format,
+                    length_m=length_m,
+                    progress=progress,
+                )
+                worlds[preset] = json.loads((bags / preset / "manifest.json").read_text())
+
+        # 2. bags -> traverses with descriptors
+        _log(f"[2/4] reading the bags back with rosbags and computing {DESCRIPTOR.upper()} descriptors")
+        trav_dir = tmp / "traverses"
+        trav_dir.mkdir()
+        pairs: dict[tuple[str, str], tuple[Any, Any, float]] = {}
+        cache: dict[Path, Any] = {}
+
+        def extract(bag: Path, topics: dict[str, str]) -> Any:
+            if bag not in cache:
+                tr = read_traverse(
+                    bag,
+                    image_topic=topics["image"],
+                    odom_topic=topics["odom"],
+                    gt_topic=topics["gt"],
+                    descriptor=DESCRIPTOR,
+                )
+                tr.save(trav_dir / f"{bag.name.split('.')[0]}.npz")
+                cache[bag] = tr
+            return cache[bag]
+
+        jobs = [(p, e) for p, m in worlds.items() for e in m["pairs"]]
+        for preset, entry in tqdm(jobs, desc="extract", unit="pair", disable=not progress):
+            root = bags / preset
+            ref = extract(root / entry["reference"], worlds[preset]["topics"])
+            qry = extract(root / entry["query"], worlds[preset]["topics"])
+            pairs[(preset, entry["condition"])] = (ref, qry, float(entry["tolerance_m"]))
+
+        # 3. monitors
+        _log(f"[3/4] training the MLP monitor ({epochs} epochs) on the fused training pairs, the SVM and thresholds")
+        train = [pairs[k] for k in TRAIN_SETS]
+        feats, labels, _ = fused_training_set(train, layouts=("192", "svm", "distance"), progress=progress)
+        groups = np.concatenate([np.full(len(q), i) for i, (_, q, _) in enumerate(train)])
+        mlp = MLPMonitor(layout="192", alpha=3.0, epochs=epochs, seed=seed, progress=progress)
+        mlp.fit(feats["192"], labels, groups=groups)
+        svm = SVMMonitor().fit(feats["svm"], labels)
+        cal = calibrate_naive_thresholds(feats["distance"][:, 0], labels, mlp.predict(feats["192"]))
+        thresholds = cal.monitors(strict=False)
+        n_p, n_r = thresholds["n_p"], thresholds["n_r"]
+        mon_dir = tmp / "monitors"
+        mon_dir.mkdir()
+        for name, m in (("mlp", mlp), ("svm", svm), ("np", n_p), ("nr", n_r)):
+            m.save(mon_dir / f"{name}.npz")
+        monitors = {"monitor": mlp, "svm": svm, "np": n_p, "nr": n_r}
+        train_info = {
+            "samples": int(len(labels)),
+            "in_tolerance_share": float(labels.mean()),
+            "epochs": epochs,
+            "n_p": float(cal.n_p),
+            "n_r": float(cal.n_r),
+            "final_loss": float(mlp.history_["loss"][-1]) if mlp.history_.get("loss") else None,
+        }
+
+        # 4. compare policies on each test pair, then the paper's experiments
+        _log("[4/4] comparing localization policies on every test pair")
+        tables: dict[str, dict[str, dict[str, float]]] = {}
+        for preset, cond in TEST_SETS:
+            ref, qry, tol = pairs[(preset, cond)]
+            obs = observe(ref, qry, monitors, tol)
+            comp = compare(obs, DEMO_POLICIES, progress=progress)
+            name = f"{preset}-{cond}"
+            write_comparison(tmp / "compare" / name, comp, extra={"set": name, "policies": list(DEMO_POLICIES)})
+            tables[name] = comp.table()
+            _log(
+                f"\n### {name}  (tolerance {tol:g} m, {len(qry)} query frames, "
+                f"VPR in tolerance {obs.verdicts['oracle'].mean():.1%})\n"
+            )
+            _log(markdown_table(tables[name], SUMMARY_COLUMNS))
+
+        exp_monitors = {"nvp": n_p, "nvr": n_r, "svm": svm, "prd": mlp}
+        sets = {f"{p}-{c}": pairs[(p, c)] for p, c in TEST_SETS}
+        from fusion.experiments import ExperimentSet
+
+        esets = {k: ExperimentSet(r, q, t) for k, (r, q, t) in sets.items()}
+        lengths = (5.0, 10.0, 25.0) if quick else (5.0, 10.0, 25.0, 50.0)
+        e1 = experiment_1(esets, exp_monitors, slice_lengths_m=lengths, iterations=iterations, seed=seed)
+        e2 = experiment_2(esets, exp_monitors)
+        e1_md = format_markdown(exp1_table(e1, by="aggregate"))
+        e2_md = format_markdown(exp2_table(e2, which="both", by="aggregate"))
+        _log("\n### Experiment 1 (goal-zone missions, all sets and lengths)\n\n" + e1_md)
+        _log("\n### Experiment 2 (History-of-Queries, 1.5 m)\n\n" + e2_md)
+
+        result = {
+            "tables": tables,
+            "training": train_info,
+            "experiment_1": exp1_table(e1, by="aggregate"),
+            "experiment_2": exp2_table(e2, which="both", by="aggregate"),
+            "seed": seed,
+            "quick": quick,
+            "wall_s": time.perf_counter() - t_start,
+        }
+        write_json(tmp / "results.json", result)
+        (tmp / "report.md").write_text(_report(tables, train_info, e1_md, e2_md, result["wall_s"], quick))
+    _log(
+        f"\nwrote {out_dir}/report.md, compare/<set>/ (metrics, CSV, TUM, figures), monitors/, traverses/, bags/ "
+        f"in {result['wall_s']:.0f} s"
+    )
+    return result
+
+
+def _report(
+    tables: dict[str, dict[str, dict[str, float]]],
+    train: dict[str, Any],
+    e1_md: str,
+    e2_md: str,
+    wall_s: float,
+    quick: bool,
+) -> str:
+    lines = [
+        "# vprfuse demo report",
+        "",
+        f"Synthetic office and campus worlds{' (quick mode: 40 m routes)' if quick else ''}; HOG descriptors; "
+        f"MLP monitor trained on {train['samples']} fused training samples "
+        f"({train['in_tolerance_share']:.1%} in tolerance, {train['epochs']} epochs); "
+        f"N_P = {train['n_p']:.4f}, N_R = {train['n_r']:.4f}. Run time {wall_s:.0f} s.",
+        "",
+        "Columns: along-track error over localized frames (m), unaligned APE RMSE (m), the paper's Experiment-2 "
+        "precision/recall, the stricter share of localized frames within tolerance, and the localized fraction.",
+        "",
+    ]
+    for name, t in tables.items():
+        lines += [f"## {name}", "", markdown_table(t, SUMMARY_COLUMNS), "", f"Figures: `compare/{name}/figures/`.", ""]
+    lines += [
+        "## Experiment 1 (goal-zone missions)",
+        "",
+        e1_md,
+        "",
+        "## Experiment 2 (History-of-Queries)",
+        "",
+        e2_md,
+        "",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,122 @@
+"""From traverses and monitors to :class:`~fusion.observations.VPRObservations`: match, featurise, verify."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from datasets.errors import InputError
+from datasets.traverse import Traverse
+from fusion.observations import VPRObservations
+from integrity.matching import ground_truth, match
+from integrity.monitor import Monitor
+from integrity.training import check_monitor_fits, check_pair
+
+#: The verdict key of the primary monitor (the one whose probability drives the soft policies).
+PRIMARY = "monitor"
+
+
+def accept(
+    monitor: Monitor | None, features: Mapping[str, np.ndarray], match_distance: np.ndarray, comparison: str
+) -> np.ndarray:
+    """Verdicts of one monitor on one query set, shape (N,) bool.
+
+    Parameters
+    ----------
+    monitor : Monitor or None
+        None accepts everything (the ``vpr`` baseline).
+    features : dict of str to ndarray
+        ``VPRMatches.features``; the monitor reads ``features[monitor.layout]``.
+    match_distance : ndarray, shape (N,)
+        Best-match distances.
+    comparison : {"strict", "inclusive", "monitor"}
+        For distance-threshold monitors (``kind == "threshold"``): accept ``d < tau`` (the authors' Experiment 1),
+        ``d <= tau`` (their Experiment 2) or the monitor's own rule. Other monitors always use their own
+        :meth:`~integrity.monitor.Monitor.predict` (an SVM decides by its decision function, not its probability).
+    """
+    n = match_distance.shape[0]
+    if monitor is None:
+        return np.ones(n, dtype=bool)
+    if comparison not in ("strict", "inclusive", "monitor"):
+        raise InputError(f"argument 'comparison' must be strict, inclusive or monitor, got {comparison!r}")
+    if getattr(monitor, "kind", None) == "threshold" and comparison != "monitor":
+        tau = float(monitor.threshold_distance)
+        return match_distance < tau if comparison == "strict" else match_distance <= tau
+    if monitor.layout not in features:
+        raise InputError(f"features of layout {monitor.layout!r} were not computed for this set")
+    return np.asarray(monitor.predict(features[monitor.layout]), dtype=bool)
+
+
+def observe(
+    reference: Traverse,
+    query: Traverse,
+    monitors: Mapping[str, Monitor | None],
+    tolerance_m: float,
+    comparison: str = "monitor",
+    primary: str = PRIMARY,
+    aliases: Mapping[str, str] | None = None,
+    metadata: Mapping[str, Any] | None = None,
+    max_elements: int = 2**24,
+    progress: bool = False,
+) -> VPRObservations:
+    """Match every query frame against the reference and record what each monitor says of the match.
+
+    Parameters
+    ----------
+    reference, query : Traverse
+        Both with descriptors of the same dimension; the reference must have ground-truth poses (the VPR fix of a
+        query is the matched reference pose). The query's ground truth, when present, adds the ``"oracle"`` gate
+        (labels of spec §2, ``<=`` tolerance) and enables metrics.
+    monitors : mapping of str to Monitor
+        Gate name to monitor, e.g. ``{"monitor": mlp, "svm": svm, "np": n_p, "nr": n_r}``; None accepts all.
+    tolerance_m : float
+        Localization tolerance, metres.
+    comparison : {"monitor", "strict", "inclusive"}
+        How threshold monitors compare distances (see :func:`accept`).
+    primary : str
+        The monitor whose ``predict_proba`` fills :attr:`VPRObservations.probability`.
+    aliases : mapping of str to str, optional
+        Extra verdict keys: ``{name: alias}`` stores ``verdicts[name]`` also as ``verdicts[alias]`` (the paper's
+        method names ``prd``/``nvp``/``nvr`` as the gates ``monitor``/``np``/``nr``).
+    metadata : mapping, optional
+        Merged into the observations' metadata.
+    max_elements : int
+        Bound on distance-matrix elements held at once during matching.
+    """
+    check_pair(reference, query, need_query_gt=False)
+    for name, mon in monitors.items():
+        if mon is not None:
+            check_monitor_fits(mon, query, name=f"{name} monitor")
+    layouts = tuple(sorted({m.layout for m in monitors.values() if m is not None} | {"distance"}))
+    m = match(query.descriptors, reference.descriptors, layouts=layouts, max_elements=max_elements, progress=progress)
+    verdicts = {"vpr": np.ones(len(query), dtype=bool)}
+    for name, mon in monitors.items():
+        verdicts[name] = accept(mon, m.features, m.match_distance, comparison)
+    for name, alias in (aliases or {}).items():
+        if name in verdicts:
+            verdicts.setdefault(alias, verdicts[name])
+    if query.gt_xyyaw is not None:
+        gt = ground_truth(query.gt_xyyaw[:, :2], reference.gt_xyyaw[:, :2], m.match_index, tolerance_m)
+        verdicts.setdefault("oracle", gt.labels.astype(bool))
+    prim = monitors.get(primary)
+    probability = None if prim is None else prim.predict_proba(m.features[prim.layout])
+    return VPRObservations(
+        times_s=query.times_s,
+        odom_xyyaw=query.odom_xyyaw,
+        match_index=m.match_index,
+        match_distance=m.match_distance,
+        ref_xyyaw=reference.gt_xyyaw,
+        tolerance_m=tolerance_m,
+        probability=probability,
+        verdicts=verdicts,
+        gt_xyyaw=query.gt_xyyaw,
+        metadata={
+            "reference": reference.source,
+            "query": query.source,
+            "descriptor": query.metadata.get("descriptor"),
+            "monitors": {k: (None if v is None else v.kind) for k, v in monitors.items()},
+            **dict(metadata or {}),
+        },
+    )

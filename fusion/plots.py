@@ -1,0 +1,152 @@
+"""Figures for a localization run: error along the path, trajectories, error CDFs, the monitor's PR curve.
+
+Every function draws on a fresh figure and writes a PNG (atomically); none needs a display (matplotlib falls back
+to Agg without one, and the Makefile sets ``MPLBACKEND=Agg``). Importing this module does not change the backend,
+so notebooks keep inline plotting.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+
+def _save(fig: plt.Figure, path: str | os.PathLike[str]) -> Path:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def plot_error_along_path(
+    path: str | os.PathLike[str],
+    along_m: np.ndarray,
+    errors_m: Mapping[str, np.ndarray],
+    tolerance_m: float | None = None,
+    title: str = "Along-track error along the route",
+) -> Path:
+    """Per-frame along-track error (m, log scale) against distance travelled along the query (m), one line per policy.
+
+    Frames that are not localized are NaN in ``errors_m[name]`` and leave gaps.
+    """
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for name, err in errors_m.items():
+        ax.plot(along_m, np.maximum(np.asarray(err, float), 1e-3), lw=1, label=name)
+    if tolerance_m:
+        ax.axhline(tolerance_m, color="k", ls="--", lw=0.8, label=f"tolerance {tolerance_m:g} m")
+    ax.set_yscale("log")
+    ax.set_xlabel("distance along the query traverse (m)")
+    ax.set_ylabel("along-track error (m)")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=3)
+    return _save(fig, path)
+
+
+def plot_trajectories(
+    path: str | os.PathLike[str],
+    ref_xy: np.ndarray,
+    estimates_xy: Mapping[str, np.ndarray],
+    gt_xy: np.ndarray | None = None,
+    title: str = "Estimated trajectories over the reference route",
+) -> Path:
+    """Reference route (grey), query ground truth (black dashed) and each policy's estimate (x, y in m)."""
+    names = list(estimates_xy)
+    ncol = min(3, max(1, len(names)))
+    nrow = int(np.ceil(len(names) / ncol)) or 1
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.8 * nrow), squeeze=False)
+    for ax, name in zip(axes.flat, names, strict=False):
+        ax.plot(ref_xy[:, 0], ref_xy[:, 1], color="0.75", lw=4, label="reference")
+        if gt_xy is not None:
+            ax.plot(gt_xy[:, 0], gt_xy[:, 1], "k--", lw=0.8, label="ground truth")
+        xy = np.asarray(estimates_xy[name])
+        ax.plot(xy[:, 0], xy[:, 1], lw=1, color="C3", label="estimate")
+        ax.set_title(name, fontsize=9)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(names) :]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_error_cdf(
+    path: str | os.PathLike[str],
+    errors_m: Mapping[str, np.ndarray],
+    tolerance_m: float | None = None,
+    title: str = "Cumulative distribution of along-track error",
+) -> Path:
+    """Empirical CDF of the along-track error (m, log x) over localized frames, one curve per policy."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, err in errors_m.items():
+        e = np.sort(np.asarray(err, float)[np.isfinite(err)])
+        if len(e) == 0:
+            continue
+        ax.step(np.maximum(e, 1e-3), np.arange(1, len(e) + 1) / len(e), where="post", label=name)
+    if tolerance_m:
+        ax.axvline(tolerance_m, color="k", ls="--", lw=0.8)
+    ax.set_xscale("log")
+    ax.set_xlabel("along-track error (m)")
+    ax.set_ylabel("fraction of localized frames")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def precision_recall_curve(probability: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Precision and recall of accepting matches with ``probability >= t`` over every distinct threshold t.
+
+    Returns ``(precision, recall, thresholds)``, ordered by decreasing threshold; recall is TP / (all in-tolerance).
+    """
+    p = np.asarray(probability, float)
+    y = np.asarray(labels).astype(bool)
+    order = np.argsort(-p, kind="stable")
+    tp = np.cumsum(y[order])
+    k = np.arange(1, len(p) + 1)
+    last = np.r_[p[order][1:] != p[order][:-1], True]
+    precision = tp[last] / k[last]
+    recall = tp[last] / max(int(y.sum()), 1)
+    return precision, recall, p[order][last]
+
+
+def plot_precision_recall(
+    path: str | os.PathLike[str],
+    probability: np.ndarray,
+    labels: np.ndarray,
+    operating_points: Mapping[str, np.ndarray] | None = None,
+    threshold: float = 0.5,
+    title: str = "Integrity monitor: precision–recall of accepted matches",
+) -> Path:
+    """The primary monitor's PR curve over its threshold, its operating point, and other gates as points."""
+    y = np.asarray(labels).astype(bool)
+    prec, rec, _ = precision_recall_curve(probability, y)
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    ax.plot(rec, prec, color="C0", label="monitor (threshold sweep)")
+    acc = np.asarray(probability) >= threshold
+    ax.plot(*_point(acc, y), "o", color="C0", ms=8, label=f"monitor @ {threshold:g}")
+    ax.axhline(y.mean() if len(y) else 0, color="0.5", ls=":", label="accept all (VPR)")
+    for i, (name, accepted) in enumerate((operating_points or {}).items()):
+        ax.plot(*_point(np.asarray(accepted, bool), y), "s", color=f"C{i + 1}", ms=7, label=name)
+    ax.set_xlabel("recall (accepted in-tolerance / all in-tolerance)")
+    ax.set_ylabel("precision (in-tolerance / accepted)")
+    ax.set_xlim(0, 1.02)
+    ax.set_ylim(max(0.0, min(prec.min(initial=1.0), y.mean() if len(y) else 1.0) - 0.05), 1.01)
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="lower left")
+    return _save(fig, path)
+
+
+def _point(accepted: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    tp = float(np.sum(accepted & y))
+    precision = tp / max(float(accepted.sum()), 1.0)
+    recall = tp / max(float(y.sum()), 1.0)
+    return recall, precision

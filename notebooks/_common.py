@@ -1,0 +1,163 @@
+"""Shared set-up for the notebooks: small synthetic worlds, their descriptors and the trained monitors.
+
+Everything here is built from the installed packages (``datasets``, ``integrity``, ``fusion``) and is deterministic
+for a given seed; nothing reads ``../shared/data``. The sizes and training settings are reduced so that each
+notebook runs in well under two minutes on two CPU cores; the paper's own settings are noted where they differ.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from datasets.synthetic import TraversePair, make_pair
+from integrity.mlp import MLPMonitor
+from integrity.monitor import Monitor
+from integrity.svm import SVMMonitor
+from integrity.thresholds import NaiveThresholds, calibrate_naive_thresholds
+from integrity.training import LabelledMatches, fused_training_set
+
+#: World seed shared by every notebook (a seed draws one world per preset; train and test presets never share one).
+SEED = 0
+#: Image descriptor: patch-normalised downsampled images (SeqSLAM front end), 2048-d for the 32 x 64 renders.
+DESCRIPTOR = "sad"
+#: Feature layouts computed for every pair: the MLP's 192, the distance-only 48, the SVM's factors, the distance.
+LAYOUTS = ("192", "48", "svm", "distance")
+#: Reduced MLP training for notebooks. The paper trains 50 epochs of batch 8 at lr 1e-5 (about 67k Adam steps on
+#: our ~10k training rows); 10 epochs of batch 32 at lr 1e-3 (about 3.4k steps) reach a similar training loss here
+#: in ~10 s. ``alpha`` (weight of out-of-tolerance rows, Eq. 1) is set from the label balance in
+#: :func:`train_monitors` unless given.
+QUICK_MLP: dict[str, Any] = {"lr": 1e-3, "epochs": 10, "batch_size": 32, "batching": "shuffle", "progress": False}
+
+
+def environment(name: str) -> str:
+    """The environment (``"office"`` or ``"campus"``) of a preset or set name such as ``"office-train-adverse"``."""
+    return name.split("-", 1)[0]
+
+
+def make_sets(
+    presets: Iterable[str],
+    conditions: Iterable[str] = ("normal", "adverse"),
+    seed: int = SEED,
+    descriptor: str = DESCRIPTOR,
+) -> dict[str, TraversePair]:
+    """Generate one (reference, query) pair per preset and query condition, with descriptors.
+
+    Parameters
+    ----------
+    presets : iterable of str
+        Synthetic presets, e.g. ``("office-train",)`` or ``("office", "campus")``.
+    conditions : iterable of str
+        Query conditions (``"normal"``, ``"adverse"``).
+    seed : int
+        World seed.
+    descriptor : str
+        Registered descriptor name.
+
+    Returns
+    -------
+    dict of str to TraversePair
+        Keyed ``"<preset>-<condition>"``, in the order given.
+    """
+    conditions = tuple(conditions)
+    return {f"{p}-{c}": make_pair(p, c, seed=seed, descriptor=descriptor) for p in presets for c in conditions}
+
+
+@dataclass
+class TrainedMonitors:
+    """The monitors of the paper's comparison, trained on one fused training set.
+
+    Attributes
+    ----------
+    mlp : MLPMonitor
+        The fused MLP (layout ``"192"``), trained on every training pair.
+    svm : dict of str to SVMMonitor
+        One SVM per environment, trained on that environment's training pairs (as the authors, spec §4).
+    naive : NaiveThresholds
+        N_P / N_R calibrated against the MLP's in-sample verdicts on the fused training set (spec §5).
+    features : dict of str to ndarray, shape (N_train, k)
+        Fused training features per layout.
+    labels : ndarray of int, shape (N_train,)
+        1 where the best match is in tolerance.
+    groups : ndarray of str, shape (N_train,)
+        Training set name of each row.
+    per_pair : dict of str to LabelledMatches
+    """
+
+    mlp: MLPMonitor
+    svm: dict[str, SVMMonitor]
+    naive: NaiveThresholds
+    features: dict[str, np.ndarray]
+    labels: np.ndarray
+    groups: np.ndarray
+    per_pair: dict[str, LabelledMatches] = field(default_factory=dict)
+
+    def gates(self, env: str, strict: bool = False) -> dict[str, Monitor]:
+        """Monitors under the conventional gate names of :class:`~fusion.observations.VPRObservations`.
+
+        ``{"monitor": MLP, "svm": SVM of env, "np": N_P, "nr": N_R}``, for :func:`fusion.observe.observe`.
+        """
+        th = self.naive.monitors(strict=strict)
+        return {"monitor": self.mlp, "svm": self.svm[env], "np": th["n_p"], "nr": th["n_r"]}
+
+    def methods(self, env: str, strict: bool = False) -> dict[str, Monitor]:
+        """Monitors under the paper's method names, for :mod:`fusion.experiments`: ``nvp, nvr, svm, prd``."""
+        th = self.naive.monitors(strict=strict)
+        return {"nvp": th["n_p"], "nvr": th["n_r"], "svm": self.svm[env], "prd": self.mlp}
+
+
+def train_monitors(
+    train_sets: Mapping[str, TraversePair],
+    mlp_kwargs: Mapping[str, Any] | None = None,
+    seed: int = SEED,
+) -> TrainedMonitors:
+    """Match every training pair, fuse them, and fit the MLP, the per-environment SVMs and N_P / N_R.
+
+    Parameters
+    ----------
+    train_sets : dict of str to TraversePair
+        Training pairs, keyed by a name whose first part is the environment (``"office-train-normal"``).
+    mlp_kwargs : dict, optional
+        Overrides of :data:`QUICK_MLP` and of the balance-derived ``alpha``.
+    seed : int
+        MLP seed.
+
+    Returns
+    -------
+    TrainedMonitors
+    """
+    names = list(train_sets)
+    pairs = [(s.reference, s.query, s.tolerance_m) for s in train_sets.values()]
+    features, labels, per_pair = fused_training_set(pairs, layouts=LAYOUTS)
+    groups = np.concatenate([np.full(len(p.labels), n) for n, p in zip(names, per_pair, strict=True)])
+    share_in = float(labels.mean())
+    # Weight the out-of-tolerance rows by the label balance so that neither class dominates the loss.
+    kwargs = {**QUICK_MLP, "alpha": share_in / max(1.0 - share_in, 1e-3), "seed": seed, **(mlp_kwargs or {})}
+    mlp = MLPMonitor(layout="192", **kwargs).fit(features["192"], labels)
+    svm = {}
+    envs = np.array([environment(g) for g in groups])
+    for env in dict.fromkeys(envs):
+        rows = envs == env
+        svm[env] = SVMMonitor().fit(features["svm"][rows], labels[rows])
+    naive = calibrate_naive_thresholds(features["distance"][:, 0], labels, mlp.predict(features["192"]))
+    return TrainedMonitors(mlp, svm, naive, features, labels, groups, dict(zip(names, per_pair, strict=True)))
+
+
+def operating_point(accepted: np.ndarray, labels: np.ndarray) -> dict[str, float]:
+    """Precision, recall and accuracy of accepting ``accepted`` matches, shares in [0, 1].
+
+    Precision = in-tolerance share of accepted matches; recall = accepted share of in-tolerance matches (the usual
+    TP / all positives, so accept-all has recall 1); accuracy = share of matches accepted or rejected correctly.
+    """
+    acc = np.asarray(accepted, dtype=bool)
+    y = np.asarray(labels).astype(bool)
+    tp = int(np.sum(acc & y))
+    return {
+        "accepted": float(acc.mean()),
+        "precision": tp / acc.sum() if acc.any() else float("nan"),
+        "recall": tp / y.sum() if y.any() else float("nan"),
+        "accuracy": float(np.mean(acc == y)),
+    }

@@ -1,0 +1,273 @@
+"""The ``vprfuse`` command line end to end on bags written here, with topic names the library never assumes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from datasets.bags import BagTopics, write_bag
+from datasets.synthetic import make_pair
+from datasets.traverse import Traverse
+from fusion.cli import main
+
+TOPICS = BagTopics(image="/robot/front_cam/image", odom="/wheels/odometry", gt="/mocap/odom")
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory) -> dict[str, Path]:
+    """A training pair as ROS1 raw images, a test pair as ROS2 mcap compressed images, a query as ROS2 sqlite."""
+    root = tmp_path_factory.mktemp("bags")
+    train = make_pair("office-train", "normal", seed=3, length_m=25.0)
+    test = make_pair("office", "adverse", seed=4, length_m=25.0)
+    out = {
+        "train_ref": write_bag(train.reference, root / "train_ref.bag", format="ros1", topics=TOPICS),
+        "train_qry": write_bag(train.query, root / "train_qry.bag", format="ros1", topics=TOPICS),
+        "ref": write_bag(
+            test.reference, root / "ref_mcap", format="ros2-mcap", topics=TOPICS, image_format="compressed"
+        ),
+        "qry": write_bag(test.query, root / "qry_sqlite", format="ros2-sqlite", topics=TOPICS),
+    }
+    return out
+
+
+def _topic_flags() -> list[str]:
+    return ["--image-topic", TOPICS.image, "--odom-topic", TOPICS.odom, "--gt-topic", TOPICS.gt]
+
+
+@pytest.fixture(scope="module")
+def extracted(bags, tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("npz")
+    out = {}
+    for name, bag in bags.items():
+        out[name] = root / f"{name}.npz"
+        rc = main(
+            ["extract", str(bag), *_topic_flags(), "--descriptor", "hog", "--tolerance", "0.5", "--out", str(out[name])]
+        )
+        assert rc == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def monitor(extracted, tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("mon") / "mlp.npz"
+    rc = main(
+        [
+            "train",
+            "--pair",
+            str(extracted["train_ref"]),
+            str(extracted["train_qry"]),
+            "--tolerance",
+            "0.5",
+            "--epochs",
+            "3",
+            "--out",
+            str(path),
+        ]
+    )
+    assert rc == 0
+    return path
+
+
+def test_inspect_lists_topics_and_suggests_mapping(bags, capsys):
+    assert main(["inspect", str(bags["ref"])]) == 0
+    out = capsys.readouterr().out
+    assert TOPICS.image in out and "CompressedImage" in out
+    assert f"--image-topic {TOPICS.image}" in out and f"--odom-topic {TOPICS.odom}" in out
+
+
+def test_extract_writes_traverse_with_descriptors(extracted):
+    tr = Traverse.load(extracted["qry"])
+    assert tr.descriptors is not None and tr.descriptors.dtype == np.float32
+    assert tr.gt_xyyaw is not None and len(tr) > 100
+    assert tr.metadata["tolerance_m"] == 0.5
+
+
+def test_smooth_writes_every_output(extracted, monitor, tmp_path):
+    out = tmp_path / "run"
+    rc = main(
+        [
+            "smooth",
+            "--reference",
+            str(extracted["ref"]),
+            "--query",
+            str(extracted["qry"]),
+            "--monitor",
+            str(monitor),
+            "--policy",
+            "gated",
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    tum = np.loadtxt(out / "trajectory.tum")
+    assert tum.shape[1] == 8 and len(tum) > 0
+    frames = np.genfromtxt(out / "frames.csv", delimiter=",", names=True)
+    assert len(frames) == len(Traverse.load(extracted["qry"]))
+    assert {"match_index", "probability", "accepted", "along_track_error_m"} <= set(frames.dtype.names)
+    metrics = json.loads((out / "metrics.json").read_text())["metrics"]
+    assert metrics["along_track_mean_m"] >= 0
+    assert (out / "figures" / "trajectory.png").stat().st_size > 1000
+
+
+def test_compare_reads_bags_directly(bags, monitor, tmp_path, capsys):
+    """compare on the raw bags (no extract step) with the topic flags; a table and metrics.json per policy."""
+    out = tmp_path / "cmp"
+    policies = "ungated,gated,hoq-reference,ekf-gated"
+    rc = main(
+        [
+            "compare",
+            "--reference",
+            str(bags["ref"]),
+            "--query",
+            str(bags["qry"]),
+            "--monitor",
+            str(monitor),
+            "--policies",
+            policies,
+            "--tolerance",
+            "0.5",
+            *_topic_flags(),
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    table = capsys.readouterr().out
+    assert "| ungated |" in table and "| hoq-reference |" in table
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics) == set(policies.split(","))
+    for m in metrics.values():
+        assert {
+            "along_track_mean_m",
+            "along_track_median_m",
+            "along_track_max_m",
+            "ape_rmse_m",
+            "precision",
+            "recall",
+            "localized_fraction",
+        } <= set(m)
+    for fig in ("error_along_path", "trajectories", "error_cdf", "monitor_pr"):
+        assert (out / "figures" / f"{fig}.png").exists()
+    assert len(list((out / "trajectories").glob("*.tum"))) == 4
+
+
+def _run(args: list[str]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "fusion.cli", *args], capture_output=True, text=True)
+
+
+def test_user_errors_exit_2_with_one_line(bags, extracted, monitor, tmp_path):
+    ref, qry = str(extracted["ref"]), str(extracted["qry"])
+    cases = [
+        (["inspect", str(tmp_path / "missing.bag")], "not"),
+        (
+            [
+                "extract",
+                str(bags["qry"]),
+                "--image-topic",
+                "/nope",
+                "--odom-topic",
+                TOPICS.odom,
+                "--out",
+                str(tmp_path / "x.npz"),
+            ],
+            "/nope",
+        ),
+        (
+            [
+                "smooth",
+                "--reference",
+                ref,
+                "--query",
+                qry,
+                "--monitor",
+                str(tmp_path / "none.npz"),
+                "--out",
+                str(tmp_path / "o"),
+            ],
+            "monitor",
+        ),
+        (["smooth", "--reference", ref, "--query", qry, "--monitor", str(monitor), "--out", str(tmp_path)], "exists"),
+        (
+            [
+                "smooth",
+                "--reference",
+                ref,
+                "--query",
+                qry,
+                "--monitor",
+                str(monitor),
+                "--policy",
+                "bogus",
+                "--out",
+                str(tmp_path / "o2"),
+            ],
+            "bogus",
+        ),
+    ]
+    for args, needle in cases:
+        p = _run(args)
+        assert p.returncode == 2, (args, p.stderr)
+        errors = [ln for ln in p.stderr.splitlines() if ln.startswith("vprfuse: error:")]
+        assert len(errors) == 1 and "Traceback" not in p.stderr, p.stderr
+        assert needle in errors[0]
+    assert not (tmp_path / "o").exists() and not (tmp_path / "o2").exists()
+
+
+def test_monitor_trained_on_another_descriptor_is_a_user_error(bags, monitor, tmp_path):
+    """The 192 statistics have one width for every descriptor, so the monitor file must say what it was fed."""
+    sad = {}
+    for name in ("ref", "qry"):
+        sad[name] = tmp_path / f"{name}_sad.npz"
+        assert main(["extract", str(bags[name]), *_topic_flags(), "--descriptor", "sad", "--out", str(sad[name])]) == 0
+    p = _run(
+        [
+            "smooth",
+            "--reference",
+            str(sad["ref"]),
+            "--query",
+            str(sad["qry"]),
+            "--monitor",
+            str(monitor),
+            "--tolerance",
+            "0.5",
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
+    assert p.returncode == 2, p.stderr
+    assert "trained on 'hog'" in p.stderr and "--descriptor hog" in p.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_reference_without_ground_truth_is_a_user_error(extracted, monitor, tmp_path):
+    tr = Traverse.load(extracted["ref"])
+    tr.gt_xyyaw = None
+    path = tr.save(tmp_path / "ref_nogt.npz")
+    p = _run(
+        [
+            "smooth",
+            "--reference",
+            str(path),
+            "--query",
+            str(extracted["qry"]),
+            "--monitor",
+            str(monitor),
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
+    assert p.returncode == 2 and "ground-truth" in p.stderr
+
+
+def test_version_and_help():
+    p = _run(["--version"])
+    assert p.returncode == 0 and "vprfuse" in p.stdout
+    for cmd in ("inspect", "extract", "train", "smooth", "compare", "experiment", "demo"):
+        p = _run([cmd, "--help"])
+        assert p.returncode == 0 and "usage" in p.stdout

@@ -1,0 +1,448 @@
+"""The gated factor-graph localizer (fusion.graph) on a seeded synthetic route with gross VPR outliers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from datasets.errors import InputError
+from fusion.graph import (
+    GraphConfig,
+    available_policies,
+    between,
+    compose,
+    hoq_along_track,
+    hoq_best_fix,
+    hoq_subgraph,
+    localize,
+    odometry_step_covariance,
+    relative_covariance,
+)
+from fusion.observations import Estimate, VPRObservations
+
+
+def synthetic_observations(
+    n: int = 1200,
+    step_m: float = 0.25,
+    outlier_fraction: float = 0.25,
+    seed: int = 0,
+    tolerance_m: float = 1.0,
+) -> VPRObservations:
+    """A curvy route driven once as reference, once as query with drifting odometry and aliased VPR matches.
+
+    Reference: one pose per ``step_m`` metres along a smooth curvy path. Query: the same path offset 0.1 m along
+    and 0.05 m across, odometry integrated from noisy increments (1 % scale error, heading noise) in its own frame.
+    Matches: the true nearest reference +-1 frame, except ``outlier_fraction`` of frames matched to a random place
+    >= 10 m away. Monitor: accepts inliers with probability 0.9 and outliers with 0.05 (library-facts §3.3), its
+    probability on the accepted side of 0.5 accordingly; ``svm`` a noisier gate, ``np``/``nr`` distance thresholds.
+    """
+    rng = np.random.default_rng(seed)
+    s = step_m * np.arange(n + 40)
+    yaw = 0.9 * np.sin(s / 23.0) + 0.5 * np.sin(s / 9.0)
+    xy = np.cumsum(step_m * np.stack([np.cos(yaw), np.sin(yaw)], axis=1), axis=0)
+    ref = np.column_stack([xy, yaw])
+    # query ground truth: 0.1 m further along, 0.05 m to the left
+    nrm = np.stack([-np.sin(yaw), np.cos(yaw)], axis=1)
+    sq = s[:n] + 0.1
+    gx = np.interp(sq, s, xy[:, 0]) + 0.05 * np.interp(sq, s, nrm[:, 0])
+    gy = np.interp(sq, s, xy[:, 1]) + 0.05 * np.interp(sq, s, nrm[:, 1])
+    gyaw = np.interp(sq, s, yaw)
+    gt = np.column_stack([gx, gy, gyaw])
+    inc = between(gt[:-1], gt[1:])
+    d = np.linalg.norm(inc[:, :2], axis=1)
+    noisy = inc * np.array([1.01, 1.0, 1.0])
+    noisy[:, 0] += rng.normal(0, 0.002 + 0.02 * d)
+    noisy[:, 1] += rng.normal(0, 0.001 + 0.01 * d)
+    noisy[:, 2] += rng.normal(0, 0.0005 + 0.01 * d) + 0.002 * d
+    odom = np.zeros((n, 3))
+    odom[0] = (5.0, -3.0, 1.0)  # odometry frame differs from the map frame
+    for i in range(1, n):
+        odom[i] = compose(odom[i - 1], noisy[i - 1])
+    true_idx = np.argmin(np.linalg.norm(gt[:, None, :2] - ref[None, :, :2], axis=2), axis=1)
+    match = np.clip(true_idx + rng.integers(-1, 2, n), 0, len(ref) - 1)
+    outlier = rng.random(n) < outlier_fraction
+    far = int(np.ceil(10.0 / step_m))
+    for i in np.flatnonzero(outlier):
+        while True:
+            m = int(rng.integers(0, len(ref)))
+            if np.linalg.norm(ref[m, :2] - ref[true_idx[i], :2]) >= 10.0 and abs(m - true_idx[i]) >= far:
+                break
+        match[i] = m
+    err = np.linalg.norm(ref[match, :2] - ref[true_idx, :2], axis=1)
+    label = err <= tolerance_m
+    dist = np.where(label, rng.uniform(0.3, 0.6, n), rng.uniform(0.45, 0.8, n))
+    accept = np.where(label, rng.random(n) < 0.9, rng.random(n) < 0.05)
+    prob = np.where(accept, rng.uniform(0.5, 1.0, n), rng.uniform(0.0, 0.5, n))
+    svm = np.where(label, rng.random(n) < 0.8, rng.random(n) < 0.2)
+    return VPRObservations(
+        times_s=0.1 * np.arange(n),
+        odom_xyyaw=odom,
+        match_index=match,
+        match_distance=dist,
+        ref_xyyaw=ref,
+        tolerance_m=tolerance_m,
+        probability=prob,
+        verdicts={"monitor": accept, "oracle": label, "svm": svm, "np": dist <= 0.45, "nr": dist <= 0.55},
+        gt_xyyaw=gt,
+        metadata={"synthetic": True, "seed": seed},
+    )
+
+
+def position_errors(est: Estimate, obs: VPRObservations) -> np.ndarray:
+    assert obs.gt_xyyaw is not None
+    e = np.linalg.norm(est.xyyaw[:, :2] - obs.gt_xyyaw[:, :2], axis=1)
+    return e[est.localized]
+
+
+@pytest.fixture(scope="module")
+def obs() -> VPRObservations:
+    return synthetic_observations()
+
+
+@pytest.fixture(scope="module")
+def smooth_results(obs: VPRObservations) -> dict[str, Estimate]:
+    names = ["ungated", "gated", "oracle", "soft", "soft:inflate", "gated+cauchy", "robust:cauchy", "robust:huber"]
+    names += ["robust:dcs", "robust:gm", "robust:tukey", "svm", "np", "nr"]
+    return {p: localize(obs, p, "smooth") for p in names}
+
+
+def test_registry_lists_every_policy_family() -> None:
+    names = available_policies()
+    for p in ["ungated", "gated", "soft", "gnc", "gated+cauchy", "gated+gnc", "svm", "np", "nr", "oracle", "hoq"]:
+        assert p in names
+    for k in ["huber", "cauchy", "dcs", "gm", "tukey"]:
+        assert f"robust:{k}" in names
+
+
+def test_gated_beats_ungated_on_mean_and_max(obs: VPRObservations, smooth_results: dict[str, Estimate]) -> None:
+    e_un = position_errors(smooth_results["ungated"], obs)
+    e_g = position_errors(smooth_results["gated"], obs)
+    assert e_g.mean() < 0.5 * e_un.mean()
+    assert e_g.max() < e_un.max()
+    assert e_g.mean() < obs.tolerance_m
+
+
+def test_robust_and_oracle_are_sane(obs: VPRObservations, smooth_results: dict[str, Estimate]) -> None:
+    e_un = position_errors(smooth_results["ungated"], obs).mean()
+    e_or = position_errors(smooth_results["oracle"], obs).mean()
+    assert e_or < 0.5
+    for p in ["robust:cauchy", "robust:dcs", "robust:gm", "robust:tukey", "gated+cauchy"]:
+        e = position_errors(smooth_results[p], obs)
+        assert np.all(np.isfinite(e)), p
+        assert e.mean() < min(e_un, 1.0), p
+    # Huber is not robust to gross outliers, but it must run and not be worse than plain Gaussian
+    assert position_errors(smooth_results["robust:huber"], obs).mean() <= e_un * 1.05
+    for p in ["svm", "np", "nr"]:
+        assert np.all(np.isfinite(position_errors(smooth_results[p], obs))), p
+
+
+def test_soft_mixture_and_inflation_both_beat_ungated(
+    obs: VPRObservations, smooth_results: dict[str, Estimate]
+) -> None:
+    e_un = position_errors(smooth_results["ungated"], obs).mean()
+    e_mix = position_errors(smooth_results["soft"], obs)
+    e_inf = position_errors(smooth_results["soft:inflate"], obs)
+    assert e_mix.mean() < 0.5 * e_un
+    assert e_inf.mean() < e_un
+    # the mixture drops far outliers instead of down-weighting them linearly
+    assert e_mix.mean() <= e_inf.mean()
+    assert smooth_results["soft"].info["em_iterations"] >= 1
+
+
+def test_gnc_runs_and_flags_outliers() -> None:
+    small = synthetic_observations(n=400, seed=3)
+    est = localize(small, "gnc", "smooth")
+    e = position_errors(est, small)
+    e_un = position_errors(localize(small, "ungated", "smooth"), small)
+    assert e.mean() < 0.5 * e_un.mean()
+    n_out = int((~small.verdicts["oracle"]).sum())
+    assert 0.5 * n_out <= est.info["gnc_outliers"] <= 2 * n_out + 5
+    est2 = localize(small, "gated+gnc", "smooth")
+    assert position_errors(est2, small).mean() < 0.5 * e_un.mean()
+    with pytest.raises(InputError, match="smooth"):
+        localize(small, "gnc", "causal")
+
+
+def test_position_sigma_is_finite_and_smaller_near_fixes(obs: VPRObservations) -> None:
+    est = localize(obs, "gated", "smooth", GraphConfig(position_sigma="full"))
+    sig = est.position_sigma_m
+    assert sig is not None
+    assert np.all(np.isfinite(sig[est.localized])) and np.all(sig[est.localized] > 0)
+    sampled = localize(obs, "gated", "smooth").position_sigma_m
+    assert sampled is not None
+    loc = est.localized
+    assert np.median(np.abs(sampled[loc] - sig[loc]) / sig[loc]) < 0.2
+    causal = localize(obs, "gated", "causal").position_sigma_m
+    assert causal is not None
+    # a filter is never more certain than the smoother that also sees the future
+    assert np.median(causal[loc] / sig[loc]) >= 1.0
+
+
+def test_not_localized_before_first_accepted_fix(obs: VPRObservations) -> None:
+    verdicts = dict(obs.verdicts)
+    mon = verdicts["monitor"].copy()
+    mon[:50] = False
+    mon[50] = True
+    verdicts["monitor"] = mon
+    o = VPRObservations(**{**obs.__dict__, "verdicts": verdicts})
+    for mode in ("smooth", "causal"):
+        est = localize(o, "gated", mode)
+        assert not est.localized[:50].any() and est.localized[50:].all()
+        assert np.isnan(est.xyyaw[:50]).all() and np.isfinite(est.xyyaw[50:]).all()
+        assert est.info["anchor_frame"] == 50
+
+
+def test_all_rejected_log_is_not_localized(obs: VPRObservations) -> None:
+    verdicts = {**obs.verdicts, "monitor": np.zeros(len(obs), dtype=bool)}
+    o = VPRObservations(**{**obs.__dict__, "verdicts": verdicts})
+    for p, mode in [("gated", "smooth"), ("gated", "causal"), ("gated+gnc", "smooth"), ("hoq", "causal")]:
+        est = localize(o, p, mode)
+        assert len(est) == len(o)
+        assert not est.localized.any()
+        assert np.isnan(est.xyyaw).all()
+
+
+@pytest.mark.parametrize("interval_s", [0.0, 0.2])
+def test_causal_is_causal(obs: VPRObservations, interval_s: float) -> None:
+    k = 700
+    cfg = GraphConfig(causal_update_interval_s=interval_s)
+    base = localize(obs, "gated", "causal", cfg)
+    rng = np.random.default_rng(9)
+    odom = obs.odom_xyyaw.copy()
+    odom[k + 1 :, :2] += rng.normal(0, 3.0, (len(obs) - k - 1, 2))
+    match = obs.match_index.copy()
+    match[k + 1 :] = rng.integers(0, len(obs.ref_xyyaw), len(obs) - k - 1)
+    mon = obs.verdicts["monitor"].copy()
+    mon[k + 1 :] = ~mon[k + 1 :]
+    o2 = VPRObservations(
+        **{**obs.__dict__, "odom_xyyaw": odom, "match_index": match, "verdicts": {**obs.verdicts, "monitor": mon}}
+    )
+    changed = localize(o2, "gated", "causal", cfg)
+    np.testing.assert_allclose(changed.xyyaw[: k + 1], base.xyyaw[: k + 1], atol=1e-9)
+    np.testing.assert_allclose(changed.position_sigma_m[: k + 1], base.position_sigma_m[: k + 1], atol=1e-9)
+    assert np.abs(changed.xyyaw[k + 1 :, :2] - base.xyyaw[k + 1 :, :2]).max() > 1.0
+    # the smoother is not causal: the same change moves its earlier frames
+    s1, s2 = localize(obs, "gated", "smooth"), localize(o2, "gated", "smooth")
+    assert np.abs(s1.xyyaw[k - 5 : k + 1, :2] - s2.xyyaw[k - 5 : k + 1, :2]).max() > 1e-4
+
+
+@pytest.mark.parametrize("policy", ["gated", "gated+cauchy"])
+def test_causal_equals_smooth_at_last_frame_when_only_odometry_follows(obs: VPRObservations, policy: str) -> None:
+    n_tail = 40
+    mon = obs.verdicts["monitor"].copy()
+    mon[-n_tail:] = False
+    o = VPRObservations(**{**obs.__dict__, "verdicts": {**obs.verdicts, "monitor": mon}})
+    # Unbounded lag: the causal MAP of the newest pose given everything equals the smoother's. iSAM2 takes one
+    # Gauss-Newton step per update, so they agree to centimetres (a few mrad of heading), not to machine precision.
+    cfg = GraphConfig(causal_lag_s=1e6, relinearize_skip=1, relative_error_tol=1e-9, position_sigma="none")
+    c = localize(o, policy, "causal", cfg)
+    s = localize(o, policy, "smooth", cfg)
+    np.testing.assert_allclose(c.xyyaw[-1, :2], s.xyyaw[-1, :2], atol=0.06)
+    assert abs(np.angle(np.exp(1j * (c.xyyaw[-1, 2] - s.xyyaw[-1, 2])))) < 5e-3
+    # the tail is pure odometry in both: the same relative motion from the last fix
+    last_fix = int(np.flatnonzero(mon)[-1])
+    np.testing.assert_allclose(
+        between(c.xyyaw[last_fix], c.xyyaw[-1]), between(s.xyyaw[last_fix], s.xyyaw[-1]), atol=1e-6
+    )
+    # before the tail they differ: the smoother sees later fixes
+    assert np.nanmax(np.abs(c.xyyaw[: -2 * n_tail, :2] - s.xyyaw[: -2 * n_tail, :2])) > 1e-3
+
+
+def test_causal_gated_is_accurate(obs: VPRObservations, smooth_results: dict[str, Estimate]) -> None:
+    c = position_errors(localize(obs, "gated", "causal"), obs)
+    u = position_errors(localize(obs, "ungated", "causal"), obs)
+    s = position_errors(smooth_results["gated"], obs)
+    assert c.mean() < 0.5 * u.mean()
+    assert s.mean() <= c.mean() * 1.05
+
+
+def test_warm_start_and_dead_reckoning_agree_on_a_short_log(obs: VPRObservations) -> None:
+    dr = localize(obs, "gated", "smooth", GraphConfig(init="dead_reckoning", position_sigma="none"))
+    fw = localize(obs, "gated", "smooth", GraphConfig(init="forward", position_sigma="none"))
+    assert dr.info["init"] == "dead_reckoning" and fw.info["init"] == "forward"
+    np.testing.assert_allclose(dr.xyyaw[:, :2], fw.xyyaw[:, :2], atol=1e-2, equal_nan=True)
+
+
+def test_pose_fix_factor_and_odometry_covariance(obs: VPRObservations, smooth_results: dict[str, Estimate]) -> None:
+    est = localize(obs, "gated", "smooth", GraphConfig(fix_factor="pose", position_sigma="none"))
+    assert position_errors(est, obs).mean() < 0.5 * position_errors(smooth_results["ungated"], obs).mean()
+    q = odometry_step_covariance(obs, GraphConfig())
+    o = VPRObservations(**{**obs.__dict__, "odom_covariance": q + np.eye(3)[None] * 1e-12})
+    est2 = localize(o, "gated", "smooth", GraphConfig(position_sigma="none"))
+    est3 = localize(obs, "gated", "smooth", GraphConfig(position_sigma="none"))
+    np.testing.assert_allclose(est2.xyyaw[est3.localized], est3.xyyaw[est3.localized], atol=1e-4)
+    bad = q.copy()
+    bad[10] = -np.eye(3)
+    o_bad = VPRObservations(**{**obs.__dict__, "odom_covariance": bad})
+    with pytest.raises(InputError, match="odom_covariance"):
+        localize(o_bad, "gated")
+
+
+def test_relative_covariance_matches_gtsam_marginal(obs: VPRObservations) -> None:
+    """First-order propagation of the odometry covariance agrees with GTSAM on the chain it summarises."""
+    import gtsam
+    from gtsam.symbol_shorthand import X
+
+    a, c = 100, 160
+    q = odometry_step_covariance(obs, GraphConfig())
+    cum = np.cumsum(np.einsum("nij,njk,nlk->nil", _ad(obs.odom_xyyaw), q, _ad(obs.odom_xyyaw)), axis=0)
+    cov = relative_covariance(obs.odom_xyyaw, cum, np.array([a]), np.array([c]))[0]
+    g = gtsam.NonlinearFactorGraph()
+    g.add(gtsam.PriorFactorPose2(X(a), gtsam.Pose2(*obs.odom_xyyaw[a]), gtsam.noiseModel.Isotropic.Sigma(3, 1e-6)))
+    v = gtsam.Values()
+    v.insert(X(a), gtsam.Pose2(*obs.odom_xyyaw[a]))
+    for i in range(a + 1, c + 1):
+        rel = gtsam.Pose2(*obs.odom_xyyaw[i - 1]).between(gtsam.Pose2(*obs.odom_xyyaw[i]))
+        g.add(gtsam.BetweenFactorPose2(X(i - 1), X(i), rel, gtsam.noiseModel.Gaussian.Covariance(q[i])))
+        v.insert(X(i), gtsam.Pose2(*obs.odom_xyyaw[i]))
+    ref = gtsam.Marginals(g, v).marginalCovariance(X(c))
+    np.testing.assert_allclose(cov, ref, rtol=0.02, atol=1e-9)
+
+
+def _ad(p: np.ndarray) -> np.ndarray:
+    import gtsam
+
+    return np.stack([gtsam.Pose2(*x).AdjointMap() for x in p])
+
+
+def test_bad_input() -> None:
+    o = synthetic_observations(n=120, seed=1)
+    with pytest.raises(InputError, match="policy"):
+        localize(o, "no-such-policy")
+    with pytest.raises(InputError, match="mode"):
+        localize(o, "gated", "online")
+    no_monitor = VPRObservations(**{**o.__dict__, "verdicts": {"vpr": o.verdicts["vpr"]}})
+    with pytest.raises(InputError, match="'gated'.*monitor"):
+        localize(no_monitor, "gated")
+    with pytest.raises(InputError, match="'oracle'"):
+        localize(no_monitor, "oracle")
+    with pytest.raises(InputError, match="'soft'.*probability"):
+        localize(VPRObservations(**{**o.__dict__, "probability": None}), "soft")
+    with pytest.raises(InputError, match="causal"):
+        localize(o, "hoq", "smooth")
+    odom = o.odom_xyyaw.copy()
+    odom[5, 0] = np.nan
+    with pytest.raises(InputError, match="odom_xyyaw"):
+        VPRObservations(**{**o.__dict__, "odom_xyyaw": odom})
+    ref = o.ref_xyyaw.copy()
+    ref[:] = np.nan
+    with pytest.raises(InputError, match="reference"):
+        VPRObservations(**{**o.__dict__, "ref_xyyaw": ref})
+    with pytest.raises(InputError, match="fix_sigma"):
+        localize(o, "gated", config=GraphConfig(fix_sigma_m=-1.0))
+
+
+def test_single_frame_log() -> None:
+    o = synthetic_observations(n=120, seed=2)
+    single = dict(o.__dict__)
+    for k in ("times_s", "odom_xyyaw", "match_index", "match_distance", "probability", "gt_xyyaw"):
+        single[k] = single[k][:1]
+    single["verdicts"] = {k: np.ones(1, dtype=bool) for k in o.verdicts}
+    o1 = VPRObservations(**single)
+    for mode in ("smooth", "causal"):
+        est = localize(o1, "gated", mode)
+        assert est.localized.all()
+        np.testing.assert_allclose(est.xyyaw[0, :2], o1.match_xyyaw[0, :2], atol=1e-6)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# HoQ as a graph
+
+
+def _hoq_reference():
+    hoq = pytest.importorskip("fusion.hoq", reason="fusion/hoq.py (another helper's module) has not landed yet")
+    return hoq.hoq_reference
+
+
+def _toy(ex: dict, accepted_key: str) -> dict:
+    t = ex["hoq_toy"]
+    n = len(t["match_index"])
+    odom_x = 0.102 * np.arange(n)
+    return {
+        "odometer_m": odom_x - odom_x[0],
+        "match_index": np.array(t["match_index"]),
+        "match_distance": np.array(t["match_distance"]),
+        "accepted": np.array(t[accepted_key], dtype=bool),
+        "ref_arclength_m": np.cumsum(np.r_[0.0, np.full(100, 0.1)]),
+    }
+
+
+def test_hoq_toy_matches_worked_example(reference_examples: dict) -> None:
+    t = reference_examples["hoq_toy"]
+    j = t["decision_index"]
+    for key, want in [("accepted_baseline", "baseline_est_ref_index"), ("accepted_verified", "verified_est_ref_index")]:
+        args = _toy(reference_examples, key)
+        est = hoq_along_track(**args, history_m=1.5, start_m=0.0)
+        assert est[j] == t[want]
+        best = hoq_best_fix(args["odometer_m"], args["match_distance"], args["accepted"], 1.5, 0.0)
+        assert best[j] >= t["window_start"]
+    args = _toy(reference_examples, "accepted_baseline")
+    args["accepted"][:] = False
+    assert (hoq_along_track(**args, history_m=1.5, start_m=0.0) == -1).all()
+
+
+def test_hoq_toy_matches_reference_implementation(reference_examples: dict) -> None:
+    hoq_reference = _hoq_reference()
+    for key in ("accepted_baseline", "accepted_verified"):
+        args = _toy(reference_examples, key)
+        for start in (0.0, 2.0, 10.0):
+            np.testing.assert_array_equal(
+                hoq_along_track(**args, history_m=1.5, start_m=start),
+                hoq_reference(**args, history_m=1.5, start_m=start),
+            )
+
+
+def test_hoq_graph_equals_reference_on_random_decisions() -> None:
+    hoq_reference = _hoq_reference()
+    rng = np.random.default_rng(42)
+    n_decisions = 0
+    for trial in range(12):
+        n = int(rng.integers(60, 200))
+        n_ref = int(rng.integers(50, 300))
+        s_ref = np.cumsum(np.r_[0.0, rng.uniform(0.05, 0.3, n_ref - 1)])
+        steps = rng.uniform(0.0, 0.25, n)
+        steps[rng.random(n) < 0.1] = 0.0  # standing still: repeated odometer values
+        w = np.cumsum(steps) - steps[0]
+        args = {
+            "odometer_m": w,
+            "match_index": rng.integers(0, n_ref, n),
+            "match_distance": rng.choice([0.3, 0.4, 0.5, 0.6], n) if trial % 2 else rng.uniform(0, 1, n),
+            "accepted": rng.random(n) < rng.uniform(0.05, 0.9),
+            "ref_arclength_m": s_ref,
+        }
+        hist = float(rng.choice([0.5, 1.5, 3.0]))
+        start = float(rng.choice([0.0, 1.0, 5.0]))
+        got = hoq_along_track(**args, history_m=hist, start_m=start)
+        want = hoq_reference(**args, history_m=hist, start_m=start)
+        np.testing.assert_array_equal(got, want, err_msg=f"trial {trial}")
+        n_decisions += n
+    assert n_decisions >= 1000
+
+
+def test_hoq_2d_policy_is_the_subgraph_map(obs: VPRObservations) -> None:
+    import gtsam
+    from gtsam.symbol_shorthand import X
+
+    pytest.importorskip("fusion.hoq", reason="fusion/hoq.py (another helper's module) has not landed yet")
+    cfg = GraphConfig(hoq_start_m=5.0)
+    est = localize(obs, "hoq", "causal", cfg)
+    best = hoq_best_fix(obs.odometer_m, obs.match_distance, obs.verdicts["monitor"], 1.5, 5.0)
+    np.testing.assert_array_equal(est.localized, best >= 0)
+    rng = np.random.default_rng(5)
+    for j in rng.choice(np.flatnonzero(best >= 0), 5, replace=False):
+        g, v = hoq_subgraph(obs, int(j), int(best[j]), cfg)
+        res = gtsam.LevenbergMarquardtOptimizer(g, v, gtsam.LevenbergMarquardtParams()).optimize()
+        p = res.atPose2(X(int(j)))
+        np.testing.assert_allclose(est.xyyaw[j], [p.x(), p.y(), p.theta()], atol=1e-6)
+        cov = gtsam.Marginals(g, res).marginalCovariance(X(int(j)))
+        np.testing.assert_allclose(est.position_sigma_m[j], np.sqrt(0.5 * (cov[0, 0] + cov[1, 1])), rtol=0.02)
+    # on this route (same direction, small lateral offset) the 2-D answer stays close to the 1-D one
+    ref1d = hoq_along_track(
+        obs.odometer_m, obs.match_index, obs.match_distance, obs.verdicts["monitor"], obs.ref_arclength_m, 1.5, 5.0
+    )
+    loc = est.localized
+    gap = np.abs(obs.ref_arclength_m[est.ref_index[loc]] - obs.ref_arclength_m[ref1d[loc]])
+    assert np.median(gap) < 0.3
+    # HoQ on the monitor beats HoQ on every match
+    e_vpr = position_errors(localize(obs, "hoq:vpr", "causal", cfg), obs)
+    assert position_errors(est, obs).mean() < e_vpr.mean()
