@@ -249,9 +249,39 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    from fusion.experiment_cli import run_experiment_cli
+    from fusion import experiments as ex
+    from fusion.outputs import atomic_output_dir, write_json
 
-    return run_experiment_cli(args, _load_traverse, _monitors)
+    if args.out:
+        _check_out_dir(args)
+    sets = {}
+    for i, (ref, qry, tol) in enumerate(args.set):
+        try:
+            tol_m = float(tol)
+        except ValueError:
+            raise InputError(f"--set {ref} {qry} {tol}: TOL must be a tolerance in metres") from None
+        name = f"set{i + 1}:{Path(qry).stem}"
+        sets[name] = ex.ExperimentSet(_load_traverse(ref, args, "reference"), _load_traverse(qry, args, "query"), tol_m)
+    gates = _monitors(args)
+    # the paper's method names: Ours (prd), SVM, N_P (nvp), N_R (nvr)
+    methods = {{"monitor": "prd", "np": "nvp", "nr": "nvr"}.get(k, k): v for k, v in gates.items()}
+    if args.number == 1:
+        result = ex.experiment_1(sets, methods, iterations=args.iterations, seed=args.seed)
+        tables = {"table_I": ex.exp1_table(result, by="aggregate"), "by_length": ex.exp1_table(result, by="length")}
+    else:
+        result = ex.experiment_2(sets, methods)
+        tables = {
+            "tables_II_III": ex.exp2_table(result, which="both", by="aggregate"),
+            "by_set": ex.exp2_table(result, which="both", by="set"),
+        }
+    text = "\n\n".join(f"### {k}\n\n{ex.format_markdown(v)}" for k, v in tables.items())
+    print(text)
+    if args.out:
+        with atomic_output_dir(args.out, force=args.force) as tmp:
+            write_json(tmp / "tables.json", tables)
+            (tmp / "tables.md").write_text(text + "\n")
+        print(f"\nwrote {args.out}/tables.json, tables.md")
+    return 0
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

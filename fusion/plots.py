@@ -35,9 +35,10 @@ def plot_error_along_path(
 
     Frames that are not localized are NaN in ``errors_m[name]`` and leave gaps.
     """
-    fig, ax = plt.subplots(figsize=(9, 4))
-    for name, err in errors_m.items():
-        ax.plot(along_m, np.maximum(np.asarray(err, float), 1e-3), lw=1, label=name)
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    colors = _colors(len(errors_m))
+    for (name, err), c in zip(errors_m.items(), colors, strict=True):
+        ax.plot(along_m, np.maximum(np.asarray(err, float), 1e-3), lw=0.9, label=name, color=c)
     if tolerance_m:
         ax.axhline(tolerance_m, color="k", ls="--", lw=0.8, label=f"tolerance {tolerance_m:g} m")
     ax.set_yscale("log")
@@ -60,7 +61,7 @@ def plot_trajectories(
     names = list(estimates_xy)
     ncol = min(3, max(1, len(names)))
     nrow = int(np.ceil(len(names) / ncol)) or 1
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.8 * nrow), squeeze=False)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.8 * nrow), squeeze=False, layout="constrained")
     for ax, name in zip(axes.flat, names, strict=False):
         ax.plot(ref_xy[:, 0], ref_xy[:, 1], color="0.75", lw=4, label="reference")
         if gt_xy is not None:
@@ -84,12 +85,12 @@ def plot_error_cdf(
     title: str = "Cumulative distribution of along-track error",
 ) -> Path:
     """Empirical CDF of the along-track error (m, log x) over localized frames, one curve per policy."""
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for name, err in errors_m.items():
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for (name, err), c in zip(errors_m.items(), _colors(len(errors_m)), strict=True):
         e = np.sort(np.asarray(err, float)[np.isfinite(err)])
         if len(e) == 0:
             continue
-        ax.step(np.maximum(e, 1e-3), np.arange(1, len(e) + 1) / len(e), where="post", label=name)
+        ax.step(np.maximum(e, 1e-3), np.arange(1, len(e) + 1) / len(e), where="post", label=name, color=c)
     if tolerance_m:
         ax.axvline(tolerance_m, color="k", ls="--", lw=0.8)
     ax.set_xscale("log")
@@ -143,6 +144,12 @@ def plot_precision_recall(
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="lower left")
     return _save(fig, path)
+
+
+def _colors(n: int) -> list:
+    """Distinct colours for n lines (tab10 up to 10, tab20 beyond, where tab10 would repeat)."""
+    cmap = plt.get_cmap("tab10" if n <= 10 else "tab20")
+    return [cmap(i % cmap.N) for i in range(n)]
 
 
 def _point(accepted: np.ndarray, y: np.ndarray) -> tuple[float, float]:

@@ -271,3 +271,27 @@ def test_version_and_help():
     for cmd in ("inspect", "extract", "train", "smooth", "compare", "experiment", "demo"):
         p = _run([cmd, "--help"])
         assert p.returncode == 0 and "usage" in p.stdout
+
+
+def test_experiment_2_prints_the_paper_tables(extracted, monitor, tmp_path, capsys):
+    out = tmp_path / "exp2"
+    rc = main(
+        [
+            "experiment",
+            "2",
+            "--set",
+            str(extracted["ref"]),
+            str(extracted["qry"]),
+            "0.5",
+            "--monitor",
+            str(monitor),
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "Precision (%)" in text and "Ours" in text and "VPR" in text
+    tables = json.loads((out / "tables.json").read_text())
+    rows = {r["metric"]: r for r in tables["tables_II_III"]}
+    assert rows["Recall (%)"]["vpr"] == pytest.approx(100.0)
