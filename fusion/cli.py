@@ -66,26 +66,38 @@ def _load_traverse(path: str, args: argparse.Namespace, role: str):
     if p.suffix == ".npz":
         return Traverse.load(p)
     if p.is_dir() or p.suffix in _BAG_SUFFIXES:
-        from datasets.bags import read_traverse
-
-        cfg = _topics(args)
-        t, e = cfg["topics"], cfg["extract"]
-        if not t.get("odom") or (not t.get("image") and not t.get("descriptor")):
-            raise InputError(
-                f"{p}: {role} is a bag; give --image-topic and --odom-topic (or a --config with [topics]) "
-                "so it can be read, or extract it first with 'vprfuse extract'"
-            )
-        return read_traverse(
-            p,
-            image_topic=t.get("image"),
-            odom_topic=t["odom"],
-            gt_topic=t.get("gt"),
-            descriptor_topic=t.get("descriptor"),
-            rate_hz=e.get("rate_hz", 10.0),
-            descriptor=e.get("descriptor", "hog") if t.get("image") and not t.get("descriptor") else None,
-            progress=True,
-        )
+        return _read_bag(p, args, role)
     raise InputError(f"{p}: {role} must be a .npz traverse file or a bag (.bag, .mcap, .db3 or a ROS2 bag folder)")
+
+
+def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", keep_images: bool | None = None):
+    """Read a bag into a traverse with the topic flags / config; images become descriptors (HOG by default)."""
+    from datasets.bags import read_traverse
+
+    cfg = _topics(args)
+    t, e = cfg["topics"], cfg["extract"]
+    if not t.get("odom"):
+        raise InputError(
+            f"{path}: {role} is a bag; give --odom-topic (or [topics] odom in --config); see 'vprfuse inspect'"
+        )
+    if not t.get("image") and not t.get("descriptor"):
+        raise InputError(f"{path}: {role} is a bag; give --image-topic or --descriptor-topic; see 'vprfuse inspect'")
+    return read_traverse(
+        path,
+        image_topic=t.get("image"),
+        odom_topic=t["odom"],
+        gt_topic=t.get("gt"),
+        descriptor_topic=t.get("descriptor"),
+        rate_hz=e.get("rate_hz", 10.0),
+        descriptor=e.get("descriptor", "hog") if t.get("image") and not t.get("descriptor") else None,
+        keep_images=keep_images,
+        progress=True,
+    )
+
+
+def _check_out_file(out: Path, force: bool) -> None:
+    if out.exists() and not force:
+        raise InputError(f"{out}: output file already exists; choose another --out or pass --force")
 
 
 def _tolerance(args: argparse.Namespace, *traverses) -> float:
@@ -160,28 +172,9 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_extract(args: argparse.Namespace) -> int:
-    from datasets.bags import read_traverse
-
     out = Path(args.out)
-    if out.exists() and not args.force:
-        raise InputError(f"{out}: output file already exists; choose another --out or pass --force")
-    cfg = _topics(args)
-    t, e = cfg["topics"], cfg["extract"]
-    if not t.get("odom"):
-        raise InputError("--odom-topic is required (or [topics] odom in --config); see 'vprfuse inspect BAG'")
-    if not t.get("image") and not t.get("descriptor"):
-        raise InputError("--image-topic (or --descriptor-topic) is required; see 'vprfuse inspect BAG'")
-    tr = read_traverse(
-        args.bag,
-        image_topic=t.get("image"),
-        odom_topic=t["odom"],
-        gt_topic=t.get("gt"),
-        descriptor_topic=t.get("descriptor"),
-        rate_hz=e.get("rate_hz", 10.0),
-        descriptor=e.get("descriptor", "hog") if t.get("image") and not t.get("descriptor") else None,
-        keep_images=args.keep_images,
-        progress=True,
-    )
+    _check_out_file(out, args.force)
+    tr = _read_bag(args.bag, args, keep_images=args.keep_images)
     if args.tolerance:
         tr.metadata["tolerance_m"] = float(args.tolerance)
     tr.save(out)
@@ -194,8 +187,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from integrity.training import train_monitor
 
     out = Path(args.out)
-    if out.exists() and not args.force:
-        raise InputError(f"{out}: monitor file already exists; choose another --out or pass --force")
+    _check_out_file(out, args.force)
     pairs = []
     tols = args.tolerance or []
     if tols and len(tols) not in (1, len(args.pair)):

@@ -32,6 +32,7 @@ from fusion.hoq import localize_hoq_reference, nearest_value_index
 from fusion.metrics import FrameEvaluation, evaluate_frames, nearest_index, summarize
 from fusion.observations import Estimate, VPRObservations
 from fusion.observe import accept, observe
+from integrity.training import check_pair
 
 __all__ = [
     "METHODS",
@@ -86,16 +87,7 @@ def _check_set(name: str, s: Any) -> tuple[Traverse, Traverse, float]:
         ref, qry, tol = s.reference, s.query, float(s.tolerance_m)
     except AttributeError:
         raise InputError(f"experiments: set {name!r} must have 'reference', 'query' and 'tolerance_m'") from None
-    for role, t in (("reference", ref), ("query", qry)):
-        if t.gt_xyyaw is None:
-            raise InputError(f"experiments: set {name!r} {role} ({t.source}): field 'gt_xyyaw' is missing")
-        if t.descriptors is None:
-            raise InputError(f"experiments: set {name!r} {role} ({t.source}): field 'descriptors' is missing")
-    if ref.descriptors.shape[1] != qry.descriptors.shape[1]:
-        raise InputError(
-            f"experiments: set {name!r}: reference descriptors are {ref.descriptors.shape[1]}-d, query "
-            f"{qry.descriptors.shape[1]}-d; they must match"
-        )
+    check_pair(ref, qry, need_query_gt=True)
     if not (np.isfinite(tol) and tol > 0):
         raise InputError(f"experiments: set {name!r}: tolerance_m must be a positive number of metres, got {tol}")
     return ref, qry, tol

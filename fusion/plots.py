@@ -59,7 +59,7 @@ def plot_trajectories(
 ) -> Path:
     """Reference route (grey), query ground truth (black dashed) and each policy's estimate (x, y in m)."""
     names = list(estimates_xy)
-    ncol = min(3, max(1, len(names)))
+    ncol = 2 if len(names) == 4 else min(3, max(1, len(names)))
     nrow = int(np.ceil(len(names) / ncol)) or 1
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.8 * nrow), squeeze=False, layout="constrained")
     for ax, name in zip(axes.flat, names, strict=False):

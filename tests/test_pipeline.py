@@ -1,0 +1,40 @@
+"""End to end on synthetic worlds: a trained MLP monitor gating VPR factors beats ungated fusion.
+
+The whole chain is real: rendered images, HOG descriptors, chunked matching, the 192 features, a torch MLP trained
+with the paper's weighted loss, and GTSAM smoothing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from datasets.synthetic import make_pair
+from fusion.observe import observe
+from fusion.runs import compare
+from integrity.mlp import MLPMonitor
+from integrity.training import fused_training_set
+
+
+@pytest.fixture(scope="module")
+def monitor() -> MLPMonitor:
+    train = [make_pair("office-train", c, seed=1, length_m=40.0, descriptor="hog") for c in ("normal", "adverse")]
+    feats, labels, _ = fused_training_set([(p.reference, p.query, p.tolerance_m) for p in train], layouts=("192",))
+    groups = np.concatenate([np.full(len(p.query), i) for i, p in enumerate(train)])
+    return MLPMonitor(alpha=10.0, lr=1e-4, epochs=15, seed=0, progress=False).fit(feats["192"], labels, groups=groups)
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_gated_fusion_beats_ungated_on_an_unseen_adverse_world(monitor, seed):
+    test = make_pair("office", "adverse", seed=seed, length_m=40.0, descriptor="hog")
+    obs = observe(test.reference, test.query, {"monitor": monitor}, test.tolerance_m)
+    labels, accepted = obs.verdicts["oracle"], obs.verdicts["monitor"]
+    # the monitor verifies: what it accepts is far more often in tolerance than VPR's raw output
+    assert accepted.sum() > 20
+    assert labels[accepted].mean() > labels.mean() + 0.3
+    table = compare(obs, ("ungated", "gated", "gated+cauchy", "oracle"), progress=False).table()
+    ungated, gated, robust = table["ungated"], table["gated"], table["gated+cauchy"]
+    assert gated["along_track_mean_m"] < ungated["along_track_mean_m"]
+    assert robust["along_track_mean_m"] < 0.2 * ungated["along_track_mean_m"]
+    assert robust["along_track_max_m"] < 0.2 * ungated["along_track_max_m"]
+    assert robust["along_track_mean_m"] < 5 * table["oracle"]["along_track_mean_m"] + 0.1
