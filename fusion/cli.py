@@ -76,12 +76,14 @@ def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", kee
 
     cfg = _topics(args)
     t, e = cfg["topics"], cfg["extract"]
+    what = "" if role == "bag" else f"the {role} is a bag; "
     if not t.get("odom"):
-        raise InputError(
-            f"{path}: {role} is a bag; give --odom-topic (or [topics] odom in --config); see 'vprfuse inspect'"
-        )
+        raise InputError(f"{path}: {what}give --odom-topic (or [topics] odom in --config); see 'vprfuse inspect'")
     if not t.get("image") and not t.get("descriptor"):
-        raise InputError(f"{path}: {role} is a bag; give --image-topic or --descriptor-topic; see 'vprfuse inspect'")
+        raise InputError(
+            f"{path}: {what}give --image-topic or --descriptor-topic (VPR needs images or descriptors); "
+            "see 'vprfuse inspect'"
+        )
     return read_traverse(
         path,
         image_topic=t.get("image"),

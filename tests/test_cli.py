@@ -295,3 +295,20 @@ def test_experiment_2_prints_the_paper_tables(extracted, monitor, tmp_path, caps
     tables = json.loads((out / "tables.json").read_text())
     rows = {r["metric"]: r for r in tables["tables_II_III"]}
     assert rows["Recall (%)"]["vpr"] == pytest.approx(100.0)
+
+
+def test_topics_from_a_toml_config(bags, tmp_path):
+    cfg = tmp_path / "topics.toml"
+    cfg.write_text(
+        f'[topics]\nimage = "{TOPICS.image}"\nodom = "{TOPICS.odom}"\ngt = "{TOPICS.gt}"\n'
+        '[extract]\ndescriptor = "sad"\nrate_hz = 5.0\n'
+    )
+    out = tmp_path / "cfg.npz"
+    assert main(["extract", str(bags["qry"]), "--config", str(cfg), "--out", str(out)]) == 0
+    tr = Traverse.load(out)
+    assert tr.metadata["descriptor"] == "sad" and tr.descriptors.shape[1] == 2048
+    assert np.median(np.diff(tr.times_s)) == pytest.approx(0.2, abs=0.02)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[topics\n")
+    p = _run(["extract", str(bags["qry"]), "--config", str(bad), "--out", str(tmp_path / "b.npz")])
+    assert p.returncode == 2 and "not valid TOML" in p.stderr
