@@ -15,12 +15,11 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks.timing import best_of
 from datasets import bags
 from datasets.traverse import Traverse
 
@@ -46,15 +45,6 @@ def make_log(n_frames: int, seed: int = 0) -> Traverse:
     return Traverse(1.7e9 + np.arange(n_frames) * 0.1, odom, odom.copy(), images=images, metadata={})
 
 
-def _best_of(fn: Callable[[], object], repeats: int) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=6_000, help="frames at 10 Hz (6,000 = 10 minutes)")
@@ -73,7 +63,7 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="bench_bags_") as tmp:
         for fmt in args.formats:
             path = Path(tmp) / ("log.bag" if fmt == "ros1" else f"log-{fmt}")
-            t_write = _best_of(lambda fmt=fmt, path=path: bags.write_bag(log, path, format=fmt, overwrite=True), 1)
+            t_write = best_of(lambda fmt=fmt, path=path: bags.write_bag(log, path, format=fmt, overwrite=True), 1)
             size_mb = sum(f.stat().st_size for f in ([path] if path.is_file() else path.iterdir())) / 1e6
 
             def read(path: Path = path, **kw: object) -> Traverse:
@@ -82,7 +72,7 @@ def main(argv: list[str] | None = None) -> None:
             check = read()
             if not np.array_equal(check.images, log.images) or len(check) != len(log):
                 raise SystemExit(f"bench_bags: {fmt} log did not read back identically")
-            t_read = _best_of(read, args.repeats)
+            t_read = best_of(read, args.repeats)
             n = len(log)
             rows.append(f"{fmt:<11}{'write_bag':<34}{t_write:>9.3f}{n / t_write:>11.0f}{'':>14}  ({size_mb:.1f} MB)")
             rows.append(f"{fmt:<11}{'read alone (images kept)':<34}{t_read:>9.3f}{n / t_read:>11.0f}{1.0:>14.2f}")
@@ -99,8 +89,8 @@ def main(argv: list[str] | None = None) -> None:
                 a, b = batched(), per_frame()
                 if a.shape != b.shape or not np.allclose(a, b, atol=1e-5):
                     raise SystemExit(f"bench_bags: batched and per-frame {name} descriptors disagree")
-                t_batch = _best_of(batched, args.repeats)
-                t_loop = _best_of(per_frame, args.repeats)
+                t_batch = best_of(batched, args.repeats)
+                t_loop = best_of(per_frame, args.repeats)
                 for task, t in (
                     (f"read + {name} (batched, in reader)", t_batch),
                     (f"read + {name} per-frame loop", t_loop),

@@ -8,10 +8,10 @@ so its per-frame cost on the full 36,000 frames would be higher still: the scale
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 
+from benchmarks.timing import best_of
 from fusion.hoq import hoq_reference, hoq_reference_loop
 
 
@@ -28,15 +28,6 @@ def make_case(n: int, seed: int = 0) -> tuple[np.ndarray, ...]:
     return w, m, d, a, s_ref
 
 
-def _best_of(fn, repeats: int) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=36_000)
@@ -51,8 +42,8 @@ def main(argv: list[str] | None = None) -> None:
     if not np.array_equal(fast[:k], slow):
         raise SystemExit("bench_hoq: vectorised and loop implementations disagree")
 
-    t_fast = _best_of(lambda: hoq_reference(w, m, d, a, s_ref), args.repeats)
-    t_loop = _best_of(lambda: hoq_reference_loop(w[:k], m[:k], d[:k], a[:k], s_ref), 1)
+    t_fast = best_of(lambda: hoq_reference(w, m, d, a, s_ref), args.repeats)
+    t_loop = best_of(lambda: hoq_reference_loop(w[:k], m[:k], d[:k], a[:k], s_ref), 1)
     fps_fast = args.frames / t_fast
     fps_loop = k / t_loop
     print(f"HoQ reference, N = {args.frames} query frames, n_ref = {args.frames}, history 1.5 m, start 10 m")
