@@ -2,7 +2,8 @@
 
 Run ``python -m benchmarks.bench_features`` (``--quick`` for a smoke run). Descriptors are random, L2-normalised
 float32 (d = 4096 by default, NetVLAD's size). ``integrity.matching.match`` computes the distances to every
-reference by chunked float32 GEMM and the 4 x 48 statistics vectorised over each chunk, over worker threads. The
+reference by float32 GEMM and the 4 x 48 statistics vectorised over blocks of queries, over worker threads (each
+``match`` timing is the fastest of ``--repeat`` runs, so that other load on the machine counts less). The
 baseline does one query at a time, as the reference code does: its distance vector (one BLAS matrix-vector product
 with precomputed reference norms), then the four 48-feature blocks with plain per-vector numpy code
 (``np.percentile``, ``np.partition``, ``np.median``, ...). The baseline is timed on a subset of the queries in the
@@ -21,7 +22,7 @@ import tracemalloc
 
 import numpy as np
 
-from integrity.matching import DEFAULT_MAX_ELEMENTS, match
+from integrity.matching import DEFAULT_MAX_ELEMENTS, VPRMatches, match
 
 TARGET_QPS = 5_000.0
 TARGET_RATIO = 30.0
@@ -123,19 +124,29 @@ def _max_rss_mib() -> float:
     return rss / 1024.0 if sys.platform != "darwin" else rss / 2**20  # Linux: KiB, macOS: bytes
 
 
-def run_case(n_ref: int, dim: int, n_queries: int, n_base: int, workers: int | None, seed: int) -> dict:
+def run_case(
+    n_ref: int, dim: int, n_queries: int, n_base: int, workers: int | None, seed: int, repeat: int = 1
+) -> dict:
     """Time one reference-set size; returns the table rows and the summary figures."""
     rng = np.random.default_rng(seed)
     refs = random_descriptors(rng, n_ref, dim)
     queries = random_descriptors(rng, n_queries, dim)
 
     match(queries[:64], refs, layouts=("192",), workers=workers)  # warm-up: BLAS threads, first-touch pages
-    with Clock() as full:
-        ours = match(queries, refs, layouts=("192",), workers=workers)
-    with Clock() as dist_only:
-        match(queries, refs, layouts=("distance",), workers=workers)
-    with Clock() as single:
-        match(queries, refs, layouts=("192",), workers=1)
+
+    def best_of(layouts: tuple[str, ...], n_workers: int | None) -> tuple[Clock, VPRMatches]:
+        """The fastest of ``repeat`` runs (other load on the machine only ever slows a run down)."""
+        runs = []
+        for _ in range(repeat):
+            with Clock() as clock:
+                result = match(queries, refs, layouts=layouts, workers=n_workers)
+            runs.append((clock.wall, clock, result))
+        _, clock, result = min(runs, key=lambda r: r[0])
+        return clock, result
+
+    full, ours = best_of(("192",), workers)
+    dist_only, _ = best_of(("distance",), workers)
+    single, _ = best_of(("192",), 1)
 
     chunk_rows = DEFAULT_MAX_ELEMENTS // n_ref
     tracemalloc.start()
@@ -182,6 +193,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--baseline-queries", type=int, default=None, help="queries timed with the baseline")
     parser.add_argument("--workers", type=int, default=None, help="threads for match (default: all CPUs)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeat", type=int, default=3, help="runs of each match timing; the fastest is shown")
     parser.add_argument("--quick", action="store_true", help="small smoke run (n_ref 1000, d 512)")
     args = parser.parse_args(argv)
     if args.quick:
@@ -203,7 +215,7 @@ def main(argv: list[str] | None = None) -> None:
     for n_ref in args.n_ref:
         n_q = args.queries or (8_000 if n_ref <= 5_000 else 3_000)
         n_b = args.baseline_queries or (60 if n_ref <= 5_000 else 25)
-        case = run_case(n_ref, args.dim, n_q, min(n_b, n_q), args.workers, args.seed)
+        case = run_case(n_ref, args.dim, n_q, min(n_b, n_q), args.workers, args.seed, max(1, args.repeat))
         for r in case["rows"]:
             cpu = f"{1e3 * r['cpu'] / r['queries']:>14.3f}" if r["cpu"] is not None else ""
             print(

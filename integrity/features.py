@@ -45,6 +45,8 @@ _I_P25, _I_P50, _I_P75 = 5, 10, 15
 _BLOCK_ELEMENTS = 1 << 17
 # Half-width of the window around the minimum whose median is feature 45 (x[k-10 : k+10], end-exclusive).
 _EPS_HALF_WINDOW = 10
+# Stride of the coarse search of count(x < eps) on the sorted rows (the fine search reads this many values).
+_COUNT_STEP = 64
 
 
 def statistical_features(x: np.ndarray) -> np.ndarray:
@@ -239,7 +241,9 @@ def _features_and_svm(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The [B, 48] statistics and the [B, 2] SVM factors of the rows of ``x`` [B, n], from the same pass."""
     out = np.empty((x.shape[0], N_FEATURES))
     factors = np.empty((x.shape[0], 2))
-    step = _block_rows(x.shape[1])
+    # Blocks of equal size: a short last block would cost nearly as much as a full one (per-call overheads).
+    n_blocks = -(-x.shape[0] // _block_rows(x.shape[1]))
+    step = max(1, -(-x.shape[0] // max(n_blocks, 1)))
     for start in range(0, x.shape[0], step):
         block = slice(start, start + step)
         out[block] = _features48(x[block], factors[block])
@@ -278,7 +282,7 @@ def _features48(x: np.ndarray, svm_out: np.ndarray | None = None) -> np.ndarray:
     minima = _minima(x, pct[:, 0], k)
     eps = _window_median(x, rows, k)
     grad = _gradient_at_min(x, rows, k)
-    below_eps = np.count_nonzero(x < eps[:, None], axis=1)
+    below_eps = _count_below(s, eps)
 
     # Numerators of the statistics divided by R, then one division; the others are overwritten after it.
     first = np.arange(5)
@@ -356,36 +360,39 @@ def _minima(x: np.ndarray, x_min: np.ndarray, k: np.ndarray) -> _Minima:
     if flat.size == 0:
         return _Minima(zeros, zeros, zeros, zeros, zeros, count)
     has = count > 0
+    every = bool(has.all())  # the usual case: no scatter of the segment results
     # reduceat over the non-empty rows only: their starts increase strictly, so each segment ends at the next.
-    starts = bounds[:-1][has]
+    starts = bounds[:-1] if every else bounds[:-1][has]
     safe_count = np.maximum(count, 1)
 
     def seg(reduce: np.ufunc, v: np.ndarray) -> np.ndarray:
+        if every:
+            return reduce.reduceat(v, starts)
         out = np.zeros(b, dtype=v.dtype)
         out[has] = reduce.reduceat(v, starts)
         return out
 
-    def seg_mean(v: np.ndarray) -> np.ndarray:
-        return seg(np.add, v) / safe_count
-
     def seg_std(v: np.ndarray, mean: np.ndarray) -> np.ndarray:
-        dev = np.subtract(v, np.repeat(mean, count), dtype=np.float64)
+        dev = np.repeat(mean, count)
+        np.subtract(v, dev, out=dev)
         np.square(dev, out=dev)
-        return np.sqrt(seg_mean(dev))
+        return np.sqrt(seg(np.add, dev) / safe_count)
 
     flat_k = k + np.arange(0, b * n, n)
-    offset = flat - np.repeat(flat_k, count)  # i - k: the std of i is that of i - k
+    offset = np.repeat(flat_k, count)
+    np.subtract(flat, offset, out=offset)  # i - k: the std of i is that of i - k
     if n <= 1 << 15:  # count * sum(offset^2) < 2^63: the variance times count^2 is an exact integer
         s1 = seg(np.add, offset)
-        s2 = seg(np.add, offset * offset)
+        s2 = seg(np.add, np.square(offset))
         std_index = np.sqrt((count * s2 - s1 * s1).astype(np.float64)) / safe_count
     else:
-        std_index = seg_std(offset, seg_mean(offset))
-    np.abs(offset, out=offset)
-    u = np.subtract(np.take(x.ravel(), flat), np.repeat(x_min, count), dtype=np.float64)  # x_i - min >= 0
-    std_values = seg_std(u, seg_mean(u))
-    weighted = np.multiply(offset, u)
-    mean_weighted = seg_mean(weighted)
+        std_index = seg_std(offset.astype(np.float64), seg(np.add, offset) / safe_count)
+    u = np.take(x.ravel(), flat).astype(np.float64, copy=False)
+    u -= np.repeat(x_min, count)  # x_i - min >= 0, in float64
+    std_values = seg_std(u, seg(np.add, u) / safe_count)
+    weighted = np.abs(offset, out=offset).astype(np.float64)
+    weighted *= u
+    mean_weighted = seg(np.add, weighted) / safe_count
     spread = seg(np.maximum, weighted) - seg(np.minimum, weighted)
     with np.errstate(divide="ignore", invalid="ignore"):
         rel_std = np.where(has, seg_std(weighted, mean_weighted) / spread, 0.0)
@@ -421,6 +428,20 @@ def _window_median(x: np.ndarray, rows: np.ndarray, k: np.ndarray) -> np.ndarray
     return np.where(length % 2 == 1, low, even).astype(x.dtype, copy=False)
 
 
+def _count_below(s: np.ndarray, value: np.ndarray) -> np.ndarray:
+    """count(s[i] < value[i]) per row of the row-sorted ``s`` [B, n]: a coarse then a fine search, exact."""
+    b, n = s.shape
+    step = _COUNT_STEP
+    if n <= 2 * step:
+        return np.count_nonzero(s < value[:, None], axis=1)
+    # s[:, step - 1 :: step] is sorted too: c of its entries below the value mean s[: c * step] all are.
+    coarse = np.count_nonzero(s[:, step - 1 :: step] < value[:, None], axis=1) * step
+    cols = coarse[:, None] + np.arange(step)
+    inside = cols < n
+    window = s[np.arange(b)[:, None], np.minimum(cols, n - 1)]
+    return coarse + np.count_nonzero((window < value[:, None]) & inside, axis=1)
+
+
 def _gradient_at_min(x: np.ndarray, rows: np.ndarray, k: np.ndarray) -> np.ndarray:
     """(x[k-1] - x[k]) + (x[k+1] - x[k]) per row, one-sided at the ends, 0 for n == 1; float64."""
     n = x.shape[1]
@@ -446,6 +467,11 @@ def _as_real_array(values: object, name: str) -> np.ndarray:
 
 def _check_finite(arr2d: np.ndarray, name: str) -> None:
     """Raise naming the first row of ``arr2d`` [B, n] that holds NaN or inf."""
+    # A finite sum proves every value finite (NaN and inf propagate) without a boolean copy of the array; only
+    # a non-finite sum (bad values, or finite ones overflowing) needs the element-wise test.
+    with np.errstate(over="ignore", invalid="ignore"):
+        if arr2d.size == 0 or np.isfinite(np.add.reduce(arr2d, axis=None)):
+            return
     if not np.isfinite(arr2d).all():
         row = int(np.flatnonzero(~np.isfinite(arr2d).all(axis=1))[0])
         raise InputError(f"{name}: row {row} contains NaN or inf; expected finite values")

@@ -21,12 +21,14 @@ exact computation (at about half the speed).
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable, Iterator
+import threading
+from collections.abc import Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass
-from functools import partial
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from datasets.errors import InputError
@@ -52,8 +54,10 @@ __all__ = [
 DEFAULT_MAX_ELEMENTS = 2**24
 """Default bound on the query x reference matrix elements held at once (128 MiB of float64)."""
 
-# Rows of one feature task in :func:`match`: about 2**18 distance elements (2 MiB float64), near the L2 size.
+# Rows of one feature block in :func:`match`: about 2**18 distance elements (2 MiB float64), near the L2 size.
 _TASK_ELEMENTS = 1 << 18
+# Queries per matrix product in :func:`match`: single-threaded BLAS reaches its full speed from about 1000 rows.
+_GEMM_ROWS = 1024
 # Rows x references per block of the ground-truth nearest-reference search.
 _GT_BLOCK_ELEMENTS = 1 << 22
 
@@ -224,10 +228,13 @@ def match(
 ) -> VPRMatches:
     """Best match of every query and the monitor features of the requested layouts, chunk by chunk.
 
-    For each chunk of queries the distances to all references come from one matrix product; the best match,
-    its distance and the features are then computed from that chunk (split over ``workers`` threads: numpy
-    releases the GIL in its sorts and loops), so the full distance matrix never exists. The R block depends on
-    the matched reference alone, so it is computed once per distinct reference a chunk matched.
+    The queries are split into tasks shared by ``workers`` threads. A task's distances to all references come
+    from one matrix product (single-threaded BLAS in each worker when there are several, so the products of
+    different workers run side by side); its best matches and features are then computed a cache-sized block
+    of queries at a time, so the full distance matrix never exists. The features are many short numpy calls,
+    which threads slow down by contending for the GIL, so one worker at a time computes them while the others
+    run their matrix products. The R block depends on the matched reference alone, so it is computed once per
+    distinct matched reference of the whole call.
 
     Parameters
     ----------
@@ -240,12 +247,15 @@ def match(
         (:func:`~integrity.features.monitor_features`), ``"48"`` (the distance block alone), ``"svm"``
         (:func:`~integrity.features.svm_factors`), ``"distance"`` (the best-match distance, shape (N, 1)).
     max_elements : int
-        Bound on the query x reference elements of one chunk (``max(1, max_elements // Nr)`` queries); the
-        matrix product of a chunk is held in the descriptor dtype, its float64 distances one task at a time.
+        Bound on the query x reference elements held at once: the tasks in flight together multiply at most
+        ``max(1, max_elements // Nr)`` queries (products in the descriptor dtype), and float64 distances exist
+        for one block of about 2**18 elements per worker. The R statistics of the distinct matched references
+        (48 float64 each, at most ``min(Nq, Nr)``) are kept for the whole call.
     progress : bool
         Show a tqdm bar over the queries.
     workers : int or None
-        Threads for the per-chunk work; default: the CPUs this process may use.
+        Threads; default: the CPUs this process may use. With more than one, BLAS is limited to one thread for
+        the duration of the call (``threadpoolctl``), process-wide.
 
     Returns
     -------
@@ -259,29 +269,36 @@ def match(
     qry, ref = _check_descriptors(query_desc, ref_desc)
     wanted = _check_layouts(layouts)
     rows = _chunk_rows(ref.shape[0], max_elements)
-    n_q = qry.shape[0]
+    n_q, n_ref = qry.shape[0], ref.shape[0]
     match_index = np.empty(n_q, dtype=np.int64)
     match_distance = np.empty(n_q)
     features = {name: np.empty((n_q, LAYOUTS[name])) for name in wanted}
-    ref_sq = _squared_norms(ref)
     n_workers = max(1, int(workers) if workers is not None else _available_cpus())
-    task_rows = max(1, min(rows, _TASK_ELEMENTS // ref.shape[0]))
-    ref_task_rows = max(1, _TASK_ELEMENTS // ref.shape[1])
+    # Tasks in flight together hold at most ``rows`` queries' products.
+    task_rows = max(1, min(_GEMM_ROWS, rows // n_workers))
+    n_workers = max(1, min(n_workers, rows // task_rows))
+    block_rows = max(1, _TASK_ELEMENTS // n_ref)
+    desc_rows = max(1, _TASK_ELEMENTS // ref.shape[1])
     want_192 = "192" in features
     want_d_block = want_192 or "48" in features or "svm" in features
+    ref_t = ref.T
+    # R-block statistics of each distinct matched reference, computed once: slot[j] is reference j's row of store.
+    store = np.empty((min(n_q, n_ref) if want_192 else 0, N_FEATURES))
+    slot = np.full(n_ref if want_192 else 0, -1, dtype=np.intp)
+    n_stored = 0
+    # The statistics are many short numpy calls, which threads slow down by contending for the GIL: one thread at
+    # a time computes them while the others run their matrix products, which hold no GIL.
+    feature_lock = threading.Lock() if n_workers > 1 and want_d_block else nullcontext()
 
-    def query_task(chunk: slice, gram: np.ndarray, start: int) -> None:
-        """Distances, best match and every per-query feature block except R, for some rows of a chunk."""
-        local = slice(start, min(start + task_rows, gram.shape[0]))
-        rows_q = slice(chunk.start + local.start, chunk.start + local.stop)
-        dist = np.empty((local.stop - local.start, ref.shape[0]))
-        _finish_distances(gram[local], _squared_norms(qry[rows_q]), ref_sq, dist)
+    def distance_block(rows_q: slice, gram: np.ndarray) -> None:
+        """Distances, best match and D block of some queries, from their products ``gram``."""
+        dist = np.empty(gram.shape)
+        q = qry[rows_q]
+        _finish_distances(gram, _squared_norms(q), ref_sq_job.result(), dist)
         best = np.argmin(dist, axis=1)
         match_index[rows_q] = best
         # The best match's distance, recomputed directly in float64 (exact where the GEMM form cancels).
-        best_ref = ref[best]
-        q = qry[rows_q]
-        diff = np.subtract(q, best_ref, dtype=np.float64)
+        diff = np.subtract(q, ref[best], dtype=np.float64)
         best_d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         dist[np.arange(best.size), best] = best_d
         match_distance[rows_q] = best_d
@@ -292,36 +309,45 @@ def match(
             for name, value in (("48", d_block), ("svm", svm)):
                 if name in features:
                     features[name][rows_q] = value
-        if want_192:
-            out = features["192"]
-            out[rows_q, :N_FEATURES] = d_block
-            out[rows_q, 2 * N_FEATURES : 3 * N_FEATURES] = _features_blocks(q)
-            out[rows_q, 3 * N_FEATURES :] = _features_blocks(np.subtract(best_ref, q))
+            if want_192:
+                features["192"][rows_q, :N_FEATURES] = d_block
 
-    def ref_task(unique: np.ndarray, store: np.ndarray, start: int) -> None:
-        """R-block statistics of some of the distinct references a chunk matched."""
-        store[start : start + ref_task_rows] = _features_blocks(ref[unique[start : start + ref_task_rows]])
+    def descriptor_block(rows_q: slice) -> None:
+        """R, Q and V blocks of some queries whose best matches are known."""
+        nonlocal n_stored
+        out = features["192"]
+        q = qry[rows_q]
+        best = match_index[rows_q]
+        out[rows_q, 2 * N_FEATURES : 3 * N_FEATURES] = _features_blocks(q)
+        out[rows_q, 3 * N_FEATURES :] = _features_blocks(np.subtract(ref[best], q))
+        unique = np.unique(best)
+        new = unique[slot[unique] < 0]
+        store[n_stored : n_stored + new.size] = _features_blocks(ref[new])
+        slot[new] = np.arange(n_stored, n_stored + new.size)
+        n_stored += new.size
+        out[rows_q, N_FEATURES : 2 * N_FEATURES] = store[slot[best]]
 
-    def run(fn: Callable[[int], None], starts: range) -> None:
-        if n_workers == 1:
-            for start in starts:
-                fn(start)
-        else:
-            list(pool.map(fn, starts))  # list() waits for every task and re-raises the first failure
+    def query_task(task: slice) -> int:
+        """One matrix product for some queries, then the rest a cache-sized block of queries at a time."""
+        gram = np.matmul(qry[task], ref_t)
+        with feature_lock:
+            for sub in range(0, gram.shape[0], block_rows):
+                local = slice(sub, min(sub + block_rows, gram.shape[0]))
+                distance_block(slice(task.start + local.start, task.start + local.stop), gram[local])
+            # Descriptor blocks by their own block size (the distance blocks are short when Nr is large).
+            for start in range(task.start, task.stop, desc_rows) if want_192 else ():
+                descriptor_block(slice(start, min(start + desc_rows, task.stop)))
+        return gram.shape[0]
 
+    tasks = _task_slices(n_q, task_rows, n_workers)
     with (
+        threadpool_limits(limits=1, user_api="blas") if n_workers > 1 else nullcontext(),  # restored after the pool
         ThreadPoolExecutor(max_workers=n_workers) as pool,
         tqdm(total=n_q, unit="query", desc="VPR matching", disable=not progress) as bar,
     ):
-        for chunk, gram in _gram_chunks(qry, ref, rows):
-            run(partial(query_task, chunk, gram), range(0, gram.shape[0], task_rows))
-            if want_192:
-                # The R block depends on the matched reference alone: once per distinct reference of the chunk.
-                unique, inverse = np.unique(match_index[chunk], return_inverse=True)
-                store = np.empty((unique.size, N_FEATURES))
-                run(partial(ref_task, unique, store), range(0, unique.size, ref_task_rows))
-                features["192"][chunk, N_FEATURES : 2 * N_FEATURES] = store[inverse]
-            bar.update(gram.shape[0])
+        ref_sq_job = pool.submit(_squared_norms, ref)  # overlaps the first matrix products
+        for done in map(query_task, tasks) if n_workers == 1 else pool.map(query_task, tasks):
+            bar.update(done)
     return VPRMatches(match_index=match_index, match_distance=match_distance, features=features)
 
 
@@ -346,6 +372,27 @@ def _chunk_rows(n_ref: int, max_elements: int) -> int:
             f"max_elements: {limit} is below the {n_ref} references; expected at least one query's distances"
         )
     return limit // n_ref
+
+
+def _task_slices(n_q: int, max_rows: int, n_workers: int) -> list[slice]:
+    """Query rows of the tasks of :func:`match`: at most ``max_rows`` each, shrinking towards both ends.
+
+    Guided scheduling: each task takes a ``2 n_workers``-th of the queries left (at least ``max_rows // 16``), so
+    the last tasks are short and no worker sits idle long at the end. The first is half as long: its worker has
+    finished its features by the time the second worker's first product is done, and from then on the workers
+    alternate between products and features instead of queueing for the features together.
+    """
+    if n_workers == 1:
+        return [slice(start, min(start + max_rows, n_q)) for start in range(0, n_q, max_rows)]
+    smallest = max(1, max_rows // 16)
+    slices: list[slice] = []
+    start = 0
+    while start < n_q:
+        size = min(max_rows, max(smallest, -(-(n_q - start) // (2 * n_workers))))
+        size = max(1, size // 2) if not slices else size
+        slices.append(slice(start, min(start + size, n_q)))
+        start += size
+    return slices
 
 
 def _squared_norms(desc: np.ndarray) -> np.ndarray:

@@ -12,6 +12,8 @@ from hypothesis.extra import numpy as hnp
 from datasets.errors import InputError
 from integrity.features import (
     LAYOUTS,
+    _check_finite,
+    _count_below,
     _local_minima_mask,
     distance_features,
     monitor_features,
@@ -257,6 +259,30 @@ def test_integer_input_is_converted_and_empty_batch_allowed() -> None:
     np.testing.assert_allclose(statistical_features(xi), statistical_features(xi.astype(float)))
     assert statistical_features(np.zeros((0, 7))).shape == (0, 48)
     assert monitor_features(np.zeros((0, 3)), np.zeros((0, 4)), np.zeros((0, 4))).shape == (0, 192)
+
+
+def test_count_below_on_sorted_rows_equals_a_direct_count() -> None:
+    """The coarse-then-fine search behind position 46, on long rows with ties, at and beyond both ends."""
+    rng = np.random.default_rng(7)
+    for n in (1, 5, 128, 129, 200, 4096):
+        s = np.sort(rng.integers(0, 50, size=(12, n)).astype(np.float64), axis=1)
+        values = np.concatenate([s[:6, rng.integers(0, n)], [-1.0, 0.0, 25.0, 49.0, 50.0, np.inf]])
+        np.testing.assert_array_equal(_count_below(s, values), np.count_nonzero(s < values[:, None], axis=1))
+        s32 = np.sort(rng.standard_normal((4, n)).astype(np.float32), axis=1)
+        v32 = s32[:, rng.integers(0, n)] + np.float32(1e-7)
+        np.testing.assert_array_equal(_count_below(s32, v32), np.count_nonzero(s32 < v32[:, None], axis=1))
+
+
+def test_finiteness_check_accepts_large_values_whose_sum_overflows() -> None:
+    x = np.full((3, 6), 3e38, dtype=np.float32)  # the float32 sum is inf: the element-wise test decides
+    _check_finite(x, "x")
+    x[1, 4] = np.inf
+    with pytest.raises(InputError, match=r"x: row 1 contains NaN or inf"):
+        _check_finite(x, "x")
+    x[1, 4] = 1.0
+    x[2, 0] = np.nan
+    with pytest.raises(InputError, match=r"x: row 2 contains NaN or inf"):
+        _check_finite(x, "x")
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ from integrity.features import distance_features, monitor_features, svm_factors
 from integrity.matching import (
     GroundTruth,
     VPRMatches,
+    _task_slices,
     distance_matrix,
     ground_truth,
     iter_distance_chunks,
@@ -113,6 +114,38 @@ def test_match_features_equal_monitor_features_and_chunking_changes_nothing() ->
         np.testing.assert_allclose(part.match_distance, whole.match_distance, rtol=0, atol=1e-14)
         for name in whole.features:
             np.testing.assert_allclose(part.features[name], whole.features[name], rtol=1e-9, atol=1e-9)
+
+
+def test_repeated_matches_across_tasks_share_the_reference_statistics() -> None:
+    """The R block is computed once per distinct matched reference over the whole call, whatever the task."""
+    rng = np.random.default_rng(8)
+    r = _unit_rows(rng, 40, 24)
+    picks = rng.integers(0, 12, size=90)  # many queries per matched reference, spread over many tasks
+    q = (r[picks] + np.float32(0.05) * rng.standard_normal((90, 24)).astype(np.float32)).astype(np.float32)
+    result = match(q, r, layouts=("192",), max_elements=40 * 8, workers=2)
+    dist = distance_matrix(q, r)
+    np.testing.assert_array_equal(result.match_index, np.argmin(dist, axis=1))
+    f = result.features["192"]
+    expected = monitor_features(dist, r[result.match_index], q)
+    np.testing.assert_array_equal(f[:, 48:], expected[:, 48:])  # R, Q, V: float32 statistics, exact
+    np.testing.assert_allclose(f[:, :48], expected[:, :48], rtol=1e-6, atol=1e-6)  # D: GEMM rounding only
+    for j in np.unique(result.match_index):
+        rows = f[result.match_index == j, 48:96]
+        np.testing.assert_array_equal(rows, np.broadcast_to(rows[0], rows.shape))
+
+
+def test_task_slices_cover_the_queries_in_order_within_the_bound() -> None:
+    for n_q, max_rows, n_workers in ((8000, 1024, 2), (3000, 1024, 2), (5, 2, 2), (1, 1, 3), (100, 12, 3), (0, 4, 2)):
+        tasks = _task_slices(n_q, max_rows, n_workers)
+        assert [t.start for t in tasks] == [0, *(t.stop for t in tasks)][: len(tasks)]
+        assert (tasks[-1].stop if tasks else 0) == n_q
+        sizes = [t.stop - t.start for t in tasks]
+        assert all(1 <= size <= max_rows for size in sizes)
+        assert sizes[1:] == sorted(sizes[1:], reverse=True)  # shrinking towards the end
+        if n_q > 2 * max_rows:  # a short first task, then shrinking from the full size
+            assert sizes[0] <= sizes[1] and sizes[-1] < max_rows
+    assert [t.stop - t.start for t in _task_slices(8000, 1024, 2)][:3] == [512, 1024, 1024]
+    assert [t.stop - t.start for t in _task_slices(10, 4, 1)] == [4, 4, 2]
 
 
 def test_match_computes_only_requested_layouts_and_shows_progress(capsys: pytest.CaptureFixture) -> None:
