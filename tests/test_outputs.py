@@ -1,0 +1,41 @@
+"""Output writing: a run's folder appears whole or not at all."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from datasets.errors import InputError
+from fusion.outputs import atomic_output_dir, markdown_table, write_csv, write_json
+
+
+def test_interrupted_run_leaves_nothing(tmp_path):
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt), atomic_output_dir(out) as tmp:
+        (tmp / "frames.csv").write_text("half")
+        raise KeyboardInterrupt
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_existing_output_refused_unless_forced_and_replaced_whole(tmp_path):
+    out = tmp_path / "run"
+    with atomic_output_dir(out) as tmp:
+        (tmp / "a.txt").write_text("first")
+    with pytest.raises(InputError, match="already exists"), atomic_output_dir(out):
+        pass
+    with atomic_output_dir(out, force=True) as tmp:
+        (tmp / "b.txt").write_text("second")
+    assert sorted(p.name for p in out.iterdir()) == ["b.txt"]
+
+
+def test_json_and_csv_are_readable_by_other_tools(tmp_path):
+    p = write_json(tmp_path / "m.json", {"a": np.float64(1.5), "b": float("nan"), "c": np.arange(3)})
+    assert json.loads(p.read_text()) == {"a": 1.5, "b": None, "c": [0, 1, 2]}
+    c = write_csv(tmp_path / "f.csv", {"t": [0.0, 0.1], "ok": np.array([True, False]), "e": [float("nan"), 2.0]})
+    assert c.read_text().splitlines() == ["t,ok,e", "0,1,", "0.1,0,2"]
+    table = markdown_table({"gated": {"x": 0.5, "y": math.nan}}, ["x", "y"])
+    assert table.splitlines()[-1] == "| gated | 0.500 | – |"
