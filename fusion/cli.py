@@ -230,6 +230,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from fusion.runs import compare, write_comparison
 
     policies = [p.strip() for p in args.policies.split(",") if p.strip()] if args.policies else list(DEFAULT_COMPARE)
+    no_causal = [p for p in policies if "gnc" in p]  # GTSAM has no incremental GNC
+    if args.mode == "causal" and no_causal:
+        if args.policies:
+            raise InputError(f"--mode causal: {', '.join(no_causal)} only run in --mode smooth (no incremental GNC)")
+        policies = [p for p in policies if p not in no_causal]
     _check_out_dir(args)
     _check_policies(policies)
     obs = _observe(args)

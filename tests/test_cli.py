@@ -312,3 +312,25 @@ def test_topics_from_a_toml_config(bags, tmp_path):
     bad.write_text("[topics\n")
     p = _run(["extract", str(bags["qry"]), "--config", str(bad), "--out", str(tmp_path / "b.npz")])
     assert p.returncode == 2 and "not valid TOML" in p.stderr
+
+
+def test_causal_compare_refuses_gnc_before_any_work(extracted, monitor, tmp_path):
+    p = _run(
+        [
+            "compare",
+            "--reference",
+            str(extracted["ref"]),
+            "--query",
+            str(extracted["qry"]),
+            "--monitor",
+            str(monitor),
+            "--mode",
+            "causal",
+            "--policies",
+            "gated,gnc",
+            "--out",
+            str(tmp_path / "c"),
+        ]
+    )
+    assert p.returncode == 2 and "only run in --mode smooth" in p.stderr
+    assert "VPR matching" not in p.stderr
