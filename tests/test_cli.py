@@ -35,6 +35,10 @@ def bags(tmp_path_factory) -> dict[str, Path]:
     return out
 
 
+def _pair(reference, query, monitor) -> list[str]:
+    return ["--reference", str(reference), "--query", str(query), "--monitor", str(monitor)]
+
+
 def _topic_flags() -> list[str]:
     return ["--image-topic", TOPICS.image, "--odom-topic", TOPICS.odom, "--gt-topic", TOPICS.gt]
 
@@ -92,12 +96,7 @@ def test_smooth_writes_every_output(extracted, monitor, tmp_path):
     rc = main(
         [
             "smooth",
-            "--reference",
-            str(extracted["ref"]),
-            "--query",
-            str(extracted["qry"]),
-            "--monitor",
-            str(monitor),
+            *_pair(extracted["ref"], extracted["qry"], monitor),
             "--policy",
             "gated",
             "--out",
@@ -122,12 +121,7 @@ def test_compare_reads_bags_directly(bags, monitor, tmp_path, capsys):
     rc = main(
         [
             "compare",
-            "--reference",
-            str(bags["ref"]),
-            "--query",
-            str(bags["qry"]),
-            "--monitor",
-            str(monitor),
+            *_pair(bags["ref"], bags["qry"], monitor),
             "--policies",
             policies,
             "--tolerance",
@@ -181,27 +175,17 @@ def test_user_errors_exit_2_with_one_line(bags, extracted, monitor, tmp_path):
         (
             [
                 "smooth",
-                "--reference",
-                ref,
-                "--query",
-                qry,
-                "--monitor",
-                str(tmp_path / "none.npz"),
+                *_pair(ref, qry, tmp_path / "none.npz"),
                 "--out",
                 str(tmp_path / "o"),
             ],
             "monitor",
         ),
-        (["smooth", "--reference", ref, "--query", qry, "--monitor", str(monitor), "--out", str(tmp_path)], "exists"),
+        (["smooth", *_pair(ref, qry, monitor), "--out", str(tmp_path)], "exists"),
         (
             [
                 "smooth",
-                "--reference",
-                ref,
-                "--query",
-                qry,
-                "--monitor",
-                str(monitor),
+                *_pair(ref, qry, monitor),
                 "--policy",
                 "bogus",
                 "--out",
@@ -228,12 +212,7 @@ def test_monitor_trained_on_another_descriptor_is_a_user_error(bags, monitor, tm
     p = _run(
         [
             "smooth",
-            "--reference",
-            str(sad["ref"]),
-            "--query",
-            str(sad["qry"]),
-            "--monitor",
-            str(monitor),
+            *_pair(sad["ref"], sad["qry"], monitor),
             "--tolerance",
             "0.5",
             "--out",
@@ -252,12 +231,7 @@ def test_reference_without_ground_truth_is_a_user_error(extracted, monitor, tmp_
     p = _run(
         [
             "smooth",
-            "--reference",
-            str(path),
-            "--query",
-            str(extracted["qry"]),
-            "--monitor",
-            str(monitor),
+            *_pair(path, extracted["qry"], monitor),
             "--out",
             str(tmp_path / "o"),
         ]
@@ -318,12 +292,7 @@ def test_causal_compare_refuses_gnc_before_any_work(extracted, monitor, tmp_path
     p = _run(
         [
             "compare",
-            "--reference",
-            str(extracted["ref"]),
-            "--query",
-            str(extracted["qry"]),
-            "--monitor",
-            str(monitor),
+            *_pair(extracted["ref"], extracted["qry"], monitor),
             "--mode",
             "causal",
             "--policies",
