@@ -254,8 +254,9 @@ def match(
     progress : bool
         Show a tqdm bar over the queries.
     workers : int or None
-        Threads; default: the CPUs this process may use. With more than one, BLAS is limited to one thread for
-        the duration of the call (``threadpoolctl``), process-wide.
+        Threads; default: the CPUs this process may use. BLAS is limited to one thread for the duration of the
+        call (``threadpoolctl``, process-wide), so the results are bitwise the same for any ``workers`` and
+        ``max_elements`` (and so on machines with different core counts).
 
     Returns
     -------
@@ -329,7 +330,12 @@ def match(
 
     def query_task(task: slice) -> int:
         """One matrix product for some queries, then the rest a cache-sized block of queries at a time."""
-        gram = np.matmul(qry[task], ref_t)
+        if task.stop - task.start == 1:
+            # BLAS takes another (GEMV) path for a single row, with other rounding: pad to two rows so every query's
+            # products are the same bits whatever the task sizes.
+            gram = np.matmul(qry[[task.start, task.start]], ref_t)[:1]
+        else:
+            gram = np.matmul(qry[task], ref_t)
         with feature_lock:
             for sub in range(0, gram.shape[0], block_rows):
                 local = slice(sub, min(sub + block_rows, gram.shape[0]))
@@ -341,7 +347,9 @@ def match(
 
     tasks = _task_slices(n_q, task_rows, n_workers)
     with (
-        threadpool_limits(limits=1, user_api="blas") if n_workers > 1 else nullcontext(),  # restored after the pool
+        # Single-threaded BLAS always: workers run their products side by side, and the products' rounding (which
+        # depends on BLAS's own thread count) is the same on every machine, so results do not depend on the cores.
+        threadpool_limits(limits=1, user_api="blas"),  # restored after the pool
         ThreadPoolExecutor(max_workers=n_workers) as pool,
         tqdm(total=n_q, unit="query", desc="VPR matching", disable=not progress) as bar,
     ):

@@ -220,3 +220,19 @@ def test_bad_input_raises_input_error() -> None:
     nan_xy[3, 1] = np.inf
     with pytest.raises(InputError, match="query_xy: row 3"):
         ground_truth(nan_xy, xy, np.zeros(4, dtype=int), 0.5)
+
+
+def test_match_is_bitwise_independent_of_workers_and_chunking():
+    """Results must not depend on the machine's core count: same bits for any workers / max_elements."""
+    rng = np.random.default_rng(7)
+    ref = rng.normal(size=(700, 96)).astype(np.float32)
+    qry = (ref[rng.integers(0, 700, 333)] + 0.3 * rng.normal(size=(333, 96))).astype(np.float32)
+    runs = [
+        match(qry, ref, layouts=("192", "svm", "distance"), workers=w, max_elements=m)
+        for w, m in ((1, 2**24), (2, 2**24), (2, 700 * 5), (3, 700 * 1), (1, 700 * 37))
+    ]
+    for other in runs[1:]:
+        np.testing.assert_array_equal(other.match_index, runs[0].match_index)
+        np.testing.assert_array_equal(other.match_distance, runs[0].match_distance)
+        for k, v in runs[0].features.items():
+            np.testing.assert_array_equal(other.features[k], v)
