@@ -214,6 +214,8 @@ def cmd_smooth(args: argparse.Namespace) -> int:
 
     _check_out_dir(args)
     _check_policies([args.policy])
+    if args.mode == "causal" and "gnc" in args.policy:
+        raise InputError(f"--mode causal: {args.policy} only runs in --mode smooth (GTSAM has no incremental GNC)")
     obs = _observe(args)
     result = run_policy(obs, args.policy, mode=args.mode)
     write_smooth(args.out, obs, result, force=args.force)
