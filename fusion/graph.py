@@ -659,12 +659,6 @@ def _smooth_sigma(pb: _Problem, graph, result, n_var: int) -> np.ndarray:
 # HoQ as a graph
 
 
-def _hoq_start_index(odometer_m: np.ndarray, history_m: float, start_m: float) -> int:
-    # Spec §6.3: ind_min = argmin |w - (history + max(start - history, 0))| + 1.
-    target = history_m + max(start_m - history_m, 0.0)
-    return int(np.argmin(np.abs(odometer_m - target))) + 1
-
-
 def hoq_best_fix(
     odometer_m: np.ndarray,
     match_distance: np.ndarray,
@@ -678,17 +672,15 @@ def hoq_best_fix(
     :func:`fusion.hoq.hoq_windows`; b = the accepted frame of least match distance in it (first on ties). Frames
     before the first decision index (§6.3) get -1.
     """
-    from fusion.hoq import hoq_windows
+    from fusion.hoq import first_decision_index, hoq_best_in_window, hoq_windows
 
     w = np.asarray(odometer_m, dtype=np.float64)
-    d = np.where(np.asarray(accepted, dtype=bool), np.asarray(match_distance, dtype=np.float64), np.inf)
     starts = np.asarray(hoq_windows(w, history_m), dtype=np.int64)
+    frames = np.arange(first_decision_index(w, history_m, start_m), len(w))
     best = np.full(len(w), -1, dtype=np.int64)
-    for j in range(_hoq_start_index(w, history_m, start_m), len(w)):
-        s = int(starts[j])
-        k = int(np.argmin(d[s : j + 1]))
-        if np.isfinite(d[s + k]):
-            best[j] = s + k
+    best[frames] = hoq_best_in_window(
+        np.asarray(match_distance, dtype=np.float64), np.asarray(accepted, dtype=bool), starts, frames
+    )
     return best
 
 
