@@ -98,8 +98,9 @@ def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", kee
 
 
 def _check_out_file(out: Path, force: bool) -> None:
-    if out.exists() and not force:
-        raise InputError(f"{out}: output file already exists; choose another --out or pass --force")
+    from fusion.outputs import check_new_output
+
+    check_new_output(out, force, what="file")
 
 
 def _tolerance(args: argparse.Namespace, *traverses) -> float:
@@ -133,9 +134,9 @@ def _monitors(args: argparse.Namespace) -> dict[str, Any]:
 
 def _check_out_dir(args: argparse.Namespace) -> None:
     """Fail before any expensive work when the output directory is taken."""
-    out = Path(args.out)
-    if out.exists() and not args.force:
-        raise InputError(f"{out}: output directory already exists; choose another --out or pass --force")
+    from fusion.outputs import check_new_output
+
+    check_new_output(args.out, args.force)
 
 
 def _check_policies(policies: Sequence[str]) -> None:

@@ -20,7 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 from fusion.outputs import atomic_output_dir, markdown_table, write_json
-from fusion.runs import METRIC_COLUMNS
+from fusion.runs import METRIC_COLUMNS, estimate_xy
 
 DESCRIPTOR = "hog"
 ALPHA = 10.0
@@ -223,11 +223,10 @@ def _headline_figure(path: Path, comp: Any, name: str) -> None:
 
     est = {}
     for p in HEADLINE_POLICIES:
-        e = comp.results[p].estimate
-        xy = e.xyyaw[:, :2].copy()
-        xy[~e.localized] = np.nan
         m = comp.results[p].metrics
-        est[f"{p}: mean {m['along_track_mean_m']:.2f} m, max {m['along_track_max_m']:.1f} m"] = xy
+        est[f"{p}: mean {m['along_track_mean_m']:.2f} m, max {m['along_track_max_m']:.1f} m"] = estimate_xy(
+            comp.results[p].estimate
+        )
     obs = comp.obs
     plots.plot_trajectories(
         path,

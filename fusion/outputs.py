@@ -18,6 +18,14 @@ import numpy as np
 from datasets.errors import InputError
 
 
+def check_new_output(path: str | os.PathLike[str], force: bool = False, what: str = "directory") -> Path:
+    """Raise :class:`InputError` when ``path`` exists and ``force`` is not set; callers check before long work."""
+    out = Path(path)
+    if out.exists() and not force:
+        raise InputError(f"{out}: output {what} already exists; choose another --out or pass --force")
+    return out
+
+
 @contextlib.contextmanager
 def atomic_output_dir(out_dir: str | os.PathLike[str], force: bool = False) -> Iterator[Path]:
     """Yield a temporary sibling of ``out_dir`` to write into; rename it to ``out_dir`` only on success.
@@ -25,9 +33,7 @@ def atomic_output_dir(out_dir: str | os.PathLike[str], force: bool = False) -> I
     An interrupted or failed run removes the temporary folder, so ``out_dir`` never holds half-written output.
     An existing ``out_dir`` is an error unless ``force`` (then it is replaced once the new output is complete).
     """
-    out = Path(out_dir)
-    if out.exists() and not force:
-        raise InputError(f"{out}: output directory already exists; choose another --out or pass --force")
+    out = check_new_output(out_dir, force)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:

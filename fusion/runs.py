@@ -133,7 +133,7 @@ def write_smooth(
         plots.plot_trajectories(
             figs / "trajectory.png",
             obs.ref_xyyaw[:, :2],
-            {name: _xy(result.estimate)},
+            {name: estimate_xy(result.estimate)},
             None if obs.gt_xyyaw is None else obs.gt_xyyaw[:, :2],
         )
         if obs.gt_xyyaw is not None:
@@ -146,16 +146,13 @@ def write_smooth(
 def write_comparison(
     out_dir: str | os.PathLike[str], comparison: Comparison, force: bool = False, extra: Mapping[str, Any] | None = None
 ) -> Path:
-    """Write ``metrics.json``, ``comparison.csv``, per-policy TUM files, ``frames.csv`` and the figures."""
+    """Write ``metrics.json``, ``comparison.csv``, ``comparison.md``, per-policy TUM files and the figures."""
     obs = comparison.obs
     with atomic_output_dir(out_dir, force=force) as tmp:
-        table = comparison.table()
-        write_json(
-            tmp / "metrics.json", {p: {k: m.get(k) for k in METRIC_COLUMNS + EXTRA_COLUMNS} for p, m in table.items()}
-        )
-        write_table_csv(
-            tmp / "comparison.csv", {p: {k: m.get(k) for k in METRIC_COLUMNS + EXTRA_COLUMNS} for p, m in table.items()}
-        )
+        columns = METRIC_COLUMNS + EXTRA_COLUMNS
+        table = {p: {k: m.get(k) for k in columns} for p, m in comparison.table().items()}
+        write_json(tmp / "metrics.json", table)
+        write_table_csv(tmp / "comparison.csv", table)
         (tmp / "comparison.md").write_text(comparison.markdown() + "\n")
         traj = tmp / "trajectories"
         traj.mkdir()
@@ -168,7 +165,7 @@ def write_comparison(
         plots.plot_trajectories(
             figs / "trajectories.png",
             obs.ref_xyyaw[:, :2],
-            {p: _xy(r.estimate) for p, r in comparison.results.items()},
+            {p: estimate_xy(r.estimate) for p, r in comparison.results.items()},
             None if obs.gt_xyyaw is None else obs.gt_xyyaw[:, :2],
         )
         if obs.gt_xyyaw is not None:
@@ -181,7 +178,8 @@ def write_comparison(
     return Path(out_dir)
 
 
-def _xy(est: Estimate) -> np.ndarray:
+def estimate_xy(est: Estimate) -> np.ndarray:
+    """Estimated positions (m), shape (N, 2), NaN where not localized (gaps in plots)."""
     xy = est.xyyaw[:, :2].copy()
     xy[~est.localized] = np.nan
     return xy
