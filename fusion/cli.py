@@ -140,12 +140,10 @@ def _check_out_dir(args: argparse.Namespace) -> None:
 
 
 def _check_policies(policies: Sequence[str]) -> None:
-    from fusion.localizers import available_policies
+    from fusion.localizers import check_policy
 
-    known = set(available_policies())
     for p in policies:
-        if p not in known and not p.startswith(("robust:", "soft:", "hoq:")):
-            raise InputError(f"unknown policy {p!r}; choose from: {', '.join(sorted(known))}")
+        check_policy(p)
 
 
 def _observe(args: argparse.Namespace):

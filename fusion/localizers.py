@@ -22,6 +22,19 @@ def available_policies() -> list[str]:
     return sorted(dict.fromkeys(names))
 
 
+def check_policy(policy: str) -> None:
+    """Raise :class:`InputError` unless :func:`localize_any` knows ``policy`` (cheap: callers check up front)."""
+    from fusion.kalman import EKF_POLICIES
+    from fusion.policies import get_policy
+
+    if policy == "hoq-reference" or policy.removesuffix("+rts") in EKF_POLICIES:
+        return
+    try:
+        get_policy(policy)
+    except InputError:
+        raise InputError(f"unknown policy {policy!r}; choose from: {', '.join(available_policies())}") from None
+
+
 def localize_any(obs: VPRObservations, policy: str, mode: str = "smooth") -> Estimate:
     """Run the localizer a policy name stands for.
 
@@ -36,6 +49,7 @@ def localize_any(obs: VPRObservations, policy: str, mode: str = "smooth") -> Est
     """
     if mode not in ("smooth", "causal"):
         raise InputError(f"--mode must be 'smooth' or 'causal', got {mode!r}")
+    check_policy(policy)
     t0 = time.perf_counter()
     if policy == "hoq-reference":
         from fusion.hoq import localize_hoq_reference
@@ -46,14 +60,9 @@ def localize_any(obs: VPRObservations, policy: str, mode: str = "smooth") -> Est
         from fusion.kalman import EKF_POLICIES, localize_ekf
 
         est = localize_ekf(obs, policy=policy)
-        base = EKF_POLICIES.get(policy.removesuffix("+rts"))
-        gate = base.gate if base is not None else "vpr"
+        gate = EKF_POLICIES[policy.removesuffix("+rts")].gate
     else:
-        from fusion.graph import available_policies as graph_policies
         from fusion.graph import localize
-
-        if policy not in graph_policies() and not policy.startswith("robust:"):
-            raise InputError(f"unknown policy {policy!r}; choose from: {', '.join(available_policies())}")
         from fusion.policies import get_policy
 
         est = localize(obs, policy=policy, mode="causal" if policy == "hoq" else mode)
