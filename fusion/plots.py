@@ -153,7 +153,8 @@ def _colors(n: int) -> list:
 
 
 def _point(accepted: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    tp = float(np.sum(accepted & y))
-    precision = tp / max(float(accepted.sum()), 1.0)
-    recall = tp / max(float(y.sum()), 1.0)
-    return recall, precision
+    """(recall, precision) of accepting ``accepted`` against labels ``y``; NaN (not drawn) where undefined."""
+    from integrity.evaluation import acceptance_metrics  # lazy: that module loads torch
+
+    m = acceptance_metrics(accepted, y)
+    return m["recall"], m["precision"]

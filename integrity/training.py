@@ -132,12 +132,12 @@ def train_monitor(
 
 
 def _summary(kind: str, labels: np.ndarray, accepted: np.ndarray) -> str:
-    tp = int(np.sum(accepted & (labels == 1)))
-    prec = tp / max(int(accepted.sum()), 1)
-    rec = tp / max(int(labels.sum()), 1)
+    from integrity.evaluation import acceptance_metrics
+
+    m = acceptance_metrics(accepted, labels)
     return (
         f"{kind} monitor on {len(labels)} samples ({labels.mean():.1%} in tolerance); "
-        f"in-sample precision {prec:.3f}, recall {rec:.3f}"
+        f"in-sample precision {m['precision']:.3f}, recall {m['recall']:.3f}"
     )
 
 
