@@ -19,9 +19,9 @@ import time
 
 import numpy as np
 
-from datasets.descriptors import get_descriptor
-from datasets.errors import InputError
-from datasets.synthetic import CONDITIONS, PRESETS, TraversePair, make_pair
+from vprfuse.datasets.descriptors import get_descriptor
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.synthetic import CONDITIONS, PRESETS, TraversePair, make_pair
 
 DESCRIPTORS = ("sad", "hog")
 
@@ -88,11 +88,11 @@ def synthetic_table(presets: list[str], seeds: list[int]) -> list[str]:
 
 
 def nordland_table() -> list[str]:
-    from datasets.public import load_nordland_pair
+    from vprfuse.datasets.public import load_nordland_pair
 
     try:
         pair = load_nordland_pair()
-    except InputError as exc:
+    except VprfuseError as exc:
         return [f"Nordland skipped: {exc}"]
     lines = [
         f"Nordland, summer reference / winter query, {len(pair.query)} places, spacing 1 m, tolerance "

@@ -1,10 +1,10 @@
 """Speed of reading a 10-minute bag log into a traverse, with and without computing descriptors while reading.
 
 Run ``python -m benchmarks.bench_bags``. The benchmark first writes a 10-minute log (6,000 frames at 10 Hz, 64x32
-grey images from :mod:`datasets.synthetic`, odometry and ground truth on their own topics) as ROS1 and as ROS2
+grey images from :mod:`vprfuse.datasets.synthetic`, odometry and ground truth on their own topics) as ROS1 and as ROS2
 mcap into a temporary folder, then times, on the same bags in the same run:
 
-* reading alone: :func:`datasets.bags.read_traverse` decoding and keeping every image (the baseline);
+* reading alone: :func:`vprfuse.datasets.bags.read_traverse` decoding and keeping every image (the baseline);
 * reading + descriptors: ``read_traverse(..., descriptor=name)``, which describes images in batches while reading;
 * reading + a per-frame loop: reading as above, then ``compute`` on one image at a time (the unbatched baseline).
 
@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.timing import best_of
-from datasets import bags
-from datasets.traverse import Traverse
+from vprfuse.datasets import bags
+from vprfuse.datasets.traverse import Traverse
 
 IMAGE_TOPIC = "/camera/image_raw"
 
@@ -29,7 +29,7 @@ IMAGE_TOPIC = "/camera/image_raw"
 def make_log(n_frames: int, seed: int = 0) -> Traverse:
     """A ``n_frames`` traverse at 10 Hz with 32x64 grey images (synthetic world if available, else noise blobs)."""
     try:
-        from datasets.synthetic import make_pair
+        from vprfuse.datasets.synthetic import make_pair
     except ImportError:
         make_pair = None
     if make_pair is not None:
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=2)
     args = parser.parse_args(argv)
 
-    from datasets.descriptors import get_descriptor
+    from vprfuse.datasets.descriptors import get_descriptor
 
     log = make_log(args.frames)
     h, w = log.images.shape[1:3]

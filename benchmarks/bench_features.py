@@ -1,7 +1,7 @@
 """Speed of the chunked 192-d monitor-feature pipeline (distances included) beside a per-query implementation.
 
 Run ``python -m benchmarks.bench_features`` (``--quick`` for a smoke run). Descriptors are random, L2-normalised
-float32 (d = 4096 by default, NetVLAD's size). ``integrity.matching.match`` computes the distances to every
+float32 (d = 4096 by default, NetVLAD's size). ``vprfuse.integrity.matching.match`` computes the distances to every
 reference by float32 GEMM and the 4 x 48 statistics vectorised over blocks of queries, over worker threads (each
 ``match`` timing is the fastest of ``--repeat`` runs, so that other load on the machine counts less). The
 baseline does one query at a time, as the reference code does: its distance vector (one BLAS matrix-vector product
@@ -22,7 +22,7 @@ import tracemalloc
 
 import numpy as np
 
-from integrity.matching import DEFAULT_MAX_ELEMENTS, VPRMatches, match
+from vprfuse.integrity.matching import DEFAULT_MAX_ELEMENTS, VPRMatches, match
 
 TARGET_QPS = 5_000.0
 TARGET_RATIO = 30.0

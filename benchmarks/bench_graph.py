@@ -22,8 +22,8 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import X
 
-from fusion.graph import GraphConfig, between, localize
-from fusion.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.graph import GraphConfig, between, localize
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
 
 
 def synthetic_log(n: int, seed: int = 0, step_m: float = 0.1, outlier_fraction: float = 0.25) -> VPRObservations:

@@ -12,7 +12,7 @@ import argparse
 import numpy as np
 
 from benchmarks.timing import best_of
-from fusion.hoq import hoq_reference, hoq_reference_loop
+from vprfuse.fusion.core.hoq import hoq_reference, hoq_reference_loop
 
 
 def make_case(n: int, seed: int = 0) -> tuple[np.ndarray, ...]:

@@ -1,4 +1,4 @@
-"""Speed and accuracy of the gated EKF (fusion.kalman) on a 36,000-frame synthetic log.
+"""Speed and accuracy of the gated EKF (vprfuse.fusion.core.kalman) on a 36,000-frame synthetic log.
 
 Run ``python -m benchmarks.bench_kalman``. Prints two tables:
 
@@ -18,8 +18,8 @@ import time
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from fusion.kalman import EKFConfig, localize_ekf, motion_jacobians, odometry_increments
-from fusion.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.kalman import EKFConfig, localize_ekf, motion_jacobians, odometry_increments
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
 
 STEP_M = 0.5
 SIM_SIGMA = (0.01, 0.005, 0.004)  # per-step odometry noise of library-facts §3.3 (along m, lateral m, yaw rad)

@@ -11,12 +11,12 @@ import argparse
 import sys
 import time
 
-from datasets.errors import InputError
-from integrity.evaluation import SPEDTEST_MLP, evaluate_spedtest, format_markdown, write_results
+from vprfuse.errors import VprfuseError
+from vprfuse.integrity.evaluation import SPEDTEST_MLP, evaluate_spedtest, format_markdown, write_results
 
 NOTE = (
     "Distances: each technique's SPEDTest similarity matrix mapped affinely onto [0, 1] by "
-    "datasets.public.load_spedtest, d = (s_max - s) / (s_max - s_min) over the whole matrix. Values in %: "
+    "vprfuse.datasets.public.load_spedtest, d = (s_max - s) / (s_max - s_min) over the whole matrix. Values in %: "
     "P = precision of accepted best matches, R = share of correct best matches accepted, Acc = accuracy of the "
     "accept/reject verdict; baseline accepts all (R = 100). MLP on the 48 distance-vector features, SVM on "
     "[grad, va], N_P/N_R distance thresholds (d <= N) calibrated to the MLP's in-sample precision/recall (spec §5)."
@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         rows = evaluate_spedtest(args.techniques, args.train_fraction, args.seed, mlp, progress=not args.quiet)
         elapsed = time.perf_counter() - t0
-    except InputError as exc:
+    except VprfuseError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(format_markdown(rows))

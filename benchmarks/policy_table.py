@@ -13,13 +13,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from datasets.synthetic import preset_spec
-from datasets.traverse import Traverse
-from fusion.localizers import available_policies
-from fusion.observe import observe
-from fusion.outputs import markdown_table
-from fusion.runs import run_policy
-from integrity.monitor import load_monitor
+from vprfuse.datasets.synthetic import preset_spec
+from vprfuse.datasets.traverse import Traverse
+from vprfuse.fusion.core.localize import available_policies
+from vprfuse.fusion.core.observe import observe
+from vprfuse.fusion.app.outputs import markdown_table
+from vprfuse.fusion.app.runs import run_policy
+from vprfuse.integrity.monitor import load_monitor
 
 COLUMNS = (
     "along_track_mean_m",

@@ -1,7 +1,7 @@
 """Bag logs in and out: ROS1 ``.bag``, ROS2 sqlite3 and ROS2 mcap, read and written with rosbags.
 
 Reading always goes through :class:`rosbags.highlevel.AnyReader` with a default typestore (ROS2 bags recorded by
-ROS carry no type definitions). A log becomes a :class:`~datasets.traverse.Traverse` by the authors' frame sampling
+ROS carry no type definitions). A log becomes a :class:`~vprfuse.datasets.traverse.Traverse` by the authors' frame sampling
 (``ros_tools.rip_bag``, reference-implementation §10): a row is emitted when an image stamp is more than ``1/rate``
 after the last emitted row, holding the latest message of every other topic at or before that stamp; rows that lack
 a required topic are dropped. The spacing test looks at image stamps alone, so a row later dropped for lacking a
@@ -36,8 +36,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from datasets.errors import InputError
-from datasets.traverse import Traverse
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.traverse import Traverse
 
 __all__ = [
     "FORMATS",
@@ -403,9 +403,9 @@ def _check_rate(rate_hz: float | None) -> float | None:
     try:
         r = float(rate_hz)
     except (TypeError, ValueError):
-        raise InputError(f"argument 'rate_hz': expected a positive number of Hz or None, got {rate_hz!r}") from None
+        raise VprfuseError(f"argument 'rate_hz': expected a positive number of Hz or None, got {rate_hz!r}") from None
     if not math.isfinite(r) or r <= 0:
-        raise InputError(f"argument 'rate_hz': expected a positive number of Hz or None, got {rate_hz!r}")
+        raise VprfuseError(f"argument 'rate_hz': expected a positive number of Hz or None, got {rate_hz!r}")
     return r
 
 
@@ -438,7 +438,7 @@ def _check_increasing(stamps_ns: np.ndarray, path: Any, topic: str) -> None:
         d = np.diff(stamps_ns)
         if np.any(d <= 0):
             i = int(np.argmax(d <= 0)) + 1
-            raise InputError(
+            raise VprfuseError(
                 f"{path}: topic {topic!r} field 'header.stamp' must be strictly increasing; message {i} has "
                 f"{int(stamps_ns[i])} ns after {int(stamps_ns[i - 1])} ns (unsorted or duplicate stamps)"
             )
@@ -471,7 +471,7 @@ def _storage_of(path: Path) -> str:
         return "ros2-mcap"
     if path.suffix == ".db3":
         return "ros2-sqlite"
-    raise InputError(
+    raise VprfuseError(
         f"{path}: unrecognised bag; expected a ROS1 '.bag' file, a ROS2 bag folder (metadata.yaml) "
         f"or a ROS2 '.db3'/'.mcap' file"
     )
@@ -479,21 +479,21 @@ def _storage_of(path: Path) -> str:
 
 @contextmanager
 def _open(path: str | os.PathLike[str]) -> Iterator[tuple[Any, Path, str]]:
-    """Open a bag with AnyReader; every rosbags failure becomes one InputError naming the file."""
+    """Open a bag with AnyReader; every rosbags failure becomes one VprfuseError naming the file."""
     from rosbags.highlevel import AnyReader
 
     p = Path(path)
     if not p.exists():
-        raise InputError(f"{p}: bag not found")
+        raise VprfuseError(f"{p}: bag not found")
     storage = _storage_of(p)
     if p.is_dir() and not (p / "metadata.yaml").exists():
-        raise InputError(f"{p}: not a ROS2 bag folder; expected a 'metadata.yaml' in it")
+        raise VprfuseError(f"{p}: not a ROS2 bag folder; expected a 'metadata.yaml' in it")
     try:
         reader = AnyReader([p], default_typestore=_typestore(storage == "ros1"))
         reader.open()
     except Exception as exc:  # rosbags, apsw, mcap and OS errors alike
         detail = _one_line(exc)
-        raise InputError(f"{p}: cannot open bag ({detail}); expected an intact bag, truncated or corrupt?") from None
+        raise VprfuseError(f"{p}: cannot open bag ({detail}); expected an intact bag, truncated or corrupt?") from None
     try:
         yield reader, p, storage
     finally:
@@ -504,7 +504,7 @@ def _open(path: str | os.PathLike[str]) -> Iterator[tuple[Any, Path, str]]:
 
 
 def _raw_messages(reader: Any, path: Path, conns: list[Any], bar: tqdm | None = None) -> Iterator[tuple[Any, int, Any]]:
-    """rosbags' message stream, with read errors (truncated chunks, bad sqlite pages) as InputError."""
+    """rosbags' message stream, with read errors (truncated chunks, bad sqlite pages) as VprfuseError."""
     if not conns:
         return
     gen = reader.messages(connections=conns)
@@ -514,7 +514,7 @@ def _raw_messages(reader: Any, path: Path, conns: list[Any], bar: tqdm | None = 
         except StopIteration:
             return
         except Exception as exc:
-            raise InputError(f"{path}: bag is truncated or corrupt; cannot read messages ({_one_line(exc)})") from None
+            raise VprfuseError(f"{path}: bag is truncated or corrupt; cannot read messages ({_one_line(exc)})") from None
         if bar is not None:
             bar.update(1)
         yield item
@@ -524,7 +524,7 @@ def _deserialize(reader: Any, path: Path, raw: Any, conn: Any, index: int) -> An
     try:
         return reader.deserialize(raw, conn.msgtype)
     except Exception as exc:
-        raise InputError(
+        raise VprfuseError(
             f"{path}: topic {conn.topic!r} message {index} cannot be deserialised as {conn.msgtype} "
             f"({_one_line(exc)}); the bag is corrupt"
         ) from None
@@ -537,15 +537,15 @@ def _topic_list(reader: Any) -> str:
 
 def _resolve(reader: Any, path: Path, topic: str, allowed: Sequence[str], role: str) -> list[Any]:
     if not isinstance(topic, str) or not topic:
-        raise InputError(f"argument '{role}_topic': expected a topic name, got {topic!r}")
+        raise VprfuseError(f"argument '{role}_topic': expected a topic name, got {topic!r}")
     conns = [c for c in reader.connections if c.topic == topic]
     if not conns:
-        raise InputError(
+        raise VprfuseError(
             f"{path}: {role} topic {topic!r} not in the bag; expected one of its topics: {_topic_list(reader)}"
         )
     types = sorted({c.msgtype for c in conns})
     if any(t not in allowed for t in types):
-        raise InputError(f"{path}: {role} topic {topic!r} has type {', '.join(types)}; expected {' or '.join(allowed)}")
+        raise VprfuseError(f"{path}: {role} topic {topic!r} has type {', '.join(types)}; expected {' or '.join(allowed)}")
     return conns
 
 
@@ -674,13 +674,13 @@ def _decode_image(msg: Any, msgtype: str, path: Path, topic: str, index: int) ->
         except cv2.error:
             img = None
         if img is None:
-            raise InputError(f"{where} field 'data': undecodable compressed image (format {msg.format!r})")
+            raise VprfuseError(f"{where} field 'data': undecodable compressed image (format {msg.format!r})")
         if img.ndim == 3 and img.shape[2] == 1:
             img = img[:, :, 0]
         if img.dtype == np.uint16:
             img = (img >> 8).astype(np.uint8)
         if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (3, 4)):
-            raise InputError(
+            raise VprfuseError(
                 f"{where} field 'data': expected an 8/16-bit mono or colour image, got {img.dtype} {img.shape}"
             )
         if img.ndim == 3 and img.shape[2] == 4:
@@ -689,13 +689,13 @@ def _decode_image(msg: Any, msgtype: str, path: Path, topic: str, index: int) ->
 
     enc = str(msg.encoding)
     if enc not in _RAW_ENCODINGS:
-        raise InputError(f"{where} field 'encoding' is {enc!r}; expected one of {', '.join(_RAW_ENCODINGS)}")
+        raise VprfuseError(f"{where} field 'encoding' is {enc!r}; expected one of {', '.join(_RAW_ENCODINGS)}")
     ch, nbytes, order = _RAW_ENCODINGS[enc]
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     row_bytes = w * ch * nbytes
     data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
     if h <= 0 or w <= 0 or step < row_bytes or data.size < h * step:
-        raise InputError(
+        raise VprfuseError(
             f"{where}: undecodable image; expected height*step = {h}*{step} >= {h * row_bytes} bytes with "
             f"step >= width*{ch * nbytes} = {row_bytes}, got {data.size} bytes"
         )
@@ -810,7 +810,7 @@ def read_poses(path: str | os.PathLike[str], topic: str, progress: bool = False)
     Returns
     -------
     PoseSeries
-        Stamps must be strictly increasing (else :class:`InputError`).
+        Stamps must be strictly increasing (else :class:`VprfuseError`).
     """
     with _open(path) as (reader, p, _storage):
         conns = _resolve(reader, p, topic, GT_TYPES, "pose")
@@ -853,7 +853,7 @@ def read_traverse(
     rate_hz : float or None
         Sampling rate, Hz (10 as the paper); ``None`` keeps every image.
     descriptor : str, optional
-        A :mod:`datasets.descriptors` registry name ("hog", "sad"): images become descriptors, computed in
+        A :mod:`vprfuse.datasets.descriptors` registry name ("hog", "sad"): images become descriptors, computed in
         batches of :data:`DESCRIPTOR_BATCH` while reading so that decoded images are not all held at once.
     keep_images : bool, optional
         Keep the decoded images; default True without ``descriptor``, False with it.
@@ -871,22 +871,22 @@ def read_traverse(
 
     Raises
     ------
-    InputError
+    VprfuseError
         Missing file, missing topic or one of the wrong type, corrupt or truncated bag, undecodable image, unsorted
         or duplicate stamps, inconsistent image sizes or descriptor lengths, or no row left.
     """
     rate = _check_rate(rate_hz)
     if descriptor is not None and descriptor_topic is not None:
-        raise InputError("arguments 'descriptor' and 'descriptor_topic': give one source of descriptors, not both")
+        raise VprfuseError("arguments 'descriptor' and 'descriptor_topic': give one source of descriptors, not both")
     if image_topic is None and descriptor is not None:
-        raise InputError("argument 'descriptor': needs images to describe, but 'image_topic' is None")
+        raise VprfuseError("argument 'descriptor': needs images to describe, but 'image_topic' is None")
     if keep_images is None:
         keep_images = descriptor is None and image_topic is not None
     if keep_images and image_topic is None:
-        raise InputError("argument 'keep_images': there are no images to keep when 'image_topic' is None")
+        raise VprfuseError("argument 'keep_images': there are no images to keep when 'image_topic' is None")
     model = None
     if descriptor is not None:
-        from datasets.descriptors import get_descriptor  # lazy: the descriptor stack is optional here
+        from vprfuse.datasets.descriptors import get_descriptor  # lazy: the descriptor stack is optional here
 
         model = get_descriptor(descriptor)
 
@@ -952,7 +952,7 @@ def read_traverse(
                     if role != sample_role:
                         continue
                     if prev_sample_ns is not None and stamp <= prev_sample_ns:
-                        raise InputError(
+                        raise VprfuseError(
                             f"{p}: topic {conn.topic!r} field 'header.stamp' must be strictly increasing; message "
                             f"{index} has {stamp} ns after {prev_sample_ns} ns (unsorted or duplicate stamps)"
                         )
@@ -965,7 +965,7 @@ def read_traverse(
                         if shape is None:
                             shape = img.shape
                         elif img.shape != shape:
-                            raise InputError(
+                            raise VprfuseError(
                                 f"{p}: topic {conn.topic!r} message {index} field 'data': image of shape "
                                 f"{img.shape}, expected {shape} like the first sampled image"
                             )
@@ -976,7 +976,7 @@ def read_traverse(
 
         sample_topic = image_topic if image_topic is not None else odom_topic
         if not row_ns:
-            raise InputError(f"{p}: topic {sample_topic!r} has no messages; expected at least one to sample rows on")
+            raise VprfuseError(f"{p}: topic {sample_topic!r} has no messages; expected at least one to sample rows on")
         rows = np.array(row_ns, dtype=np.int64)
         odom_series = odom.finish(p)
         keep = np.ones(len(rows), dtype=bool)
@@ -991,7 +991,7 @@ def read_traverse(
             _check_increasing(ds, p, descriptor_topic)
             lengths = {len(r) for r in desc_rows}
             if len(lengths) > 1:
-                raise InputError(
+                raise VprfuseError(
                     f"{p}: topic {descriptor_topic!r} field 'data': descriptors of lengths {sorted(lengths)}; "
                     f"expected one length"
                 )
@@ -1003,7 +1003,7 @@ def read_traverse(
             keep &= idx >= 0
         if not keep.any():
             lacking = [r for r, idx in lookups.items() if not (idx >= 0).any()] or list(lookups)
-            raise InputError(
+            raise VprfuseError(
                 f"{p}: none of the {len(rows)} sampled rows of {sample_topic!r} has a {'/'.join(lacking)} message "
                 f"at or before it; expected those topics to overlap in time"
             )
@@ -1093,7 +1093,7 @@ class _MessageFactory:
     def compressed(self, seq: int, stamp_ns: int, img: np.ndarray) -> Any:
         ok, buf = cv2.imencode(".png", np.ascontiguousarray(img))
         if not ok:  # pragma: no cover - OpenCV encodes any uint8 mono/BGR image
-            raise InputError(f"image {seq}: OpenCV could not PNG-encode an image of shape {img.shape}")
+            raise VprfuseError(f"image {seq}: OpenCV could not PNG-encode an image of shape {img.shape}")
         fmt = "mono8; png compressed" if img.ndim == 2 else "bgr8; png compressed bgr8"
         return self.t[COMPRESSED_IMAGE](
             header=self.header(seq, stamp_ns, "camera"), format=fmt, data=buf.reshape(-1).astype(np.uint8)
@@ -1136,7 +1136,7 @@ def write_bag(
     topics : BagTopics
     image_format : {"raw", "compressed"}
     overwrite : bool
-        Replace an existing ``path``; otherwise an existing path is an :class:`InputError`.
+        Replace an existing ``path``; otherwise an existing path is an :class:`VprfuseError`.
     progress : bool
         Show a tqdm bar over rows.
 
@@ -1151,33 +1151,33 @@ def write_bag(
     from rosbags.rosbag2 import Writer as Writer2
 
     if not isinstance(traverse, Traverse):
-        raise InputError(f"argument 'traverse': expected a Traverse, got {type(traverse).__name__}")
+        raise VprfuseError(f"argument 'traverse': expected a Traverse, got {type(traverse).__name__}")
     traverse.validate()
     if format not in FORMATS:
-        raise InputError(f"argument 'format': expected one of {', '.join(FORMATS)}, got {format!r}")
+        raise VprfuseError(f"argument 'format': expected one of {', '.join(FORMATS)}, got {format!r}")
     if image_format not in IMAGE_FORMATS:
-        raise InputError(f"argument 'image_format': expected one of {', '.join(IMAGE_FORMATS)}, got {image_format!r}")
+        raise VprfuseError(f"argument 'image_format': expected one of {', '.join(IMAGE_FORMATS)}, got {image_format!r}")
     if not isinstance(topics, BagTopics):
-        raise InputError(f"argument 'topics': expected a BagTopics, got {type(topics).__name__}")
+        raise VprfuseError(f"argument 'topics': expected a BagTopics, got {type(topics).__name__}")
     if not isinstance(topics.odom, str) or not topics.odom:
-        raise InputError("argument 'topics': field 'odom' must be a topic name; odometry is always written")
+        raise VprfuseError("argument 'topics': field 'odom' must be a topic name; odometry is always written")
     p = Path(path)
     if format == "ros1" and p.suffix != ".bag":
-        raise InputError(f"{p}: a ROS1 bag needs a '.bag' file name (readers tell ROS1 from ROS2 by it)")
+        raise VprfuseError(f"{p}: a ROS1 bag needs a '.bag' file name (readers tell ROS1 from ROS2 by it)")
     if format != "ros1" and p.suffix == ".bag":
-        raise InputError(f"{p}: a ROS2 bag is a folder; expected a name not ending in '.bag'")
+        raise VprfuseError(f"{p}: a ROS2 bag is a folder; expected a name not ending in '.bag'")
     if (p.exists() or p.is_symlink()) and not overwrite:
-        raise InputError(f"{p}: already exists; pass overwrite=True to replace it")
+        raise VprfuseError(f"{p}: already exists; pass overwrite=True to replace it")
 
     t_s = traverse.times_s
     if len(t_s) and (t_s[0] < 0 or t_s[-1] >= 2**31):
-        raise InputError(f"{traverse.source}: field 'times_s' must lie in [0, 2**31) s for ROS stamps")
+        raise VprfuseError(f"{traverse.source}: field 'times_s' must lie in [0, 2**31) s for ROS stamps")
     stamps = seconds_to_ns(t_s).tolist()
     streams: list[tuple[str, str, str]] = []  # (role, topic, msgtype)
     if topics.image is not None and traverse.images is not None:
         im = traverse.images
         if not (im.ndim == 3 or (im.ndim == 4 and im.shape[3] == 3)):
-            raise InputError(f"{traverse.source}: field 'images' must be mono (N,H,W) or BGR (N,H,W,3), got {im.shape}")
+            raise VprfuseError(f"{traverse.source}: field 'images' must be mono (N,H,W) or BGR (N,H,W,3), got {im.shape}")
         streams.append(("image", topics.image, COMPRESSED_IMAGE if image_format == "compressed" else IMAGE))
     streams.append(("odom", topics.odom, ODOMETRY))
     if topics.gt is not None and traverse.gt_xyyaw is not None:
@@ -1186,7 +1186,7 @@ def write_bag(
         streams.append(("descriptor", topics.descriptor, FLOAT32_ARRAY))
     names = [s[1] for s in streams]
     if len(set(names)) != len(names):
-        raise InputError(f"argument 'topics': streams must have distinct topics, got {names}")
+        raise VprfuseError(f"argument 'topics': streams must have distinct topics, got {names}")
     label = str(traverse.metadata.get("descriptor") or "")
 
     ros1 = format == "ros1"

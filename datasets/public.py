@@ -9,10 +9,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from datasets.errors import InputError
+from vprfuse.errors import VprfuseError
 
 if TYPE_CHECKING:
-    from datasets.synthetic import TraversePair
+    from vprfuse.datasets.synthetic import TraversePair
 
 #: Environment variable that overrides where the shared data lives.
 DATA_ENV = "VPRFUSE_SHARED_DATA"
@@ -28,7 +28,7 @@ def shared_data_root() -> Path:
 
 def _require(path: Path, what: str) -> Path:
     if not path.exists():
-        raise InputError(f"{path}: {what} not found; set {DATA_ENV} to the folder holding the shared data")
+        raise VprfuseError(f"{path}: {what} not found; set {DATA_ENV} to the folder holding the shared data")
     return path
 
 
@@ -77,7 +77,7 @@ def load_spedtest(technique: str, root: Path | None = None) -> SpedTestScores:
         sim = z["similarity"].astype(np.float64)
         correct = z["correct"].astype(bool)
     if sim.shape != correct.shape or sim.ndim != 2:
-        raise InputError(f"{path}: fields 'similarity' {sim.shape} and 'correct' {correct.shape} must match")
+        raise VprfuseError(f"{path}: fields 'similarity' {sim.shape} and 'correct' {correct.shape} must match")
     lo, hi = float(np.min(sim)), float(np.max(sim))
     dist = (hi - sim) / (hi - lo) if hi > lo else np.zeros_like(sim)
     return SpedTestScores(technique=technique, distances=dist, correct=correct)
@@ -94,7 +94,7 @@ def nordland_places(root: Path | None = None, reference: str = "summer", query: 
     qry_dir = _require(folder / query, f"Nordland season folder {query!r}")
     names = sorted({p.name for p in ref_dir.glob("*.png")} & {p.name for p in qry_dir.glob("*.png")})
     if not names:
-        raise InputError(f"{folder}: no image names common to seasons {reference!r} and {query!r} (*.png)")
+        raise VprfuseError(f"{folder}: no image names common to seasons {reference!r} and {query!r} (*.png)")
     return names
 
 
@@ -103,7 +103,7 @@ def _read_grey(path: Path) -> np.ndarray:
 
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if img is None:
-        raise InputError(f"{path}: cannot decode image (expected a PNG)")
+        raise VprfuseError(f"{path}: cannot decode image (expected a PNG)")
     return img
 
 
@@ -125,7 +125,7 @@ def load_nordland_pair(
     default 1 m, a 3576-place route is 3.6 km long. ``tolerance_m = 1.5 * spacing_m``: a match one place away is
     in tolerance and two places away is not, i.e. the usual "±1 frame" of Nordland R@1 (spec §2 labels use
     ``<=``, and the half-spacing margin keeps rounding out of it). Wheel odometry for both traverses comes from
-    :func:`datasets.synthetic.simulate_wheel_odometry` (1-2 % scale error, heading drift, noise).
+    :func:`vprfuse.datasets.synthetic.simulate_wheel_odometry` (1-2 % scale error, heading drift, noise).
 
     Parameters
     ----------
@@ -152,29 +152,29 @@ def load_nordland_pair(
 
     Raises
     ------
-    InputError
+    VprfuseError
         Data absent (the message names the folder expected, see :data:`DATA_ENV`), or a bad argument.
     """
-    from datasets.synthetic import TraversePair, simulate_wheel_odometry
-    from datasets.traverse import Traverse
+    from vprfuse.datasets.synthetic import TraversePair, simulate_wheel_odometry
+    from vprfuse.datasets.traverse import Traverse
 
     if not (isinstance(spacing_m, int | float) and np.isfinite(spacing_m) and spacing_m > 0):
-        raise InputError(f"argument 'spacing_m': expected a positive distance in metres, got {spacing_m!r}")
+        raise VprfuseError(f"argument 'spacing_m': expected a positive distance in metres, got {spacing_m!r}")
     if not (isinstance(rate_hz, int | float) and np.isfinite(rate_hz) and rate_hz > 0):
-        raise InputError(f"argument 'rate_hz': expected a positive rate in Hz, got {rate_hz!r}")
+        raise VprfuseError(f"argument 'rate_hz': expected a positive rate in Hz, got {rate_hz!r}")
     if isinstance(start, bool) or not isinstance(start, int | np.integer) or start < 0:
-        raise InputError(f"argument 'start': expected a non-negative integer, got {start!r}")
+        raise VprfuseError(f"argument 'start': expected a non-negative integer, got {start!r}")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise InputError(f"argument 'seed': expected a non-negative integer, got {seed!r}")
+        raise VprfuseError(f"argument 'seed': expected a non-negative integer, got {seed!r}")
     folder = (root or shared_data_root()) / "nordland"
     names = nordland_places(root, reference, query)
     if start >= len(names):
-        raise InputError(f"argument 'start': {start} is past the last of {len(names)} places in {folder}")
+        raise VprfuseError(f"argument 'start': {start} is past the last of {len(names)} places in {folder}")
     if n_places is not None:
         if isinstance(n_places, bool) or not isinstance(n_places, int | np.integer) or n_places < 2:
-            raise InputError(f"argument 'n_places': expected an integer >= 2 or None, got {n_places!r}")
+            raise VprfuseError(f"argument 'n_places': expected an integer >= 2 or None, got {n_places!r}")
         if start + n_places > len(names):
-            raise InputError(
+            raise VprfuseError(
                 f"argument 'n_places': {n_places} places from start={start} exceed the {len(names)} in {folder}"
             )
         names = names[start : start + int(n_places)]
@@ -214,7 +214,7 @@ def load_nordland_pair(
         )
     shapes = {t.images.shape[1:] for t in traverses}
     if len(shapes) != 1:
-        raise InputError(f"{folder}: seasons {reference!r} and {query!r} have different image sizes {sorted(shapes)}")
+        raise VprfuseError(f"{folder}: seasons {reference!r} and {query!r} have different image sizes {sorted(shapes)}")
     return TraversePair(
         reference=traverses[0],
         query=traverses[1],

@@ -39,8 +39,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from datasets.errors import InputError
-from datasets.traverse import Traverse
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.traverse import Traverse
 
 __all__ = [
     "PRESETS",
@@ -159,12 +159,12 @@ _REFERENCE: dict[str, Any] = {
 
 
 def preset_spec(preset: str) -> PresetSpec:
-    """The :class:`PresetSpec` of ``preset``; :class:`InputError` for an unknown name."""
+    """The :class:`PresetSpec` of ``preset``; :class:`VprfuseError` for an unknown name."""
     try:
         return _SPECS[preset]
     except (KeyError, TypeError):
         expected = ", ".join(PRESETS)
-        raise InputError(f"argument 'preset': unknown preset {preset!r}; expected one of {expected}") from None
+        raise VprfuseError(f"argument 'preset': unknown preset {preset!r}; expected one of {expected}") from None
 
 
 def _rng(seed: int, preset: str, *stream: int) -> np.random.Generator:
@@ -174,7 +174,7 @@ def _rng(seed: int, preset: str, *stream: int) -> np.random.Generator:
 
 def _check_seed(seed: Any) -> int:
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise InputError(f"argument 'seed': expected a non-negative integer, got {seed!r}")
+        raise VprfuseError(f"argument 'seed': expected a non-negative integer, got {seed!r}")
     return int(seed)
 
 
@@ -267,7 +267,7 @@ def make_route(preset: str, seed: int = 0, length_m: float | None = None) -> Rou
     seed = _check_seed(seed)
     length = spec.length_m if length_m is None else float(length_m)
     if not np.isfinite(length) or length < 10.0:
-        raise InputError(f"argument 'length_m': expected a route length >= 10 m, got {length_m!r}")
+        raise VprfuseError(f"argument 'length_m': expected a route length >= 10 m, got {length_m!r}")
     rng = _rng(seed, preset, 0)
     if spec.kind == "office":
         aspect = rng.uniform(1.2, 2.2)
@@ -555,7 +555,7 @@ def simulate_wheel_odometry(
     """
     gt = np.asarray(gt_xyyaw, dtype=np.float64)
     if gt.ndim != 2 or gt.shape[1] != 3 or len(gt) < 1:
-        raise InputError(f"argument 'gt_xyyaw': expected shape (N, 3) with N >= 1, got {gt.shape}")
+        raise VprfuseError(f"argument 'gt_xyyaw': expected shape (N, 3) with N >= 1, got {gt.shape}")
 
     def signed(lo: float, hi: float) -> float:
         return float(rng.choice([-1.0, 1.0]) * rng.uniform(lo, hi))
@@ -689,7 +689,7 @@ class TraversePair:
     tolerance_m : float
         In-tolerance radius for labels (spec §2: reference-to-reference error ``<=`` this).
     preset : str
-        ``"office"``, ..., or ``"nordland"`` for :func:`datasets.public.load_nordland_pair`.
+        ``"office"``, ..., or ``"nordland"`` for :func:`vprfuse.datasets.public.load_nordland_pair`.
     condition : str
         The query's condition (``"normal"``/``"adverse"``, or the seasons for Nordland).
     """
@@ -773,7 +773,7 @@ def make_pair(
     spec = preset_spec(preset)
     if condition not in CONDITIONS:
         expected = ", ".join(CONDITIONS)
-        raise InputError(f"argument 'condition': unknown condition {condition!r}; expected one of {expected}")
+        raise VprfuseError(f"argument 'condition': unknown condition {condition!r}; expected one of {expected}")
     seed = _check_seed(seed)
     world = _make_world(preset, seed, length_m)
     length = world.route.length_m
@@ -794,7 +794,7 @@ def make_pair(
     t0 = _T0_S + 86_400.0 * (1 + CONDITIONS.index(condition))
     query = _traverse(world, q_pano, seed, stream, "query", s_range, condition, cond, t0, meta)
     if descriptor is not None:
-        from datasets.descriptors import get_descriptor
+        from vprfuse.datasets.descriptors import get_descriptor
 
         desc = get_descriptor(descriptor)
         for tr in (reference, query):
@@ -820,7 +820,7 @@ def write_world(
     """Write synthetic traverses as bag logs, plus ``manifest.json`` describing the pairs.
 
     For each preset one reference bag ``<preset>_reference`` (shared by the conditions) and one query bag per
-    condition ``<preset>_<condition>_query`` are written with :func:`datasets.bags.write_bag` on its default
+    condition ``<preset>_<condition>_query`` are written with :func:`vprfuse.datasets.bags.write_bag` on its default
     topics (``/camera/image_raw`` mono8, ``/odom`` wheel odometry, ``/ground_truth/odom`` map-frame ground
     truth). ROS1 bags end in ``.bag``; ROS2 bags are folders.
 
@@ -848,19 +848,19 @@ def write_world(
         ``{"preset", "condition", "reference", "query", "tolerance_m", "route_length_m"}`` per pair with paths
         relative to ``out_dir``, plus ``seed``, ``format``, ``image_format`` and the topics.
     """
-    from datasets.bags import BagTopics, write_bag  # lazy: only this function needs rosbags
+    from vprfuse.datasets.bags import BagTopics, write_bag  # lazy: only this function needs rosbags
 
     if format not in _BAG_SUFFIX:
-        raise InputError(f"argument 'format': expected one of {', '.join(_BAG_SUFFIX)}, got {format!r}")
+        raise VprfuseError(f"argument 'format': expected one of {', '.join(_BAG_SUFFIX)}, got {format!r}")
     if image_format not in ("raw", "compressed"):
-        raise InputError(f"argument 'image_format': expected 'raw' or 'compressed', got {image_format!r}")
+        raise VprfuseError(f"argument 'image_format': expected 'raw' or 'compressed', got {image_format!r}")
     presets = [presets] if isinstance(presets, str) else list(presets)
     conditions = [conditions] if isinstance(conditions, str) else list(conditions)
     for p in presets:
         preset_spec(p)
     for c in conditions:
         if c not in CONDITIONS:
-            raise InputError(f"argument 'conditions': unknown condition {c!r}; expected one of {', '.join(CONDITIONS)}")
+            raise VprfuseError(f"argument 'conditions': unknown condition {c!r}; expected one of {', '.join(CONDITIONS)}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     topics = BagTopics()

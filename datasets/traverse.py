@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from datasets.errors import InputError
+from vprfuse.errors import VprfuseError
 
 _FORMAT = "vprfuse-traverse/1"
 
@@ -83,17 +83,17 @@ class Traverse:
         return str(self.metadata.get("source", "<memory>"))
 
     def validate(self) -> None:
-        """Check shapes, finiteness and time order; raise :class:`InputError` naming the field."""
+        """Check shapes, finiteness and time order; raise :class:`VprfuseError` naming the field."""
         src = self.source
         t = self.times_s
         if t.ndim != 1:
-            raise InputError(f"{src}: field 'times_s' must have shape (N,), got {t.shape}")
+            raise VprfuseError(f"{src}: field 'times_s' must have shape (N,), got {t.shape}")
         n = t.shape[0]
         if not np.all(np.isfinite(t)):
-            raise InputError(f"{src}: field 'times_s' has non-finite stamps at rows {_bad_rows(t)}")
+            raise VprfuseError(f"{src}: field 'times_s' has non-finite stamps at rows {_bad_rows(t)}")
         if n > 1 and np.any(np.diff(t) <= 0):
             row = int(np.argmax(np.diff(t) <= 0)) + 1
-            raise InputError(
+            raise VprfuseError(
                 f"{src}: field 'times_s' must be strictly increasing; row {row} has {t[row]!r} "
                 f"after {t[row - 1]!r} (unsorted or duplicate stamps)"
             )
@@ -102,19 +102,19 @@ class Traverse:
             if a is None:
                 continue
             if a.shape != (n, 3):
-                raise InputError(f"{src}: field '{name}' must have shape ({n}, 3), got {a.shape}")
+                raise VprfuseError(f"{src}: field '{name}' must have shape ({n}, 3), got {a.shape}")
             if not np.all(np.isfinite(a)):
-                raise InputError(f"{src}: field '{name}' has NaN or infinite values at rows {_bad_rows(a)}")
+                raise VprfuseError(f"{src}: field '{name}' has NaN or infinite values at rows {_bad_rows(a)}")
         if self.descriptors is not None:
             d = self.descriptors
             if d.ndim != 2 or d.shape[0] != n:
-                raise InputError(f"{src}: field 'descriptors' must have shape ({n}, d), got {d.shape}")
+                raise VprfuseError(f"{src}: field 'descriptors' must have shape ({n}, d), got {d.shape}")
             if not np.all(np.isfinite(d)):
-                raise InputError(f"{src}: field 'descriptors' has NaN or infinite values at rows {_bad_rows(d)}")
+                raise VprfuseError(f"{src}: field 'descriptors' has NaN or infinite values at rows {_bad_rows(d)}")
         if self.images is not None:
             im = self.images
             if im.ndim not in (3, 4) or im.shape[0] != n or im.dtype != np.uint8:
-                raise InputError(
+                raise VprfuseError(
                     f"{src}: field 'images' must be uint8 of shape ({n}, H, W[, 3]), got {im.dtype} {im.shape}"
                 )
 
@@ -128,7 +128,7 @@ class Traverse:
     def gt_arclength_m(self) -> np.ndarray:
         """Cumulative ground-truth path length, shape (N,), metres; raises when there is no ground truth."""
         if self.gt_xyyaw is None:
-            raise InputError(f"{self.source}: field 'gt_xyyaw' is missing; ground truth is needed here")
+            raise VprfuseError(f"{self.source}: field 'gt_xyyaw' is missing; ground truth is needed here")
         return path_length_m(self.gt_xyyaw)
 
     @property
@@ -181,23 +181,23 @@ class Traverse:
         """Read a traverse written by :meth:`save` (``allow_pickle=False``)."""
         path = Path(path)
         if not path.exists():
-            raise InputError(f"{path}: traverse file not found")
+            raise VprfuseError(f"{path}: traverse file not found")
         try:
             with np.load(path, allow_pickle=False) as z:
                 files = set(z.files)
                 missing = [k for k in ("format", "times_s", "odom_xyyaw", "metadata_json") if k not in files]
                 if missing:
-                    raise InputError(f"{path}: not a vprfuse traverse file; missing field(s) {', '.join(missing)}")
+                    raise VprfuseError(f"{path}: not a vprfuse traverse file; missing field(s) {', '.join(missing)}")
                 if str(z["format"]) != _FORMAT:
-                    raise InputError(f"{path}: field 'format' is {str(z['format'])!r}, expected {_FORMAT!r}")
+                    raise VprfuseError(f"{path}: field 'format' is {str(z['format'])!r}, expected {_FORMAT!r}")
                 meta = json.loads(str(z["metadata_json"]))
                 meta["source"] = str(path)
                 opt = {k: (z[k] if k in files else None) for k in ("gt_xyyaw", "descriptors", "images")}
                 return cls(times_s=z["times_s"], odom_xyyaw=z["odom_xyyaw"], metadata=meta, **opt)
-        except InputError:
+        except VprfuseError:
             raise
         except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
-            raise InputError(f"{path}: cannot read traverse file ({type(exc).__name__}: {exc})") from None
+            raise VprfuseError(f"{path}: cannot read traverse file ({type(exc).__name__}: {exc})") from None
 
 
 def _bad_rows(a: np.ndarray, limit: int = 5) -> str:

@@ -1,3 +1,1 @@
-"""The localizer: factor graph and gating policies, Kalman filter, HoQ, metrics, experiments, the CLI."""
-
-__version__ = "0.1.0"
+"""The localizer: core (policies, graph, filter, HoQ), evaluation (metrics, experiments) and the application."""

@@ -1,8 +1,8 @@
 """Single-query verification on real VPR outputs: the monitors on VPR-Bench's SPEDTest (issue 2, item 8).
 
 For each technique, the queries are split (seeded) into a training and a test part. On the training part we fit
-the distance-only MLP (layout ``"48"``, :func:`integrity.features.distance_features` of each query's distance
-vector), the SVM (``[grad, va]``, :func:`integrity.features.svm_factors`) and the naive thresholds N_P / N_R
+the distance-only MLP (layout ``"48"``, :func:`vprfuse.integrity.features.distance_features` of each query's distance
+vector), the SVM (``[grad, va]``, :func:`vprfuse.integrity.features.svm_factors`) and the naive thresholds N_P / N_R
 (calibrated against the MLP's in-sample verdicts, spec §5). On the test part we report, for the matches each
 method accepts: precision (share of accepted best matches that are correct), recall (share of the correct best
 matches that are accepted) and accuracy (share of queries whose match is correctly accepted or rejected), beside
@@ -27,12 +27,12 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from datasets.errors import InputError
-from datasets.public import SpedTestScores, load_spedtest, spedtest_techniques
-from integrity.features import distance_features, svm_factors
-from integrity.mlp import MLPMonitor
-from integrity.svm import SVMMonitor
-from integrity.thresholds import ThresholdMonitor, calibrate_naive_thresholds
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.public import SpedTestScores, load_spedtest, spedtest_techniques
+from vprfuse.integrity.features import distance_features, svm_factors
+from vprfuse.integrity.mlp import MLPMonitor
+from vprfuse.integrity.svm import SVMMonitor
+from vprfuse.integrity.thresholds import ThresholdMonitor, calibrate_naive_thresholds
 
 #: Methods reported per technique, in table order.
 METHODS = ("baseline", "mlp", "svm", "n_p", "n_r")
@@ -64,9 +64,9 @@ def split_queries(n_queries: int, train_fraction: float = 0.5, seed: int = 0) ->
     ``round(train_fraction * n_queries)`` queries train (at least one on each side).
     """
     if not 0.0 < train_fraction < 1.0:
-        raise InputError(f"train_fraction: expected a share in (0, 1), got {train_fraction!r}")
+        raise VprfuseError(f"train_fraction: expected a share in (0, 1), got {train_fraction!r}")
     if n_queries < 2:
-        raise InputError(f"n_queries: need at least 2 queries to split, got {n_queries}")
+        raise VprfuseError(f"n_queries: need at least 2 queries to split, got {n_queries}")
     n_train = min(max(1, round(train_fraction * n_queries)), n_queries - 1)
     perm = np.random.default_rng(seed).permutation(n_queries)
     return np.sort(perm[:n_train]), np.sort(perm[n_train:])
@@ -175,14 +175,14 @@ def evaluate_spedtest(
 ) -> list[dict[str, Any]]:
     """:func:`evaluate_scores` for each SPEDTest technique (default: all found under ``root``).
 
-    Distances come from :func:`datasets.public.load_spedtest`, which maps each technique's similarity matrix
+    Distances come from :func:`vprfuse.datasets.public.load_spedtest`, which maps each technique's similarity matrix
     affinely onto [0, 1] distances (``(s_max - s) / (s_max - s_min)``): rankings and relative spreads are kept.
     """
     available = spedtest_techniques(root)
     names = list(available if techniques is None else techniques)
     unknown = [t for t in names if t not in available]
     if unknown:
-        raise InputError(f"techniques: unknown SPEDTest technique(s) {unknown}, expected some of {available}")
+        raise VprfuseError(f"techniques: unknown SPEDTest technique(s) {unknown}, expected some of {available}")
     rows: list[dict[str, Any]] = []
     for name in tqdm(names, desc="SPEDTest", unit="technique", disable=not progress):
         rows += evaluate_scores(load_spedtest(name, root), train_fraction, seed, mlp_params, progress=False)

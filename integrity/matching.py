@@ -31,8 +31,8 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from datasets.errors import InputError
-from integrity.features import (
+from vprfuse.errors import VprfuseError
+from vprfuse.integrity.features import (
     LAYOUTS,
     N_FEATURES,
     _as_real_array,
@@ -92,7 +92,7 @@ class VPRMatches:
     match_distance : ndarray, shape (N,), float64
         The best-match distance.
     features : dict of str to ndarray, each shape (N, k)
-        One entry per requested layout (keys of :data:`integrity.features.LAYOUTS`); a monitor reads
+        One entry per requested layout (keys of :data:`vprfuse.integrity.features.LAYOUTS`); a monitor reads
         ``features[monitor.layout]``.
     """
 
@@ -149,7 +149,7 @@ def iter_distance_chunks(
 
     Raises
     ------
-    InputError
+    VprfuseError
         On bad descriptors or when ``max_elements < Nr`` (one query's distances would not fit).
     """
     qry, ref = _check_descriptors(query_desc, ref_desc)  # checked now, not at the first next()
@@ -190,21 +190,21 @@ def ground_truth(query_xy: np.ndarray, ref_xy: np.ndarray, match_index: np.ndarr
     qxy = _check_xy(query_xy, "query_xy")
     rxy = _check_xy(ref_xy, "ref_xy")
     if rxy.shape[0] == 0:
-        raise InputError("ref_xy: shape (0, 2); expected at least one reference position")
+        raise VprfuseError("ref_xy: shape (0, 2); expected at least one reference position")
     idx = np.asarray(match_index)
     if idx.ndim != 1 or idx.shape[0] != qxy.shape[0]:
-        raise InputError(f"match_index: shape {idx.shape}; expected ({qxy.shape[0]},), one index per query")
+        raise VprfuseError(f"match_index: shape {idx.shape}; expected ({qxy.shape[0]},), one index per query")
     if idx.size and idx.dtype.kind not in "iu":
-        raise InputError(f"match_index: dtype {idx.dtype}; expected integer reference indices")
+        raise VprfuseError(f"match_index: dtype {idx.dtype}; expected integer reference indices")
     idx = idx.astype(np.int64)
     bad = np.flatnonzero((idx < 0) | (idx >= rxy.shape[0]))
     if bad.size:
-        raise InputError(
+        raise VprfuseError(
             f"match_index: row {bad[0]} is {idx[bad[0]]}; expected an index in [0, {rxy.shape[0]}) of ref_xy"
         )
     tol = float(tolerance_m)
     if not np.isfinite(tol) or tol < 0:
-        raise InputError(f"tolerance_m: {tolerance_m!r}; expected a finite distance >= 0 (m)")
+        raise VprfuseError(f"tolerance_m: {tolerance_m!r}; expected a finite distance >= 0 (m)")
 
     true_index = np.empty(qxy.shape[0], dtype=np.int64)
     step = max(1, _GT_BLOCK_ELEMENTS // rxy.shape[0])
@@ -243,9 +243,9 @@ def match(
     ref_desc : ndarray, shape (Nr, d)
         Reference descriptors, ``Nr >= 1``.
     layouts : iterable of str
-        Which feature layouts to compute, keys of :data:`integrity.features.LAYOUTS`: ``"192"``
-        (:func:`~integrity.features.monitor_features`), ``"48"`` (the distance block alone), ``"svm"``
-        (:func:`~integrity.features.svm_factors`), ``"distance"`` (the best-match distance, shape (N, 1)).
+        Which feature layouts to compute, keys of :data:`vprfuse.integrity.features.LAYOUTS`: ``"192"``
+        (:func:`~vprfuse.integrity.features.monitor_features`), ``"48"`` (the distance block alone), ``"svm"``
+        (:func:`~vprfuse.integrity.features.svm_factors`), ``"distance"`` (the best-match distance, shape (N, 1)).
     max_elements : int
         Bound on the query x reference elements held at once: the tasks in flight together multiply at most
         ``max(1, max_elements // Nr)`` queries (products in the descriptor dtype), and float64 distances exist
@@ -374,9 +374,9 @@ def _chunk_rows(n_ref: int, max_elements: int) -> int:
     try:
         limit = int(max_elements)
     except (TypeError, ValueError):
-        raise InputError(f"max_elements: {max_elements!r}; expected a positive integer") from None
+        raise VprfuseError(f"max_elements: {max_elements!r}; expected a positive integer") from None
     if limit < n_ref:
-        raise InputError(
+        raise VprfuseError(
             f"max_elements: {limit} is below the {n_ref} references; expected at least one query's distances"
         )
     return limit // n_ref
@@ -441,13 +441,13 @@ def _check_descriptors(query_desc: object, ref_desc: object) -> tuple[np.ndarray
     ref = _as_real_array(ref_desc, "ref_desc")
     for arr, name, rows in ((qry, "query_desc", "Nq"), (ref, "ref_desc", "Nr")):
         if arr.ndim != 2:
-            raise InputError(f"{name}: shape {arr.shape}; expected a 2-D array ({rows}, d)")
+            raise VprfuseError(f"{name}: shape {arr.shape}; expected a 2-D array ({rows}, d)")
     if ref.shape[0] == 0:
-        raise InputError(f"ref_desc: shape {ref.shape}; expected a non-empty reference set (Nr >= 1)")
+        raise VprfuseError(f"ref_desc: shape {ref.shape}; expected a non-empty reference set (Nr >= 1)")
     if ref.shape[1] == 0:
-        raise InputError(f"ref_desc: shape {ref.shape}; expected descriptors of dimension d >= 1")
+        raise VprfuseError(f"ref_desc: shape {ref.shape}; expected descriptors of dimension d >= 1")
     if qry.shape[1] != ref.shape[1]:
-        raise InputError(
+        raise VprfuseError(
             f"query_desc: descriptor dimension {qry.shape[1]} differs from ref_desc's {ref.shape[1]}; "
             "expected the same d"
         )
@@ -461,13 +461,13 @@ def _check_layouts(layouts: Iterable[str] | str) -> tuple[str, ...]:
     names = (layouts,) if isinstance(layouts, str) else tuple(layouts)
     for name in names:
         if name not in LAYOUTS:
-            raise InputError(f"layouts: unknown layout {name!r}; expected some of {sorted(LAYOUTS)}")
+            raise VprfuseError(f"layouts: unknown layout {name!r}; expected some of {sorted(LAYOUTS)}")
     return tuple(dict.fromkeys(names))
 
 
 def _check_xy(values: object, name: str) -> np.ndarray:
     arr = _as_real_array(values, name).astype(np.float64, copy=False)
     if arr.ndim != 2 or arr.shape[1] != 2:
-        raise InputError(f"{name}: shape {arr.shape}; expected (N, 2) x, y positions (m)")
+        raise VprfuseError(f"{name}: shape {arr.shape}; expected (N, 2) x, y positions (m)")
     _check_finite(arr, name)
     return arr

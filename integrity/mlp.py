@@ -20,8 +20,8 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from datasets.errors import InputError
-from integrity.monitor import (
+from vprfuse.errors import VprfuseError
+from vprfuse.integrity.monitor import (
     Monitor,
     check_layout,
     check_probability_threshold,
@@ -177,22 +177,22 @@ class MLPMonitor(Monitor):
         self.layout = check_layout(layout)
         for name, value in (("hidden", hidden), ("n_layers", n_layers), ("batch_size", batch_size)):
             if int(value) != value or value < 1:
-                raise InputError(f"{name}: expected a positive integer, got {value!r}")
+                raise VprfuseError(f"{name}: expected a positive integer, got {value!r}")
         for name, value in (("epochs", epochs), ("patience", patience), ("predict_batch_size", predict_batch_size)):
             if int(value) != value or value < 1:
-                raise InputError(f"{name}: expected a positive integer, got {value!r}")
+                raise VprfuseError(f"{name}: expected a positive integer, got {value!r}")
         if not 0.0 <= dropout < 1.0:
-            raise InputError(f"dropout: expected a rate in [0, 1), got {dropout!r}")
+            raise VprfuseError(f"dropout: expected a rate in [0, 1), got {dropout!r}")
         if not (np.isfinite(alpha) and alpha > 0):
-            raise InputError(f"alpha: expected a positive weight, got {alpha!r}")
+            raise VprfuseError(f"alpha: expected a positive weight, got {alpha!r}")
         if not (np.isfinite(lr) and lr > 0):
-            raise InputError(f"lr: expected a positive learning rate, got {lr!r}")
+            raise VprfuseError(f"lr: expected a positive learning rate, got {lr!r}")
         if not 0.0 <= validation_fraction < 1.0:
-            raise InputError(f"validation_fraction: expected a share in [0, 1), got {validation_fraction!r}")
+            raise VprfuseError(f"validation_fraction: expected a share in [0, 1), got {validation_fraction!r}")
         if early_stopping and validation_fraction == 0.0:
-            raise InputError("early_stopping: needs validation_fraction > 0 (a validation loss to watch)")
+            raise VprfuseError("early_stopping: needs validation_fraction > 0 (a validation loss to watch)")
         if batching not in BATCHING:
-            raise InputError(f"batching: expected one of {BATCHING}, got {batching!r}")
+            raise VprfuseError(f"batching: expected one of {BATCHING}, got {batching!r}")
         self.hidden = int(hidden)
         self.n_layers = int(n_layers)
         self.dropout = float(dropout)
@@ -264,7 +264,7 @@ class MLPMonitor(Monitor):
         if groups is not None:
             groups = np.asarray(groups)
             if groups.shape != (X.shape[0],):
-                raise InputError(f"groups: expected one block id per row of X ({X.shape[0]},), got {groups.shape}")
+                raise VprfuseError(f"groups: expected one block id per row of X ({X.shape[0]},), got {groups.shape}")
         self.scaler_mean_, self.scaler_scale_ = fit_standard_scaler(X)
         xs = torch.from_numpy(self._scale(X))
         ys = torch.from_numpy(y.astype(np.float32))

@@ -2,7 +2,7 @@
 
 Every integrity monitor (the MLP of the paper, the SVM of Carson et al. 2022, the naive distance thresholds) is a
 :class:`Monitor`. A monitor reads the feature matrix of its own layout, ``X = vpr_matches.features[monitor.layout]``
-(layouts and widths in :data:`integrity.features.LAYOUTS`), and returns ``P(in tolerance)`` per row.
+(layouts and widths in :data:`vprfuse.integrity.features.LAYOUTS`), and returns ``P(in tolerance)`` per row.
 
 Files: one ``.npz`` per monitor, read with ``np.load(allow_pickle=False)`` only. It holds the string fields
 ``kind``, ``layout`` and ``metadata`` (a JSON object: format, kind, layout, threshold, hyperparameters, library
@@ -24,8 +24,8 @@ from typing import Any, ClassVar, Self
 
 import numpy as np
 
-from datasets.errors import InputError
-from integrity.features import LAYOUTS
+from vprfuse.errors import VprfuseError
+from vprfuse.integrity.features import LAYOUTS
 
 #: Value of the ``format`` metadata field of every monitor file.
 FILE_FORMAT = "vprfuse-monitor"
@@ -33,9 +33,9 @@ FILE_FORMAT = "vprfuse-monitor"
 FORMAT_VERSION = 1
 #: Monitor kind -> (module, class) implementing it; imported lazily so that this module stays the base.
 KINDS: dict[str, tuple[str, str]] = {
-    "mlp": ("integrity.mlp", "MLPMonitor"),
-    "svm": ("integrity.svm", "SVMMonitor"),
-    "threshold": ("integrity.thresholds", "ThresholdMonitor"),
+    "mlp": ("vprfuse.integrity.mlp", "MLPMonitor"),
+    "svm": ("vprfuse.integrity.svm", "SVMMonitor"),
+    "threshold": ("vprfuse.integrity.thresholds", "ThresholdMonitor"),
 }
 _ARRAY_PREFIX = "a__"
 
@@ -57,9 +57,9 @@ def library_versions() -> dict[str, str]:
 
 
 def check_layout(layout: str, name: str = "layout") -> str:
-    """Return ``layout`` if it is a key of :data:`~integrity.features.LAYOUTS`, else raise :class:`InputError`."""
+    """Return ``layout`` if it is a key of :data:`~vprfuse.integrity.features.LAYOUTS`, else raise :class:`VprfuseError`."""
     if not isinstance(layout, str) or layout not in LAYOUTS:
-        raise InputError(f"{name}: unknown feature layout {layout!r}, expected one of {sorted(LAYOUTS)}")
+        raise VprfuseError(f"{name}: unknown feature layout {layout!r}, expected one of {sorted(LAYOUTS)}")
     return layout
 
 
@@ -68,25 +68,25 @@ def check_labels(y: Any, n_rows: int, name: str = "y") -> np.ndarray:
 
     Raises
     ------
-    InputError
+    VprfuseError
         If ``y`` is not 1-D of length ``n_rows`` or holds anything other than 0/1 (``bool`` is accepted).
     """
     try:
         arr = np.asarray(y)
     except Exception as exc:
-        raise InputError(f"{name}: labels must be an array of 0/1 values ({exc})") from None
+        raise VprfuseError(f"{name}: labels must be an array of 0/1 values ({exc})") from None
     if arr.ndim != 1:
-        raise InputError(f"{name}: labels must be 1-D with one value per row, got shape {arr.shape}")
+        raise VprfuseError(f"{name}: labels must be 1-D with one value per row, got shape {arr.shape}")
     if arr.shape[0] != n_rows:
-        raise InputError(f"{name}: expected {n_rows} labels (one per row of X), got {arr.shape[0]}")
+        raise VprfuseError(f"{name}: expected {n_rows} labels (one per row of X), got {arr.shape[0]}")
     if arr.dtype == bool:
         return arr.astype(np.int64)
     if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
-        raise InputError(f"{name}: labels must be 0 or 1, got dtype {arr.dtype}")
+        raise VprfuseError(f"{name}: labels must be 0 or 1, got dtype {arr.dtype}")
     bad = np.flatnonzero((arr != 0) & (arr != 1))
     if bad.size:
         first = arr[bad[0]].item()
-        raise InputError(f"{name}: labels must be 0 or 1, got {first!r} at row {bad[0]} ({bad.size} bad rows)")
+        raise VprfuseError(f"{name}: labels must be 0 or 1, got {first!r} at row {bad[0]} ({bad.size} bad rows)")
     return arr.astype(np.int64)
 
 
@@ -97,69 +97,69 @@ def check_features(X: Any, layout: str, name: str = "X") -> np.ndarray:
 
     Raises
     ------
-    InputError
+    VprfuseError
         On a wrong width (naming the expected layout and width), a non-numeric array, or a non-finite row.
     """
     width = LAYOUTS[layout]
     try:
         arr = np.asarray(X, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise InputError(f"{name}: features must be a numeric array ({exc})") from None
+        raise VprfuseError(f"{name}: features must be a numeric array ({exc})") from None
     if arr.ndim == 1 and width == 1:
         arr = arr[:, None]
     if arr.ndim != 2:
-        raise InputError(
+        raise VprfuseError(
             f"{name}: monitor expects layout {layout!r} ({width} features) as a 2-D array (rows x features), "
             f"got shape {arr.shape}"
         )
     if arr.shape[1] != width:
-        raise InputError(f"{name}: monitor expects layout {layout!r} ({width} features), got {arr.shape[1]} columns")
+        raise VprfuseError(f"{name}: monitor expects layout {layout!r} ({width} features), got {arr.shape[1]} columns")
     bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
     if bad.size:
         more = f" ({bad.size} rows in all)" if bad.size > 1 else ""
-        raise InputError(f"{name}: row {bad[0]} holds a NaN or infinite feature{more}; features must be finite")
+        raise VprfuseError(f"{name}: row {bad[0]} holds a NaN or infinite feature{more}; features must be finite")
     return arr
 
 
 def _monitor_class(kind: str, path: Path) -> type[Monitor]:
     if kind not in KINDS:
-        raise InputError(f"{path}: field 'kind' is {kind!r}, expected one of {sorted(KINDS)}")
+        raise VprfuseError(f"{path}: field 'kind' is {kind!r}, expected one of {sorted(KINDS)}")
     module, name = KINDS[kind]
     return getattr(importlib.import_module(module), name)
 
 
 def _read_file(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Read a monitor file: (metadata dict, arrays by name). Anything that is not one raises InputError."""
+    """Read a monitor file: (metadata dict, arrays by name). Anything that is not one raises VprfuseError."""
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"{path}: monitor file not found")
+        raise VprfuseError(f"{path}: monitor file not found")
     not_monitor = f"{path}: not a vprfuse monitor file"
     try:
         z = np.load(path, allow_pickle=False)
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-        raise InputError(f"{not_monitor} (expected an .npz archive; {exc})") from None
+        raise VprfuseError(f"{not_monitor} (expected an .npz archive; {exc})") from None
     if not isinstance(z, np.lib.npyio.NpzFile):
-        raise InputError(f"{not_monitor} (a single .npy array, expected an .npz archive)")
+        raise VprfuseError(f"{not_monitor} (a single .npy array, expected an .npz archive)")
     try:
         with z:
             if "metadata" not in z.files:
-                raise InputError(f"{not_monitor} (field 'metadata' missing)")
+                raise VprfuseError(f"{not_monitor} (field 'metadata' missing)")
             meta = json.loads(str(z["metadata"][()]))
             arrays = {k[len(_ARRAY_PREFIX) :]: z[k] for k in z.files if k.startswith(_ARRAY_PREFIX)}
-    except InputError:
+    except VprfuseError:
         raise
     except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError, TypeError) as exc:
-        raise InputError(f"{path}: monitor file is truncated or corrupt ({type(exc).__name__}: {exc})") from None
+        raise VprfuseError(f"{path}: monitor file is truncated or corrupt ({type(exc).__name__}: {exc})") from None
     if not isinstance(meta, dict) or meta.get("format") != FILE_FORMAT:
-        raise InputError(f"{not_monitor} (field 'metadata.format' is not {FILE_FORMAT!r})")
+        raise VprfuseError(f"{not_monitor} (field 'metadata.format' is not {FILE_FORMAT!r})")
     if int(meta.get("format_version", -1)) > FORMAT_VERSION:
-        raise InputError(
+        raise VprfuseError(
             f"{path}: field 'format_version' is {meta.get('format_version')}, this vprfuse reads up to "
             f"{FORMAT_VERSION}; upgrade vprfuse"
         )
     for field in ("kind", "layout"):
         if not isinstance(meta.get(field), str):
-            raise InputError(f"{path}: field 'metadata.{field}' missing or not a string")
+            raise VprfuseError(f"{path}: field 'metadata.{field}' missing or not a string")
     return meta, arrays
 
 
@@ -174,7 +174,7 @@ class Monitor(ABC):
     kind : str
         ``"mlp"``, ``"svm"`` or ``"threshold"`` (the key stored in files; see :data:`KINDS`).
     layout : str
-        Feature layout read from ``VPRMatches.features`` (a key of :data:`~integrity.features.LAYOUTS`).
+        Feature layout read from ``VPRMatches.features`` (a key of :data:`~vprfuse.integrity.features.LAYOUTS`).
     threshold : float
         Decision threshold on :meth:`predict_proba`: a match is accepted where ``P >= threshold``.
     """
@@ -229,7 +229,7 @@ class Monitor(ABC):
         self._require_fitted()
         path = Path(path)
         if not path.parent.is_dir():
-            raise InputError(f"{path}: folder {path.parent} does not exist")
+            raise VprfuseError(f"{path}: folder {path.parent} does not exist")
         extra, arrays = self._state()
         meta = {
             "format": FILE_FORMAT,
@@ -271,15 +271,15 @@ class Monitor(ABC):
         meta, arrays = _read_file(path)
         target = _monitor_class(meta["kind"], Path(path))
         if cls is not Monitor and not issubclass(target, cls):
-            raise InputError(f"{path}: field 'kind' is {meta['kind']!r}, expected {cls.kind!r}")
+            raise VprfuseError(f"{path}: field 'kind' is {meta['kind']!r}, expected {cls.kind!r}")
         check_layout(meta["layout"], name=f"{path}: field 'layout'")
         try:
             monitor = target._from_state(meta, arrays)
             monitor.training_context = dict(meta.get("training_context") or {})
-        except InputError:
+        except VprfuseError:
             raise
         except (KeyError, ValueError, TypeError, IndexError, RuntimeError) as exc:
-            raise InputError(f"{path}: monitor file is incomplete or corrupt ({type(exc).__name__}: {exc})") from None
+            raise VprfuseError(f"{path}: monitor file is incomplete or corrupt ({type(exc).__name__}: {exc})") from None
         return monitor
 
     @abstractmethod
@@ -297,7 +297,7 @@ class Monitor(ABC):
     # --- helpers for subclasses ----------------------------------------------------------------------------------
     def _require_fitted(self) -> None:
         if not self._is_fitted():
-            raise InputError(f"{type(self).__name__}: monitor is not fitted; call fit(X, y) or load a saved one")
+            raise VprfuseError(f"{type(self).__name__}: monitor is not fitted; call fit(X, y) or load a saved one")
 
     def _check_X(self, X: Any, name: str = "X") -> np.ndarray:
         return check_features(X, self.layout, name)
@@ -305,7 +305,7 @@ class Monitor(ABC):
     def _check_Xy(self, X: Any, y: Any) -> tuple[np.ndarray, np.ndarray]:
         X = self._check_X(X)
         if X.shape[0] == 0:
-            raise InputError("X: no rows to fit on")
+            raise VprfuseError("X: no rows to fit on")
         return X, check_labels(y, X.shape[0])
 
     def __repr__(self) -> str:
@@ -314,13 +314,13 @@ class Monitor(ABC):
 
 
 def check_probability_threshold(threshold: Any, name: str = "threshold") -> float:
-    """Return ``threshold`` as a float in [0, 1], else raise :class:`InputError`."""
+    """Return ``threshold`` as a float in [0, 1], else raise :class:`VprfuseError`."""
     try:
         t = float(threshold)
     except (TypeError, ValueError):
-        raise InputError(f"{name}: expected a probability in [0, 1], got {threshold!r}") from None
+        raise VprfuseError(f"{name}: expected a probability in [0, 1], got {threshold!r}") from None
     if not 0.0 <= t <= 1.0:
-        raise InputError(f"{name}: expected a probability in [0, 1], got {t}")
+        raise VprfuseError(f"{name}: expected a probability in [0, 1], got {t}")
     return t
 
 
@@ -329,7 +329,7 @@ def load_monitor(path: str | os.PathLike) -> Monitor:
 
     Raises
     ------
-    InputError
+    VprfuseError
         If the file is missing, is not a monitor file, is truncated, or names an unknown kind.
     """
     return Monitor.load(path)

@@ -1,7 +1,7 @@
 """SVM baseline monitor after Carson et al. 2022 (the authors' ``RobotMonitor2D``, spec §4).
 
 Input: layout ``"svm"``, the two factors ``[grad, va]`` of each raw distance vector
-(:func:`integrity.features.svm_factors`). The factors are standardised (``StandardScaler`` semantics) and an RBF
+(:func:`vprfuse.integrity.features.svm_factors`). The factors are standardised (``StandardScaler`` semantics) and an RBF
 ``SVC(C=1, gamma="scale", class_weight="balanced")`` is fitted. The decision is the SVC's own: accept where its
 decision function is ``>= 0`` (class 1), as the authors used ``model.predict`` and never the probabilities.
 
@@ -23,8 +23,8 @@ from typing import Any, Self
 import numpy as np
 from scipy.special import expit
 
-from datasets.errors import InputError
-from integrity.monitor import Monitor, check_probability_threshold, fit_standard_scaler
+from vprfuse.errors import VprfuseError
+from vprfuse.integrity.monitor import Monitor, check_probability_threshold, fit_standard_scaler
 
 #: Rows per block when evaluating the kernel (bounds the (rows, n_support, 2) temporary).
 _BLOCK_ROWS = 4096
@@ -76,13 +76,13 @@ class SVMMonitor(Monitor):
     ) -> None:
         self.layout = "svm"
         if not (np.isfinite(C) and C > 0):
-            raise InputError(f"C: expected a positive regularisation constant, got {C!r}")
+            raise VprfuseError(f"C: expected a positive regularisation constant, got {C!r}")
         if not (gamma in ("scale", "auto") or (isinstance(gamma, int | float) and np.isfinite(gamma) and gamma > 0)):
-            raise InputError(f"gamma: expected 'scale', 'auto' or a positive number, got {gamma!r}")
+            raise VprfuseError(f"gamma: expected 'scale', 'auto' or a positive number, got {gamma!r}")
         if class_weight not in ("balanced", None):
-            raise InputError(f"class_weight: expected 'balanced' or None, got {class_weight!r}")
+            raise VprfuseError(f"class_weight: expected 'balanced' or None, got {class_weight!r}")
         if int(cv) != cv or cv < 2:
-            raise InputError(f"cv: expected an integer >= 2, got {cv!r}")
+            raise VprfuseError(f"cv: expected an integer >= 2, got {cv!r}")
         self.C = float(C)
         self.gamma = gamma if isinstance(gamma, str) else float(gamma)
         self.class_weight = class_weight
@@ -114,7 +114,7 @@ class SVMMonitor(Monitor):
         X, y = self._check_Xy(X, y)
         counts = np.bincount(y, minlength=2)
         if counts.min() < self.cv:
-            raise InputError(
+            raise VprfuseError(
                 f"y: the SVM needs at least {self.cv} samples of each class (cv={self.cv}), got {counts[0]} "
                 f"out-of-tolerance (0) and {counts[1]} in-tolerance (1)"
             )

@@ -14,8 +14,8 @@ from typing import Any, Literal, Self
 import numpy as np
 from scipy.special import expit
 
-from datasets.errors import InputError
-from integrity.monitor import Monitor, check_labels
+from vprfuse.errors import VprfuseError
+from vprfuse.integrity.monitor import Monitor, check_labels
 
 #: Logistic width of :meth:`ThresholdMonitor.predict_proba` as a share of the training distances' P95 - P5 spread.
 WIDTH_SHARE = 0.05
@@ -52,12 +52,12 @@ class ThresholdMonitor(Monitor):
         tau = None if threshold_distance is None else _as_float(threshold_distance, "threshold_distance")
         self.threshold_distance = tau
         if self.threshold_distance is not None and self.threshold_distance == -np.inf:
-            raise InputError("threshold_distance: expected a finite distance, +inf (accept all) or NaN, got -inf")
+            raise VprfuseError("threshold_distance: expected a finite distance, +inf (accept all) or NaN, got -inf")
         self.strict = bool(strict)
         if width is not None:
             width = _as_float(width, "width")
             if not (np.isfinite(width) and width > 0):
-                raise InputError(f"width: expected a positive distance, got {width!r}")
+                raise VprfuseError(f"width: expected a positive distance, got {width!r}")
         self.width = width
         self.width_: float | None = None
 
@@ -67,7 +67,7 @@ class ThresholdMonitor(Monitor):
     ) -> ThresholdMonitor:
         """The ``N_P`` (``which="n_p"``) or ``N_R`` (``"n_r"``) monitor of a :func:`calibrate_naive_thresholds` run."""
         if which not in ("n_p", "n_r"):
-            raise InputError(f"which: expected 'n_p' or 'n_r', got {which!r}")
+            raise VprfuseError(f"which: expected 'n_p' or 'n_r', got {which!r}")
         mon = cls(getattr(calibration, which), strict=strict)
         mon.width_ = _width_from_spread(calibration.distance_spread)
         return mon
@@ -265,16 +265,16 @@ def calibrate_naive_thresholds(
     try:
         d = np.asarray(best_distance, dtype=np.float64)
     except (TypeError, ValueError):
-        raise InputError("best_distance: expected a 1-D array of distances") from None
+        raise VprfuseError("best_distance: expected a 1-D array of distances") from None
     if d.ndim != 1 or d.size == 0:
-        raise InputError(f"best_distance: expected a non-empty 1-D array of distances, got shape {d.shape}")
+        raise VprfuseError(f"best_distance: expected a non-empty 1-D array of distances, got shape {d.shape}")
     bad = np.flatnonzero(~np.isfinite(d))
     if bad.size:
-        raise InputError(f"best_distance: row {bad[0]} is not finite; distances must be finite")
+        raise VprfuseError(f"best_distance: row {bad[0]} is not finite; distances must be finite")
     y = check_labels(labels, d.size, "labels")
     ref = check_labels(reference_accept, d.size, "reference_accept").astype(bool)
     if int(n_points) != n_points or n_points < 2:
-        raise InputError(f"n_points: expected an integer >= 2, got {n_points!r}")
+        raise VprfuseError(f"n_points: expected an integer >= 2, got {n_points!r}")
     thresholds = np.linspace(d.min(), d.max(), int(n_points))
     precision, recall = precision_recall_curve(d, y, thresholds)
     closed_p, closed_r = precision_recall_curve(d, y, thresholds, accept=ref)
@@ -324,4 +324,4 @@ def _as_float(value: Any, name: str) -> float:
     try:
         return float(value)
     except (TypeError, ValueError):
-        raise InputError(f"{name}: expected a number, got {value!r}") from None
+        raise VprfuseError(f"{name}: expected a number, got {value!r}") from None

@@ -10,9 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from datasets.errors import InputError
-from datasets.traverse import Traverse
-from integrity.matching import VPRMatches, ground_truth, match
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.traverse import Traverse
+from vprfuse.integrity.matching import VPRMatches, ground_truth, match
 
 
 @dataclass
@@ -40,19 +40,19 @@ class LabelledMatches:
 
 
 def check_pair(reference: Traverse, query: Traverse, need_query_gt: bool = True) -> None:
-    """Raise :class:`InputError` unless both traverses carry compatible descriptors and the needed ground truth."""
+    """Raise :class:`VprfuseError` unless both traverses carry compatible descriptors and the needed ground truth."""
     for role, tr in (("reference", reference), ("query", query)):
         if tr.descriptors is None:
-            raise InputError(f"{tr.source}: {role} traverse has no field 'descriptors'; extract it with --descriptor")
+            raise VprfuseError(f"{tr.source}: {role} traverse has no field 'descriptors'; extract it with --descriptor")
     if reference.descriptors.shape[1] != query.descriptors.shape[1]:
-        raise InputError(
+        raise VprfuseError(
             f"{query.source}: query descriptors have dimension {query.descriptors.shape[1]}, "
             f"the reference {reference.source} has {reference.descriptors.shape[1]}; use the same descriptor for both"
         )
     if reference.gt_xyyaw is None:
-        raise InputError(f"{reference.source}: reference traverse has no ground-truth poses (field 'gt_xyyaw')")
+        raise VprfuseError(f"{reference.source}: reference traverse has no ground-truth poses (field 'gt_xyyaw')")
     if need_query_gt and query.gt_xyyaw is None:
-        raise InputError(f"{query.source}: query traverse has no ground-truth poses (field 'gt_xyyaw'), needed here")
+        raise VprfuseError(f"{query.source}: query traverse has no ground-truth poses (field 'gt_xyyaw'), needed here")
 
 
 def label_pair(
@@ -88,7 +88,7 @@ def fused_training_set(
     per_pair : list of LabelledMatches
     """
     if not pairs:
-        raise InputError("training: at least one (reference, query) pair is needed")
+        raise VprfuseError("training: at least one (reference, query) pair is needed")
     per_pair = [label_pair(r, q, tol, layouts, max_elements, progress) for r, q, tol in pairs]
     features = {k: np.concatenate([p.matches.features[k] for p in per_pair]) for k in layouts}
     labels = np.concatenate([p.labels for p in per_pair])
@@ -112,9 +112,9 @@ def train_monitor(
     summary : str
         One line: samples, in-tolerance share, in-sample precision/recall.
     """
-    from integrity.mlp import MLPMonitor
-    from integrity.svm import SVMMonitor
-    from integrity.thresholds import ThresholdMonitor
+    from vprfuse.integrity.mlp import MLPMonitor
+    from vprfuse.integrity.svm import SVMMonitor
+    from vprfuse.integrity.thresholds import ThresholdMonitor
 
     if kind == "mlp":
         monitor = MLPMonitor(layout=layout, alpha=alpha, epochs=epochs, seed=seed, progress=progress)
@@ -123,7 +123,7 @@ def train_monitor(
     elif kind == "threshold":
         monitor = ThresholdMonitor()
     else:
-        raise InputError(f"--kind must be one of mlp, svm, threshold; got {kind!r}")
+        raise VprfuseError(f"--kind must be one of mlp, svm, threshold; got {kind!r}")
     features, labels, _ = fused_training_set(pairs, layouts=(monitor.layout,), progress=progress)
     monitor.fit(features[monitor.layout], labels)
     monitor.training_context = descriptor_context(pairs)
@@ -132,7 +132,7 @@ def train_monitor(
 
 
 def _summary(kind: str, labels: np.ndarray, accepted: np.ndarray) -> str:
-    from integrity.evaluation import acceptance_metrics
+    from vprfuse.integrity.evaluation import acceptance_metrics
 
     m = acceptance_metrics(accepted, labels)
     return (
@@ -154,7 +154,7 @@ def descriptor_context(pairs: Sequence[tuple[Traverse, Traverse, float]]) -> dic
 
 
 def check_monitor_fits(monitor, traverse: Traverse, name: str = "monitor") -> None:
-    """Raise :class:`InputError` when ``traverse``'s descriptors are not the kind ``monitor`` was trained on.
+    """Raise :class:`VprfuseError` when ``traverse``'s descriptors are not the kind ``monitor`` was trained on.
 
     The 192 statistics have the same width for any descriptor, so a mismatch would otherwise pass silently and
     give meaningless verdicts.
@@ -164,7 +164,7 @@ def check_monitor_fits(monitor, traverse: Traverse, name: str = "monitor") -> No
     have = traverse.metadata.get("descriptor")
     have_dim = None if traverse.descriptors is None else int(traverse.descriptors.shape[1])
     if (want and have and want != have) or (dim and have_dim and dim != have_dim):
-        raise InputError(
+        raise VprfuseError(
             f"{name}: trained on {want!r} descriptors ({dim}-d) but {traverse.source} has {have!r} ({have_dim}-d); "
             f"extract the traverses with --descriptor {want} or train a monitor on {have!r} features"
         )

@@ -13,12 +13,12 @@ from typing import Any
 
 import numpy as np
 
-from datasets.synthetic import TraversePair, make_pair
-from integrity.mlp import MLPMonitor
-from integrity.monitor import Monitor
-from integrity.svm import SVMMonitor
-from integrity.thresholds import NaiveThresholds, calibrate_naive_thresholds
-from integrity.training import LabelledMatches, fused_training_set
+from vprfuse.datasets.synthetic import TraversePair, make_pair
+from vprfuse.integrity.mlp import MLPMonitor
+from vprfuse.integrity.monitor import Monitor
+from vprfuse.integrity.svm import SVMMonitor
+from vprfuse.integrity.thresholds import NaiveThresholds, calibrate_naive_thresholds
+from vprfuse.integrity.training import LabelledMatches, fused_training_set
 
 #: World seed shared by every notebook (a seed draws one world per preset; train and test presets never share one).
 SEED = 0
@@ -96,15 +96,15 @@ class TrainedMonitors:
     per_pair: dict[str, LabelledMatches] = field(default_factory=dict)
 
     def gates(self, env: str, strict: bool = False) -> dict[str, Monitor]:
-        """Monitors under the conventional gate names of :class:`~fusion.observations.VPRObservations`.
+        """Monitors under the conventional gate names of :class:`~vprfuse.fusion.core.observations.VPRObservations`.
 
-        ``{"monitor": MLP, "svm": SVM of env, "np": N_P, "nr": N_R}``, for :func:`fusion.observe.observe`.
+        ``{"monitor": MLP, "svm": SVM of env, "np": N_P, "nr": N_R}``, for :func:`vprfuse.fusion.core.observe.observe`.
         """
         th = self.naive.monitors(strict=strict)
         return {"monitor": self.mlp, "svm": self.svm[env], "np": th["n_p"], "nr": th["n_r"]}
 
     def methods(self, env: str, strict: bool = False) -> dict[str, Monitor]:
-        """Monitors under the paper's method names, for :mod:`fusion.experiments`: ``nvp, nvr, svm, prd``."""
+        """Monitors under the paper's method names, for :mod:`vprfuse.fusion.evaluation.experiments`: ``nvp, nvr, svm, prd``."""
         th = self.naive.monitors(strict=strict)
         return {"nvp": th["n_p"], "nvr": th["n_r"], "svm": self.svm[env], "prd": self.mlp}
 

@@ -2,7 +2,7 @@ from pathlib import Path
 
 import pytest
 
-from datasets.public import shared_data_root
+from vprfuse.datasets.public import shared_data_root
 
 
 @pytest.fixture(scope="session")

@@ -14,9 +14,9 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
-from datasets import bags
-from datasets.errors import InputError
-from datasets.traverse import Traverse
+from vprfuse.datasets import bags
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.traverse import Traverse
 
 T0_S = 1_714_741_164.0  # epoch-scale stamps, where float seconds cannot hold nanoseconds
 NS = 1_000_000_000
@@ -231,7 +231,7 @@ def test_seconds_and_nanoseconds_convert_exactly():
 
 def test_write_refuses_to_overwrite_and_replaces_when_asked(tmp_path):
     p = bags.write_bag(_traverse(n=10), tmp_path / "a.bag")
-    with pytest.raises(InputError, match="already exists.*overwrite=True"):
+    with pytest.raises(VprfuseError, match="already exists.*overwrite=True"):
         bags.write_bag(_traverse(n=5), p)
     bags.write_bag(_traverse(n=5), p, overwrite=True)
     assert bags.inspect(p).topics["/odom"].count == 5
@@ -298,9 +298,9 @@ def test_sampling_decimates_faster_cameras_and_none_keeps_all():
     jitter = 5 * NS + np.arange(300, dtype=np.int64) * 100_000_000
     jitter += np.random.default_rng(2).integers(-4_000_000, 4_000_000, 300)
     np.testing.assert_array_equal(bags.sample_indices(jitter, 10.0), np.arange(300))
-    with pytest.raises(InputError, match="strictly increasing"):
+    with pytest.raises(VprfuseError, match="strictly increasing"):
         bags.sample_indices(np.array([0, 5, 5]), 10.0)
-    with pytest.raises(InputError, match="rate_hz"):
+    with pytest.raises(VprfuseError, match="rate_hz"):
         bags.sample_indices(s20, 0.0)
 
 
@@ -524,7 +524,7 @@ def test_inspect_table_and_topic_suggestions(tmp_path):
 
 
 def test_descriptors_computed_in_batches_match_describing_the_images(tmp_path, monkeypatch):
-    from datasets.descriptors import get_descriptor
+    from vprfuse.datasets.descriptors import get_descriptor
 
     tr = _traverse(n=30, colour=True)
     p = bags.write_bag(tr, tmp_path / "d.bag", image_format="compressed")
@@ -622,7 +622,7 @@ def test_real_tf_example_same_messages_in_ros1_and_ros2(shared_data):
 
 
 def _one_line_error(match: str, fn, *args, **kwargs) -> str:
-    with pytest.raises(InputError, match=match) as err:
+    with pytest.raises(VprfuseError, match=match) as err:
         fn(*args, **kwargs)
     text = str(err.value)
     assert "\n" not in text

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from datasets.errors import InputError
-from fusion.demo import DEMO_POLICIES, TEST_SETS, run_demo
+from vprfuse.errors import VprfuseError
+from vprfuse.fusion.app.demo import DEMO_POLICIES, TEST_SETS, run_demo
 
 
 def test_quick_demo_writes_the_report_and_every_comparison(tmp_path, capsys):
@@ -31,5 +31,5 @@ def test_quick_demo_writes_the_report_and_every_comparison(tmp_path, capsys):
         t = result["tables"][name]
         assert t["oracle"]["along_track_mean_m"] <= t["ungated"]["along_track_mean_m"] + 1e-9
         assert t["oracle"]["localized_fraction"] > 0.9
-    with pytest.raises(InputError, match="already exists"):
+    with pytest.raises(VprfuseError, match="already exists"):
         run_demo(out, quick=True, progress=False)

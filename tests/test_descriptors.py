@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from datasets.descriptors import (
+from vprfuse.datasets.descriptors import (
     HOGDescriptor,
     ImageDescriptor,
     SADDescriptor,
@@ -16,8 +16,8 @@ from datasets.descriptors import (
     get_descriptor,
     register_descriptor,
 )
-from datasets.errors import InputError
-from datasets.synthetic import make_pair
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.synthetic import make_pair
 
 
 @pytest.fixture(scope="module")
@@ -115,30 +115,30 @@ def test_neighbouring_places_closer_than_distant(pair, name: str) -> None:
 
 def test_bad_images_raise() -> None:
     d = get_descriptor("sad")
-    with pytest.raises(InputError, match="uint8"):
+    with pytest.raises(VprfuseError, match="uint8"):
         d.compute(np.zeros((2, 32, 64), dtype=np.float32))
-    with pytest.raises(InputError, match="shape"):
+    with pytest.raises(VprfuseError, match="shape"):
         d.compute(np.zeros((2, 32, 64, 4), dtype=np.uint8))
-    with pytest.raises(InputError, match="shape"):
+    with pytest.raises(VprfuseError, match="shape"):
         d.compute(np.zeros((64,), dtype=np.uint8))
 
 
 def test_registry() -> None:
     assert {"sad", "hog"} <= set(available_descriptors())
     assert isinstance(get_descriptor("hog", width=32, height=16, block=8, stride=4, cell=4), HOGDescriptor)
-    with pytest.raises(InputError, match="unknown descriptor 'nope'.*hog"):
+    with pytest.raises(VprfuseError, match="unknown descriptor 'nope'.*hog"):
         get_descriptor("nope")
-    with pytest.raises(InputError, match="bad arguments"):
+    with pytest.raises(VprfuseError, match="bad arguments"):
         get_descriptor("sad", colour=True)
-    with pytest.raises(InputError, match="multiple of patch"):
+    with pytest.raises(VprfuseError, match="multiple of patch"):
         get_descriptor("sad", width=30, patch=8)
-    with pytest.raises(InputError, match="stride"):
+    with pytest.raises(VprfuseError, match="stride"):
         get_descriptor("hog", width=60)
-    with pytest.raises(InputError, match="already registered"):
+    with pytest.raises(VprfuseError, match="already registered"):
         register_descriptor("sad", SADDescriptor)
     register_descriptor("sad-small", lambda **kw: SADDescriptor(width=16, height=8, patch=4, **kw))
     assert get_descriptor("sad-small").dim == 128
-    with pytest.raises(InputError, match="callable"):
+    with pytest.raises(VprfuseError, match="callable"):
         register_descriptor("x", 3)
 
 
@@ -193,9 +193,9 @@ def test_torch_plugin_custom_preprocess_and_errors(random_images: np.ndarray) ->
 
     out = TorchDescriptor(net, preprocess=prep, dim=8).compute(random_images)
     assert out.shape == (len(random_images), 8)
-    with pytest.raises(InputError, match="expected dim=9"):
+    with pytest.raises(VprfuseError, match="expected dim=9"):
         TorchDescriptor(net, preprocess=prep, dim=9).compute(random_images)
-    with pytest.raises(InputError, match="torch.nn.Module"):
+    with pytest.raises(VprfuseError, match="torch.nn.Module"):
         TorchDescriptor(lambda x: x)
-    with pytest.raises(InputError, match="must return a tensor"):
+    with pytest.raises(VprfuseError, match="must return a tensor"):
         TorchDescriptor(torch.nn.Identity(), preprocess=lambda im: torch.zeros(1, 3)).compute(random_images)

@@ -7,9 +7,9 @@ import importlib.util
 import numpy as np
 import pytest
 
-from datasets.errors import InputError
-from datasets.traverse import Traverse
-from fusion.experiments import (
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.traverse import Traverse
+from vprfuse.fusion.evaluation.experiments import (
     ExperimentSet,
     Mission,
     draw_mission,
@@ -23,8 +23,8 @@ from fusion.experiments import (
     run_mission,
     truncate_sets,
 )
-from fusion.hoq import localize_hoq_reference
-from fusion.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.hoq import localize_hoq_reference
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
 
 SPACING = 0.05  # m between frames: 10 Hz at 0.5 m/s
 
@@ -171,7 +171,7 @@ def test_experiment1_deterministic_and_table_by_hand() -> None:
 
 
 def test_experiment1_rejects_too_short_reference() -> None:
-    with pytest.raises(InputError, match="too short"):
+    with pytest.raises(VprfuseError, match="too short"):
         experiment_1_from_observations({"line": _line_obs(300)}, ["vpr"], (50.0,), iterations=1)
 
 
@@ -248,15 +248,15 @@ def test_evaluate_localizers_hook_on_same_sets() -> None:
     ref = experiment_2_from_observations(sets, ("vpr",), start_m=3.0)
     for key in ("along_track_mean_m", "precision", "recall", "strict_precision"):
         assert res.aggregate["hoq"][key] == pytest.approx(ref.aggregate["vpr"][key])
-    with pytest.raises(InputError, match="clash"):
+    with pytest.raises(VprfuseError, match="clash"):
         experiment_2_from_observations(sets, ("vpr",), localizers={"vpr": perfect})
 
 
 # ---------------------------------------------------------------------------------------------------------------------
-# from traverses (needs integrity.matching, issue 2)
+# from traverses (needs vprfuse.integrity.matching, issue 2)
 # ---------------------------------------------------------------------------------------------------------------------
 needs_matching = pytest.mark.skipif(
-    importlib.util.find_spec("integrity.matching") is None, reason="integrity.matching (issue 2) not written yet"
+    importlib.util.find_spec("vprfuse.integrity.matching") is None, reason="vprfuse.integrity.matching (issue 2) not written yet"
 )
 
 
@@ -278,8 +278,8 @@ def _traverse_set(seed: int = 0) -> ExperimentSet:
 
 @needs_matching
 def test_experiments_from_traverses_with_threshold_monitor() -> None:
-    from fusion.experiments import build_observations, experiment_1, experiment_2
-    from integrity.thresholds import ThresholdMonitor
+    from vprfuse.fusion.evaluation.experiments import build_observations, experiment_1, experiment_2
+    from vprfuse.integrity.thresholds import ThresholdMonitor
 
     s = _traverse_set()
     # aliased queries match their copy at distance ~0; the honest ones sit near 0.2 (noise 0.05 in 16-d)

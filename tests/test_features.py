@@ -1,4 +1,4 @@
-"""Tests of integrity.features: the reference worked examples, an independent per-vector oracle, degenerate
+"""Tests of vprfuse.integrity.features: the reference worked examples, an independent per-vector oracle, degenerate
 inputs, batching and bad input."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from datasets.errors import InputError
-from integrity.features import (
+from vprfuse.errors import VprfuseError
+from vprfuse.integrity.features import (
     LAYOUTS,
     _check_finite,
     _count_below,
@@ -277,11 +277,11 @@ def test_finiteness_check_accepts_large_values_whose_sum_overflows() -> None:
     x = np.full((3, 6), 3e38, dtype=np.float32)  # the float32 sum is inf: the element-wise test decides
     _check_finite(x, "x")
     x[1, 4] = np.inf
-    with pytest.raises(InputError, match=r"x: row 1 contains NaN or inf"):
+    with pytest.raises(VprfuseError, match=r"x: row 1 contains NaN or inf"):
         _check_finite(x, "x")
     x[1, 4] = 1.0
     x[2, 0] = np.nan
-    with pytest.raises(InputError, match=r"x: row 2 contains NaN or inf"):
+    with pytest.raises(VprfuseError, match=r"x: row 2 contains NaN or inf"):
         _check_finite(x, "x")
 
 
@@ -292,27 +292,27 @@ def test_finiteness_check_accepts_large_values_whose_sum_overflows() -> None:
 def test_bad_input_raises_input_error_naming_argument_and_row() -> None:
     x = np.ones((4, 6))
     x[2, 3] = np.nan
-    with pytest.raises(InputError, match=r"x: row 2 .*NaN or inf"):
+    with pytest.raises(VprfuseError, match=r"x: row 2 .*NaN or inf"):
         statistical_features(x)
-    with pytest.raises(InputError, match="expected n >= 1"):
+    with pytest.raises(VprfuseError, match="expected n >= 1"):
         statistical_features(np.zeros((3, 0)))
-    with pytest.raises(InputError, match="shape \\(\\)"):
+    with pytest.raises(VprfuseError, match="shape \\(\\)"):
         statistical_features(np.float64(1.0))
-    with pytest.raises(InputError, match="real numbers"):
+    with pytest.raises(VprfuseError, match="real numbers"):
         statistical_features(np.ones(5, dtype=complex))
     d = np.ones((3, 10))
     desc = np.ones((3, 8))
-    with pytest.raises(InputError, match="distances: .*empty reference set"):
+    with pytest.raises(VprfuseError, match="distances: .*empty reference set"):
         monitor_features(np.ones((3, 0)), desc, desc)
-    with pytest.raises(InputError, match="best_ref_desc: shape"):
+    with pytest.raises(VprfuseError, match="best_ref_desc: shape"):
         monitor_features(d, np.ones((3, 7)), desc)
-    with pytest.raises(InputError, match="distances: 2 rows but query_desc has 3"):
+    with pytest.raises(VprfuseError, match="distances: 2 rows but query_desc has 3"):
         monitor_features(d[:2], desc, desc)
     bad = desc.copy()
     bad[1, 0] = np.inf
-    with pytest.raises(InputError, match="query_desc: row 1"):
+    with pytest.raises(VprfuseError, match="query_desc: row 1"):
         monitor_features(d, desc, bad)
-    with pytest.raises(InputError, match="distances: shape \\(10,\\)"):
+    with pytest.raises(VprfuseError, match="distances: shape \\(10,\\)"):
         distance_features(d[0])
-    with pytest.raises(InputError, match="distances: row 0"):
+    with pytest.raises(VprfuseError, match="distances: row 0"):
         svm_factors(np.array([[1.0, np.nan]]))

@@ -1,12 +1,12 @@
-"""The gated factor-graph localizer (fusion.graph) on a seeded synthetic route with gross VPR outliers."""
+"""The gated factor-graph localizer (vprfuse.fusion.core.graph) on a seeded synthetic route with gross VPR outliers."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from datasets.errors import InputError
-from fusion.graph import (
+from vprfuse.errors import VprfuseError
+from vprfuse.fusion.core.graph import (
     GraphConfig,
     available_policies,
     between,
@@ -18,7 +18,7 @@ from fusion.graph import (
     odometry_step_covariance,
     relative_covariance,
 )
-from fusion.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
 
 
 def synthetic_observations(
@@ -159,7 +159,7 @@ def test_gnc_runs_and_flags_outliers() -> None:
     assert 0.5 * n_out <= est.info["gnc_outliers"] <= 2 * n_out + 5
     est2 = localize(small, "gated+gnc", "smooth")
     assert position_errors(est2, small).mean() < 0.5 * e_un.mean()
-    with pytest.raises(InputError, match="smooth"):
+    with pytest.raises(VprfuseError, match="smooth"):
         localize(small, "gnc", "causal")
 
 
@@ -274,7 +274,7 @@ def test_pose_fix_factor_and_odometry_covariance(obs: VPRObservations, smooth_re
     bad = q.copy()
     bad[10] = -np.eye(3)
     o_bad = VPRObservations(**{**obs.__dict__, "odom_covariance": bad})
-    with pytest.raises(InputError, match="odom_covariance"):
+    with pytest.raises(VprfuseError, match="odom_covariance"):
         localize(o_bad, "gated")
 
 
@@ -307,28 +307,28 @@ def _ad(p: np.ndarray) -> np.ndarray:
 
 def test_bad_input() -> None:
     o = synthetic_observations(n=120, seed=1)
-    with pytest.raises(InputError, match="policy"):
+    with pytest.raises(VprfuseError, match="policy"):
         localize(o, "no-such-policy")
-    with pytest.raises(InputError, match="mode"):
+    with pytest.raises(VprfuseError, match="mode"):
         localize(o, "gated", "online")
     no_monitor = VPRObservations(**{**o.__dict__, "verdicts": {"vpr": o.verdicts["vpr"]}})
-    with pytest.raises(InputError, match="'gated'.*monitor"):
+    with pytest.raises(VprfuseError, match="'gated'.*monitor"):
         localize(no_monitor, "gated")
-    with pytest.raises(InputError, match="'oracle'"):
+    with pytest.raises(VprfuseError, match="'oracle'"):
         localize(no_monitor, "oracle")
-    with pytest.raises(InputError, match="'soft'.*probability"):
+    with pytest.raises(VprfuseError, match="'soft'.*probability"):
         localize(VPRObservations(**{**o.__dict__, "probability": None}), "soft")
-    with pytest.raises(InputError, match="causal"):
+    with pytest.raises(VprfuseError, match="causal"):
         localize(o, "hoq", "smooth")
     odom = o.odom_xyyaw.copy()
     odom[5, 0] = np.nan
-    with pytest.raises(InputError, match="odom_xyyaw"):
+    with pytest.raises(VprfuseError, match="odom_xyyaw"):
         VPRObservations(**{**o.__dict__, "odom_xyyaw": odom})
     ref = o.ref_xyyaw.copy()
     ref[:] = np.nan
-    with pytest.raises(InputError, match="reference"):
+    with pytest.raises(VprfuseError, match="reference"):
         VPRObservations(**{**o.__dict__, "ref_xyyaw": ref})
-    with pytest.raises(InputError, match="fix_sigma"):
+    with pytest.raises(VprfuseError, match="fix_sigma"):
         localize(o, "gated", config=GraphConfig(fix_sigma_m=-1.0))
 
 
@@ -350,7 +350,7 @@ def test_single_frame_log() -> None:
 
 
 def _hoq_reference():
-    hoq = pytest.importorskip("fusion.hoq", reason="fusion/hoq.py (another helper's module) has not landed yet")
+    hoq = pytest.importorskip("vprfuse.fusion.core.hoq", reason="fusion/hoq.py (another helper's module) has not landed yet")
     return hoq.hoq_reference
 
 
@@ -423,7 +423,7 @@ def test_hoq_2d_policy_is_the_subgraph_map(obs: VPRObservations) -> None:
     import gtsam
     from gtsam.symbol_shorthand import X
 
-    pytest.importorskip("fusion.hoq", reason="fusion/hoq.py (another helper's module) has not landed yet")
+    pytest.importorskip("vprfuse.fusion.core.hoq", reason="fusion/hoq.py (another helper's module) has not landed yet")
     cfg = GraphConfig(hoq_start_m=5.0)
     est = localize(obs, "hoq", "causal", cfg)
     best = hoq_best_fix(obs.odometer_m, obs.match_distance, obs.verdicts["monitor"], 1.5, 5.0)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from datasets.errors import InputError
-from fusion.hoq import (
+from vprfuse.errors import VprfuseError
+from vprfuse.fusion.core.hoq import (
     first_decision_index,
     hoq_reference,
     hoq_reference_loop,
@@ -14,7 +14,7 @@ from fusion.hoq import (
     localize_hoq_reference,
     nearest_value_index,
 )
-from fusion.observations import VPRObservations
+from vprfuse.fusion.core.observations import VPRObservations
 
 
 def _toy(reference_examples: dict) -> dict:
@@ -167,7 +167,7 @@ def test_localize_hoq_reference_estimate() -> None:
     np.testing.assert_allclose(est.xyyaw[est.localized], ref[est.ref_index[est.localized]])
     assert est.localized.sum() == n - first_decision_index(obs.odometer_m, 1.5, 5.0)
     assert est.info["gate"] == "monitor" and est.policy == "hoq-monitor"
-    with pytest.raises(InputError, match="gate"):
+    with pytest.raises(VprfuseError, match="gate"):
         localize_hoq_reference(obs, gate="svm")
 
 
@@ -193,5 +193,5 @@ def test_bad_input_raises_input_error(field: str, value: object, pattern: str) -
         "start_m": 2.0,
     }
     args[field] = value
-    with pytest.raises(InputError, match=pattern):
+    with pytest.raises(VprfuseError, match=pattern):
         hoq_reference(**args)

@@ -1,4 +1,4 @@
-"""Tests of fusion.kalman: the gated EKF localizer and its RTS smoother, on small seeded synthetic problems."""
+"""Tests of vprfuse.fusion.core.kalman: the gated EKF localizer and its RTS smoother, on small seeded synthetic problems."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
 
-from datasets.errors import InputError
-from fusion.kalman import (
+from vprfuse.errors import VprfuseError
+from vprfuse.fusion.core.kalman import (
     EKF_POLICIES,
     EKFConfig,
     available_ekf_policies,
@@ -20,7 +20,7 @@ from fusion.kalman import (
     odometry_increments,
     wrap_angle,
 )
-from fusion.observations import VPRObservations
+from vprfuse.fusion.core.observations import VPRObservations
 
 STEP_M = 0.5
 # the per-step odometry noise of the simulation in ../shared/spec/library-facts.md §3.3 (along, lateral, yaw)
@@ -358,10 +358,10 @@ def test_single_frame_and_late_first_fix(problem):
 
 def test_bad_input_raises_input_error(problem):
     for bad in ("ekf-nonsense", "ekf-gated+rts+rts", "gated", 3):
-        with pytest.raises(InputError, match="policy"):
+        with pytest.raises(VprfuseError, match="policy"):
             localize_ekf(problem, bad)
     no_monitor = dataclasses.replace(problem, verdicts={})
-    with pytest.raises(InputError, match="monitor"):
+    with pytest.raises(VprfuseError, match="monitor"):
         localize_ekf(no_monitor, "ekf-gated")
     localize_ekf(no_monitor, "ekf-chi2")  # needs no verdicts
     for field, value in (
@@ -372,9 +372,9 @@ def test_bad_input_raises_input_error(problem):
         ("odom_covariance_mode", "sometimes"),
         ("update_backend", "torch"),
     ):
-        with pytest.raises(InputError, match=field):
+        with pytest.raises(VprfuseError, match=field):
             localize_ekf(problem, config=dataclasses.replace(EKFConfig(), **{field: value}))
-    with pytest.raises(InputError, match="obs"):
+    with pytest.raises(VprfuseError, match="obs"):
         localize_ekf({"times_s": [0.0]})
 
 
@@ -438,7 +438,7 @@ def test_default_noise_grows_with_distance_travelled(problem):
 
 
 def test_empty_log_is_refused_before_the_filter():
-    with pytest.raises(InputError, match="empty"):
+    with pytest.raises(VprfuseError, match="empty"):
         VPRObservations(
             times_s=np.zeros(0), odom_xyyaw=np.zeros((0, 3)), match_index=np.zeros(0, dtype=int),
             match_distance=np.zeros(0), ref_xyyaw=np.zeros((1, 3)), tolerance_m=1.0,

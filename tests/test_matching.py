@@ -1,4 +1,4 @@
-"""Tests of integrity.matching: distances (and their float32 GEMM error), chunking, best matches, labels,
+"""Tests of vprfuse.integrity.matching: distances (and their float32 GEMM error), chunking, best matches, labels,
 features per layout and bad input."""
 
 from __future__ import annotations
@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from datasets.errors import InputError
-from integrity.features import distance_features, monitor_features, svm_factors
-from integrity.matching import (
+from vprfuse.errors import VprfuseError
+from vprfuse.integrity.features import distance_features, monitor_features, svm_factors
+from vprfuse.integrity.matching import (
     GroundTruth,
     VPRMatches,
     _task_slices,
@@ -83,7 +83,7 @@ def test_chunks_equal_unchunked_and_respect_max_elements() -> None:
     # Each yielded chunk is its own array, safe to keep.
     kept = list(iter_distance_chunks(q, r, max_elements=14))
     assert len({id(c) for _, c in kept}) == len(kept)
-    with pytest.raises(InputError, match="max_elements: 6 is below the 7 references"):
+    with pytest.raises(VprfuseError, match="max_elements: 6 is below the 7 references"):
         iter_distance_chunks(q, r, max_elements=6)  # raised at the call, before any iteration
 
 
@@ -193,32 +193,32 @@ def test_ground_truth_many_queries_in_blocks_matches_brute_force() -> None:
 def test_bad_input_raises_input_error() -> None:
     rng = np.random.default_rng(6)
     q, r = _unit_rows(rng, 4, 8), _unit_rows(rng, 6, 8)
-    with pytest.raises(InputError, match="ref_desc: .*non-empty reference set"):
+    with pytest.raises(VprfuseError, match="ref_desc: .*non-empty reference set"):
         match(q, r[:0])
-    with pytest.raises(InputError, match="query_desc: descriptor dimension 7 differs"):
+    with pytest.raises(VprfuseError, match="query_desc: descriptor dimension 7 differs"):
         distance_matrix(q[:, :7], r)
-    with pytest.raises(InputError, match="query_desc: shape \\(8,\\)"):
+    with pytest.raises(VprfuseError, match="query_desc: shape \\(8,\\)"):
         match(q[0], r)
     bad = r.copy()
     bad[4, 2] = np.nan
-    with pytest.raises(InputError, match="ref_desc: row 4 contains NaN"):
+    with pytest.raises(VprfuseError, match="ref_desc: row 4 contains NaN"):
         match(q, bad)
-    with pytest.raises(InputError, match="layouts: unknown layout '96'"):
+    with pytest.raises(VprfuseError, match="layouts: unknown layout '96'"):
         match(q, r, layouts=("192", "96"))
     xy = np.zeros((4, 2))
-    with pytest.raises(InputError, match="match_index: row 2 is 6"):
+    with pytest.raises(VprfuseError, match="match_index: row 2 is 6"):
         ground_truth(xy, xy[:6], np.array([0, 1, 6, 0]), 0.5)
-    with pytest.raises(InputError, match="match_index: dtype float64"):
+    with pytest.raises(VprfuseError, match="match_index: dtype float64"):
         ground_truth(xy, xy, np.zeros(4), 0.5)
-    with pytest.raises(InputError, match="match_index: shape \\(3,\\)"):
+    with pytest.raises(VprfuseError, match="match_index: shape \\(3,\\)"):
         ground_truth(xy, xy, np.zeros(3, dtype=int), 0.5)
-    with pytest.raises(InputError, match="tolerance_m"):
+    with pytest.raises(VprfuseError, match="tolerance_m"):
         ground_truth(xy, xy, np.zeros(4, dtype=int), -1.0)
-    with pytest.raises(InputError, match="query_xy: shape \\(4, 3\\)"):
+    with pytest.raises(VprfuseError, match="query_xy: shape \\(4, 3\\)"):
         ground_truth(np.zeros((4, 3)), xy, np.zeros(4, dtype=int), 0.5)
     nan_xy = xy.copy()
     nan_xy[3, 1] = np.inf
-    with pytest.raises(InputError, match="query_xy: row 3"):
+    with pytest.raises(VprfuseError, match="query_xy: row 3"):
         ground_truth(nan_xy, xy, np.zeros(4, dtype=int), 0.5)
 
 

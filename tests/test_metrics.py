@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from evo.tools import file_interface
 
-from datasets.errors import InputError
-from fusion.hoq import localize_hoq_reference
-from fusion.metrics import (
+from vprfuse.errors import VprfuseError
+from vprfuse.fusion.core.hoq import localize_hoq_reference
+from vprfuse.fusion.evaluation.metrics import (
     EVALUATE_KEYS,
     ape_statistics,
     evaluate,
@@ -18,7 +18,7 @@ from fusion.metrics import (
     project_to_path,
     write_tum,
 )
-from fusion.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
 
 
 def _brute_projection(p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -165,12 +165,12 @@ def test_evaluate_bad_input() -> None:
     obs = _line_observations()
     est = localize_hoq_reference(obs, gate="vpr", start_m=3.0)
     short = Estimate(times_s=est.times_s[:5], xyyaw=est.xyyaw[:5], localized=est.localized[:5])
-    with pytest.raises(InputError, match="40 rows"):
+    with pytest.raises(VprfuseError, match="40 rows"):
         evaluate(short, obs)
-    with pytest.raises(InputError, match="along_track"):
+    with pytest.raises(VprfuseError, match="along_track"):
         evaluate(est, obs, along_track="sideways")
     obs.gt_xyyaw = None
-    with pytest.raises(InputError, match="gt_xyyaw"):
+    with pytest.raises(VprfuseError, match="gt_xyyaw"):
         evaluate(est, obs)
 
 
@@ -194,7 +194,7 @@ def test_write_tum_read_back_with_evo(tmp_path) -> None:
 
 
 def test_nearest_index_agrees_with_integrity_ground_truth() -> None:
-    from integrity.matching import ground_truth
+    from vprfuse.integrity.matching import ground_truth
 
     rng = np.random.default_rng(5)
     ref = np.cumsum(rng.normal(scale=0.05, size=(500, 2)), axis=0)

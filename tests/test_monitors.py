@@ -7,12 +7,12 @@ import pytest
 import torch
 from sklearn.preprocessing import StandardScaler
 
-from datasets.errors import InputError
-from integrity.features import LAYOUTS
-from integrity.mlp import MLPMonitor, build_network, weighted_mse
-from integrity.monitor import Monitor, load_monitor
-from integrity.svm import SVMMonitor
-from integrity.thresholds import (
+from vprfuse.errors import VprfuseError
+from vprfuse.integrity.features import LAYOUTS
+from vprfuse.integrity.mlp import MLPMonitor, build_network, weighted_mse
+from vprfuse.integrity.monitor import Monitor, load_monitor
+from vprfuse.integrity.svm import SVMMonitor
+from vprfuse.integrity.thresholds import (
     NaiveThresholds,
     ThresholdMonitor,
     calibrate_naive_thresholds,
@@ -124,7 +124,7 @@ def test_mlp_validation_and_early_stopping():
     best = h["best_epoch"]
     assert h["val_loss"][best] == min(h["val_loss"])
     assert len(h["loss"]) <= 40
-    with pytest.raises(InputError, match="early_stopping"):
+    with pytest.raises(VprfuseError, match="early_stopping"):
         MLPMonitor(early_stopping=True)
 
 
@@ -164,7 +164,7 @@ def test_svm_numpy_decision_matches_sklearn_and_survives_reload(tmp_path):
 
 def test_svm_needs_both_classes():
     X, _ = _svm_toy(n=40)
-    with pytest.raises(InputError, match="each class"):
+    with pytest.raises(VprfuseError, match="each class"):
         SVMMonitor().fit(X, np.ones(40, dtype=int))
 
 
@@ -246,26 +246,26 @@ def test_load_monitor_returns_each_kind(tmp_path, kind, cls):
     assert np.array_equal(loaded.predict_proba(X), mon.predict_proba(X))
     assert np.array_equal(loaded.predict(X), mon.predict(X))
     other = SVMMonitor if cls is not SVMMonitor else MLPMonitor
-    with pytest.raises(InputError, match=f"field 'kind' is '{kind}'"):
+    with pytest.raises(VprfuseError, match=f"field 'kind' is '{kind}'"):
         other.load(tmp_path / f"{kind}.npz")
 
 
 def test_layout_mismatch_and_bad_rows_give_clear_errors():
     mon = MLPMonitor(layout="192", epochs=1, progress=False)
     X = np.zeros((5, 48))
-    with pytest.raises(InputError, match=r"expects layout '192' \(192 features\), got 48 columns"):
+    with pytest.raises(VprfuseError, match=r"expects layout '192' \(192 features\), got 48 columns"):
         mon.fit(X, np.zeros(5))
     fitted, X = _fitted("mlp")
-    with pytest.raises(InputError, match=r"expects layout '48' \(48 features\), got 192 columns"):
+    with pytest.raises(VprfuseError, match=r"expects layout '48' \(48 features\), got 192 columns"):
         fitted.predict_proba(np.zeros((3, 192)))
     bad = X.copy()
     bad[7, 2] = np.nan
     bad[9, 0] = np.inf
-    with pytest.raises(InputError, match="row 7"):
+    with pytest.raises(VprfuseError, match="row 7"):
         fitted.predict(bad)
-    with pytest.raises(InputError, match="not fitted"):
+    with pytest.raises(VprfuseError, match="not fitted"):
         SVMMonitor().predict(np.zeros((2, 2)))
-    with pytest.raises(InputError, match="layout"):
+    with pytest.raises(VprfuseError, match="layout"):
         MLPMonitor(layout="64")
 
 
@@ -282,9 +282,9 @@ def test_layout_mismatch_and_bad_rows_give_clear_errors():
 def test_bad_labels_are_refused(labels, match):
     X = np.linspace(0, 1, 6)[:, None]
     for mon in (ThresholdMonitor(), MLPMonitor(layout="distance", epochs=1, progress=False)):
-        with pytest.raises(InputError, match=match):
+        with pytest.raises(VprfuseError, match=match):
             mon.fit(X, labels)
-    with pytest.raises(InputError, match="reference_accept"):
+    with pytest.raises(VprfuseError, match="reference_accept"):
         calibrate_naive_thresholds(X[:, 0], np.zeros(6), labels)
 
 
@@ -306,9 +306,9 @@ def test_files_that_are_not_monitors_are_refused(tmp_path):
         (truncated, "truncated or corrupt|not a vprfuse monitor"),
         (tmp_path / "missing.npz", "not found"),
     ]:
-        with pytest.raises(InputError, match=match):
+        with pytest.raises(VprfuseError, match=match):
             load_monitor(path)
-    with pytest.raises(InputError, match="does not exist"):
+    with pytest.raises(VprfuseError, match="does not exist"):
         mon.save(tmp_path / "no_such_dir" / "t.npz")
 
 

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from datasets.errors import InputError
-from fusion.outputs import atomic_output_dir, markdown_table, write_csv, write_json
+from vprfuse.errors import VprfuseError
+from vprfuse.fusion.app.outputs import atomic_output_dir, markdown_table, write_csv, write_json
 
 
 def test_interrupted_run_leaves_nothing(tmp_path):
@@ -25,7 +25,7 @@ def test_existing_output_refused_unless_forced_and_replaced_whole(tmp_path):
     out = tmp_path / "run"
     with atomic_output_dir(out) as tmp:
         (tmp / "a.txt").write_text("first")
-    with pytest.raises(InputError, match="already exists"), atomic_output_dir(out):
+    with pytest.raises(VprfuseError, match="already exists"), atomic_output_dir(out):
         pass
     with atomic_output_dir(out, force=True) as tmp:
         (tmp / "b.txt").write_text("second")

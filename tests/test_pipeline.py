@@ -9,11 +9,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from datasets.synthetic import make_pair
-from fusion.observe import observe
-from fusion.runs import compare
-from integrity.mlp import MLPMonitor
-from integrity.training import fused_training_set
+from vprfuse.datasets.synthetic import make_pair
+from vprfuse.fusion.core.observe import observe
+from vprfuse.fusion.app.runs import compare
+from vprfuse.integrity.mlp import MLPMonitor
+from vprfuse.integrity.training import fused_training_set
 
 
 @pytest.fixture(scope="module")

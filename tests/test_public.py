@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from datasets.errors import InputError
-from datasets.public import DATA_ENV, load_nordland_pair, load_spedtest, nordland_places, spedtest_techniques
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.public import DATA_ENV, load_nordland_pair, load_spedtest, nordland_places, spedtest_techniques
 
 
 def _fake_nordland(root: Path, names: dict[str, list[str]], size=(32, 64)) -> None:
@@ -50,26 +50,26 @@ def test_nordland_pair_from_a_small_folder(tmp_path: Path) -> None:
 
 
 def test_nordland_missing_data_says_where(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    with pytest.raises(InputError, match=f"{tmp_path}.*nordland.*{DATA_ENV}"):
+    with pytest.raises(VprfuseError, match=f"{tmp_path}.*nordland.*{DATA_ENV}"):
         load_nordland_pair(root=tmp_path)
     monkeypatch.setenv(DATA_ENV, str(tmp_path / "elsewhere"))
-    with pytest.raises(InputError, match="elsewhere"):
+    with pytest.raises(VprfuseError, match="elsewhere"):
         load_nordland_pair()
     _fake_nordland(tmp_path, {"summer": ["a.png", "b.png"]})
-    with pytest.raises(InputError, match="winter"):
+    with pytest.raises(VprfuseError, match="winter"):
         load_nordland_pair(root=tmp_path)
 
 
 def test_nordland_bad_arguments(tmp_path: Path) -> None:
     _fake_nordland(tmp_path, {"summer": ["a.png", "b.png", "c.png"], "winter": ["a.png", "b.png", "c.png"]})
-    with pytest.raises(InputError, match="spacing_m"):
+    with pytest.raises(VprfuseError, match="spacing_m"):
         load_nordland_pair(root=tmp_path, spacing_m=0.0)
-    with pytest.raises(InputError, match="n_places"):
+    with pytest.raises(VprfuseError, match="n_places"):
         load_nordland_pair(root=tmp_path, n_places=5)
-    with pytest.raises(InputError, match="start"):
+    with pytest.raises(VprfuseError, match="start"):
         load_nordland_pair(root=tmp_path, start=3)
     (tmp_path / "nordland" / "winter" / "b.png").write_bytes(b"not a png")
-    with pytest.raises(InputError, match="b.png.*decode"):
+    with pytest.raises(VprfuseError, match="b.png.*decode"):
         load_nordland_pair(root=tmp_path)
 
 
@@ -79,7 +79,7 @@ def test_nordland_real_data(shared_data: Path) -> None:
     assert len(nordland_places()) == 3576
     pair = load_nordland_pair(n_places=300, start=1000)
     assert pair.query.images.shape == (300, 32, 64)
-    from datasets.descriptors import get_descriptor
+    from vprfuse.datasets.descriptors import get_descriptor
 
     # Summer-to-winter is hard but far better than chance (±1 frame of 300 is 1 %) for HOG.
     d = get_descriptor("hog")
@@ -96,5 +96,5 @@ def test_spedtest_scores(shared_data: Path) -> None:
     assert s.distances.shape == s.correct.shape == (607, 607)
     assert s.distances.min() == pytest.approx(0.0) and s.distances.max() == pytest.approx(1.0)
     assert s.labels.shape == (607,) and set(np.unique(s.labels)) <= {0, 1}
-    with pytest.raises(InputError, match="technique 'nope'"):
+    with pytest.raises(VprfuseError, match="technique 'nope'"):
         load_spedtest("nope")

@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from datasets.errors import InputError
-from integrity.evaluation import (
+from vprfuse.errors import VprfuseError
+from vprfuse.integrity.evaluation import (
     METHODS,
     acceptance_metrics,
     evaluate_spedtest,
@@ -27,7 +27,7 @@ def test_split_is_seeded_and_disjoint():
     assert a_train.size == 6 and a_test.size == 5
     assert np.array_equal(np.sort(np.concatenate([a_train, a_test])), np.arange(11))
     assert not np.array_equal(split_queries(11, 0.5, seed=4)[0], a_train)
-    with pytest.raises(InputError, match="train_fraction"):
+    with pytest.raises(VprfuseError, match="train_fraction"):
         split_queries(10, 1.0)
 
 
@@ -61,5 +61,5 @@ def test_spedtest_evaluation_on_two_techniques(shared_data, tmp_path):
         assert len(list(csv.DictReader(fh))) == len(rows)
     data = json.loads(json_path.read_text())
     assert data["settings"] == {"seed": 0} and len(data["rows"]) == len(rows)
-    with pytest.raises(InputError, match="unknown SPEDTest technique"):
+    with pytest.raises(VprfuseError, match="unknown SPEDTest technique"):
         evaluate_spedtest(["NoSuchNet"], root=shared_data, progress=False)

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from datasets.descriptors import get_descriptor
-from datasets.errors import InputError
-from datasets.synthetic import (
+from vprfuse.datasets.descriptors import get_descriptor
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.synthetic import (
     CONDITIONS,
     PRESETS,
     TraversePair,
@@ -19,7 +19,7 @@ from datasets.synthetic import (
     simulate_wheel_odometry,
     write_world,
 )
-from datasets.traverse import Traverse, path_length_m
+from vprfuse.datasets.traverse import Traverse, path_length_m
 
 
 def _in_tolerance(pair: TraversePair, descriptor: str) -> tuple[np.ndarray, np.ndarray]:
@@ -168,17 +168,17 @@ def test_aliased_segments_cause_gross_normal_failures(full_pairs) -> None:
 
 
 def test_bad_arguments() -> None:
-    with pytest.raises(InputError, match="preset"):
+    with pytest.raises(VprfuseError, match="preset"):
         make_pair("kitchen")
-    with pytest.raises(InputError, match="condition"):
+    with pytest.raises(VprfuseError, match="condition"):
         make_pair("office", "foggy")
-    with pytest.raises(InputError, match="seed"):
+    with pytest.raises(VprfuseError, match="seed"):
         make_pair("office", seed=-1)
-    with pytest.raises(InputError, match="length_m"):
+    with pytest.raises(VprfuseError, match="length_m"):
         make_pair("office", length_m=3.0)
-    with pytest.raises(InputError, match="gt_xyyaw"):
+    with pytest.raises(VprfuseError, match="gt_xyyaw"):
         simulate_wheel_odometry(np.zeros((4, 2)), np.random.default_rng(0))
-    with pytest.raises(InputError, match="format"):
+    with pytest.raises(VprfuseError, match="format"):
         write_world("/nonexistent-never-written", format="ros3")
 
 
@@ -190,7 +190,7 @@ def test_descriptor_option_fills_traverses() -> None:
 
 @pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap"])
 def test_write_world_round_trip(tmp_path, fmt: str) -> None:
-    from datasets.bags import read_traverse
+    from vprfuse.datasets.bags import read_traverse
 
     paths = write_world(tmp_path, format=fmt, seed=4, presets=["office"], conditions=["adverse"], length_m=10.0)
     manifest = json.loads((tmp_path / "manifest.json").read_text())

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from datasets.errors import InputError
-from datasets.traverse import Traverse, path_length_m
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.traverse import Traverse, path_length_m
 
 
 def _traverse(n=20, with_images=True):
@@ -33,26 +33,26 @@ def test_odometer_is_cumulative_path_length():
 
 
 def test_unsorted_stamps_rejected():
-    with pytest.raises(InputError, match="times_s.*strictly increasing"):
+    with pytest.raises(VprfuseError, match="times_s.*strictly increasing"):
         Traverse(np.array([0.0, 0.2, 0.1]), np.zeros((3, 3)))
 
 
 def test_nan_odometry_rejected_with_row():
     odom = np.zeros((3, 3))
     odom[1, 0] = np.nan
-    with pytest.raises(InputError, match="odom_xyyaw.*rows 1"):
+    with pytest.raises(VprfuseError, match="odom_xyyaw.*rows 1"):
         Traverse(np.arange(3.0), odom)
 
 
 def test_missing_fields_and_missing_file(tmp_path):
     bad = tmp_path / "bad.npz"
     np.savez(bad, times_s=np.arange(3.0))
-    with pytest.raises(InputError, match="missing field"):
+    with pytest.raises(VprfuseError, match="missing field"):
         Traverse.load(bad)
-    with pytest.raises(InputError, match="not found"):
+    with pytest.raises(VprfuseError, match="not found"):
         Traverse.load(tmp_path / "nope.npz")
     trunc = tmp_path / "trunc.npz"
     _traverse().save(trunc)
     trunc.write_bytes(trunc.read_bytes()[:100])
-    with pytest.raises(InputError, match="cannot read"):
+    with pytest.raises(VprfuseError, match="cannot read"):
         Traverse.load(trunc)

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from fusion.outputs import atomic_output_dir, markdown_table, write_json
-from fusion.runs import METRIC_COLUMNS, estimate_xy
+from vprfuse.fusion.app.outputs import atomic_output_dir, markdown_table, write_json
+from vprfuse.fusion.app.runs import METRIC_COLUMNS, estimate_xy
 
 DESCRIPTOR = "hog"
 ALPHA = 10.0
@@ -76,15 +76,15 @@ def run_demo(
     seed : int
         Seeds the worlds, the training and the missions; the same seed gives the same numbers.
     """
-    from datasets.bags import read_traverse
-    from datasets.synthetic import write_world
-    from fusion.experiments import exp1_table, exp2_table, experiment_1, experiment_2, format_markdown
-    from fusion.observe import observe
-    from fusion.runs import compare, write_comparison
-    from integrity.mlp import MLPMonitor
-    from integrity.svm import SVMMonitor
-    from integrity.thresholds import calibrate_naive_thresholds
-    from integrity.training import fused_training_set
+    from vprfuse.datasets.bags import read_traverse
+    from vprfuse.datasets.synthetic import write_world
+    from vprfuse.fusion.evaluation.experiments import exp1_table, exp2_table, experiment_1, experiment_2, format_markdown
+    from vprfuse.fusion.core.observe import observe
+    from vprfuse.fusion.app.runs import compare, write_comparison
+    from vprfuse.integrity.mlp import MLPMonitor
+    from vprfuse.integrity.svm import SVMMonitor
+    from vprfuse.integrity.thresholds import calibrate_naive_thresholds
+    from vprfuse.integrity.training import fused_training_set
 
     t_start = time.perf_counter()
     length_m = 40.0 if quick else None
@@ -188,7 +188,7 @@ def run_demo(
 
         exp_monitors = {"nvp": n_p, "nvr": n_r, "svm": svm, "prd": mlp}
         sets = {f"{p}-{c}": pairs[(p, c)] for p, c in TEST_SETS}
-        from fusion.experiments import ExperimentSet
+        from vprfuse.fusion.evaluation.experiments import ExperimentSet
 
         esets = {k: ExperimentSet(r, q, t) for k, (r, q, t) in sets.items()}
         lengths = (5.0, 10.0, 25.0) if quick else (5.0, 10.0, 25.0, 50.0)
@@ -219,7 +219,7 @@ def run_demo(
 
 def _headline_figure(path: Path, comp: Any, name: str) -> None:
     """Four policies' trajectories over the reference: what gating does, in one picture (the README figure)."""
-    from fusion import plots
+    from vprfuse.fusion.app import plots
 
     est = {}
     for p in HEADLINE_POLICIES:

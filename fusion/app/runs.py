@@ -14,13 +14,13 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from datasets.errors import InputError
-from datasets.traverse import path_length_m
-from fusion import metrics as fm
-from fusion import plots
-from fusion.localizers import DEFAULT_COMPARE, localize_any
-from fusion.observations import Estimate, VPRObservations
-from fusion.outputs import atomic_output_dir, markdown_table, write_csv, write_json, write_table_csv
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.traverse import path_length_m
+from vprfuse.fusion.evaluation import metrics as fm
+from vprfuse.fusion.app import plots
+from vprfuse.fusion.core.localize import DEFAULT_COMPARE, localize_any
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
+from vprfuse.fusion.app.outputs import atomic_output_dir, markdown_table, write_csv, write_json, write_table_csv
 
 #: Columns of ``comparison.csv`` / ``metrics.json`` in the order the issue asks for, then the extra ones.
 METRIC_COLUMNS = (
@@ -76,7 +76,7 @@ def compare(
 ) -> Comparison:
     """Run ``policies`` on the same observations."""
     if not policies:
-        raise InputError("--policies: give at least one policy")
+        raise VprfuseError("--policies: give at least one policy")
     out = Comparison(obs)
     for p in tqdm(policies, desc="policies", unit="policy", disable=not progress, leave=False):
         out.results[p] = run_policy(obs, p, mode=mode)

@@ -4,14 +4,14 @@ Experiment 1 (single-query goal-zone missions) and Experiment 2 (History-of-Quer
 methods on the same test sets: ``vpr`` (accept every match), the naive distance thresholds ``nvp`` (N_P) and ``nvr``
 (N_R), the ``svm`` baseline and ``prd`` (the MLP, "Ours"). Each runs at two levels:
 
-* from :class:`~datasets.traverse.Traverse` pairs and a dict of :class:`~integrity.monitor.Monitor` objects
+* from :class:`~vprfuse.datasets.traverse.Traverse` pairs and a dict of :class:`~vprfuse.integrity.monitor.Monitor` objects
   (:func:`experiment_1`, :func:`experiment_2`): matching, labels and verdicts are computed here with
-  :mod:`integrity.matching`;
-* from ready :class:`~fusion.observations.VPRObservations` whose ``verdicts`` carry one gate per method
+  :mod:`vprfuse.integrity.matching`;
+* from ready :class:`~vprfuse.fusion.core.observations.VPRObservations` whose ``verdicts`` carry one gate per method
   (:func:`experiment_1_from_observations`, :func:`experiment_2_from_observations`).
 
 :func:`evaluate_localizers` scores any ``{name: callable(obs) -> Estimate}`` on the same sets with
-:func:`fusion.metrics.evaluate`, so the factor-graph and Kalman localizers sit in the same tables as HoQ.
+:func:`vprfuse.fusion.evaluation.metrics.evaluate`, so the factor-graph and Kalman localizers sit in the same tables as HoQ.
 
 Deviations from the authors' code, all deliberate: missions are drawn from a seeded :class:`numpy.random.Generator`
 (the authors' were unseeded); a mission that never flags arrival stores NaN (the code stores -1) and is excluded
@@ -26,13 +26,13 @@ from typing import Any
 
 import numpy as np
 
-from datasets.errors import InputError
-from datasets.traverse import Traverse, path_length_m
-from fusion.hoq import localize_hoq_reference, nearest_value_index
-from fusion.metrics import FrameEvaluation, evaluate_frames, nearest_index, summarize
-from fusion.observations import Estimate, VPRObservations
-from fusion.observe import accept, observe
-from integrity.training import check_pair
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.traverse import Traverse, path_length_m
+from vprfuse.fusion.core.hoq import localize_hoq_reference, nearest_value_index
+from vprfuse.fusion.evaluation.metrics import FrameEvaluation, evaluate_frames, nearest_index, summarize
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.observe import accept, observe
+from vprfuse.integrity.training import check_pair
 
 __all__ = [
     "METHODS",
@@ -71,7 +71,7 @@ class ExperimentSet:
     """One test set: a reference and a query traverse (both with ground truth) and the localization tolerance.
 
     Any object with ``reference``, ``query`` and ``tolerance_m`` attributes (e.g.
-    :class:`datasets.synthetic.TraversePair`) is accepted wherever an ``ExperimentSet`` is.
+    :class:`vprfuse.datasets.synthetic.TraversePair`) is accepted wherever an ``ExperimentSet`` is.
     """
 
     reference: Traverse
@@ -86,10 +86,10 @@ def _check_set(name: str, s: Any) -> tuple[Traverse, Traverse, float]:
     try:
         ref, qry, tol = s.reference, s.query, float(s.tolerance_m)
     except AttributeError:
-        raise InputError(f"experiments: set {name!r} must have 'reference', 'query' and 'tolerance_m'") from None
+        raise VprfuseError(f"experiments: set {name!r} must have 'reference', 'query' and 'tolerance_m'") from None
     check_pair(ref, qry, need_query_gt=True)
     if not (np.isfinite(tol) and tol > 0):
-        raise InputError(f"experiments: set {name!r}: tolerance_m must be a positive number of metres, got {tol}")
+        raise VprfuseError(f"experiments: set {name!r}: tolerance_m must be a positive number of metres, got {tol}")
     return ref, qry, tol
 
 
@@ -150,7 +150,7 @@ def truncate_sets(reference: Traverse, query: Traverse, truncate_m: float = 5.0)
         The truncated pair (metadata copied).
     """
     if truncate_m < 0 or not np.isfinite(truncate_m):
-        raise InputError(f"experiments: argument 'truncate_m' must be a non-negative length in m, got {truncate_m}")
+        raise VprfuseError(f"experiments: argument 'truncate_m' must be a non-negative length in m, got {truncate_m}")
     s_ref = path_length_m(reference.gt_xyyaw)
     r = int(np.argmin(np.abs(s_ref - (s_ref[-1] - truncate_m))))
     ref_t = reference.subset(slice(0, r + 1))
@@ -171,7 +171,7 @@ def _sets_items(sets: Mapping[str, Any] | Sequence[Any]) -> list[tuple[str, Any]
     else:
         items = [(str(getattr(s, "name", f"set{i}")), s) for i, s in enumerate(sets)]
     if not items:
-        raise InputError("experiments: argument 'sets' is empty; give at least one test set")
+        raise VprfuseError("experiments: argument 'sets' is empty; give at least one test set")
     return [(str(k), v) for k, v in items]
 
 
@@ -243,7 +243,7 @@ class MissionSet:
 def mission_set(name: str, obs: VPRObservations, methods: Sequence[str]) -> MissionSet:
     """The :class:`MissionSet` of one set of observations (``ref_xyyaw``/``gt_xyyaw`` = ground truth)."""
     if obs.gt_xyyaw is None:
-        raise InputError(f"experiments: set {name!r}: field 'gt_xyyaw' is missing; Experiment 1 needs ground truth")
+        raise VprfuseError(f"experiments: set {name!r}: field 'gt_xyyaw' is missing; Experiment 1 needs ground truth")
     ref_xy, qry_xy = obs.ref_xyyaw[:, :2], obs.gt_xyyaw[:, :2]
     true_index = nearest_index(qry_xy, ref_xy)
     labels = np.hypot(*(ref_xy[true_index] - ref_xy[obs.match_index]).T) <= obs.tolerance_m  # spec §2: <=
@@ -281,7 +281,7 @@ def draw_mission(
     s_ref = data.s_ref
     hi = int(nearest_value_index(s_ref, np.array([s_ref[-1] - (length_m + goal_beyond_m)]))[0])
     if hi <= min_start_index:
-        raise InputError(
+        raise VprfuseError(
             f"experiments: set {data.name!r}: reference ({s_ref[-1]:.1f} m, {s_ref.size} frames) too short for a "
             f"{length_m} m mission starting at frame >= {min_start_index}"
         )
@@ -405,10 +405,10 @@ def experiment_1_from_observations(
         the success tolerance (0.5 m, both environments).
     """
     if iterations < 1:
-        raise InputError(f"experiments: argument 'iterations' must be >= 1, got {iterations}")
+        raise VprfuseError(f"experiments: argument 'iterations' must be >= 1, got {iterations}")
     lengths = [float(v) for v in slice_lengths_m]
     if not lengths or any(not (np.isfinite(v) and v > 0) for v in lengths):
-        raise InputError(f"experiments: argument 'slice_lengths_m' must be positive lengths in m, got {lengths}")
+        raise VprfuseError(f"experiments: argument 'slice_lengths_m' must be positive lengths in m, got {lengths}")
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     methods = tuple(methods)
     missions: list[Mission] = []
@@ -490,7 +490,7 @@ def exp1_table(result: Experiment1Result, by: str = "aggregate") -> list[dict[st
     """
     keys = {"aggregate": None, "set": "set", "length": "length_m"}
     if by not in keys:
-        raise InputError(f"experiments: argument 'by' must be one of {sorted(keys)}, got {by!r}")
+        raise VprfuseError(f"experiments: argument 'by' must be one of {sorted(keys)}, got {by!r}")
     recs = result.records
     groups = ["aggregate"] if keys[by] is None else list(dict.fromkeys(r[keys[by]] for r in recs))
     rows: list[dict[str, Any]] = []
@@ -516,7 +516,7 @@ def exp1_table(result: Experiment1Result, by: str = "aggregate") -> list[dict[st
 # ---------------------------------------------------------------------------------------------------------------------
 @dataclass
 class Experiment2Result:
-    """Per-set and pooled metrics (:func:`fusion.metrics.evaluate` dicts) per method or localizer.
+    """Per-set and pooled metrics (:func:`vprfuse.fusion.evaluation.metrics.evaluate` dicts) per method or localizer.
 
     Attributes
     ----------
@@ -557,13 +557,13 @@ def experiment_2_from_observations(
 
     Errors use the authors' index form ``|s_ref[true] − s_ref[est]|``; precision/recall are the paper's (§6.8).
     Extra ``localizers`` are scored on the same sets and frames (along-track form chosen by
-    :func:`fusion.metrics.evaluate`'s ``"auto"``) and appear as further columns.
+    :func:`vprfuse.fusion.evaluation.metrics.evaluate`'s ``"auto"``) and appear as further columns.
     """
     methods = tuple(methods)
     extra = dict(localizers or {})
     clash = set(methods) & set(extra)
     if clash:
-        raise InputError(f"experiments: localizer names {sorted(clash)} clash with method names")
+        raise VprfuseError(f"experiments: localizer names {sorted(clash)} clash with method names")
     frames: dict[str, dict[str, FrameEvaluation]] = {}
     for name, obs in _sets_items(observations):
         fe: dict[str, FrameEvaluation] = {}
@@ -600,12 +600,12 @@ def evaluate_localizers(
     history_m: float = 1.5,
     start_m: float = 10.0,
 ) -> Experiment2Result:
-    """Score any localizers ``{name: callable(obs) -> Estimate}`` on the same sets with :func:`fusion.metrics`.
+    """Score any localizers ``{name: callable(obs) -> Estimate}`` on the same sets with :func:`vprfuse.fusion.evaluation.metrics`.
 
     Returns the same structure as Experiment 2 (per set and pooled), one column per localizer.
     """
     if not localizers:
-        raise InputError("experiments: argument 'localizers' is empty; give at least one {name: callable}")
+        raise VprfuseError("experiments: argument 'localizers' is empty; give at least one {name: callable}")
     return experiment_2_from_observations(observations, (), history_m, start_m, localizers)
 
 
@@ -636,13 +636,13 @@ def exp2_table(result: Experiment2Result, which: str = "both", by: str = "aggreg
         "both": _EXP2_ROWS["error"] + _EXP2_ROWS["error_max"] + _EXP2_ROWS["pr"],
     }
     if which not in spec:
-        raise InputError(f"experiments: argument 'which' must be one of {sorted(spec)}, got {which!r}")
+        raise VprfuseError(f"experiments: argument 'which' must be one of {sorted(spec)}, got {which!r}")
     if by == "aggregate":
         blocks = {"aggregate": result.aggregate}
     elif by == "set":
         blocks = result.per_set
     else:
-        raise InputError(f"experiments: argument 'by' must be 'aggregate' or 'set', got {by!r}")
+        raise VprfuseError(f"experiments: argument 'by' must be 'aggregate' or 'set', got {by!r}")
     rows = []
     for group, cols in blocks.items():
         for label, key, scale in spec[which]:

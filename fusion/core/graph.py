@@ -30,7 +30,7 @@ Modes:
   linearisation point, and iSAM2 takes one Gauss–Newton step per update, so the causal estimate is an
   approximation of the full-information causal MAP (centimetres on the test route).
 
-Policies (:mod:`fusion.policies`): ``ungated``, ``gated``, ``soft``, ``robust:<kernel>``, ``gnc``, ``gated+cauchy``,
+Policies (:mod:`vprfuse.fusion.core.policies`): ``ungated``, ``gated``, ``soft``, ``robust:<kernel>``, ``gnc``, ``gated+cauchy``,
 ``gated+gnc``, ``svm``, ``np``, ``nr``, ``oracle``, ``hoq`` (and ``hoq:<gate>``).
 
 ``soft`` — how the monitor's probability p shapes a fix. Two forms are implemented and compared in
@@ -51,7 +51,7 @@ Sigma: ``position_sigma`` is sqrt of the mean of the x and y marginal variances,
 them (it can miss the dip at a fix); ``"full"`` evaluates every frame; ``"none"`` skips it. ``causal`` reads the
 smoother's marginal at each keyframe and propagates it with the odometry covariance to the frames in between.
 
-HoQ as a graph — see :func:`hoq_along_track` (1-D, identical to :func:`fusion.hoq.hoq_reference`) and the ``hoq``
+HoQ as a graph — see :func:`hoq_along_track` (1-D, identical to :func:`vprfuse.fusion.core.hoq.hoq_reference`) and the ``hoq``
 policy (2-D).
 """
 
@@ -67,9 +67,9 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import S, X
 
-from datasets.errors import InputError
-from fusion.observations import Estimate, VPRObservations
-from fusion.policies import DEFAULT_KERNEL_PARAMS, POLICIES, REDESCENDING, Policy, available_policies, get_policy
+from vprfuse.errors import VprfuseError
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.policies import DEFAULT_KERNEL_PARAMS, POLICIES, REDESCENDING, Policy, available_policies, get_policy
 
 __all__ = [
     "POLICIES",
@@ -180,7 +180,7 @@ class GraphConfig:
         """The VPR fix sigma for ``obs``, metres."""
         s = self.fix_sigma_m if self.fix_sigma_m is not None else self.fix_sigma_scale * obs.tolerance_m
         if not np.isfinite(s) or s <= 0:
-            raise InputError(f"config: fix_sigma_m must be a positive number of metres, got {s}")
+            raise VprfuseError(f"config: fix_sigma_m must be a positive number of metres, got {s}")
         return float(s)
 
 
@@ -237,7 +237,7 @@ def odometry_step_covariance(obs: VPRObservations, config: GraphConfig) -> np.nd
 
     Raises
     ------
-    InputError
+    VprfuseError
         A supplied covariance is not symmetric positive definite.
     """
     n = len(obs)
@@ -249,7 +249,7 @@ def odometry_step_covariance(obs: VPRObservations, config: GraphConfig) -> np.nd
             eig = np.linalg.eigvalsh(0.5 * (q[1:] + np.swapaxes(q[1:], -1, -2)))
             if not sym or np.any(eig <= 0):
                 bad = np.flatnonzero(eig.min(axis=1) <= 0)[:5] + 1
-                raise InputError(
+                raise VprfuseError(
                     f"observations: field 'odom_covariance' must be symmetric positive definite per step; "
                     f"rows {bad.tolist() if len(bad) else 'asymmetric'} are not"
                 )
@@ -258,7 +258,7 @@ def odometry_step_covariance(obs: VPRObservations, config: GraphConfig) -> np.nd
     step[1:] = np.linalg.norm(np.diff(obs.odom_xyyaw[:, :2], axis=0), axis=1)
     sig = np.asarray(config.odom_sigma0)[None, :] + np.asarray(config.odom_sigma_per_m)[None, :] * step[:, None]
     if np.any(sig <= 0):
-        raise InputError("config: odom_sigma0 + odom_sigma_per_m * step must be positive (x, y, yaw)")
+        raise VprfuseError("config: odom_sigma0 + odom_sigma_per_m * step must be positive (x, y, yaw)")
     q = np.zeros((n, 3, 3))
     q[:, [0, 1, 2], [0, 1, 2]] = sig**2
     q[0] = 0.0
@@ -669,10 +669,10 @@ def hoq_best_fix(
     """Frame of the best verified fix in each frame's HoQ history, shape (N,) int, -1 where none.
 
     Window and choice as spec §6.4–6.5: the window of decision frame j is frames s..j inclusive, ``s`` from
-    :func:`fusion.hoq.hoq_windows`; b = the accepted frame of least match distance in it (first on ties). Frames
+    :func:`vprfuse.fusion.core.hoq.hoq_windows`; b = the accepted frame of least match distance in it (first on ties). Frames
     before the first decision index (§6.3) get -1.
     """
-    from fusion.hoq import first_decision_index, hoq_best_in_window, hoq_windows
+    from vprfuse.fusion.core.hoq import first_decision_index, hoq_best_in_window, hoq_windows
 
     w = np.asarray(odometer_m, dtype=np.float64)
     starts = np.asarray(hoq_windows(w, history_m), dtype=np.int64)
@@ -714,7 +714,7 @@ def hoq_along_track(
     At decision frame j: the sub-graph holds one scalar (arc length, m) per frame b..j, a ``PriorFactorDouble`` at
     ``ref_arclength_m[match_index[b]]`` for the best verified fix b of the history (:func:`hoq_best_fix`) and a
     ``BetweenFactorDouble`` per odometer increment; its MAP at j is ``s_ref[m_b] + (w_j - w_b)`` and the estimate is
-    the nearest reference arc length (no wrap-around), exactly as :func:`fusion.hoq.hoq_reference`.
+    the nearest reference arc length (no wrap-around), exactly as :func:`vprfuse.fusion.core.hoq.hoq_reference`.
     """
     w = np.asarray(odometer_m, dtype=np.float64)
     s_ref = np.asarray(ref_arclength_m, dtype=np.float64)
@@ -824,18 +824,18 @@ def localize(
 
     Raises
     ------
-    InputError
+    VprfuseError
         Unknown policy or mode, missing verdicts/probability for the policy, a policy/mode pair not supported.
     """
     pol = get_policy(policy)
     if mode not in ("smooth", "causal"):
-        raise InputError(f"localize: mode must be 'smooth' or 'causal', got {mode!r}")
+        raise VprfuseError(f"localize: mode must be 'smooth' or 'causal', got {mode!r}")
     if pol.solver == "hoq":
         if mode != "causal":
-            raise InputError(f"localize: policy {policy!r} is causal by construction; call it with mode='causal'")
+            raise VprfuseError(f"localize: policy {policy!r} is causal by construction; call it with mode='causal'")
         return _hoq(obs, pol, config)
     if pol.solver == "gnc" and mode == "causal":
-        raise InputError(f"localize: policy {policy!r} (GNC) runs in mode='smooth' only; no incremental GNC in gtsam")
+        raise VprfuseError(f"localize: policy {policy!r} (GNC) runs in mode='smooth' only; no incremental GNC in gtsam")
     t_start = time.perf_counter()
     pb = _problem(obs, pol, config)
     if pb is None:
@@ -868,7 +868,7 @@ def localize(
         elif init == "dead_reckoning":
             init_poses = _dead_reckoning(pb)
         else:
-            raise InputError(f"config: init must be 'auto', 'dead_reckoning' or 'forward', got {init!r}")
+            raise VprfuseError(f"config: init must be 'auto', 'dead_reckoning' or 'forward', got {init!r}")
         info["init"] = init
         info["init_s"] = time.perf_counter() - t0
         est, graph, result, sinfo = _smooth(pb, init_poses)

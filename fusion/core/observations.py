@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from datasets.errors import InputError
-from datasets.traverse import path_length_m
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.traverse import path_length_m
 
 
 @dataclass
@@ -78,7 +78,7 @@ class VPRObservations:
     def validate(self) -> None:
         n = len(self.times_s)
         if n == 0:
-            raise InputError("query: the log is empty (no frames); nothing to localize")
+            raise VprfuseError("query: the log is empty (no frames); nothing to localize")
         checks: list[tuple[str, np.ndarray | None, tuple[int, ...]]] = [
             ("odom_xyyaw", self.odom_xyyaw, (n, 3)),
             ("match_index", self.match_index, (n,)),
@@ -92,22 +92,22 @@ class VPRObservations:
             if a is None:
                 continue
             if a.shape != shape:
-                raise InputError(
+                raise VprfuseError(
                     f"observations: field '{name}' has shape {a.shape}, expected {shape} (lengths disagree)"
                 )
             if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
                 bad = np.flatnonzero(~np.isfinite(a).reshape(n, -1).all(axis=1))[:5]
-                raise InputError(f"observations: field '{name}' has NaN or infinite values at rows {bad.tolist()}")
+                raise VprfuseError(f"observations: field '{name}' has NaN or infinite values at rows {bad.tolist()}")
         if self.ref_xyyaw.ndim != 2 or self.ref_xyyaw.shape[1] != 3 or len(self.ref_xyyaw) == 0:
-            raise InputError(
+            raise VprfuseError(
                 f"reference: ground-truth poses must have shape (n_ref, 3) with n_ref > 0, got {self.ref_xyyaw.shape}"
             )
         if not np.all(np.isfinite(self.ref_xyyaw)):
-            raise InputError("reference: ground-truth poses contain NaN or infinite values")
+            raise VprfuseError("reference: ground-truth poses contain NaN or infinite values")
         if np.any(self.match_index < 0) or np.any(self.match_index >= len(self.ref_xyyaw)):
-            raise InputError(f"observations: field 'match_index' must lie in [0, {len(self.ref_xyyaw)})")
+            raise VprfuseError(f"observations: field 'match_index' must lie in [0, {len(self.ref_xyyaw)})")
         if not np.isfinite(self.tolerance_m) or self.tolerance_m <= 0:
-            raise InputError(f"observations: tolerance_m must be a positive number of metres, got {self.tolerance_m}")
+            raise VprfuseError(f"observations: tolerance_m must be a positive number of metres, got {self.tolerance_m}")
 
     @property
     def odometer_m(self) -> np.ndarray:
@@ -127,7 +127,7 @@ class VPRObservations:
     def gate(self, name: str) -> np.ndarray:
         """Accept flags of gate ``name``, shape (N,); a clear error when that gate was not computed."""
         if name not in self.verdicts:
-            raise InputError(f"observations: no verdicts for gate {name!r}; available: {sorted(self.verdicts)}")
+            raise VprfuseError(f"observations: no verdicts for gate {name!r}; available: {sorted(self.verdicts)}")
         return self.verdicts[name]
 
 

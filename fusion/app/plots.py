@@ -154,7 +154,7 @@ def _colors(n: int) -> list:
 
 def _point(accepted: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """(recall, precision) of accepting ``accepted`` against labels ``y``; NaN (not drawn) where undefined."""
-    from integrity.evaluation import acceptance_metrics  # lazy: that module loads torch
+    from vprfuse.integrity.evaluation import acceptance_metrics  # lazy: that module loads torch
 
     m = acceptance_metrics(accepted, y)
     return m["recall"], m["precision"]

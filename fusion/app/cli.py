@@ -1,4 +1,4 @@
-"""The ``vprfuse`` command line: a thin layer over the library (see :mod:`fusion.runs`, :mod:`fusion.demo`).
+"""The ``vprfuse`` command line: a thin layer over the library (see :mod:`vprfuse.fusion.app.runs`, :mod:`vprfuse.fusion.app.demo`).
 
 Exit codes: 0 success, 2 a user error (one line on stderr saying what and how to fix it), 1 an internal error.
 Topic names and other defaults may come from a TOML file given with ``--config``::
@@ -21,8 +21,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from datasets.errors import InputError
-from fusion import __version__
+from vprfuse.errors import VprfuseError
+from vprfuse import __version__
 
 _BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 
@@ -34,11 +34,11 @@ def _load_config(path: str | None) -> dict[str, Any]:
         return {}
     p = Path(path)
     if not p.exists():
-        raise InputError(f"{p}: config file not found")
+        raise VprfuseError(f"{p}: config file not found")
     try:
         return tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{p}: not valid TOML ({exc})") from None
+        raise VprfuseError(f"{p}: not valid TOML ({exc})") from None
 
 
 def _topics(args: argparse.Namespace) -> dict[str, Any]:
@@ -58,29 +58,29 @@ def _topics(args: argparse.Namespace) -> dict[str, Any]:
 
 def _load_traverse(path: str, args: argparse.Namespace, role: str):
     """A traverse file (.npz) or a bag read with the topic flags/config."""
-    from datasets.traverse import Traverse
+    from vprfuse.datasets.traverse import Traverse
 
     p = Path(path)
     if not p.exists():
-        raise InputError(f"{p}: {role} not found (expected a traverse .npz from 'vprfuse extract' or a bag)")
+        raise VprfuseError(f"{p}: {role} not found (expected a traverse .npz from 'vprfuse extract' or a bag)")
     if p.suffix == ".npz":
         return Traverse.load(p)
     if p.is_dir() or p.suffix in _BAG_SUFFIXES:
         return _read_bag(p, args, role)
-    raise InputError(f"{p}: {role} must be a .npz traverse file or a bag (.bag, .mcap, .db3 or a ROS2 bag folder)")
+    raise VprfuseError(f"{p}: {role} must be a .npz traverse file or a bag (.bag, .mcap, .db3 or a ROS2 bag folder)")
 
 
 def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", keep_images: bool | None = None):
     """Read a bag into a traverse with the topic flags / config; images become descriptors (HOG by default)."""
-    from datasets.bags import read_traverse
+    from vprfuse.datasets.bags import read_traverse
 
     cfg = _topics(args)
     t, e = cfg["topics"], cfg["extract"]
     what = "" if role == "bag" else f"the {role} is a bag; "
     if not t.get("odom"):
-        raise InputError(f"{path}: {what}give --odom-topic (or [topics] odom in --config); see 'vprfuse inspect'")
+        raise VprfuseError(f"{path}: {what}give --odom-topic (or [topics] odom in --config); see 'vprfuse inspect'")
     if not t.get("image") and not t.get("descriptor"):
-        raise InputError(
+        raise VprfuseError(
             f"{path}: {what}give --image-topic or --descriptor-topic (VPR needs images or descriptors); "
             "see 'vprfuse inspect'"
         )
@@ -98,7 +98,7 @@ def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", kee
 
 
 def _check_out_file(out: Path, force: bool) -> None:
-    from fusion.outputs import check_new_output
+    from vprfuse.fusion.app.outputs import check_new_output
 
     check_new_output(out, force, what="file")
 
@@ -106,60 +106,60 @@ def _check_out_file(out: Path, force: bool) -> None:
 def _tolerance(args: argparse.Namespace, *traverses) -> float:
     if getattr(args, "tolerance", None) is not None:
         if args.tolerance <= 0:
-            raise InputError(f"--tolerance must be a positive number of metres, got {args.tolerance}")
+            raise VprfuseError(f"--tolerance must be a positive number of metres, got {args.tolerance}")
         return float(args.tolerance)
     for tr in traverses:
         tol = tr.metadata.get("tolerance_m")
         if tol:
             return float(tol)
-    raise InputError("--tolerance is required (the traverses do not record one), e.g. --tolerance 1.0")
+    raise VprfuseError("--tolerance is required (the traverses do not record one), e.g. --tolerance 1.0")
 
 
 def _monitors(args: argparse.Namespace) -> dict[str, Any]:
-    from integrity.monitor import load_monitor
+    from vprfuse.integrity.monitor import load_monitor
 
     p = Path(args.monitor)
     if not p.exists():
-        raise InputError(f"{p}: monitor file not found; train one with 'vprfuse train'")
+        raise VprfuseError(f"{p}: monitor file not found; train one with 'vprfuse train'")
     monitors = {"monitor": load_monitor(p)}
     for spec in getattr(args, "baseline", None) or []:
         name, sep, path = spec.partition("=")
         if not sep or name not in ("svm", "np", "nr"):
-            raise InputError(f"--baseline {spec!r}: expected NAME=PATH with NAME one of svm, np, nr")
+            raise VprfuseError(f"--baseline {spec!r}: expected NAME=PATH with NAME one of svm, np, nr")
         if not Path(path).exists():
-            raise InputError(f"{path}: baseline monitor file not found")
+            raise VprfuseError(f"{path}: baseline monitor file not found")
         monitors[name] = load_monitor(path)
     return monitors
 
 
 def _check_out_dir(args: argparse.Namespace) -> None:
     """Fail before any expensive work when the output directory is taken."""
-    from fusion.outputs import check_new_output
+    from vprfuse.fusion.app.outputs import check_new_output
 
     check_new_output(args.out, args.force)
 
 
 def _check_policies(policies: Sequence[str]) -> None:
-    from fusion.localizers import check_policy
+    from vprfuse.fusion.core.localize import check_policy
 
     for p in policies:
         check_policy(p)
 
 
 def _observe(args: argparse.Namespace):
-    from fusion.observe import observe
+    from vprfuse.fusion.core.observe import observe
 
     ref = _load_traverse(args.reference, args, "reference")
     qry = _load_traverse(args.query, args, "query")
     if ref.gt_xyyaw is None:
-        raise InputError(f"{args.reference}: the reference has no ground-truth poses; extract it with --gt-topic")
+        raise VprfuseError(f"{args.reference}: the reference has no ground-truth poses; extract it with --gt-topic")
     return observe(ref, qry, _monitors(args), _tolerance(args, qry, ref), progress=True)
 
 
 # ---------------------------------------------------------------------------------------------------------------
 # subcommands
 def cmd_inspect(args: argparse.Namespace) -> int:
-    from datasets.bags import inspect
+    from vprfuse.datasets.bags import inspect
 
     info = inspect(args.bag)
     print(info)
@@ -185,20 +185,20 @@ def cmd_extract(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from integrity.training import train_monitor
+    from vprfuse.integrity.training import train_monitor
 
     out = Path(args.out)
     _check_out_file(out, args.force)
     pairs = []
     tols = args.tolerance or []
     if tols and len(tols) not in (1, len(args.pair)):
-        raise InputError(f"--tolerance: give one value, or one per --pair ({len(args.pair)}), got {len(tols)}")
+        raise VprfuseError(f"--tolerance: give one value, or one per --pair ({len(args.pair)}), got {len(tols)}")
     for i, (ref, qry) in enumerate(args.pair):
         r = _load_traverse(ref, args, "reference")
         q = _load_traverse(qry, args, "query")
         tol = tols[i if len(tols) > 1 else 0] if tols else q.metadata.get("tolerance_m")
         if not tol:
-            raise InputError(f"--tolerance is required for pair {ref} {qry} (the traverses do not record one)")
+            raise VprfuseError(f"--tolerance is required for pair {ref} {qry} (the traverses do not record one)")
         pairs.append((r, q, float(tol)))
     monitor, summary = train_monitor(
         pairs, kind=args.kind, layout=args.layout, alpha=args.alpha, epochs=args.epochs, seed=args.seed
@@ -209,12 +209,12 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_smooth(args: argparse.Namespace) -> int:
-    from fusion.runs import METRIC_COLUMNS, run_policy, write_smooth
+    from vprfuse.fusion.app.runs import METRIC_COLUMNS, run_policy, write_smooth
 
     _check_out_dir(args)
     _check_policies([args.policy])
     if args.mode == "causal" and "gnc" in args.policy:
-        raise InputError(f"--mode causal: {args.policy} only runs in --mode smooth (GTSAM has no incremental GNC)")
+        raise VprfuseError(f"--mode causal: {args.policy} only runs in --mode smooth (GTSAM has no incremental GNC)")
     obs = _observe(args)
     result = run_policy(obs, args.policy, mode=args.mode)
     write_smooth(args.out, obs, result, force=args.force)
@@ -227,20 +227,20 @@ def cmd_smooth(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from fusion.localizers import DEFAULT_COMPARE
-    from fusion.runs import compare, write_comparison
+    from vprfuse.fusion.core.localize import DEFAULT_COMPARE
+    from vprfuse.fusion.app.runs import compare, write_comparison
 
     policies = [p.strip() for p in args.policies.split(",") if p.strip()] if args.policies else list(DEFAULT_COMPARE)
     no_causal = [p for p in policies if "gnc" in p]  # GTSAM has no incremental GNC
     if args.mode == "causal" and no_causal:
         if args.policies:
-            raise InputError(f"--mode causal: {', '.join(no_causal)} only run in --mode smooth (no incremental GNC)")
+            raise VprfuseError(f"--mode causal: {', '.join(no_causal)} only run in --mode smooth (no incremental GNC)")
         policies = [p for p in policies if p not in no_causal]
     _check_out_dir(args)
     _check_policies(policies)
     obs = _observe(args)
     if "oracle" in policies and "oracle" not in obs.verdicts:
-        raise InputError(f"{args.query}: policy 'oracle' needs the query's ground truth; extract it with --gt-topic")
+        raise VprfuseError(f"{args.query}: policy 'oracle' needs the query's ground truth; extract it with --gt-topic")
     comp = compare(obs, policies, mode=args.mode)
     write_comparison(args.out, comp, force=args.force, extra={"policies": policies, "mode": args.mode})
     print(comp.markdown())
@@ -249,8 +249,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    from fusion import experiments as ex
-    from fusion.outputs import atomic_output_dir, write_json
+    from vprfuse.fusion.evaluation import experiments as ex
+    from vprfuse.fusion.app.outputs import atomic_output_dir, write_json
 
     if args.out:
         _check_out_dir(args)
@@ -259,7 +259,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         try:
             tol_m = float(tol)
         except ValueError:
-            raise InputError(f"--set {ref} {qry} {tol}: TOL must be a tolerance in metres") from None
+            raise VprfuseError(f"--set {ref} {qry} {tol}: TOL must be a tolerance in metres") from None
         name = f"set{i + 1}:{Path(qry).stem}"
         sets[name] = ex.ExperimentSet(_load_traverse(ref, args, "reference"), _load_traverse(qry, args, "query"), tol_m)
     gates = _monitors(args)
@@ -285,7 +285,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from fusion.demo import run_demo
+    from vprfuse.fusion.app.demo import run_demo
 
     run_demo(args.out, quick=args.quick, seed=args.seed, force=args.force)
     return 0
@@ -413,7 +413,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     try:
         return int(args.func(args) or 0)
-    except (InputError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError) as exc:
+    except (VprfuseError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError) as exc:
         msg = " ".join(str(exc).split())
         print(f"vprfuse: error: {msg}", file=sys.stderr)
         return 2

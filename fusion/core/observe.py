@@ -1,4 +1,4 @@
-"""From traverses and monitors to :class:`~fusion.observations.VPRObservations`: match, featurise, verify."""
+"""From traverses and monitors to :class:`~vprfuse.fusion.core.observations.VPRObservations`: match, featurise, verify."""
 
 from __future__ import annotations
 
@@ -7,12 +7,12 @@ from typing import Any
 
 import numpy as np
 
-from datasets.errors import InputError
-from datasets.traverse import Traverse
-from fusion.observations import VPRObservations
-from integrity.matching import ground_truth, match
-from integrity.monitor import Monitor
-from integrity.training import check_monitor_fits, check_pair
+from vprfuse.errors import VprfuseError
+from vprfuse.datasets.traverse import Traverse
+from vprfuse.fusion.core.observations import VPRObservations
+from vprfuse.integrity.matching import ground_truth, match
+from vprfuse.integrity.monitor import Monitor
+from vprfuse.integrity.training import check_monitor_fits, check_pair
 
 #: The verdict key of the primary monitor (the one whose probability drives the soft policies).
 PRIMARY = "monitor"
@@ -34,18 +34,18 @@ def accept(
     comparison : {"strict", "inclusive", "monitor"}
         For distance-threshold monitors (``kind == "threshold"``): accept ``d < tau`` (the authors' Experiment 1),
         ``d <= tau`` (their Experiment 2) or the monitor's own rule. Other monitors always use their own
-        :meth:`~integrity.monitor.Monitor.predict` (an SVM decides by its decision function, not its probability).
+        :meth:`~vprfuse.integrity.monitor.Monitor.predict` (an SVM decides by its decision function, not its probability).
     """
     n = match_distance.shape[0]
     if monitor is None:
         return np.ones(n, dtype=bool)
     if comparison not in ("strict", "inclusive", "monitor"):
-        raise InputError(f"argument 'comparison' must be strict, inclusive or monitor, got {comparison!r}")
+        raise VprfuseError(f"argument 'comparison' must be strict, inclusive or monitor, got {comparison!r}")
     if getattr(monitor, "kind", None) == "threshold" and comparison != "monitor":
         tau = float(monitor.threshold_distance)
         return match_distance < tau if comparison == "strict" else match_distance <= tau
     if monitor.layout not in features:
-        raise InputError(f"features of layout {monitor.layout!r} were not computed for this set")
+        raise VprfuseError(f"features of layout {monitor.layout!r} were not computed for this set")
     return np.asarray(monitor.predict(features[monitor.layout]), dtype=bool)
 
 

@@ -1,6 +1,6 @@
 """Gating policies for the factor-graph localizer: which VPR fixes enter the graph, and how they are weighted.
 
-A policy is a small immutable strategy object. It answers three questions for :func:`fusion.graph.localize`:
+A policy is a small immutable strategy object. It answers three questions for :func:`vprfuse.fusion.core.graph.localize`:
 
 * which frames' fixes are used (:meth:`Policy.fix_mask`, from a gate's verdicts or every frame);
 * how much each used fix is trusted (:meth:`Policy.fix_sigma_m`, the monitor's probability for ``soft``);
@@ -17,8 +17,8 @@ from typing import Literal
 
 import numpy as np
 
-from datasets.errors import InputError
-from fusion.observations import VPRObservations
+from vprfuse.errors import VprfuseError
+from vprfuse.fusion.core.observations import VPRObservations
 
 Kernel = Literal["huber", "cauchy", "dcs", "gm", "tukey"]
 Solver = Literal["lm", "gnc", "hoq"]
@@ -47,7 +47,7 @@ class Policy:
     kernel : str or None
         M-estimator applied to the fix factors (never to odometry); ``None`` is Gaussian.
     weighting : {"none", "inflate", "mixture"}
-        ``soft`` policies only: how the monitor's probability p shapes a fix (see :func:`fusion.graph.localize`).
+        ``soft`` policies only: how the monitor's probability p shapes a fix (see :func:`vprfuse.fusion.core.graph.localize`).
     solver : {"lm", "gnc", "hoq"}
         Batch/incremental Levenberg–Marquardt, graduated non-convexity (TLS), or the HoQ sub-graph.
     description : str
@@ -71,16 +71,16 @@ class Policy:
 
         Raises
         ------
-        InputError
+        VprfuseError
             The policy's gate has no verdicts in ``obs``, or a ``soft`` policy finds no probability.
         """
         n = len(obs)
         if self.needs_probability and obs.probability is None:
-            raise InputError(f"policy {self.name!r}: observations have no 'probability' (the monitor's P(in tol))")
+            raise VprfuseError(f"policy {self.name!r}: observations have no 'probability' (the monitor's P(in tol))")
         if self.gate is None:
             return np.ones(n, dtype=bool)
         if self.gate not in obs.verdicts:
-            raise InputError(
+            raise VprfuseError(
                 f"policy {self.name!r}: observations have no verdicts[{self.gate!r}]; "
                 f"available gates: {sorted(obs.verdicts)}"
             )
@@ -106,7 +106,7 @@ class Policy:
         """Per-frame fix standard deviation before any iterative reweighting, shape (N,), metres.
 
         ``inflate`` and ``mixture`` both start from sigma / p (p floored at ``min_probability``): ``mixture`` then
-        refines the weights by EM in :func:`fusion.graph.localize`.
+        refines the weights by EM in :func:`vprfuse.fusion.core.graph.localize`.
         """
         sig = np.full(len(obs), float(sigma_m))
         if self.needs_probability:
@@ -152,11 +152,11 @@ def get_policy(name: str) -> Policy:
 
     Raises
     ------
-    InputError
+    VprfuseError
         Unknown name.
     """
     if name in POLICIES:
         return POLICIES[name]
     if name.startswith("hoq:") and len(name) > 4:
         return Policy(name, gate=name[4:], solver="hoq", description=f"HoQ sub-graph on gate {name[4:]!r}")
-    raise InputError(f"policy: unknown name {name!r}; expected one of {available_policies()} or 'hoq:<gate>'")
+    raise VprfuseError(f"policy: unknown name {name!r}; expected one of {available_policies()} or 'hoq:<gate>'")

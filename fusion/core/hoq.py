@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from datasets.errors import InputError
-from fusion.observations import Estimate, VPRObservations
+from vprfuse.errors import VprfuseError
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
 
 __all__ = [
     "first_decision_index",
@@ -33,28 +33,28 @@ __all__ = [
 def _as_1d(name: str, a: np.ndarray, dtype: type, n: int | None = None) -> np.ndarray:
     a = np.asarray(a)
     if a.ndim != 1:
-        raise InputError(f"hoq: argument '{name}' must be 1-D, got shape {a.shape}")
+        raise VprfuseError(f"hoq: argument '{name}' must be 1-D, got shape {a.shape}")
     if n is not None and a.shape[0] != n:
-        raise InputError(f"hoq: argument '{name}' has length {a.shape[0]}, expected {n} (one per query frame)")
+        raise VprfuseError(f"hoq: argument '{name}' has length {a.shape[0]}, expected {n} (one per query frame)")
     if dtype is bool:
         if a.dtype != bool:
-            raise InputError(f"hoq: argument '{name}' must be boolean accept flags, got dtype {a.dtype}")
+            raise VprfuseError(f"hoq: argument '{name}' must be boolean accept flags, got dtype {a.dtype}")
         return a
     if dtype is int:
         if a.dtype.kind not in "iu":
-            raise InputError(f"hoq: argument '{name}' must hold integer indices, got dtype {a.dtype}")
+            raise VprfuseError(f"hoq: argument '{name}' must hold integer indices, got dtype {a.dtype}")
         return a.astype(np.int64, copy=False)
     a = a.astype(np.float64, copy=False)
     if not np.all(np.isfinite(a)):
         rows = np.flatnonzero(~np.isfinite(a))[:5].tolist()
-        raise InputError(f"hoq: argument '{name}' has NaN or infinite values at rows {rows}")
+        raise VprfuseError(f"hoq: argument '{name}' has NaN or infinite values at rows {rows}")
     return a
 
 
 def _check_monotone(name: str, a: np.ndarray) -> None:
     if a.size > 1 and np.any(np.diff(a) < 0):
         row = int(np.argmax(np.diff(a) < 0)) + 1
-        raise InputError(
+        raise VprfuseError(
             f"hoq: argument '{name}' must be a non-decreasing cumulative path length (m); row {row} decreases"
         )
 
@@ -63,7 +63,7 @@ def _check_positive(name: str, v: float, allow_zero: bool = False) -> float:
     v = float(v)
     if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
         kind = "non-negative" if allow_zero else "positive"
-        raise InputError(f"hoq: argument '{name}' must be a {kind} number of metres, got {v}")
+        raise VprfuseError(f"hoq: argument '{name}' must be a {kind} number of metres, got {v}")
     return v
 
 
@@ -243,9 +243,9 @@ def _check_inputs(
     _check_monotone("odometer_m", w)
     _check_monotone("ref_arclength_m", s_ref)
     if s_ref.size == 0:
-        raise InputError("hoq: argument 'ref_arclength_m' is empty; the reference needs at least one frame")
+        raise VprfuseError("hoq: argument 'ref_arclength_m' is empty; the reference needs at least one frame")
     if n and (m.min() < 0 or m.max() >= s_ref.shape[0]):
-        raise InputError(f"hoq: argument 'match_index' must lie in [0, {s_ref.shape[0]}) (reference frames)")
+        raise VprfuseError(f"hoq: argument 'match_index' must lie in [0, {s_ref.shape[0]}) (reference frames)")
     return (
         w,
         m,

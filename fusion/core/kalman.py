@@ -1,7 +1,7 @@
 """The Kalman-filter view of the localizer: an EKF on (x, y, θ) with gated VPR position fixes and an RTS smoother.
 
-The filter reads a :class:`fusion.observations.VPRObservations` and returns a :class:`fusion.observations.Estimate`,
-so it is compared with the factor graph (:mod:`fusion.graph`) on exactly the same input.
+The filter reads a :class:`vprfuse.fusion.core.observations.VPRObservations` and returns a :class:`vprfuse.fusion.core.observations.Estimate`,
+so it is compared with the factor graph (:mod:`vprfuse.fusion.core.graph`) on exactly the same input.
 
 Model
 -----
@@ -35,8 +35,8 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2 as _chi2
 
-from datasets.errors import InputError
-from fusion.observations import Estimate, VPRObservations
+from vprfuse.errors import VprfuseError
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
 
 __all__ = [
     "EKF_POLICIES",
@@ -147,34 +147,34 @@ class EKFConfig:
     update_backend: str = "filterpy"
 
     def validate(self) -> None:
-        """Raise :class:`InputError` naming the first bad field."""
+        """Raise :class:`VprfuseError` naming the first bad field."""
         if self.fix_sigma_m is not None and not (math.isfinite(self.fix_sigma_m) and self.fix_sigma_m > 0):
-            raise InputError(f"config: field 'fix_sigma_m' must be a positive number of metres, got {self.fix_sigma_m}")
+            raise VprfuseError(f"config: field 'fix_sigma_m' must be a positive number of metres, got {self.fix_sigma_m}")
         if not (math.isfinite(self.fix_sigma_scale) and self.fix_sigma_scale > 0):
-            raise InputError(f"config: field 'fix_sigma_scale' must be positive, got {self.fix_sigma_scale}")
+            raise VprfuseError(f"config: field 'fix_sigma_scale' must be positive, got {self.fix_sigma_scale}")
         for name in ("odom_sigma0", "odom_sigma_per_m"):
             v = np.asarray(getattr(self, name), dtype=np.float64)
             if v.shape != (3,) or not np.all(np.isfinite(v)) or np.any(v < 0):
-                raise InputError(
+                raise VprfuseError(
                     f"config: field '{name}' must be 3 non-negative numbers (along, lateral, yaw), got {v.tolist()}"
                 )
         if self.odom_covariance_mode not in ("auto", "cumulative", "per-step", "ignore"):
-            raise InputError(
+            raise VprfuseError(
                 "config: field 'odom_covariance_mode' must be one of auto, cumulative, per-step, ignore; "
                 f"got {self.odom_covariance_mode!r}"
             )
         if not (math.isfinite(self.init_heading_sigma_rad) and self.init_heading_sigma_rad > 0):
-            raise InputError(f"config: field 'init_heading_sigma_rad' must be > 0, got {self.init_heading_sigma_rad}")
+            raise VprfuseError(f"config: field 'init_heading_sigma_rad' must be > 0, got {self.init_heading_sigma_rad}")
         if not (0.0 < self.chi2_probability < 1.0):
-            raise InputError(f"config: field 'chi2_probability' must lie in (0, 1), got {self.chi2_probability}")
+            raise VprfuseError(f"config: field 'chi2_probability' must lie in (0, 1), got {self.chi2_probability}")
         if int(self.lockout_rejections) != self.lockout_rejections or self.lockout_rejections < 0:
-            raise InputError(f"config: field 'lockout_rejections' must be an int >= 0, got {self.lockout_rejections}")
+            raise VprfuseError(f"config: field 'lockout_rejections' must be an int >= 0, got {self.lockout_rejections}")
         if not (math.isfinite(self.lockout_heading_sigma_rad) and self.lockout_heading_sigma_rad >= 0):
-            raise InputError(
+            raise VprfuseError(
                 f"config: field 'lockout_heading_sigma_rad' must be >= 0, got {self.lockout_heading_sigma_rad}"
             )
         if self.update_backend not in ("filterpy", "numpy"):
-            raise InputError(f"config: field 'update_backend' must be filterpy or numpy, got {self.update_backend!r}")
+            raise VprfuseError(f"config: field 'update_backend' must be filterpy or numpy, got {self.update_backend!r}")
 
     @property
     def chi2_threshold(self) -> float:
@@ -377,7 +377,7 @@ def _resolve_policy(policy: str | EKFPolicy, smooth: bool) -> EKFPolicy:
         name = policy if isinstance(policy, str) else ""
         base = name[: -len(_RTS)] if name.endswith(_RTS) else name
         if base not in EKF_POLICIES:
-            raise InputError(f"argument 'policy': unknown EKF policy {policy!r}; available: {available_ekf_policies()}")
+            raise VprfuseError(f"argument 'policy': unknown EKF policy {policy!r}; available: {available_ekf_policies()}")
         pol = EKF_POLICIES[base]
         smooth = smooth or name.endswith(_RTS)
     if smooth and not pol.smooth:
@@ -420,15 +420,15 @@ def localize_ekf(
 
     Raises
     ------
-    InputError
+    VprfuseError
         Unknown policy, a policy whose verdicts are missing from ``obs``, a bad config field, or ``obs`` not a
         :class:`VPRObservations`.
     """
     if not isinstance(obs, VPRObservations):
-        raise InputError(f"argument 'obs': expected VPRObservations, got {type(obs).__name__}")
+        raise VprfuseError(f"argument 'obs': expected VPRObservations, got {type(obs).__name__}")
     config = EKFConfig() if config is None else config
     if not isinstance(config, EKFConfig):
-        raise InputError(f"argument 'config': expected EKFConfig, got {type(config).__name__}")
+        raise VprfuseError(f"argument 'config': expected EKFConfig, got {type(config).__name__}")
     config.validate()
     pol = _resolve_policy(policy, smooth)
     accept = obs.gate(pol.gate)

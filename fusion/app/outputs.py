@@ -15,14 +15,14 @@ from typing import Any
 
 import numpy as np
 
-from datasets.errors import InputError
+from vprfuse.errors import VprfuseError
 
 
 def check_new_output(path: str | os.PathLike[str], force: bool = False, what: str = "directory") -> Path:
-    """Raise :class:`InputError` when ``path`` exists and ``force`` is not set; callers check before long work."""
+    """Raise :class:`VprfuseError` when ``path`` exists and ``force`` is not set; callers check before long work."""
     out = Path(path)
     if out.exists() and not force:
-        raise InputError(f"{out}: output {what} already exists; choose another --out or pass --force")
+        raise VprfuseError(f"{out}: output {what} already exists; choose another --out or pass --force")
     return out
 
 

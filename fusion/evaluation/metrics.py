@@ -10,7 +10,7 @@ Conventions (spec §2, §6.8, §8; ``../shared/spec/library-facts.md`` §4):
 * Single-query labels use ``error <= tolerance`` (§2); Experiment-2 ground truth uses strict ``<`` (the code's own
   small inconsistency, kept).
 * Every statistic is over the *evaluated* frames: the HoQ decision frames, i.e. from
-  :func:`fusion.hoq.first_decision_index` on (the first ≈``start_m`` of odometry is skipped, as in the paper).
+  :func:`vprfuse.fusion.core.hoq.first_decision_index` on (the first ≈``start_m`` of odometry is skipped, as in the paper).
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from datasets.errors import InputError
-from fusion.hoq import first_decision_index, hoq_windows
-from fusion.observations import Estimate, VPRObservations
+from vprfuse.errors import VprfuseError
+from vprfuse.fusion.core.hoq import first_decision_index, hoq_windows
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
 
 __all__ = [
     "FrameEvaluation",
@@ -70,7 +70,7 @@ EVALUATE_KEYS = (
 def _xy(name: str, a: np.ndarray) -> np.ndarray:
     a = np.asarray(a, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] < 2:
-        raise InputError(
+        raise VprfuseError(
             f"metrics: argument '{name}' must have shape (N, 2) or (N, 3) (x m, y m[, yaw]), got {a.shape}"
         )
     return a[:, :2]
@@ -90,13 +90,13 @@ def nearest_index(points_xy: np.ndarray, ref_xy: np.ndarray) -> np.ndarray:
     -------
     ndarray of int64, shape (N,)
         What ``argmin_j ||ref_xy[j] − p||²`` gives for each point (a k-d tree for the candidates, then the exact
-        squared distances with ties to the first index, as :func:`integrity.matching.ground_truth`), without an
+        squared distances with ties to the first index, as :func:`vprfuse.integrity.matching.ground_truth`), without an
         (N, n_ref) matrix.
     """
     p = _xy("points_xy", points_xy)
     r = _xy("ref_xy", ref_xy)
     if r.shape[0] == 0:
-        raise InputError("metrics: argument 'ref_xy' is empty; the reference needs at least one frame")
+        raise VprfuseError("metrics: argument 'ref_xy' is empty; the reference needs at least one frame")
     if p.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)
     tree = cKDTree(r)
@@ -107,7 +107,7 @@ def nearest_index(points_xy: np.ndarray, ref_xy: np.ndarray) -> np.ndarray:
     cand = np.fromiter((i for g in groups for i in g), dtype=np.int64, count=int(counts.sum()))
     owner = np.repeat(np.arange(p.shape[0]), counts)
     dx, dy = p[owner, 0] - r[cand, 0], p[owner, 1] - r[cand, 1]
-    d2 = dx * dx + dy * dy  # the squared distance integrity.matching.ground_truth minimises: same tie-breaking
+    d2 = dx * dx + dy * dy  # the squared distance vprfuse.integrity.matching.ground_truth minimises: same tie-breaking
     order = np.lexsort((cand, d2, owner))
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])
     return cand[order][first]
@@ -154,9 +154,9 @@ def project_to_path(points_xy: np.ndarray, path_xy: np.ndarray) -> PathProjectio
     v = _xy("path_xy", path_xy)
     n = v.shape[0]
     if n == 0:
-        raise InputError("metrics: argument 'path_xy' is empty; the route needs at least one vertex")
+        raise VprfuseError("metrics: argument 'path_xy' is empty; the route needs at least one vertex")
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
-        raise InputError("metrics: arguments 'points_xy' and 'path_xy' must be finite (project localized frames only)")
+        raise VprfuseError("metrics: arguments 'points_xy' and 'path_xy' must be finite (project localized frames only)")
     m = p.shape[0]
     s_vert = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(v, axis=0).T))])
     if n == 1 or m == 0:
@@ -211,7 +211,7 @@ def along_track_error_m(est_xy: np.ndarray, gt_xy: np.ndarray, path_xy: np.ndarr
     e = _xy("est_xy", est_xy)
     g = _xy("gt_xy", gt_xy)
     if e.shape != g.shape:
-        raise InputError(f"metrics: arguments 'est_xy' {e.shape} and 'gt_xy' {g.shape} must have the same shape")
+        raise VprfuseError(f"metrics: arguments 'est_xy' {e.shape} and 'gt_xy' {g.shape} must have the same shape")
     out = np.full(e.shape[0], np.nan)
     ok = np.isfinite(e).all(axis=1) & np.isfinite(g).all(axis=1)
     if ok.any():
@@ -235,9 +235,9 @@ def along_track_error_index_m(true_index: np.ndarray, est_index: np.ndarray, ref
     t = np.asarray(true_index, dtype=np.int64)
     e = np.asarray(est_index, dtype=np.int64)
     if t.shape != e.shape:
-        raise InputError(f"metrics: 'true_index' {t.shape} and 'est_index' {e.shape} must have the same shape")
+        raise VprfuseError(f"metrics: 'true_index' {t.shape} and 'est_index' {e.shape} must have the same shape")
     if np.any(t < 0) or np.any(t >= s_ref.size) or np.any(e >= s_ref.size):
-        raise InputError(f"metrics: reference indices must lie in [0, {s_ref.size}) (est_index may be -1)")
+        raise VprfuseError(f"metrics: reference indices must lie in [0, {s_ref.size}) (est_index may be -1)")
     out = np.full(t.shape, np.nan)
     ok = e >= 0
     out[ok] = np.abs(s_ref[t[ok]] - s_ref[e[ok]])
@@ -282,7 +282,7 @@ def history_possible(in_tolerance: np.ndarray, window_start: np.ndarray) -> np.n
     in_tolerance : ndarray of bool, shape (N,)
         Per-query ground truth of the VPR match (Exp-2 uses ``error < tolerance``).
     window_start : ndarray of int, shape (N,)
-        Window start per frame (:func:`fusion.hoq.hoq_windows`).
+        Window start per frame (:func:`vprfuse.fusion.core.hoq.hoq_windows`).
     """
     g = np.asarray(in_tolerance, dtype=bool)
     s = np.asarray(window_start, dtype=np.int64)
@@ -380,19 +380,19 @@ def evaluate_frames(
     """Per-frame errors and labels of ``estimate`` on ``obs``; see :func:`evaluate` for the parameters."""
     n = len(obs)
     if obs.gt_xyyaw is None:
-        raise InputError("observations: field 'gt_xyyaw' is missing; metrics need the query ground truth")
+        raise VprfuseError("observations: field 'gt_xyyaw' is missing; metrics need the query ground truth")
     if len(estimate) != n or np.asarray(estimate.xyyaw).shape != (n, 3) or np.asarray(estimate.localized).shape != (n,):
-        raise InputError(
+        raise VprfuseError(
             f"estimate: fields 'times_s', 'xyyaw', 'localized' must have {n} rows (one per query frame), got "
             f"{len(estimate)}, {np.asarray(estimate.xyyaw).shape}, {np.asarray(estimate.localized).shape}"
         )
     if along_track not in ("auto", "index", "polyline"):
-        raise InputError(f"metrics: argument 'along_track' must be 'auto', 'index' or 'polyline', got {along_track!r}")
+        raise VprfuseError(f"metrics: argument 'along_track' must be 'auto', 'index' or 'polyline', got {along_track!r}")
     form = along_track
     if form == "auto":
         form = "index" if estimate.ref_index is not None else "polyline"
     if form == "index" and estimate.ref_index is None:
-        raise InputError("estimate: field 'ref_index' is missing; along_track='index' needs a HoQ-style estimate")
+        raise VprfuseError("estimate: field 'ref_index' is missing; along_track='index' needs a HoQ-style estimate")
 
     xy = np.asarray(estimate.xyyaw, dtype=np.float64)[:, :2]
     localized = np.asarray(estimate.localized, dtype=bool) & np.isfinite(xy).all(axis=1)
@@ -417,7 +417,7 @@ def evaluate_frames(
         if form == "index":
             ref_index = np.asarray(estimate.ref_index, dtype=np.int64)
             if ref_index.shape != (n,) or np.any(ref_index[localized] < 0):
-                raise InputError("estimate: field 'ref_index' must be (N,) and >= 0 on every localized frame")
+                raise VprfuseError("estimate: field 'ref_index' must be (N,) and >= 0 on every localized frame")
             along[localized] = along_track_error_index_m(true_index[localized], ref_index[localized], s_ref)
         else:
             gt_s = project_to_path(gt_xy[localized], ref_xy).arclength_m
@@ -446,7 +446,7 @@ def summarize(frames: Sequence[FrameEvaluation]) -> dict[str, float]:
     Errors are over evaluated, localized frames; counts are summed before any ratio is taken.
     """
     if len(frames) == 0:
-        raise InputError("metrics: nothing to summarize (no frame evaluations given)")
+        raise VprfuseError("metrics: nothing to summarize (no frame evaluations given)")
 
     def cat(name: str) -> np.ndarray:
         return np.concatenate([getattr(f, name)[f.evaluated] for f in frames])
@@ -545,7 +545,7 @@ def write_tum(path: str | os.PathLike[str], estimate: Estimate) -> Path:
     xyyaw = np.asarray(estimate.xyyaw, dtype=np.float64)
     t = np.asarray(estimate.times_s, dtype=np.float64)
     if xyyaw.shape != (t.shape[0], 3):
-        raise InputError(f"estimate: field 'xyyaw' must have shape ({t.shape[0]}, 3), got {xyyaw.shape}")
+        raise VprfuseError(f"estimate: field 'xyyaw' must have shape ({t.shape[0]}, 3), got {xyyaw.shape}")
     ok = np.asarray(estimate.localized, dtype=bool) & np.isfinite(xyyaw).all(axis=1) & np.isfinite(t)
     yaw = xyyaw[ok, 2]
     zeros = np.zeros(int(ok.sum()))

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import time
 
-from datasets.errors import InputError
-from fusion.observations import Estimate, VPRObservations
+from vprfuse.errors import VprfuseError
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
 
 #: The default set compared by ``vprfuse compare`` (the best robust kernel is resolved per run).
 DEFAULT_COMPARE = ("ungated", "gated", "soft", "robust:cauchy", "gnc", "hoq", "hoq-reference", "ekf-gated", "oracle")
@@ -13,8 +13,8 @@ DEFAULT_COMPARE = ("ungated", "gated", "soft", "robust:cauchy", "gnc", "hoq", "h
 
 def available_policies() -> list[str]:
     """Every policy name :func:`localize_any` accepts."""
-    from fusion.graph import available_policies as graph_policies
-    from fusion.kalman import EKF_POLICIES
+    from vprfuse.fusion.core.graph import available_policies as graph_policies
+    from vprfuse.fusion.core.kalman import EKF_POLICIES
 
     names = list(graph_policies()) + ["hoq-reference"]
     for p in EKF_POLICIES:
@@ -23,16 +23,16 @@ def available_policies() -> list[str]:
 
 
 def check_policy(policy: str) -> None:
-    """Raise :class:`InputError` unless :func:`localize_any` knows ``policy`` (cheap: callers check up front)."""
-    from fusion.kalman import EKF_POLICIES
-    from fusion.policies import get_policy
+    """Raise :class:`VprfuseError` unless :func:`localize_any` knows ``policy`` (cheap: callers check up front)."""
+    from vprfuse.fusion.core.kalman import EKF_POLICIES
+    from vprfuse.fusion.core.policies import get_policy
 
     if policy == "hoq-reference" or policy.removesuffix("+rts") in EKF_POLICIES:
         return
     try:
         get_policy(policy)
-    except InputError:
-        raise InputError(f"unknown policy {policy!r}; choose from: {', '.join(available_policies())}") from None
+    except VprfuseError:
+        raise VprfuseError(f"unknown policy {policy!r}; choose from: {', '.join(available_policies())}") from None
 
 
 def localize_any(obs: VPRObservations, policy: str, mode: str = "smooth") -> Estimate:
@@ -48,22 +48,22 @@ def localize_any(obs: VPRObservations, policy: str, mode: str = "smooth") -> Est
         For graph policies; HoQ policies are causal by construction, EKF policies are causal unless ``+rts``.
     """
     if mode not in ("smooth", "causal"):
-        raise InputError(f"--mode must be 'smooth' or 'causal', got {mode!r}")
+        raise VprfuseError(f"--mode must be 'smooth' or 'causal', got {mode!r}")
     check_policy(policy)
     t0 = time.perf_counter()
     if policy == "hoq-reference":
-        from fusion.hoq import localize_hoq_reference
+        from vprfuse.fusion.core.hoq import localize_hoq_reference
 
         est = localize_hoq_reference(obs, gate="monitor")
         gate = "monitor"
     elif policy.startswith("ekf-"):
-        from fusion.kalman import EKF_POLICIES, localize_ekf
+        from vprfuse.fusion.core.kalman import EKF_POLICIES, localize_ekf
 
         est = localize_ekf(obs, policy=policy)
         gate = EKF_POLICIES[policy.removesuffix("+rts")].gate
     else:
-        from fusion.graph import localize
-        from fusion.policies import get_policy
+        from vprfuse.fusion.core.graph import localize
+        from vprfuse.fusion.core.policies import get_policy
 
         est = localize(obs, policy=policy, mode="causal" if policy == "hoq" else mode)
         gate = get_policy(policy).gate or "vpr"

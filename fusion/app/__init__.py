@@ -1,0 +1,1 @@
+"""The application: command line, demo, file outputs and figures. The core never imports it."""

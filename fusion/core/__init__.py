@@ -1,0 +1,1 @@
+"""The localization core: observations, policies, factor graph, Kalman filter, HoQ."""

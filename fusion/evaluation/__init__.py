@@ -1,0 +1,1 @@
+"""Evaluation: metrics against ground truth, policy comparisons and the paper's experiments."""
