@@ -20,8 +20,8 @@ import time
 import numpy as np
 
 from vprfuse.datasets.descriptors import get_descriptor
-from vprfuse.errors import VprfuseError
 from vprfuse.datasets.synthetic import CONDITIONS, PRESETS, TraversePair, make_pair
+from vprfuse.errors import VprfuseError
 
 DESCRIPTORS = ("sad", "hog")
 

@@ -22,8 +22,10 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import X
 
-from vprfuse.fusion.core.graph import GraphConfig, between, localize
+from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig
+from vprfuse.fusion.core.localize import localize as localize_policy
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.se2 import between
 
 
 def synthetic_log(n: int, seed: int = 0, step_m: float = 0.1, outlier_fraction: float = 0.25) -> VPRObservations:
@@ -68,6 +70,10 @@ def synthetic_log(n: int, seed: int = 0, step_m: float = 0.1, outlier_fraction: 
     )
 
 
+def localize(obs: VPRObservations, policy: str, mode: str, graph: GraphConfig) -> Estimate:
+    return localize_policy(obs, policy, mode, LocalizerConfig(graph=graph))
+
+
 def _err(est: Estimate, obs: VPRObservations) -> tuple[float, float]:
     assert obs.gt_xyyaw is not None
     e = np.linalg.norm(est.xyyaw[est.localized, :2] - obs.gt_xyyaw[est.localized, :2], axis=1)
@@ -92,7 +98,7 @@ def plain_isam2(obs: VPRObservations, n: int, cfg: GraphConfig, gate: str = "mon
     p.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(cfg.wildfire_threshold))
     isam = gtsam.ISAM2(p)
     odom, match = obs.odom_xyyaw, obs.match_xyyaw
-    sig = cfg.sigma_for(obs)
+    sig = LocalizerConfig().fix_sigma(obs)
     fix = gtsam.noiseModel.Isotropic.Sigma(2, sig)
     om = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.007, 0.006, 0.003]))
     lat = np.zeros(n - f0)

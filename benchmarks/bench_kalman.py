@@ -18,8 +18,11 @@ import time
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from vprfuse.fusion.core.kalman import EKFConfig, localize_ekf, motion_jacobians, odometry_increments
+from vprfuse.fusion.core.config import EKFConfig, LocalizerConfig, OdometryNoise
+from vprfuse.fusion.core.kalman import motion_jacobians
+from vprfuse.fusion.core.localize import localize
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.se2 import increments as odometry_increments
 
 STEP_M = 0.5
 SIM_SIGMA = (0.01, 0.005, 0.004)  # per-step odometry noise of library-facts §3.3 (along m, lateral m, yaw rad)
@@ -93,8 +96,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)
     obs = make_log(args.frames)
-    cfg = EKFConfig(odom_sigma0=SIM_SIGMA, odom_sigma_per_m=(0.0, 0.0, 0.0))
-    cfg_np = dataclasses.replace(cfg, update_backend="numpy")
+    cfg = LocalizerConfig(odometry=OdometryNoise(sigma0=SIM_SIGMA, sigma_per_m=(0.0, 0.0, 0.0)))
+    cfg_np = dataclasses.replace(cfg, ekf=EKFConfig(update_backend="numpy"))
 
     print(f"EKF speed, {args.frames} frames (one VPR match per frame), best of {args.repeats}, backends interleaved")
     print("| policy         | pass       | updates | filterpy update s | frames/s | numpy update s | frames/s |"
@@ -108,7 +111,7 @@ def main(argv: list[str] | None = None) -> None:
             for _ in range(args.repeats):
                 for name, c in (("filterpy", cfg), ("numpy", cfg_np)):
                     t0 = time.perf_counter()
-                    est = localize_ekf(obs, policy, smooth=smooth, config=c)
+                    est = localize(obs, policy + "+rts" if smooth else policy, "smooth" if smooth else "causal", c)
                     best[name] = min(best[name], time.perf_counter() - t0)
                     rts_s = min(rts_s, est.info["smooth_s"])
             kind = "filter+RTS" if smooth else "filter"
@@ -123,8 +126,8 @@ def main(argv: list[str] | None = None) -> None:
           f" {'filterpy RTS mean':>17s} | {'updates':>7s} |")  # fmt: skip
     print(f"|{'-' * 18}|{'-' * 13}|{'-' * 12}|{'-' * 10}|{'-' * 10}|{'-' * 19}|{'-' * 9}|")
     for policy in ("ekf-ungated", "ekf-gated", "ekf-chi2", "ekf-gated+chi2", "ekf-oracle"):
-        f = localize_ekf(obs, policy, config=cfg_np)
-        s = localize_ekf(obs, policy + "+rts", config=cfg_np)
+        f = localize(obs, policy, "causal", cfg_np)
+        s = localize(obs, policy + "+rts", "smooth", cfg_np)
         fm, fx = _errors(f.xyyaw, obs, f.localized)
         sm, sx = _errors(s.xyyaw, obs, s.localized)
         pm, _ = _errors(filterpy_rts(f, obs), obs, f.localized)

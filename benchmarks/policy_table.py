@@ -15,10 +15,9 @@ from pathlib import Path
 
 from vprfuse.datasets.synthetic import preset_spec
 from vprfuse.datasets.traverse import Traverse
-from vprfuse.fusion.core.localize import available_policies
 from vprfuse.fusion.core.observe import observe
-from vprfuse.fusion.app.outputs import markdown_table
-from vprfuse.fusion.app.runs import run_policy
+from vprfuse.fusion.core.policies import available_policies
+from vprfuse.fusion.evaluation.compare import markdown_table, run_policy
 from vprfuse.integrity.monitor import load_monitor
 
 COLUMNS = (

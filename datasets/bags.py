@@ -1,7 +1,7 @@
 """Bag logs in and out: ROS1 ``.bag``, ROS2 sqlite3 and ROS2 mcap, read and written with rosbags.
 
 Reading always goes through :class:`rosbags.highlevel.AnyReader` with a default typestore (ROS2 bags recorded by
-ROS carry no type definitions). A log becomes a :class:`~vprfuse.datasets.traverse.Traverse` by the authors' frame sampling
+ROS carry no type definitions). A log becomes a :class:`Traverse` by the authors' frame sampling
 (``ros_tools.rip_bag``, reference-implementation §10): a row is emitted when an image stamp is more than ``1/rate``
 after the last emitted row, holding the latest message of every other topic at or before that stamp; rows that lack
 a required topic are dropped. The spacing test looks at image stamps alone, so a row later dropped for lacking a
@@ -36,8 +36,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from vprfuse.errors import VprfuseError
 from vprfuse.datasets.traverse import Traverse
+from vprfuse.errors import VprfuseError
 
 __all__ = [
     "FORMATS",
@@ -514,7 +514,9 @@ def _raw_messages(reader: Any, path: Path, conns: list[Any], bar: tqdm | None = 
         except StopIteration:
             return
         except Exception as exc:
-            raise VprfuseError(f"{path}: bag is truncated or corrupt; cannot read messages ({_one_line(exc)})") from None
+            raise VprfuseError(
+                f"{path}: bag is truncated or corrupt; cannot read messages ({_one_line(exc)})"
+            ) from None
         if bar is not None:
             bar.update(1)
         yield item
@@ -545,7 +547,9 @@ def _resolve(reader: Any, path: Path, topic: str, allowed: Sequence[str], role: 
         )
     types = sorted({c.msgtype for c in conns})
     if any(t not in allowed for t in types):
-        raise VprfuseError(f"{path}: {role} topic {topic!r} has type {', '.join(types)}; expected {' or '.join(allowed)}")
+        raise VprfuseError(
+            f"{path}: {role} topic {topic!r} has type {', '.join(types)}; expected {' or '.join(allowed)}"
+        )
     return conns
 
 
@@ -1177,7 +1181,9 @@ def write_bag(
     if topics.image is not None and traverse.images is not None:
         im = traverse.images
         if not (im.ndim == 3 or (im.ndim == 4 and im.shape[3] == 3)):
-            raise VprfuseError(f"{traverse.source}: field 'images' must be mono (N,H,W) or BGR (N,H,W,3), got {im.shape}")
+            raise VprfuseError(
+                f"{traverse.source}: field 'images' must be mono (N,H,W) or BGR (N,H,W,3), got {im.shape}"
+            )
         streams.append(("image", topics.image, COMPRESSED_IMAGE if image_format == "compressed" else IMAGE))
     streams.append(("odom", topics.odom, ODOMETRY))
     if topics.gt is not None and traverse.gt_xyyaw is not None:

@@ -39,8 +39,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from vprfuse.errors import VprfuseError
 from vprfuse.datasets.traverse import Traverse
+from vprfuse.errors import VprfuseError
 
 __all__ = [
     "PRESETS",
@@ -860,7 +860,9 @@ def write_world(
         preset_spec(p)
     for c in conditions:
         if c not in CONDITIONS:
-            raise VprfuseError(f"argument 'conditions': unknown condition {c!r}; expected one of {', '.join(CONDITIONS)}")
+            raise VprfuseError(
+                f"argument 'conditions': unknown condition {c!r}; expected one of {', '.join(CONDITIONS)}"
+            )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     topics = BagTopics()

@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from vprfuse.errors import VprfuseError
 from vprfuse.datasets.public import SpedTestScores, load_spedtest, spedtest_techniques
+from vprfuse.errors import VprfuseError
 from vprfuse.integrity.features import distance_features, svm_factors
 from vprfuse.integrity.mlp import MLPMonitor
 from vprfuse.integrity.svm import SVMMonitor

@@ -57,7 +57,7 @@ def library_versions() -> dict[str, str]:
 
 
 def check_layout(layout: str, name: str = "layout") -> str:
-    """Return ``layout`` if it is a key of :data:`~vprfuse.integrity.features.LAYOUTS`, else raise :class:`VprfuseError`."""
+    """Return ``layout`` if it is a key of :data:`~vprfuse.integrity.features.LAYOUTS`, else raise an error."""
     if not isinstance(layout, str) or layout not in LAYOUTS:
         raise VprfuseError(f"{name}: unknown feature layout {layout!r}, expected one of {sorted(LAYOUTS)}")
     return layout

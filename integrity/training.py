@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vprfuse.errors import VprfuseError
 from vprfuse.datasets.traverse import Traverse
+from vprfuse.errors import VprfuseError
 from vprfuse.integrity.matching import VPRMatches, ground_truth, match
 
 

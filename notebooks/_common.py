@@ -104,9 +104,9 @@ class TrainedMonitors:
         return {"monitor": self.mlp, "svm": self.svm[env], "np": th["n_p"], "nr": th["n_r"]}
 
     def methods(self, env: str, strict: bool = False) -> dict[str, Monitor]:
-        """Monitors under the paper's method names, for :mod:`vprfuse.fusion.evaluation.experiments`: ``nvp, nvr, svm, prd``."""
+        """Monitors by gate name, for :mod:`vprfuse.fusion.evaluation.experiments`: ``np, nr, svm, monitor``."""
         th = self.naive.monitors(strict=strict)
-        return {"nvp": th["n_p"], "nvr": th["n_r"], "svm": self.svm[env], "prd": self.mlp}
+        return {"np": th["n_p"], "nr": th["n_r"], "svm": self.svm[env], "monitor": self.mlp}
 
 
 def train_monitors(

@@ -15,8 +15,8 @@ from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
 from vprfuse.datasets import bags
-from vprfuse.errors import VprfuseError
 from vprfuse.datasets.traverse import Traverse
+from vprfuse.errors import VprfuseError
 
 T0_S = 1_714_741_164.0  # epoch-scale stamps, where float seconds cannot hold nanoseconds
 NS = 1_000_000_000

@@ -301,5 +301,5 @@ def test_causal_compare_refuses_gnc_before_any_work(extracted, monitor, tmp_path
             str(tmp_path / "c"),
         ]
     )
-    assert p.returncode == 2 and "only run in --mode smooth" in p.stderr
+    assert p.returncode == 2 and "runs in smooth mode only" in p.stderr
     assert "VPR matching" not in p.stderr

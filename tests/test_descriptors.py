@@ -16,8 +16,8 @@ from vprfuse.datasets.descriptors import (
     get_descriptor,
     register_descriptor,
 )
-from vprfuse.errors import VprfuseError
 from vprfuse.datasets.synthetic import make_pair
+from vprfuse.errors import VprfuseError
 
 
 @pytest.fixture(scope="module")

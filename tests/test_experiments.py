@@ -7,8 +7,10 @@ import importlib.util
 import numpy as np
 import pytest
 
-from vprfuse.errors import VprfuseError
 from vprfuse.datasets.traverse import Traverse
+from vprfuse.errors import VprfuseError
+from vprfuse.fusion.core.hoq import localize_hoq_reference
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.evaluation.experiments import (
     ExperimentSet,
     Mission,
@@ -23,8 +25,6 @@ from vprfuse.fusion.evaluation.experiments import (
     run_mission,
     truncate_sets,
 )
-from vprfuse.fusion.core.hoq import localize_hoq_reference
-from vprfuse.fusion.core.observations import Estimate, VPRObservations
 
 SPACING = 0.05  # m between frames: 10 Hz at 0.5 m/s
 
@@ -208,22 +208,22 @@ def _exp2_obs(n_wrong: bool) -> VPRObservations:
         match_distance=d,
         ref_xyyaw=ref,
         tolerance_m=0.5,
-        verdicts={"prd": ~reject},
+        verdicts={"monitor": ~reject},
         gt_xyyaw=gt,
     )
 
 
 def test_experiment2_pooled_numbers_by_hand() -> None:
     sets = {"bad": _exp2_obs(True), "clean": _exp2_obs(False)}
-    res = experiment_2_from_observations(sets, ("vpr", "prd"), history_m=1.5, start_m=3.0)
-    # per set (see test_metrics): bad/vpr precision 31/33, bad/prd 31/32; the clean set is perfect (33/33)
+    res = experiment_2_from_observations(sets, ("vpr", "monitor"), history_m=1.5, start_m=3.0)
+    # per set (see test_metrics): bad/vpr precision 31/33, bad/monitor 31/32; the clean set is perfect (33/33)
     assert res.per_set["bad"]["vpr"]["precision"] == pytest.approx(31 / 33)
-    assert res.per_set["bad"]["prd"]["precision"] == pytest.approx(31 / 32)
+    assert res.per_set["bad"]["monitor"]["precision"] == pytest.approx(31 / 32)
     agg = res.aggregate
     assert agg["vpr"]["precision"] == pytest.approx(64 / 66) and agg["vpr"]["recall"] == 1.0
-    assert agg["prd"]["precision"] == pytest.approx(64 / 65) and agg["prd"]["recall"] == 1.0
+    assert agg["monitor"]["precision"] == pytest.approx(64 / 65) and agg["monitor"]["recall"] == 1.0
     assert agg["vpr"]["along_track_mean_m"] == pytest.approx((4 * 20 + 19.5 + 19 + 18.5) / 66)
-    assert agg["prd"]["along_track_max_m"] == 0.0 and agg["prd"]["n_localized"] == 65
+    assert agg["monitor"]["along_track_max_m"] == 0.0 and agg["monitor"]["n_localized"] == 65
     rows = exp2_table(res)
     assert [r["metric"] for r in rows] == ["Mean (m)", "Median (m)", "Maximum (m)", "Precision (%)", "Recall (%)"]
     assert rows[3]["vpr"] == pytest.approx(100 * 64 / 66)
@@ -256,7 +256,8 @@ def test_evaluate_localizers_hook_on_same_sets() -> None:
 # from traverses (needs vprfuse.integrity.matching, issue 2)
 # ---------------------------------------------------------------------------------------------------------------------
 needs_matching = pytest.mark.skipif(
-    importlib.util.find_spec("vprfuse.integrity.matching") is None, reason="vprfuse.integrity.matching (issue 2) not written yet"
+    importlib.util.find_spec("vprfuse.integrity.matching") is None,
+    reason="vprfuse.integrity.matching (issue 2) not written yet",
 )
 
 
@@ -283,13 +284,14 @@ def test_experiments_from_traverses_with_threshold_monitor() -> None:
 
     s = _traverse_set()
     # aliased queries match their copy at distance ~0; the honest ones sit near 0.2 (noise 0.05 in 16-d)
-    monitors = {"nvp": ThresholdMonitor(0.1), "nvr": ThresholdMonitor(1.0)}
+    monitors = {"np": ThresholdMonitor(0.1), "nr": ThresholdMonitor(1.0)}
     obs = build_observations(s.reference, s.query, monitors, s.tolerance_m)
     alias = np.arange(len(obs)) % 25 == 7
     assert np.all(obs.match_index[~alias] == np.arange(len(obs))[~alias])
-    assert np.all(obs.verdicts["oracle"] == ~alias) and np.array_equal(obs.verdicts["np"], obs.verdicts["nvp"])
+    assert np.all(obs.verdicts["oracle"] == ~alias)
+    assert np.array_equal(obs.verdicts["np"], obs.match_distance <= 0.1)  # Experiment 2 compares inclusively
     res2 = experiment_2({"line": s}, monitors, start_m=3.0)
-    assert res2.columns == ("vpr", "nvp", "nvr")
+    assert res2.columns == ("vpr", "np", "nr")
     assert res2.aggregate["vpr"]["along_track_max_m"] > 10.0  # HoQ picks the aliased distance-0 matches
     res1 = experiment_1({"line": s}, monitors, slice_lengths_m=(5.0,), iterations=4, seed=0)
     assert len(res1.records) == 12 and res1.table()[0]["metric"] == "M.C. (%)"

@@ -1,24 +1,26 @@
-"""The gated factor-graph localizer (vprfuse.fusion.core.graph) on a seeded synthetic route with gross VPR outliers."""
+"""The factor-graph back end on a seeded synthetic route with gross VPR outliers."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from vprfuse.errors import VprfuseError
-from vprfuse.fusion.core.graph import (
-    GraphConfig,
-    available_policies,
-    between,
-    compose,
-    hoq_along_track,
-    hoq_best_fix,
-    hoq_subgraph,
-    localize,
-    odometry_step_covariance,
-    relative_covariance,
-)
+from vprfuse.errors import DataError, VprfuseError
+from vprfuse.fusion.core import se2
+from vprfuse.fusion.core.config import GraphConfig, HoQConfig, LocalizerConfig, OdometryNoise
+from vprfuse.fusion.core.hoq import hoq_reference
+from vprfuse.fusion.core.hoq_graph import hoq_along_track, hoq_best_fix, hoq_subgraph
+from vprfuse.fusion.core.localize import localize as localize_policy
+from vprfuse.fusion.core.noise import relative_covariance, step_covariance
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.policies import Policy, available_policies
+
+
+def localize(
+    obs: VPRObservations, policy: str | Policy, mode: str = "smooth", graph: GraphConfig | None = None, **config
+) -> Estimate:
+    """The localizer with graph settings ``graph`` and top-level LocalizerConfig fields ``config``."""
+    return localize_policy(obs, policy, mode, LocalizerConfig(graph=graph or GraphConfig(), **config))
 
 
 def synthetic_observations(
@@ -48,7 +50,7 @@ def synthetic_observations(
     gy = np.interp(sq, s, xy[:, 1]) + 0.05 * np.interp(sq, s, nrm[:, 1])
     gyaw = np.interp(sq, s, yaw)
     gt = np.column_stack([gx, gy, gyaw])
-    inc = between(gt[:-1], gt[1:])
+    inc = se2.between(gt[:-1], gt[1:])
     d = np.linalg.norm(inc[:, :2], axis=1)
     noisy = inc * np.array([1.01, 1.0, 1.0])
     noisy[:, 0] += rng.normal(0, 0.002 + 0.02 * d)
@@ -57,7 +59,7 @@ def synthetic_observations(
     odom = np.zeros((n, 3))
     odom[0] = (5.0, -3.0, 1.0)  # odometry frame differs from the map frame
     for i in range(1, n):
-        odom[i] = compose(odom[i - 1], noisy[i - 1])
+        odom[i] = se2.compose(odom[i - 1], noisy[i - 1])
     true_idx = np.argmin(np.linalg.norm(gt[:, None, :2] - ref[None, :, :2], axis=2), axis=1)
     match = np.clip(true_idx + rng.integers(-1, 2, n), 0, len(ref) - 1)
     outlier = rng.random(n) < outlier_fraction
@@ -242,7 +244,7 @@ def test_causal_equals_smooth_at_last_frame_when_only_odometry_follows(obs: VPRO
     # the tail is pure odometry in both: the same relative motion from the last fix
     last_fix = int(np.flatnonzero(mon)[-1])
     np.testing.assert_allclose(
-        between(c.xyyaw[last_fix], c.xyyaw[-1]), between(s.xyyaw[last_fix], s.xyyaw[-1]), atol=1e-6
+        se2.between(c.xyyaw[last_fix], c.xyyaw[-1]), se2.between(s.xyyaw[last_fix], s.xyyaw[-1]), atol=1e-6
     )
     # before the tail they differ: the smoother sees later fixes
     assert np.nanmax(np.abs(c.xyyaw[: -2 * n_tail, :2] - s.xyyaw[: -2 * n_tail, :2])) > 1e-3
@@ -266,16 +268,30 @@ def test_warm_start_and_dead_reckoning_agree_on_a_short_log(obs: VPRObservations
 def test_pose_fix_factor_and_odometry_covariance(obs: VPRObservations, smooth_results: dict[str, Estimate]) -> None:
     est = localize(obs, "gated", "smooth", GraphConfig(fix_factor="pose", position_sigma="none"))
     assert position_errors(est, obs).mean() < 0.5 * position_errors(smooth_results["ungated"], obs).mean()
-    q = odometry_step_covariance(obs, GraphConfig())
-    o = VPRObservations(**{**obs.__dict__, "odom_covariance": q + np.eye(3)[None] * 1e-12})
-    est2 = localize(o, "gated", "smooth", GraphConfig(position_sigma="none"))
+
+    # the log's covariance is the odometry *pose* covariance: build a drifting one from the model's steps
+    q, source = step_covariance(obs.odom_xyyaw, None)
+    assert source == "model"
+    rot = se2.adjoint(np.column_stack([np.zeros((len(obs), 2)), obs.odom_xyyaw[:, 2]]))
+    cumulative = np.cumsum(np.r_[np.zeros((1, 3, 3)), rot[:-1] @ q[1:] @ np.swapaxes(rot[:-1], 1, 2)], axis=0)
+    floor = np.diag(np.asarray(OdometryNoise().sigma0) ** 2)
+    q_back, source = step_covariance(obs.odom_xyyaw, cumulative)
+    assert source == "covariance:cumulative"
+    np.testing.assert_allclose(q_back[1:], q[1:] + floor, atol=1e-12)
+    o = VPRObservations(**{**obs.__dict__, "odom_covariance": cumulative})
+    no_floor = OdometryNoise(sigma0=(0.0, 0.0, 0.0))
+    est2 = localize(o, "gated", "smooth", GraphConfig(position_sigma="none"), odometry=no_floor)
+    assert est2.info["odom_noise"] == "covariance:cumulative"
     est3 = localize(obs, "gated", "smooth", GraphConfig(position_sigma="none"))
-    np.testing.assert_allclose(est2.xyyaw[est3.localized], est3.xyyaw[est3.localized], atol=1e-4)
+    np.testing.assert_allclose(est2.xyyaw[est3.localized], est3.xyyaw[est3.localized], atol=1e-6)
+    # a constant covariance (what many drivers publish) says nothing about drift: the model is used
+    const = VPRObservations(**{**obs.__dict__, "odom_covariance": np.repeat(floor[None], len(obs), 0)})
+    assert localize(const, "gated", "smooth", GraphConfig(position_sigma="none")).info["odom_noise"] == "model"
     bad = q.copy()
     bad[10] = -np.eye(3)
     o_bad = VPRObservations(**{**obs.__dict__, "odom_covariance": bad})
-    with pytest.raises(VprfuseError, match="odom_covariance"):
-        localize(o_bad, "gated")
+    with pytest.raises(DataError, match="odom_covariance"):
+        localize(o_bad, "gated", odometry=OdometryNoise(covariance_mode="per-step"))
 
 
 def test_relative_covariance_matches_gtsam_marginal(obs: VPRObservations) -> None:
@@ -284,7 +300,7 @@ def test_relative_covariance_matches_gtsam_marginal(obs: VPRObservations) -> Non
     from gtsam.symbol_shorthand import X
 
     a, c = 100, 160
-    q = odometry_step_covariance(obs, GraphConfig())
+    q, _ = step_covariance(obs.odom_xyyaw, None)
     cum = np.cumsum(np.einsum("nij,njk,nlk->nil", _ad(obs.odom_xyyaw), q, _ad(obs.odom_xyyaw)), axis=0)
     cov = relative_covariance(obs.odom_xyyaw, cum, np.array([a]), np.array([c]))[0]
     g = gtsam.NonlinearFactorGraph()
@@ -318,8 +334,7 @@ def test_bad_input() -> None:
         localize(no_monitor, "oracle")
     with pytest.raises(VprfuseError, match="'soft'.*probability"):
         localize(VPRObservations(**{**o.__dict__, "probability": None}), "soft")
-    with pytest.raises(VprfuseError, match="causal"):
-        localize(o, "hoq", "smooth")
+    assert localize(o, "hoq", "smooth").mode == "causal"  # causal by construction answers a smooth request
     odom = o.odom_xyyaw.copy()
     odom[5, 0] = np.nan
     with pytest.raises(VprfuseError, match="odom_xyyaw"):
@@ -329,7 +344,7 @@ def test_bad_input() -> None:
     with pytest.raises(VprfuseError, match="reference"):
         VPRObservations(**{**o.__dict__, "ref_xyyaw": ref})
     with pytest.raises(VprfuseError, match="fix_sigma"):
-        localize(o, "gated", config=GraphConfig(fix_sigma_m=-1.0))
+        localize(o, "gated", fix_sigma_m=-1.0)
 
 
 def test_single_frame_log() -> None:
@@ -347,11 +362,6 @@ def test_single_frame_log() -> None:
 
 # ----------------------------------------------------------------------------------------------------------------
 # HoQ as a graph
-
-
-def _hoq_reference():
-    hoq = pytest.importorskip("vprfuse.fusion.core.hoq", reason="fusion/hoq.py (another helper's module) has not landed yet")
-    return hoq.hoq_reference
 
 
 def _toy(ex: dict, accepted_key: str) -> dict:
@@ -382,7 +392,6 @@ def test_hoq_toy_matches_worked_example(reference_examples: dict) -> None:
 
 
 def test_hoq_toy_matches_reference_implementation(reference_examples: dict) -> None:
-    hoq_reference = _hoq_reference()
     for key in ("accepted_baseline", "accepted_verified"):
         args = _toy(reference_examples, key)
         for start in (0.0, 2.0, 10.0):
@@ -393,7 +402,6 @@ def test_hoq_toy_matches_reference_implementation(reference_examples: dict) -> N
 
 
 def test_hoq_graph_equals_reference_on_random_decisions() -> None:
-    hoq_reference = _hoq_reference()
     rng = np.random.default_rng(42)
     n_decisions = 0
     for trial in range(12):
@@ -423,9 +431,8 @@ def test_hoq_2d_policy_is_the_subgraph_map(obs: VPRObservations) -> None:
     import gtsam
     from gtsam.symbol_shorthand import X
 
-    pytest.importorskip("vprfuse.fusion.core.hoq", reason="fusion/hoq.py (another helper's module) has not landed yet")
-    cfg = GraphConfig(hoq_start_m=5.0)
-    est = localize(obs, "hoq", "causal", cfg)
+    cfg = LocalizerConfig(hoq=HoQConfig(start_m=5.0))
+    est = localize_policy(obs, "hoq", "causal", cfg)
     best = hoq_best_fix(obs.odometer_m, obs.match_distance, obs.verdicts["monitor"], 1.5, 5.0)
     np.testing.assert_array_equal(est.localized, best >= 0)
     rng = np.random.default_rng(5)
@@ -444,5 +451,6 @@ def test_hoq_2d_policy_is_the_subgraph_map(obs: VPRObservations) -> None:
     gap = np.abs(obs.ref_arclength_m[est.ref_index[loc]] - obs.ref_arclength_m[ref1d[loc]])
     assert np.median(gap) < 0.3
     # HoQ on the monitor beats HoQ on every match
-    e_vpr = position_errors(localize(obs, "hoq:vpr", "causal", cfg), obs)
+    hoq_vpr = Policy("hoq:vpr", backend="hoq", gate="vpr", modes=frozenset({"causal"}))
+    e_vpr = position_errors(localize_policy(obs, hoq_vpr, "causal", cfg), obs)
     assert position_errors(est, obs).mean() < e_vpr.mean()

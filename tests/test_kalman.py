@@ -1,4 +1,4 @@
-"""Tests of vprfuse.fusion.core.kalman: the gated EKF localizer and its RTS smoother, on small seeded synthetic problems."""
+"""The EKF back end and its RTS smoother, on small seeded synthetic problems."""
 
 from __future__ import annotations
 
@@ -10,22 +10,25 @@ import pytest
 from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
 
 from vprfuse.errors import VprfuseError
-from vprfuse.fusion.core.kalman import (
-    EKF_POLICIES,
-    EKFConfig,
-    available_ekf_policies,
-    innovation_chi2,
-    localize_ekf,
-    motion_jacobians,
-    odometry_increments,
-    wrap_angle,
-)
+from vprfuse.fusion.core.config import EKFConfig, LocalizerConfig, OdometryNoise
+from vprfuse.fusion.core.kalman import innovation_chi2, motion_jacobians
+from vprfuse.fusion.core.localize import localize
 from vprfuse.fusion.core.observations import VPRObservations
+from vprfuse.fusion.core.policies import POLICIES
+from vprfuse.fusion.core.se2 import increments as odometry_increments
+from vprfuse.fusion.core.se2 import wrap_angle
 
 STEP_M = 0.5
 # the per-step odometry noise of the simulation in ../shared/spec/library-facts.md §3.3 (along, lateral, yaw)
 SIM_SIGMA = (0.01, 0.005, 0.004)
-SIM_CONFIG = EKFConfig(odom_sigma0=SIM_SIGMA, odom_sigma_per_m=(0.0, 0.0, 0.0))
+SIM_CONFIG = LocalizerConfig(odometry=OdometryNoise(sigma0=SIM_SIGMA, sigma_per_m=(0.0, 0.0, 0.0)))
+EKF_POLICIES = {name: p for name, p in POLICIES.items() if p.backend == "ekf"}
+
+
+def localize_ekf(obs, policy="ekf-gated", smooth=False, config: LocalizerConfig | None = None):
+    """An EKF policy through the one entry point; ``smooth`` picks its ``+rts`` form."""
+    name = policy + "+rts" if smooth and isinstance(policy, str) and not policy.endswith("+rts") else policy
+    return localize(obs, name, "smooth" if str(name).endswith("+rts") else "causal", config)
 
 
 def make_problem(
@@ -130,11 +133,11 @@ def test_motion_jacobian_matches_finite_differences():
 
 
 def test_policy_registry_names():
-    for base in ("ekf-ungated", "ekf-gated", "ekf-chi2", "ekf-gated+chi2"):
-        assert base in EKF_POLICIES and not EKF_POLICIES[base].smooth
-        assert base in available_ekf_policies() and base + "+rts" in available_ekf_policies()
-    assert not any(name.endswith("+rts") for name in EKF_POLICIES)
-    assert len(available_ekf_policies()) == 2 * len(EKF_POLICIES)
+    for base in ("ekf-ungated", "ekf-gated", "ekf-chi2", "ekf-gated+chi2", "ekf-oracle"):
+        assert not EKF_POLICIES[base].rts and EKF_POLICIES[base].modes == {"causal"}
+        smoothed = EKF_POLICIES[base + "+rts"]
+        assert smoothed.rts and smoothed.modes == {"smooth"} and smoothed.gate == EKF_POLICIES[base].gate
+    assert len(EKF_POLICIES) == 10
 
 
 def test_gated_chi2_beats_ungated_on_mean_and_max(problem):
@@ -151,7 +154,7 @@ def test_each_gate_helps_and_counts_add_up(problem):
         est = localize_ekf(problem, name, config=SIM_CONFIG)
         errs[name] = position_errors(est, problem).mean()
         gates = est.info["gates"]
-        verdict = EKF_POLICIES[name].gate
+        verdict = EKF_POLICIES[name].verdict_key
         assert gates[verdict]["accepted"] + gates[verdict]["rejected"] == len(problem)
         if EKF_POLICIES[name].chi2:
             assert gates["chi2"]["accepted"] + gates["chi2"]["rejected"] == gates[verdict]["accepted"] - 1
@@ -168,7 +171,7 @@ def test_rts_improves_the_filtered_error(problem):
         filt = localize_ekf(problem, name, config=SIM_CONFIG)
         smth = localize_ekf(problem, name, smooth=True, config=SIM_CONFIG)
         named = localize_ekf(problem, name + "+rts", config=SIM_CONFIG)
-        assert smth.mode == "rts" and filt.mode == "filter" and smth.policy == name + "+rts"
+        assert smth.mode == "smooth" and filt.mode == "causal" and smth.policy == name + "+rts"
         np.testing.assert_array_equal(smth.xyyaw, named.xyyaw)
         e_f, e_s = position_errors(filt, problem), position_errors(smth, problem)
         assert e_s.mean() < factor * e_f.mean()
@@ -195,7 +198,9 @@ def test_chi2_value_equals_filterpy_mahalanobis_after_update():
 
 def test_numpy_update_backend_equals_filterpy(problem):
     a = localize_ekf(problem, "ekf-gated+chi2+rts", config=SIM_CONFIG)
-    b = localize_ekf(problem, "ekf-gated+chi2+rts", config=dataclasses.replace(SIM_CONFIG, update_backend="numpy"))
+    b = localize_ekf(
+        problem, "ekf-gated+chi2+rts", config=dataclasses.replace(SIM_CONFIG, ekf=EKFConfig(update_backend="numpy"))
+    )
     np.testing.assert_allclose(a.xyyaw, b.xyyaw, atol=1e-9, equal_nan=True)
     np.testing.assert_array_equal(a.info["used_fix"], b.info["used_fix"])
 
@@ -239,7 +244,7 @@ def _linear_problem(n: int = 120, seed: int = 5) -> tuple[VPRObservations, EKFCo
         tolerance_m=0.8,
         verdicts={"monitor": has_fix},
     )
-    return obs, EKFConfig(odom_sigma0=(0.3, 0.3, 0.01), odom_sigma_per_m=(0.0, 0.0, 0.0))
+    return obs, LocalizerConfig(odometry=OdometryNoise(sigma0=(0.3, 0.3, 0.01), sigma_per_m=(0.0, 0.0, 0.0)))
 
 
 def test_rts_equals_batch_least_squares_on_a_linear_problem():
@@ -249,7 +254,7 @@ def test_rts_equals_batch_least_squares_on_a_linear_problem():
     assert k0 == 2 and not est.localized[:2].any() and np.isnan(est.xyyaw[:2]).all()
     # batch weighted least squares over positions k0..n-1 (x and y decouple and share the same system)
     m = len(obs) - k0
-    sx, sy = config.odom_sigma0[0], config.odom_sigma0[1]
+    sx, sy = config.odometry.sigma0[0], config.odometry.sigma0[1]
     sf = obs.tolerance_m
     fixes = np.flatnonzero(obs.verdicts["monitor"][k0:])
     sol, var = [], []
@@ -284,7 +289,7 @@ def test_filterpy_rts_agrees_without_control_but_not_with_odometry(problem):
     ours = localize_ekf(obs, "ekf-gated+rts", config=config)
     kf = KalmanFilter(dim_x=3, dim_z=2)
     Fs = np.repeat(np.eye(3)[None], len(obs) - k0, axis=0)
-    Qs = np.repeat(np.diag(np.asarray(config.odom_sigma0) ** 2)[None], len(obs) - k0, axis=0)
+    Qs = np.repeat(np.diag(np.asarray(config.odometry.sigma0) ** 2)[None], len(obs) - k0, axis=0)
     Ps = est.info["covariance"][k0:]
     xs_fp, _, _, _ = kf.rts_smoother(est.xyyaw[k0:].copy(), Ps, Fs, Qs)
     np.testing.assert_allclose(xs_fp[:, :2], ours.xyyaw[k0:, :2], atol=1e-9)
@@ -310,7 +315,7 @@ def test_rts_close_to_gtsam_batch_map_on_the_nonlinear_problem(problem):
     k0, used = est.info["init_frame"], est.info["used_fix"]
     X = gtsam.symbol_shorthand.X
     graph, init = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    sf, sh = est.info["fix_sigma_m"], SIM_CONFIG.init_heading_sigma_rad
+    sf, sh = est.info["fix_sigma_m"], SIM_CONFIG.ekf.init_heading_sigma_rad
     z = problem.match_xyyaw
     graph.add(gtsam.PriorFactorPose2(X(k0), gtsam.Pose2(*z[k0]), gtsam.noiseModel.Diagonal.Sigmas([sf, sf, sh])))
     step_model = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(SIM_SIGMA))
@@ -357,25 +362,24 @@ def test_single_frame_and_late_first_fix(problem):
 
 
 def test_bad_input_raises_input_error(problem):
-    for bad in ("ekf-nonsense", "ekf-gated+rts+rts", "gated", 3):
+    for bad in ("ekf-nonsense", "ekf-gated+rts+rts", 3):
         with pytest.raises(VprfuseError, match="policy"):
             localize_ekf(problem, bad)
     no_monitor = dataclasses.replace(problem, verdicts={})
     with pytest.raises(VprfuseError, match="monitor"):
         localize_ekf(no_monitor, "ekf-gated")
     localize_ekf(no_monitor, "ekf-chi2")  # needs no verdicts
-    for field, value in (
-        ("fix_sigma_m", -1.0),
-        ("odom_sigma0", (0.1, -0.1, 0.0)),
-        ("chi2_probability", 1.5),
-        ("lockout_rejections", -2),
-        ("odom_covariance_mode", "sometimes"),
-        ("update_backend", "torch"),
-    ):
+    bad_configs = {
+        "fix_sigma_m": LocalizerConfig(fix_sigma_m=-1.0),
+        "sigma0": LocalizerConfig(odometry=OdometryNoise(sigma0=(0.1, -0.1, 0.0))),
+        "covariance_mode": LocalizerConfig(odometry=OdometryNoise(covariance_mode="sometimes")),
+        "chi2_probability": LocalizerConfig(ekf=EKFConfig(chi2_probability=1.5)),
+        "lockout_rejections": LocalizerConfig(ekf=EKFConfig(lockout_rejections=-2)),
+        "update_backend": LocalizerConfig(ekf=EKFConfig(update_backend="torch")),
+    }
+    for field, config in bad_configs.items():
         with pytest.raises(VprfuseError, match=field):
-            localize_ekf(problem, config=dataclasses.replace(EKFConfig(), **{field: value}))
-    with pytest.raises(VprfuseError, match="obs"):
-        localize_ekf({"times_s": [0.0]})
+            localize_ekf(problem, config=config)
 
 
 def test_chi2_threshold_is_the_99_percent_point():
@@ -388,12 +392,12 @@ def test_lockout_guard_recovers_from_a_wrong_initial_fix(problem):
     match = problem.match_index.copy()
     match[0] = (match[0] + 120) % len(problem.ref_xyyaw)
     obs = dataclasses.replace(problem, match_index=match)
-    locked = localize_ekf(obs, "ekf-chi2", config=dataclasses.replace(SIM_CONFIG, lockout_rejections=0))
+    locked = localize_ekf(obs, "ekf-chi2", config=dataclasses.replace(SIM_CONFIG, ekf=EKFConfig(lockout_rejections=0)))
     guarded = localize_ekf(obs, "ekf-chi2", config=SIM_CONFIG)
     e_locked, e_guarded = position_errors(locked, obs), position_errors(guarded, obs)
     assert locked.info["gates"]["chi2"]["accepted"] < 10  # locked out: nearly every fix rejected
     assert e_locked[-100:].mean() > 10.0
-    assert guarded.info["lockout_frames"] and guarded.info["lockout_frames"][0] == SIM_CONFIG.lockout_rejections
+    assert guarded.info["lockout_frames"] and guarded.info["lockout_frames"][0] == SIM_CONFIG.ekf.lockout_rejections
     assert e_guarded[-300:].mean() < 0.5 and e_guarded[-300:].max() < problem.tolerance_m
 
 
@@ -410,11 +414,11 @@ def test_odometry_covariance_modes_reproduce_the_noise_model(problem):
     rot = _body_rot(problem.odom_xyyaw[:-1, 2])
     world_steps = rot @ step @ rot.transpose(0, 2, 1)
     cumulative = np.concatenate([np.zeros((1, 3, 3)), np.cumsum(world_steps, axis=0)]) + np.eye(3) * 1e-4
-    no_floor = EKFConfig(odom_sigma0=(0.0, 0.0, 0.0), odom_sigma_per_m=(0.0, 0.0, 0.0))
+    no_floor = OdometryNoise(sigma0=(0.0, 0.0, 0.0), sigma_per_m=(0.0, 0.0, 0.0))
     ref = localize_ekf(problem, "ekf-gated+chi2+rts", config=SIM_CONFIG)
     for mode, cov in (("auto", cumulative), ("cumulative", cumulative), ("per-step", np.repeat(step[None], n, 0))):
         obs = dataclasses.replace(problem, odom_covariance=cov)
-        cfg = dataclasses.replace(no_floor, odom_covariance_mode=mode)
+        cfg = LocalizerConfig(odometry=dataclasses.replace(no_floor, covariance_mode=mode))
         est = localize_ekf(obs, "ekf-gated+chi2+rts", config=cfg)
         assert est.info["odom_noise"] == f"covariance:{'cumulative' if mode == 'auto' else mode}"
         np.testing.assert_allclose(est.xyyaw, ref.xyyaw, atol=1e-7, equal_nan=True)

@@ -7,7 +7,9 @@ import pytest
 from evo.tools import file_interface
 
 from vprfuse.errors import VprfuseError
+from vprfuse.fusion.app.outputs import write_tum
 from vprfuse.fusion.core.hoq import localize_hoq_reference
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.evaluation.metrics import (
     EVALUATE_KEYS,
     ape_statistics,
@@ -16,9 +18,7 @@ from vprfuse.fusion.evaluation.metrics import (
     history_possible,
     nearest_index,
     project_to_path,
-    write_tum,
 )
-from vprfuse.fusion.core.observations import Estimate, VPRObservations
 
 
 def _brute_projection(p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from vprfuse.errors import VprfuseError
-from vprfuse.fusion.app.outputs import atomic_output_dir, markdown_table, write_csv, write_json
+from vprfuse.fusion.app.outputs import atomic_output_dir, write_csv, write_json
+from vprfuse.fusion.evaluation.compare import markdown_table
 
 
 def test_interrupted_run_leaves_nothing(tmp_path):

@@ -11,7 +11,7 @@ import pytest
 
 from vprfuse.datasets.synthetic import make_pair
 from vprfuse.fusion.core.observe import observe
-from vprfuse.fusion.app.runs import compare
+from vprfuse.fusion.evaluation.compare import compare
 from vprfuse.integrity.mlp import MLPMonitor
 from vprfuse.integrity.training import fused_training_set
 

@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from vprfuse.errors import VprfuseError
 from vprfuse.datasets.public import DATA_ENV, load_nordland_pair, load_spedtest, nordland_places, spedtest_techniques
+from vprfuse.errors import VprfuseError
 
 
 def _fake_nordland(root: Path, names: dict[str, list[str]], size=(32, 64)) -> None:

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from vprfuse.datasets.descriptors import get_descriptor
-from vprfuse.errors import VprfuseError
 from vprfuse.datasets.synthetic import (
     CONDITIONS,
     PRESETS,
@@ -20,6 +19,7 @@ from vprfuse.datasets.synthetic import (
     write_world,
 )
 from vprfuse.datasets.traverse import Traverse, path_length_m
+from vprfuse.errors import VprfuseError
 
 
 def _in_tolerance(pair: TraversePair, descriptor: str) -> tuple[np.ndarray, np.ndarray]:

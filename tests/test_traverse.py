@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from vprfuse.errors import VprfuseError
 from vprfuse.datasets.traverse import Traverse, path_length_m
+from vprfuse.errors import VprfuseError
 
 
 def _traverse(n=20, with_images=True):

@@ -1,4 +1,4 @@
-"""The ``vprfuse`` command line: a thin layer over the library (see :mod:`vprfuse.fusion.app.runs`, :mod:`vprfuse.fusion.app.demo`).
+"""The ``vprfuse`` command line: a thin layer over the library (:mod:`vprfuse`, :mod:`vprfuse.fusion.app.demo`).
 
 Exit codes: 0 success, 2 a user error (one line on stderr saying what and how to fix it), 1 an internal error.
 Topic names and other defaults may come from a TOML file given with ``--config``::
@@ -21,8 +21,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from vprfuse.errors import VprfuseError
 from vprfuse import __version__
+from vprfuse.errors import VprfuseError
 
 _BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 
@@ -139,11 +139,12 @@ def _check_out_dir(args: argparse.Namespace) -> None:
     check_new_output(args.out, args.force)
 
 
-def _check_policies(policies: Sequence[str]) -> None:
-    from vprfuse.fusion.core.localize import check_policy
+def _check_policies(policies: Sequence[str], mode: str) -> None:
+    """Every name known and able to run in ``mode``, before any work."""
+    from vprfuse.fusion.core.policies import get_policy
 
     for p in policies:
-        check_policy(p)
+        get_policy(p).run_mode(mode)
 
 
 def _observe(args: argparse.Namespace):
@@ -209,12 +210,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_smooth(args: argparse.Namespace) -> int:
-    from vprfuse.fusion.app.runs import METRIC_COLUMNS, run_policy, write_smooth
+    from vprfuse.fusion.app.outputs import write_smooth
+    from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, run_policy
 
     _check_out_dir(args)
-    _check_policies([args.policy])
-    if args.mode == "causal" and "gnc" in args.policy:
-        raise VprfuseError(f"--mode causal: {args.policy} only runs in --mode smooth (GTSAM has no incremental GNC)")
+    _check_policies([args.policy], args.mode)
     obs = _observe(args)
     result = run_policy(obs, args.policy, mode=args.mode)
     write_smooth(args.out, obs, result, force=args.force)
@@ -227,17 +227,16 @@ def cmd_smooth(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from vprfuse.fusion.core.localize import DEFAULT_COMPARE
-    from vprfuse.fusion.app.runs import compare, write_comparison
+    from vprfuse.fusion.app.outputs import write_comparison
+    from vprfuse.fusion.core.policies import policy_set
+    from vprfuse.fusion.evaluation.compare import compare
 
-    policies = [p.strip() for p in args.policies.split(",") if p.strip()] if args.policies else list(DEFAULT_COMPARE)
-    no_causal = [p for p in policies if "gnc" in p]  # GTSAM has no incremental GNC
-    if args.mode == "causal" and no_causal:
-        if args.policies:
-            raise VprfuseError(f"--mode causal: {', '.join(no_causal)} only run in --mode smooth (no incremental GNC)")
-        policies = [p for p in policies if p not in no_causal]
+    if args.policies:
+        policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    else:  # the default set, less what cannot run in this mode
+        policies = list(policy_set("compare", args.mode))
     _check_out_dir(args)
-    _check_policies(policies)
+    _check_policies(policies, args.mode)
     obs = _observe(args)
     if "oracle" in policies and "oracle" not in obs.verdicts:
         raise VprfuseError(f"{args.query}: policy 'oracle' needs the query's ground truth; extract it with --gt-topic")
@@ -249,8 +248,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    from vprfuse.fusion.evaluation import experiments as ex
     from vprfuse.fusion.app.outputs import atomic_output_dir, write_json
+    from vprfuse.fusion.evaluation import experiments as ex
 
     if args.out:
         _check_out_dir(args)
@@ -263,8 +262,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         name = f"set{i + 1}:{Path(qry).stem}"
         sets[name] = ex.ExperimentSet(_load_traverse(ref, args, "reference"), _load_traverse(qry, args, "query"), tol_m)
     gates = _monitors(args)
-    # the paper's method names: Ours (prd), SVM, N_P (nvp), N_R (nvr)
-    methods = {{"monitor": "prd", "np": "nvp", "nr": "nvr"}.get(k, k): v for k, v in gates.items()}
+    methods = gates
     if args.number == 1:
         result = ex.experiment_1(sets, methods, iterations=args.iterations, seed=args.seed)
         tables = {"table_I": ex.exp1_table(result, by="aggregate"), "by_length": ex.exp1_table(result, by="length")}
@@ -281,6 +279,17 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             write_json(tmp / "tables.json", tables)
             (tmp / "tables.md").write_text(text + "\n")
         print(f"\nwrote {args.out}/tables.json, tables.md")
+    return 0
+
+
+def cmd_policies(args: argparse.Namespace) -> int:
+    from vprfuse.fusion.core.policies import POLICIES
+
+    width = max(map(len, POLICIES))
+    for p in POLICIES.values():
+        modes = "/".join(m for m in ("smooth", "causal") if m in p.modes)
+        default = " (default in compare)" if "compare" in p.sets else ""
+        print(f"{p.name:{width}s}  {p.backend:13s} {modes:13s} {p.description}{default}")
     return 0
 
 
@@ -321,6 +330,8 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from vprfuse.fusion.core.policies import policy_set
+
     parser = argparse.ArgumentParser(
         prog="vprfuse",
         description="Robot localization that trusts VPR only where a learned integrity monitor verifies it.",
@@ -364,15 +375,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("smooth", help="localize a query against a reference with one policy")
-    p.add_argument("--policy", default="gated", help="localization policy (default gated); see 'compare'")
+    p.add_argument("--policy", default="gated", help="localization policy (default gated); see 'vprfuse policies'")
     _add_run_flags(p)
     p.set_defaults(func=cmd_smooth)
 
     p = sub.add_parser("compare", help="run several policies on the same data; table, CSV, JSON and figures")
     p.add_argument(
         "--policies",
-        help="comma-separated policies (default: ungated, gated, soft, robust:cauchy, gnc, "
-        "hoq, hoq-reference, ekf-gated, oracle)",
+        help=f"comma-separated policies (default: {', '.join(policy_set('compare'))}); see 'vprfuse policies'",
     )
     _add_run_flags(p)
     p.set_defaults(func=cmd_compare)
@@ -395,6 +405,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true")
     _add_topic_flags(p)
     p.set_defaults(func=cmd_experiment)
+
+    p = sub.add_parser("policies", help="list the localization policies: back end, modes, what each does")
+    p.set_defaults(func=cmd_policies)
 
     p = sub.add_parser("demo", help="the whole job on embedded synthetic worlds: bags, training, comparison, report")
     p.add_argument("--out", default="demo_out", help="output directory (default demo_out)")

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from vprfuse.fusion.app.outputs import atomic_output_dir, markdown_table, write_json
-from vprfuse.fusion.app.runs import METRIC_COLUMNS, estimate_xy
+from vprfuse.fusion.app.outputs import atomic_output_dir, estimate_xy, write_json
+from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, markdown_table
 
 DESCRIPTOR = "hog"
 ALPHA = 10.0
@@ -78,9 +78,16 @@ def run_demo(
     """
     from vprfuse.datasets.bags import read_traverse
     from vprfuse.datasets.synthetic import write_world
-    from vprfuse.fusion.evaluation.experiments import exp1_table, exp2_table, experiment_1, experiment_2, format_markdown
+    from vprfuse.fusion.app.outputs import write_comparison
     from vprfuse.fusion.core.observe import observe
-    from vprfuse.fusion.app.runs import compare, write_comparison
+    from vprfuse.fusion.evaluation.compare import compare
+    from vprfuse.fusion.evaluation.experiments import (
+        exp1_table,
+        exp2_table,
+        experiment_1,
+        experiment_2,
+        format_markdown,
+    )
     from vprfuse.integrity.mlp import MLPMonitor
     from vprfuse.integrity.svm import SVMMonitor
     from vprfuse.integrity.thresholds import calibrate_naive_thresholds
@@ -186,7 +193,7 @@ def run_demo(
             )
             _log(markdown_table(tables[name], SUMMARY_COLUMNS))
 
-        exp_monitors = {"nvp": n_p, "nvr": n_r, "svm": svm, "prd": mlp}
+        exp_monitors = {"np": n_p, "nr": n_r, "svm": svm, "monitor": mlp}
         sets = {f"{p}-{c}": pairs[(p, c)] for p, c in TEST_SETS}
         from vprfuse.fusion.evaluation.experiments import ExperimentSet
 

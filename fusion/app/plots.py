@@ -14,13 +14,16 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
+from vprfuse.fileio import atomic_file
+
 
 def _save(fig: plt.Figure, path: str | os.PathLike[str]) -> Path:
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with atomic_file(path) as tmp:
+            fig.savefig(tmp, dpi=120, bbox_inches="tight", format="png")
+    finally:
+        plt.close(fig)
     return path
 
 

@@ -1,74 +1,91 @@
-"""One entry point for every localizer, selected by policy name: factor graph, Kalman filter or HoQ."""
+"""One entry point for every localizer: :func:`localize` looks the policy up and runs its back end."""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
-from vprfuse.errors import VprfuseError
+from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.policies import Policy, get_policy
 
-#: The default set compared by ``vprfuse compare`` (the best robust kernel is resolved per run).
-DEFAULT_COMPARE = ("ungated", "gated", "soft", "robust:cauchy", "gnc", "hoq", "hoq-reference", "ekf-gated", "oracle")
-
-
-def available_policies() -> list[str]:
-    """Every policy name :func:`localize_any` accepts."""
-    from vprfuse.fusion.core.graph import available_policies as graph_policies
-    from vprfuse.fusion.core.kalman import EKF_POLICIES
-
-    names = list(graph_policies()) + ["hoq-reference"]
-    for p in EKF_POLICIES:
-        names += [p, f"{p}+rts"]
-    return sorted(dict.fromkeys(names))
+__all__ = ["LocalizerConfig", "localize"]
 
 
-def check_policy(policy: str) -> None:
-    """Raise :class:`VprfuseError` unless :func:`localize_any` knows ``policy`` (cheap: callers check up front)."""
-    from vprfuse.fusion.core.kalman import EKF_POLICIES
-    from vprfuse.fusion.core.policies import get_policy
+def _graph(obs: VPRObservations, policy: Policy, mode: str, config: LocalizerConfig) -> Estimate:
+    from vprfuse.fusion.core.graph import localize_graph
 
-    if policy == "hoq-reference" or policy.removesuffix("+rts") in EKF_POLICIES:
-        return
-    try:
-        get_policy(policy)
-    except VprfuseError:
-        raise VprfuseError(f"unknown policy {policy!r}; choose from: {', '.join(available_policies())}") from None
+    return localize_graph(obs, policy, mode, config)
 
 
-def localize_any(obs: VPRObservations, policy: str, mode: str = "smooth") -> Estimate:
-    """Run the localizer a policy name stands for.
+def _ekf(obs: VPRObservations, policy: Policy, mode: str, config: LocalizerConfig) -> Estimate:
+    from vprfuse.fusion.core.kalman import localize_ekf
+
+    return localize_ekf(obs, policy, config)
+
+
+def _hoq(obs: VPRObservations, policy: Policy, mode: str, config: LocalizerConfig) -> Estimate:
+    from vprfuse.fusion.core.hoq_graph import localize_hoq_graph
+
+    return localize_hoq_graph(obs, policy, config)
+
+
+def _hoq_reference(obs: VPRObservations, policy: Policy, mode: str, config: LocalizerConfig) -> Estimate:
+    from vprfuse.fusion.core.hoq import localize_hoq_reference
+
+    est = localize_hoq_reference(obs, policy.verdict_key, config.hoq.history_m, config.hoq.start_m)
+    est.policy = policy.name
+    return est
+
+
+#: Back end name -> runner. A new back end is one function here and its module.
+BACKENDS: dict[str, Callable[[VPRObservations, Policy, str, LocalizerConfig], Estimate]] = {
+    "graph": _graph,
+    "ekf": _ekf,
+    "hoq": _hoq,
+    "hoq-reference": _hoq_reference,
+}
+
+
+def localize(
+    obs: VPRObservations, policy: str | Policy, mode: str = "smooth", config: LocalizerConfig | None = None
+) -> Estimate:
+    """Localize one query traverse with a policy.
 
     Parameters
     ----------
     obs : VPRObservations
-    policy : str
-        A graph policy (``"gated"``, ``"robust:cauchy"``, ``"hoq"``, ...), an EKF policy (``"ekf-gated"``, with
-        ``+rts`` for the smoothed version), or ``"hoq-reference"`` (the paper's exact HoQ).
+        Odometry, VPR matches and the monitors' verdicts/probability for N query frames.
+    policy : str or Policy
+        A name of :func:`~vprfuse.fusion.core.policies.available_policies`, or a :class:`Policy` record.
     mode : {"smooth", "causal"}
-        For graph policies; HoQ policies are causal by construction, EKF policies are causal unless ``+rts``.
+        ``"smooth"`` may use the whole log; ``"causal"`` only data up to each frame. A policy that is causal by
+        construction (HoQ, the EKF without ``+rts``) answers a smooth request causally; a smooth-only one (GNC,
+        ``+rts``) refuses a causal request.
+    config : LocalizerConfig, optional
+
+    Returns
+    -------
+    Estimate
+        ``mode`` is the mode that ran; ``info["gate"]`` the verdicts the fixes went through and ``info["wall_s"]``
+        the time taken.
+
+    Raises
+    ------
+    ConfigError
+        Unknown policy or mode, a causal request of a smooth-only policy, a bad config field.
+    DataError
+        The policy's gate or probability is missing from ``obs``.
     """
-    if mode not in ("smooth", "causal"):
-        raise VprfuseError(f"--mode must be 'smooth' or 'causal', got {mode!r}")
-    check_policy(policy)
+    pol = get_policy(policy)
+    run_mode = pol.run_mode(mode)
+    config = LocalizerConfig() if config is None else config
+    config.validate()
     t0 = time.perf_counter()
-    if policy == "hoq-reference":
-        from vprfuse.fusion.core.hoq import localize_hoq_reference
-
-        est = localize_hoq_reference(obs, gate="monitor")
-        gate = "monitor"
-    elif policy.startswith("ekf-"):
-        from vprfuse.fusion.core.kalman import EKF_POLICIES, localize_ekf
-
-        est = localize_ekf(obs, policy=policy)
-        gate = EKF_POLICIES[policy.removesuffix("+rts")].gate
-    else:
-        from vprfuse.fusion.core.graph import localize
-        from vprfuse.fusion.core.policies import get_policy
-
-        est = localize(obs, policy=policy, mode="causal" if policy == "hoq" else mode)
-        gate = get_policy(policy).gate or "vpr"
+    est = BACKENDS[pol.backend](obs, pol, run_mode, config)
     est.info.setdefault("wall_s", time.perf_counter() - t0)
     # which verdicts the fixes went through, so fix precision/recall is scored against the right gate
-    est.info.setdefault("gate", gate)
-    est.policy = est.policy or policy
+    est.info.setdefault("gate", pol.verdict_key)
+    est.policy = pol.name
+    est.mode = run_mode
     return est

@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from vprfuse.errors import VprfuseError
 from vprfuse.datasets.traverse import path_length_m
+from vprfuse.errors import VprfuseError
 
 
 @dataclass

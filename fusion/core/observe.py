@@ -1,4 +1,4 @@
-"""From traverses and monitors to :class:`~vprfuse.fusion.core.observations.VPRObservations`: match, featurise, verify."""
+"""From traverses and monitors to :class:`VPRObservations`: match, featurise, verify."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from vprfuse.errors import VprfuseError
 from vprfuse.datasets.traverse import Traverse
+from vprfuse.errors import VprfuseError
 from vprfuse.fusion.core.observations import VPRObservations
 from vprfuse.integrity.matching import ground_truth, match
 from vprfuse.integrity.monitor import Monitor
@@ -34,7 +34,8 @@ def accept(
     comparison : {"strict", "inclusive", "monitor"}
         For distance-threshold monitors (``kind == "threshold"``): accept ``d < tau`` (the authors' Experiment 1),
         ``d <= tau`` (their Experiment 2) or the monitor's own rule. Other monitors always use their own
-        :meth:`~vprfuse.integrity.monitor.Monitor.predict` (an SVM decides by its decision function, not its probability).
+        :meth:`~vprfuse.integrity.monitor.Monitor.predict` (an SVM decides by its decision function, not its
+        probability).
     """
     n = match_distance.shape[0]
     if monitor is None:
@@ -56,7 +57,6 @@ def observe(
     tolerance_m: float,
     comparison: str = "monitor",
     primary: str = PRIMARY,
-    aliases: Mapping[str, str] | None = None,
     metadata: Mapping[str, Any] | None = None,
     max_elements: int = 2**24,
     progress: bool = False,
@@ -77,9 +77,6 @@ def observe(
         How threshold monitors compare distances (see :func:`accept`).
     primary : str
         The monitor whose ``predict_proba`` fills :attr:`VPRObservations.probability`.
-    aliases : mapping of str to str, optional
-        Extra verdict keys: ``{name: alias}`` stores ``verdicts[name]`` also as ``verdicts[alias]`` (the paper's
-        method names ``prd``/``nvp``/``nvr`` as the gates ``monitor``/``np``/``nr``).
     metadata : mapping, optional
         Merged into the observations' metadata.
     max_elements : int
@@ -94,9 +91,6 @@ def observe(
     verdicts = {"vpr": np.ones(len(query), dtype=bool)}
     for name, mon in monitors.items():
         verdicts[name] = accept(mon, m.features, m.match_distance, comparison)
-    for name, alias in (aliases or {}).items():
-        if name in verdicts:
-            verdicts.setdefault(alias, verdicts[name])
     if query.gt_xyyaw is not None:
         gt = ground_truth(query.gt_xyyaw[:, :2], reference.gt_xyyaw[:, :2], m.match_index, tolerance_m)
         verdicts.setdefault("oracle", gt.labels.astype(bool))

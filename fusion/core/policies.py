@@ -1,13 +1,20 @@
-"""Gating policies for the factor-graph localizer: which VPR fixes enter the graph, and how they are weighted.
+"""Every localization policy, one record each: which back end runs it, which fixes it uses and how it trusts them.
 
-A policy is a small immutable strategy object. It answers three questions for :func:`vprfuse.fusion.core.graph.localize`:
+A policy answers, for :func:`vprfuse.fusion.core.localize.localize`:
 
-* which frames' fixes are used (:meth:`Policy.fix_mask`, from a gate's verdicts or every frame);
-* how much each used fix is trusted (:meth:`Policy.fix_sigma_m`, the monitor's probability for ``soft``);
-* how the graph is solved (``kernel``: an M-estimator on the fixes; ``solver``: Levenberg–Marquardt, GNC or HoQ).
+* which back end solves it (``backend``): the factor graph, the EKF, HoQ as a graph, or the paper's exact HoQ;
+* which frames' VPR fixes it uses (``gate``: a verdict key of :attr:`VPRObservations.verdicts`, or every frame);
+* how much each used fix is trusted (``weighting``: the monitor's probability for ``soft``; ``kernel``: an
+  M-estimator; ``solver``: Levenberg-Marquardt or GNC; ``chi2``/``rts`` for the EKF);
+* in which modes it can run (``modes``): ``"smooth"`` may use the whole log, ``"causal"`` only data up to each
+  frame. A policy that is causal by construction also answers a ``"smooth"`` request (a causal estimate uses no
+  more than it may); a smooth-only policy cannot answer a ``"causal"`` one.
 
-Policies are looked up by name in :data:`POLICIES`; :func:`get_policy` also parses ``hoq:<gate>`` (HoQ with any
-gate, as the paper's Experiment 2 runs it for every method).
+Gates use one vocabulary: ``"monitor"`` (the primary integrity monitor), ``"svm"``, ``"np"``, ``"nr"`` (the
+paper's baselines), ``"oracle"`` (ground-truth labels) and ``"vpr"`` (accept everything). The paper's names for
+them (Ours, SVM, N_P, N_R) are display labels only.
+
+Adding a policy is one entry in :data:`POLICIES` (plus back-end code when the back end is new).
 """
 
 from __future__ import annotations
@@ -17,20 +24,47 @@ from typing import Literal
 
 import numpy as np
 
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, DataError
 from vprfuse.fusion.core.observations import VPRObservations
 
+__all__ = [
+    "DEFAULT_KERNEL_PARAMS",
+    "GATES",
+    "GATE_LABELS",
+    "MODES",
+    "POLICIES",
+    "REDESCENDING",
+    "Policy",
+    "available_policies",
+    "get_policy",
+    "policy_set",
+]
+
+Backend = Literal["graph", "ekf", "hoq", "hoq-reference"]
 Kernel = Literal["huber", "cauchy", "dcs", "gm", "tukey"]
-Solver = Literal["lm", "gnc", "hoq"]
+Solver = Literal["lm", "gnc"]
 Weighting = Literal["none", "inflate", "mixture"]
+Mode = Literal["smooth", "causal"]
+
+MODES: tuple[str, ...] = ("smooth", "causal")
+
+#: Verdict keys a policy may gate on.
+GATES: tuple[str, ...] = ("vpr", "monitor", "svm", "np", "nr", "oracle")
+
+#: The paper's names for the gates (table headings).
+GATE_LABELS: dict[str, str] = {"vpr": "VPR", "np": "N_P", "nr": "N_R", "svm": "SVM", "monitor": "Ours"}
 
 #: Kernels that redescend (an outlier's influence goes to zero): they lock in wrong decisions when started far from
-#: the answer, so the localizer first solves with Cauchy and refines from there (library-facts §3.3, point 3).
+#: the answer, so the graph back end first solves with Cauchy and refines from there.
 REDESCENDING: frozenset[str] = frozenset({"dcs", "gm", "tukey"})
 
 #: Default kernel widths, in whitened units (residual / sigma): the usual 95 %-efficiency constants for Huber and
-#: Tukey, 1 for Cauchy, Geman–McClure and DCS (Phi = 1, as in library-facts §3.2).
+#: Tukey, 1 for Cauchy, Geman-McClure and DCS.
 DEFAULT_KERNEL_PARAMS: dict[str, float] = {"huber": 1.345, "cauchy": 1.0, "dcs": 1.0, "gm": 1.0, "tukey": 4.685}
+
+_BOTH = frozenset(MODES)
+_CAUSAL = frozenset({"causal"})
+_SMOOTH = frozenset({"smooth"})
 
 
 @dataclass(frozen=True)
@@ -41,46 +75,87 @@ class Policy:
     ----------
     name : str
         Registry name, e.g. ``"gated+cauchy"``.
+    backend : {"graph", "ekf", "hoq", "hoq-reference"}
+        The localizer that runs it.
     gate : str or None
-        Verdict key of :attr:`VPRObservations.verdicts` whose accepted frames give fixes; ``None`` uses every
-        frame's fix (``ungated``, ``robust:*``, ``gnc``, ``soft``).
+        Verdict key whose accepted frames give fixes (one of :data:`GATES`); ``None`` uses every frame's fix.
     kernel : str or None
-        M-estimator applied to the fix factors (never to odometry); ``None`` is Gaussian.
+        Graph back end: M-estimator on the fix factors (never on odometry); ``None`` is Gaussian.
     weighting : {"none", "inflate", "mixture"}
-        ``soft`` policies only: how the monitor's probability p shapes a fix (see :func:`vprfuse.fusion.core.graph.localize`).
-    solver : {"lm", "gnc", "hoq"}
-        Batch/incremental Levenberg–Marquardt, graduated non-convexity (TLS), or the HoQ sub-graph.
+        How the monitor's probability p shapes a fix (``soft`` policies).
+    solver : {"lm", "gnc"}
+        Graph back end: Levenberg-Marquardt or graduated non-convexity (TLS).
+    chi2 : bool
+        EKF back end: a fix must also pass the chi-square innovation gate.
+    rts : bool
+        EKF back end: run the RTS smoother after the forward pass.
+    modes : frozenset of str
+        Modes the back end implements for this policy.
+    sets : frozenset of str
+        Named lists the policy belongs to: ``"compare"`` (``vprfuse compare``'s default), ``"demo"``.
     description : str
         One line for listings.
     """
 
     name: str
+    backend: Backend = "graph"
     gate: str | None = None
     kernel: Kernel | None = None
     weighting: Weighting = "none"
     solver: Solver = "lm"
+    chi2: bool = False
+    rts: bool = False
+    modes: frozenset[str] = _BOTH
+    sets: frozenset[str] = frozenset()
     description: str = ""
+
+    def __post_init__(self) -> None:
+        if self.gate is not None and self.gate not in GATES:
+            raise ValueError(f"policy {self.name!r}: gate {self.gate!r} is not one of {GATES}")
+        if not self.modes or not self.modes <= _BOTH:
+            raise ValueError(f"policy {self.name!r}: modes {set(self.modes)} must be a non-empty subset of {MODES}")
 
     @property
     def needs_probability(self) -> bool:
         """True where the policy reads the monitor's probability (``soft``)."""
         return self.weighting != "none"
 
-    def fix_mask(self, obs: VPRObservations) -> np.ndarray:
-        """Frames whose VPR fix this policy puts in the graph, shape (N,) bool.
+    @property
+    def verdict_key(self) -> str:
+        """The verdicts its fixes went through (``"vpr"`` when ungated), for scoring the fixes it used."""
+        return self.gate or "vpr"
+
+    def run_mode(self, mode: str) -> str:
+        """The mode the back end runs for a request of ``mode``.
 
         Raises
         ------
-        VprfuseError
+        ConfigError
+            ``mode`` unknown, or ``"causal"`` asked of a smooth-only policy.
+        """
+        if mode not in MODES:
+            raise ConfigError(f"mode must be 'smooth' or 'causal', got {mode!r}")
+        if mode in self.modes:
+            return mode
+        if mode == "smooth":
+            return "causal"  # causal by construction: it uses no more data than smoothing may
+        raise ConfigError(f"policy {self.name!r} runs in smooth mode only; it has no causal form")
+
+    def fix_mask(self, obs: VPRObservations) -> np.ndarray:
+        """Frames whose VPR fix this policy uses, shape (N,) bool.
+
+        Raises
+        ------
+        DataError
             The policy's gate has no verdicts in ``obs``, or a ``soft`` policy finds no probability.
         """
         n = len(obs)
         if self.needs_probability and obs.probability is None:
-            raise VprfuseError(f"policy {self.name!r}: observations have no 'probability' (the monitor's P(in tol))")
+            raise DataError(f"policy {self.name!r}: observations have no 'probability' (the monitor's P(in tol))")
         if self.gate is None:
             return np.ones(n, dtype=bool)
         if self.gate not in obs.verdicts:
-            raise VprfuseError(
+            raise DataError(
                 f"policy {self.name!r}: observations have no verdicts[{self.gate!r}]; "
                 f"available gates: {sorted(obs.verdicts)}"
             )
@@ -105,8 +180,8 @@ class Policy:
     def fix_sigma_m(self, obs: VPRObservations, sigma_m: float, min_probability: float) -> np.ndarray:
         """Per-frame fix standard deviation before any iterative reweighting, shape (N,), metres.
 
-        ``inflate`` and ``mixture`` both start from sigma / p (p floored at ``min_probability``): ``mixture`` then
-        refines the weights by EM in :func:`vprfuse.fusion.core.graph.localize`.
+        ``inflate`` and ``mixture`` both start from sigma / p (p floored at ``min_probability``); the graph back end
+        then refines ``mixture`` weights by EM.
         """
         sig = np.full(len(obs), float(sigma_m))
         if self.needs_probability:
@@ -115,48 +190,105 @@ class Policy:
         return sig
 
 
-def _registry() -> dict[str, Policy]:
-    reg: list[Policy] = [
-        Policy("ungated", description="every VPR fix, Gaussian"),
-        Policy("gated", gate="monitor", description="fixes the integrity monitor accepts, Gaussian"),
+def _registry() -> list[Policy]:
+    cmp, demo = frozenset({"compare"}), frozenset({"demo"})
+    both = cmp | demo
+    reg = [
+        Policy("ungated", sets=both, description="every VPR fix, Gaussian"),
+        Policy("gated", gate="monitor", sets=both, description="fixes the integrity monitor accepts, Gaussian"),
         Policy(
-            "soft", weighting="mixture", description="every fix; inlier/outlier mixture weighted by the monitor's p"
+            "soft",
+            weighting="mixture",
+            sets=both,
+            description="every fix; inlier/outlier mixture weighted by the monitor's p",
         ),
         Policy("soft:mixture", weighting="mixture", description="alias of soft (EM over an inlier/outlier mixture)"),
         Policy("soft:inflate", weighting="inflate", description="every fix with sigma inflated by 1/p"),
-        Policy("gnc", solver="gnc", description="every fix, GNC-TLS with odometry as known inliers"),
-        Policy("gated+cauchy", gate="monitor", kernel="cauchy", description="monitor gate, then a Cauchy kernel"),
-        Policy("gated+gnc", gate="monitor", solver="gnc", description="monitor gate, then GNC-TLS"),
-        Policy("svm", gate="svm", description="fixes the SVM baseline accepts, Gaussian"),
-        Policy("np", gate="np", description="fixes under the naive precision-matched threshold N_P, Gaussian"),
-        Policy("nr", gate="nr", description="fixes under the naive recall-matched threshold N_R, Gaussian"),
-        Policy("oracle", gate="oracle", description="only the truly in-tolerance fixes (ground truth), Gaussian"),
-        Policy("hoq", gate="monitor", solver="hoq", description="HoQ sub-graph: best verified fix in the history"),
+        Policy("robust:huber", kernel="huber", description="every fix with a huber kernel, no monitor"),
+        Policy("robust:cauchy", kernel="cauchy", sets=both, description="every fix with a cauchy kernel, no monitor"),
+        Policy("robust:dcs", kernel="dcs", description="every fix with a dcs kernel, no monitor"),
+        Policy("robust:gm", kernel="gm", description="every fix with a gm kernel, no monitor"),
+        Policy("robust:tukey", kernel="tukey", description="every fix with a tukey kernel, no monitor"),
+        Policy("gnc", solver="gnc", modes=_SMOOTH, sets=both, description="every fix, GNC-TLS, odometry as inliers"),
+        Policy(
+            "gated+cauchy", gate="monitor", kernel="cauchy", sets=demo, description="monitor gate, then a Cauchy kernel"
+        ),
+        Policy("gated+gnc", gate="monitor", solver="gnc", modes=_SMOOTH, description="monitor gate, then GNC-TLS"),
+        Policy("svm", gate="svm", sets=demo, description="fixes the SVM baseline accepts, Gaussian"),
+        Policy("np", gate="np", sets=demo, description="fixes under the naive precision-matched threshold N_P"),
+        Policy("nr", gate="nr", sets=demo, description="fixes under the naive recall-matched threshold N_R"),
+        Policy(
+            "hoq",
+            backend="hoq",
+            gate="monitor",
+            modes=_CAUSAL,
+            sets=both,
+            description="HoQ as a graph: the best verified fix of the last 1.5 m plus odometry",
+        ),
+        Policy(
+            "hoq-reference",
+            backend="hoq-reference",
+            gate="monitor",
+            modes=_CAUSAL,
+            sets=both,
+            description="the paper's History-of-Queries exactly as the authors' code computes it",
+        ),
     ]
-    for k in DEFAULT_KERNEL_PARAMS:
-        reg.append(Policy(f"robust:{k}", kernel=k, description=f"every fix with a {k} kernel, no monitor"))  # type: ignore[arg-type]
-    return {p.name: p for p in reg}
+    ekf = (
+        ("ekf-ungated", "vpr", False, "EKF, every fix"),
+        ("ekf-gated", "monitor", False, "EKF, fixes the monitor accepts"),
+        ("ekf-chi2", "vpr", True, "EKF, fixes that pass a chi-square innovation gate"),
+        ("ekf-gated+chi2", "monitor", True, "EKF, the monitor's gate and the chi-square gate"),
+        ("ekf-oracle", "oracle", False, "EKF, only the truly in-tolerance fixes (ground truth)"),
+    )
+    for name, gate, chi2, text in ekf:
+        base_sets = cmp if name == "ekf-gated" else frozenset()
+        reg.append(Policy(name, backend="ekf", gate=gate, chi2=chi2, modes=_CAUSAL, sets=base_sets, description=text))
+        rts_sets = demo if name == "ekf-gated+chi2" else frozenset()
+        reg.append(
+            Policy(
+                f"{name}+rts",
+                backend="ekf",
+                gate=gate,
+                chi2=chi2,
+                rts=True,
+                modes=_SMOOTH,
+                sets=rts_sets,
+                description=f"{text}, RTS-smoothed",
+            )
+        )
+    reg.append(
+        Policy("oracle", gate="oracle", sets=both, description="only the truly in-tolerance fixes (ground truth)")
+    )
+    return reg
 
 
-#: Name -> policy. ``hoq:<gate>`` names (e.g. ``"hoq:svm"``, ``"hoq:vpr"``) are built on demand by :func:`get_policy`.
-POLICIES: dict[str, Policy] = _registry()
+#: Name -> policy, in display order.
+POLICIES: dict[str, Policy] = {p.name: p for p in _registry()}
 
 
 def available_policies() -> list[str]:
-    """Registered policy names, in registry order."""
+    """Every policy name, in registry (display) order."""
     return list(POLICIES)
 
 
-def get_policy(name: str) -> Policy:
-    """The policy called ``name``; ``hoq:<gate>`` gives HoQ on verdict key ``<gate>``.
+def policy_set(name: str, mode: str | None = None) -> tuple[str, ...]:
+    """The policies of a named list (``"compare"``, ``"demo"``) in display order, those that can run in ``mode``."""
+    return tuple(
+        p.name for p in POLICIES.values() if name in p.sets and (mode is None or mode == "smooth" or mode in p.modes)
+    )
+
+
+def get_policy(policy: str | Policy) -> Policy:
+    """The policy called ``policy`` (a :class:`Policy` is returned as it is).
 
     Raises
     ------
-    VprfuseError
+    ConfigError
         Unknown name.
     """
-    if name in POLICIES:
-        return POLICIES[name]
-    if name.startswith("hoq:") and len(name) > 4:
-        return Policy(name, gate=name[4:], solver="hoq", description=f"HoQ sub-graph on gate {name[4:]!r}")
-    raise VprfuseError(f"policy: unknown name {name!r}; expected one of {available_policies()} or 'hoq:<gate>'")
+    if isinstance(policy, Policy):
+        return policy
+    if policy in POLICIES:
+        return POLICIES[policy]
+    raise ConfigError(f"unknown policy {policy!r}; choose from: {', '.join(POLICIES)}")

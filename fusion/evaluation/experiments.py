@@ -1,17 +1,19 @@
 """The paper's two experiments (Claxton et al. 2024, §IV; spec §6, §7) and tables shaped like its Tables I–III.
 
 Experiment 1 (single-query goal-zone missions) and Experiment 2 (History-of-Queries localization) compare the same
-methods on the same test sets: ``vpr`` (accept every match), the naive distance thresholds ``nvp`` (N_P) and ``nvr``
-(N_R), the ``svm`` baseline and ``prd`` (the MLP, "Ours"). Each runs at two levels:
+methods on the same test sets: ``vpr`` (accept every match), the naive distance thresholds ``np`` (N_P) and ``nr``
+(N_R), the ``svm`` baseline and ``monitor`` (the MLP, "Ours"). Each runs at two levels:
 
-* from :class:`~vprfuse.datasets.traverse.Traverse` pairs and a dict of :class:`~vprfuse.integrity.monitor.Monitor` objects
+* from :class:`~vprfuse.datasets.traverse.Traverse` pairs and a dict of
+  :class:`~vprfuse.integrity.monitor.Monitor` objects
   (:func:`experiment_1`, :func:`experiment_2`): matching, labels and verdicts are computed here with
   :mod:`vprfuse.integrity.matching`;
 * from ready :class:`~vprfuse.fusion.core.observations.VPRObservations` whose ``verdicts`` carry one gate per method
   (:func:`experiment_1_from_observations`, :func:`experiment_2_from_observations`).
 
 :func:`evaluate_localizers` scores any ``{name: callable(obs) -> Estimate}`` on the same sets with
-:func:`vprfuse.fusion.evaluation.metrics.evaluate`, so the factor-graph and Kalman localizers sit in the same tables as HoQ.
+:func:`~vprfuse.fusion.evaluation.metrics.evaluate`,
+so the factor-graph and Kalman localizers sit in the same tables as HoQ.
 
 Deviations from the authors' code, all deliberate: missions are drawn from a seeded :class:`numpy.random.Generator`
 (the authors' were unseeded); a mission that never flags arrival stores NaN (the code stores -1) and is excluded
@@ -26,12 +28,13 @@ from typing import Any
 
 import numpy as np
 
-from vprfuse.errors import VprfuseError
 from vprfuse.datasets.traverse import Traverse, path_length_m
+from vprfuse.errors import VprfuseError
 from vprfuse.fusion.core.hoq import localize_hoq_reference, nearest_value_index
-from vprfuse.fusion.evaluation.metrics import FrameEvaluation, evaluate_frames, nearest_index, summarize
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.observe import accept, observe
+from vprfuse.fusion.core.policies import GATE_LABELS
+from vprfuse.fusion.evaluation.metrics import FrameEvaluation, evaluate_frames, nearest_index, summarize
 from vprfuse.integrity.training import check_pair
 
 __all__ = [
@@ -59,11 +62,10 @@ __all__ = [
 ]
 
 #: The paper's methods, in its column order: baseline VPR, N_P, N_R, SVM, Ours (MLP).
-METHODS: tuple[str, ...] = ("vpr", "nvp", "nvr", "svm", "prd")
+METHODS: tuple[str, ...] = ("vpr", "np", "nr", "svm", "monitor")
 #: Column headings of the paper's tables.
-METHOD_LABELS: dict[str, str] = {"vpr": "VPR", "nvp": "N_P", "nvr": "N_R", "svm": "SVM", "prd": "Ours"}
+METHOD_LABELS: dict[str, str] = GATE_LABELS
 #: Conventional :class:`VPRObservations` gate names for the paper's methods (see ``observations.py``).
-GATE_ALIASES: dict[str, str] = {"prd": "monitor", "nvp": "np", "nvr": "nr"}
 
 
 @dataclass
@@ -99,7 +101,7 @@ def build_observations(
     monitors: Mapping[str, Any],
     tolerance_m: float,
     comparison: str = "inclusive",
-    primary: str = "prd",
+    primary: str = "monitor",
     name: str = "",
 ) -> VPRObservations:
     """Match a query against a reference and record every monitor's verdicts.
@@ -109,9 +111,8 @@ def build_observations(
     reference, query : Traverse
         With descriptors and ground truth (``reference.gt_xyyaw`` becomes ``ref_xyyaw``).
     monitors : dict of str to Monitor
-        Method name -> monitor; ``vpr`` (accept all) is always added. The verdicts are stored under the method
-        names and, for ``prd``/``nvp``/``nvr``, also under the conventional gates ``monitor``/``np``/``nr``;
-        ``oracle`` holds the ground-truth labels (``<=`` tolerance, spec §2).
+        Gate name -> monitor; ``vpr`` (accept all) is always added; ``oracle`` holds the ground-truth labels
+        (``<=`` tolerance).
     tolerance_m : float
         Localization tolerance, metres.
     comparison : str
@@ -132,7 +133,6 @@ def build_observations(
         tolerance_m,
         comparison=comparison,
         primary=primary,
-        aliases=GATE_ALIASES,
         metadata={"set": name, "comparison": comparison},
     )
 
@@ -449,7 +449,7 @@ def experiment_1(
     ----------
     sets : dict of name to ExperimentSet (or a sequence of them)
     monitors : dict of method name to Monitor
-        e.g. ``{"nvp": ..., "nvr": ..., "svm": ..., "prd": ...}``; ``vpr`` is added.
+        e.g. ``{"np": ..., "nr": ..., "svm": ..., "monitor": ...}``; ``vpr`` is added.
     slice_lengths_m, iterations, seed
         See :func:`experiment_1_from_observations` (other keyword arguments are passed on to it).
     truncate_m : float
@@ -600,7 +600,7 @@ def evaluate_localizers(
     history_m: float = 1.5,
     start_m: float = 10.0,
 ) -> Experiment2Result:
-    """Score any localizers ``{name: callable(obs) -> Estimate}`` on the same sets with :func:`vprfuse.fusion.evaluation.metrics`.
+    """Score any localizers ``{name: callable(obs) -> Estimate}`` on the same sets with the metrics module.
 
     Returns the same structure as Experiment 2 (per set and pooled), one column per localizer.
     """

@@ -10,16 +10,14 @@ Conventions (spec §2, §6.8, §8; ``../shared/spec/library-facts.md`` §4):
 * Single-query labels use ``error <= tolerance`` (§2); Experiment-2 ground truth uses strict ``<`` (the code's own
   small inconsistency, kept).
 * Every statistic is over the *evaluated* frames: the HoQ decision frames, i.e. from
-  :func:`vprfuse.fusion.core.hoq.first_decision_index` on (the first ≈``start_m`` of odometry is skipped, as in the paper).
+  :func:`~vprfuse.fusion.core.hoq.first_decision_index`
+  on (the first ≈``start_m`` of odometry is skipped, as in the paper).
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -42,7 +40,6 @@ __all__ = [
     "nearest_index",
     "project_to_path",
     "summarize",
-    "write_tum",
 ]
 
 EVALUATE_KEYS = (
@@ -156,7 +153,9 @@ def project_to_path(points_xy: np.ndarray, path_xy: np.ndarray) -> PathProjectio
     if n == 0:
         raise VprfuseError("metrics: argument 'path_xy' is empty; the route needs at least one vertex")
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
-        raise VprfuseError("metrics: arguments 'points_xy' and 'path_xy' must be finite (project localized frames only)")
+        raise VprfuseError(
+            "metrics: arguments 'points_xy' and 'path_xy' must be finite (project localized frames only)"
+        )
     m = p.shape[0]
     s_vert = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(v, axis=0).T))])
     if n == 1 or m == 0:
@@ -387,7 +386,9 @@ def evaluate_frames(
             f"{len(estimate)}, {np.asarray(estimate.xyyaw).shape}, {np.asarray(estimate.localized).shape}"
         )
     if along_track not in ("auto", "index", "polyline"):
-        raise VprfuseError(f"metrics: argument 'along_track' must be 'auto', 'index' or 'polyline', got {along_track!r}")
+        raise VprfuseError(
+            f"metrics: argument 'along_track' must be 'auto', 'index' or 'polyline', got {along_track!r}"
+        )
     form = along_track
     if form == "auto":
         form = "index" if estimate.ref_index is not None else "polyline"
@@ -518,46 +519,3 @@ def evaluate(
         when nothing is localized.
     """
     return summarize([evaluate_frames(estimate, obs, history_m, start_m, gate, along_track)])
-
-
-# ---------------------------------------------------------------------------------------------------------------------
-# output
-# ---------------------------------------------------------------------------------------------------------------------
-def write_tum(path: str | os.PathLike[str], estimate: Estimate) -> Path:
-    """Write the localized frames of ``estimate`` as a TUM trajectory (``t x y z qx qy qz qw``), atomically.
-
-    z = 0 and the quaternion is the yaw rotation about z (file order x, y, z, w). Frames that are not localized (or
-    have a non-finite pose) are left out.
-
-    Parameters
-    ----------
-    path : path-like
-        Output file; written under a temporary name in the same folder, then renamed.
-    estimate : Estimate
-        The trajectory, map frame.
-
-    Returns
-    -------
-    Path
-        The written file.
-    """
-    path = Path(path)
-    xyyaw = np.asarray(estimate.xyyaw, dtype=np.float64)
-    t = np.asarray(estimate.times_s, dtype=np.float64)
-    if xyyaw.shape != (t.shape[0], 3):
-        raise VprfuseError(f"estimate: field 'xyyaw' must have shape ({t.shape[0]}, 3), got {xyyaw.shape}")
-    ok = np.asarray(estimate.localized, dtype=bool) & np.isfinite(xyyaw).all(axis=1) & np.isfinite(t)
-    yaw = xyyaw[ok, 2]
-    zeros = np.zeros(int(ok.sum()))
-    rows = np.column_stack([t[ok], xyyaw[ok, 0], xyyaw[ok, 1], zeros, zeros, zeros, np.sin(yaw / 2), np.cos(yaw / 2)])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write("# timestamp x y z qx qy qz qw\n")
-            np.savetxt(fh, rows, fmt="%.9f")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path

@@ -1,0 +1,220 @@
+"""Settings of every localizer, in one object: :class:`LocalizerConfig`. Units: metres, radians, seconds.
+
+The parts every back end shares (the odometry noise model and the VPR fix sigma) sit at the top level; each back
+end's own settings in a section (``graph``, ``ekf``, ``hoq``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from scipy.stats import chi2 as _chi2
+
+from vprfuse.errors import ConfigError
+from vprfuse.fusion.core.noise import OdometryNoise
+from vprfuse.fusion.core.observations import VPRObservations
+from vprfuse.fusion.core.policies import DEFAULT_KERNEL_PARAMS
+
+__all__ = ["EKFConfig", "GraphConfig", "HoQConfig", "LocalizerConfig", "OdometryNoise"]
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    """Settings of the factor-graph back end (:mod:`vprfuse.fusion.core.graph`).
+
+    Parameters
+    ----------
+    fix_factor : {"position", "pose"}
+        ``PoseTranslationPrior2D`` (default) or ``PriorFactorPose2`` with ``fix_yaw_sigma_rad``.
+    fix_yaw_sigma_rad : float
+        Yaw sigma of a full-pose fix (and of HoQ's fix prior).
+    heading_prior_sigma_rad, anchor_position_sigma_m : float
+        The weak prior on the anchor frame.
+    kernel_params : dict
+        M-estimator widths (whitened units) by kernel name.
+    soft_min_probability : float
+        Floor on p before sigma / p.
+    mixture_outlier_sigma_m, mixture_iterations, mixture_tol : float, int, float
+        The outlier component of ``soft:mixture`` and its EM stopping rule (max change of a responsibility).
+    gnc_inlier_probability : float
+        GNC inlier threshold as a chi-square probability (0.99 matches GNC's default).
+    max_iterations, relative_error_tol, ordering : int, float, str
+        Levenberg-Marquardt settings. METIS, because COLAMD overflows the stack near 100k poses.
+    init : {"auto", "dead_reckoning", "forward"}
+        Smooth-mode initial guess; ``auto`` is ``forward`` above ``warm_start_min_frames`` frames.
+    warm_start_fix_spacing_m : float
+        That forward pass keeps one used fix per this much odometry (metres): an initial guess need not be the
+        exact causal MAP, and at 10 Hz this makes it several times cheaper.
+    causal_lag_s : float
+        Fixed lag of the causal smoother, seconds of keyframes kept un-marginalised.
+    causal_update_interval_s : float
+        0 runs the optimiser at every accepted fix (the causal MAP at each keyframe). A positive value buffers
+        fixes and runs it at most once per interval: every fix is still used, but frames in between use the last
+        run's estimate composed with odometry, so a fix reaches the estimate up to that much later.
+    relinearize_threshold, relinearize_skip, wildfire_threshold : float, int, float
+        iSAM2 settings inside the fixed-lag smoother. GTSAM's default wildfire threshold (1e-3) stops the
+        back-substitution early, which on a long chain under position-only fixes left the newest heading a few
+        mrad off the batch answer; 0 propagates every update.
+    position_sigma : {"sampled", "full", "none"}
+        Smooth-mode sigma (see :mod:`vprfuse.fusion.core.batch`). Causal mode always propagates, unless ``"none"``.
+    sigma_samples : int
+        Frames evaluated by ``"sampled"``.
+    big_stack_min_frames, stack_bytes : int
+        Batch solves on more frames run in a worker thread with this stack size (recursive elimination).
+    """
+
+    fix_factor: Literal["position", "pose"] = "position"
+    fix_yaw_sigma_rad: float = 0.3
+    heading_prior_sigma_rad: float = 0.5
+    anchor_position_sigma_m: float = 100.0
+    kernel_params: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_KERNEL_PARAMS))
+    soft_min_probability: float = 0.02
+    mixture_outlier_sigma_m: float = 30.0
+    mixture_iterations: int = 8
+    mixture_tol: float = 1e-3
+    gnc_inlier_probability: float = 0.99
+    max_iterations: int = 100
+    relative_error_tol: float = 1e-5
+    ordering: str = "METIS"
+    init: Literal["auto", "dead_reckoning", "forward"] = "auto"
+    warm_start_min_frames: int = 5000
+    warm_start_fix_spacing_m: float = 2.0
+    causal_lag_s: float = 5.0
+    causal_update_interval_s: float = 0.2
+    relinearize_threshold: float = 0.01
+    relinearize_skip: int = 10
+    wildfire_threshold: float = 0.0
+    position_sigma: Literal["sampled", "full", "none"] = "sampled"
+    sigma_samples: int = 256
+    big_stack_min_frames: int = 20000
+    stack_bytes: int = 512 * 1024 * 1024
+
+    def validate(self) -> None:
+        """Raise :class:`~vprfuse.errors.ConfigError` naming the first bad field."""
+        if self.fix_factor not in ("position", "pose"):
+            raise ConfigError(f"config: graph field 'fix_factor' must be position or pose, got {self.fix_factor!r}")
+        if self.init not in ("auto", "dead_reckoning", "forward"):
+            raise ConfigError(f"config: graph field 'init' must be auto, dead_reckoning or forward, got {self.init!r}")
+        if self.position_sigma not in ("sampled", "full", "none"):
+            raise ConfigError(
+                f"config: graph field 'position_sigma' must be sampled, full or none, got {self.position_sigma!r}"
+            )
+
+
+@dataclass(frozen=True)
+class EKFConfig:
+    """Settings of the Kalman-filter back end (:mod:`vprfuse.fusion.core.kalman`).
+
+    Parameters
+    ----------
+    init_heading_sigma_rad : float
+        1-sigma of the initial heading, taken from the matched reference pose's yaw (the query is assumed to travel
+        the reference route in the same direction). The initial position sigma is the fix sigma.
+    chi2_probability : float
+        Acceptance probability of the chi-square gate (df = 2): 0.99 gives the threshold 9.210.
+    lockout_rejections : int
+        Lockout guard: after this many *consecutive* chi-square rejections of fixes that passed the verdict gate,
+        the filter is assumed lost. Its position covariance is then inflated by ``|y|^2 I`` (y the current
+        innovation, so the current fix now passes with ``d^2 < 1``) and its heading variance by
+        ``lockout_heading_sigma_rad^2``; the fix is then applied. 0 disables the guard.
+    lockout_heading_sigma_rad : float
+        Heading 1-sigma added at a lockout reset, rad.
+    update_backend : {"filterpy", "numpy"}
+        ``"filterpy"``: ``ExtendedKalmanFilter.update``; ``"numpy"``: the same Joseph-form update written out here
+        (same numbers to rounding, faster; the benchmark compares them).
+    """
+
+    init_heading_sigma_rad: float = 0.2
+    chi2_probability: float = 0.99
+    lockout_rejections: int = 10
+    lockout_heading_sigma_rad: float = 0.2
+    update_backend: str = "filterpy"
+
+    def validate(self) -> None:
+        """Raise :class:`~vprfuse.errors.ConfigError` naming the first bad field."""
+        if not (math.isfinite(self.init_heading_sigma_rad) and self.init_heading_sigma_rad > 0):
+            raise ConfigError(
+                f"config: ekf field 'init_heading_sigma_rad' must be > 0, got {self.init_heading_sigma_rad}"
+            )
+        if not (0.0 < self.chi2_probability < 1.0):
+            raise ConfigError(f"config: ekf field 'chi2_probability' must lie in (0, 1), got {self.chi2_probability}")
+        if int(self.lockout_rejections) != self.lockout_rejections or self.lockout_rejections < 0:
+            raise ConfigError(
+                f"config: ekf field 'lockout_rejections' must be an int >= 0, got {self.lockout_rejections}"
+            )
+        if not (math.isfinite(self.lockout_heading_sigma_rad) and self.lockout_heading_sigma_rad >= 0):
+            raise ConfigError(
+                f"config: ekf field 'lockout_heading_sigma_rad' must be >= 0, got {self.lockout_heading_sigma_rad}"
+            )
+        if self.update_backend not in ("filterpy", "numpy"):
+            raise ConfigError(
+                f"config: ekf field 'update_backend' must be filterpy or numpy, got {self.update_backend!r}"
+            )
+
+    @property
+    def chi2_threshold(self) -> float:
+        """Chi-square (df = 2) acceptance threshold on d^2 for ``chi2_probability``."""
+        return float(_chi2.ppf(self.chi2_probability, df=2))
+
+
+@dataclass(frozen=True)
+class HoQConfig:
+    """History-of-Queries settings (the paper's values).
+
+    Parameters
+    ----------
+    history_m : float
+        Odometry looked back over at each decision, metres.
+    start_m : float
+        Odometry travelled before the first decision, metres.
+    """
+
+    history_m: float = 1.5
+    start_m: float = 10.0
+
+
+@dataclass(frozen=True)
+class LocalizerConfig:
+    """Every setting of :func:`vprfuse.fusion.core.localize.localize`.
+
+    Parameters
+    ----------
+    odometry : OdometryNoise
+        The odometry noise model, shared by every back end.
+    fix_sigma_m : float or None
+        1-sigma of a VPR position fix per axis, metres; ``None``: ``fix_sigma_scale * obs.tolerance_m`` (a fix
+        within tolerance is a position good to about the tolerance).
+    fix_sigma_scale : float
+        Multiplier of ``obs.tolerance_m`` when ``fix_sigma_m`` is None.
+    graph, ekf, hoq : GraphConfig, EKFConfig, HoQConfig
+        Each back end's own settings.
+    """
+
+    odometry: OdometryNoise = OdometryNoise()
+    fix_sigma_m: float | None = None
+    fix_sigma_scale: float = 1.0
+    graph: GraphConfig = GraphConfig()
+    ekf: EKFConfig = EKFConfig()
+    hoq: HoQConfig = HoQConfig()
+
+    def fix_sigma(self, obs: VPRObservations) -> float:
+        """The VPR fix sigma for ``obs``, metres."""
+        s = self.fix_sigma_m if self.fix_sigma_m is not None else self.fix_sigma_scale * obs.tolerance_m
+        if not np.isfinite(s) or s <= 0:
+            raise ConfigError(f"config: fix_sigma_m must be a positive number of metres, got {s}")
+        return float(s)
+
+    def validate(self) -> None:
+        """Raise :class:`~vprfuse.errors.ConfigError` naming the first bad field."""
+        self.odometry.validate()
+        if self.fix_sigma_m is not None and not (math.isfinite(self.fix_sigma_m) and self.fix_sigma_m > 0):
+            raise ConfigError(
+                f"config: field 'fix_sigma_m' must be a positive number of metres, got {self.fix_sigma_m}"
+            )
+        if not (math.isfinite(self.fix_sigma_scale) and self.fix_sigma_scale > 0):
+            raise ConfigError(f"config: field 'fix_sigma_scale' must be positive, got {self.fix_sigma_scale}")
+        self.graph.validate()
+        self.ekf.validate()

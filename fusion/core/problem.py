@@ -1,0 +1,101 @@
+"""The factor-graph problem both modes solve: which fixes, their sigmas, the anchor and the odometry noise."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from vprfuse.fusion.core import se2
+from vprfuse.fusion.core.config import LocalizerConfig
+from vprfuse.fusion.core.noise import cumulative_covariance, step_covariance
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.policies import Policy
+
+__all__ = ["GraphProblem", "build_problem", "dead_reckoning", "not_localized", "responsibility"]
+
+
+@dataclass
+class GraphProblem:
+    """One query's graph: the used fixes from the anchor on, their sigmas and the odometry step covariances.
+
+    Attributes
+    ----------
+    fix_frames : ndarray of int, shape (M,)
+        Frames >= ``f0`` whose fix is in the graph, ascending, starting with ``f0``.
+    fix_sigma : ndarray, shape (N,)
+        Per-frame fix sigma before any EM reweighting, metres.
+    f0 : int
+        The anchor frame (first trusted fix); earlier frames are not localized.
+    q, cum : ndarray, shape (N, 3, 3)
+        Per-step odometry covariance and its running sum in the odometry frame.
+    sigma_m : float
+        The nominal fix sigma, metres.
+    odom_noise : str
+        Where ``q`` came from (``"model"`` or ``"covariance:<mode>"``).
+    """
+
+    obs: VPRObservations
+    policy: Policy
+    config: LocalizerConfig
+    fix_frames: np.ndarray
+    fix_sigma: np.ndarray
+    f0: int
+    q: np.ndarray
+    cum: np.ndarray
+    sigma_m: float
+    odom_noise: str = "model"
+
+
+def build_problem(obs: VPRObservations, policy: Policy, config: LocalizerConfig) -> GraphProblem | None:
+    """The problem of ``policy`` on ``obs``; ``None`` when no fix can anchor the trajectory."""
+    mask = policy.fix_mask(obs)
+    anchor = np.flatnonzero(policy.anchor_mask(obs))
+    sigma_m = config.fix_sigma(obs)
+    if len(anchor) == 0:
+        return None
+    f0 = int(anchor[0])
+    fixes = np.flatnonzero(mask)
+    fixes = fixes[fixes >= f0]
+    q, source = step_covariance(obs.odom_xyyaw, obs.odom_covariance, config.odometry)
+    return GraphProblem(
+        obs=obs,
+        policy=policy,
+        config=config,
+        fix_frames=fixes,
+        fix_sigma=policy.fix_sigma_m(obs, sigma_m, config.graph.soft_min_probability),
+        f0=f0,
+        q=q,
+        cum=cumulative_covariance(obs.odom_xyyaw, q),
+        sigma_m=sigma_m,
+        odom_noise=source,
+    )
+
+
+def not_localized(obs: VPRObservations, policy: str, mode: str, info: dict[str, Any]) -> Estimate:
+    """An estimate with no localized frame (nothing anchored the trajectory)."""
+    n = len(obs)
+    return Estimate(
+        times_s=obs.times_s.copy(),
+        xyyaw=np.full((n, 3), np.nan),
+        localized=np.zeros(n, dtype=bool),
+        position_sigma_m=np.full(n, np.nan),
+        ref_index=None,
+        policy=policy,
+        mode=mode,
+        info={"n_fixes": 0, "anchor_frame": None, **info},
+    )
+
+
+def dead_reckoning(pb: GraphProblem) -> np.ndarray:
+    """Odometry re-expressed in the map frame, anchored at the first fix's reference pose, frames f0.. (M, 3)."""
+    odom = pb.obs.odom_xyyaw
+    return se2.compose(pb.obs.match_xyyaw[pb.f0], se2.between(odom[pb.f0], odom[pb.f0 :]))
+
+
+def responsibility(r2: np.ndarray, p: np.ndarray, sigma_in2: np.ndarray, sigma_out2: float) -> np.ndarray:
+    """Posterior inlier probability of a 2-D residual under p N(0, s_in^2 I) + (1 - p) N(0, s_out^2 I)."""
+    log_in = np.log(np.maximum(p, 1e-12)) - np.log(sigma_in2) - 0.5 * r2 / sigma_in2
+    log_out = np.log(np.maximum(1 - p, 1e-12)) - np.log(sigma_out2) - 0.5 * r2 / sigma_out2
+    return 1.0 / (1.0 + np.exp(np.clip(log_out - log_in, -700, 700)))

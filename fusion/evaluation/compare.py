@@ -1,0 +1,106 @@
+"""Run policies on the same observations and score them: :func:`compare`, :func:`run_policy`, :class:`Comparison`."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from vprfuse.errors import ConfigError
+from vprfuse.fusion.core.config import LocalizerConfig
+from vprfuse.fusion.core.localize import localize
+from vprfuse.fusion.core.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.policies import policy_set
+from vprfuse.fusion.evaluation import metrics as fm
+
+__all__ = ["EXTRA_COLUMNS", "METRIC_COLUMNS", "Comparison", "PolicyResult", "compare", "markdown_table", "run_policy"]
+
+#: The main columns of a comparison, in table order.
+METRIC_COLUMNS = (
+    "along_track_mean_m",
+    "along_track_median_m",
+    "along_track_max_m",
+    "ape_rmse_m",
+    "precision",
+    "recall",
+    "localized_fraction",
+)
+#: Further columns of ``comparison.csv`` / ``metrics.json``.
+EXTRA_COLUMNS = ("strict_precision", "cross_track_mean_m", "fix_precision", "fix_recall", "wall_s")
+
+
+@dataclass
+class PolicyResult:
+    """One policy's estimate, its metrics and its per-frame along-track error (m, NaN where not localized)."""
+
+    estimate: Estimate
+    metrics: dict[str, float]
+    along_track_m: np.ndarray
+
+
+@dataclass
+class Comparison:
+    """Every policy's result on one (reference, query) pair."""
+
+    obs: VPRObservations
+    results: dict[str, PolicyResult] = field(default_factory=dict)
+
+    def table(self) -> dict[str, dict[str, float]]:
+        """``{policy: metrics}``."""
+        return {name: r.metrics for name, r in self.results.items()}
+
+    def markdown(self, columns: Sequence[str] = METRIC_COLUMNS) -> str:
+        """The table as GitHub markdown."""
+        return markdown_table(self.table(), columns)
+
+
+def run_policy(
+    obs: VPRObservations, policy: str, mode: str = "smooth", config: LocalizerConfig | None = None
+) -> PolicyResult:
+    """Localize with one policy and evaluate it (metrics need the query's ground truth)."""
+    est = localize(obs, policy, mode=mode, config=config)
+    if obs.gt_xyyaw is None:
+        m = {"localized_fraction": float(np.mean(est.localized)), "wall_s": est.info.get("wall_s", np.nan)}
+        return PolicyResult(est, m, np.full(len(obs), np.nan))
+    # One along-track form for every policy, so HoQ's reference indices and graph poses compare like for like.
+    m = fm.evaluate(est, obs, along_track="polyline")
+    m["wall_s"] = float(est.info.get("wall_s", np.nan))
+    frames = fm.evaluate_frames(est, obs, along_track="polyline")
+    return PolicyResult(est, m, frames.along_track_m)
+
+
+def compare(
+    obs: VPRObservations,
+    policies: Sequence[str] | None = None,
+    mode: str = "smooth",
+    config: LocalizerConfig | None = None,
+    progress: bool = True,
+) -> Comparison:
+    """Run ``policies`` (default: the ``"compare"`` set that can run in ``mode``) on the same observations."""
+    policies = policy_set("compare", mode) if policies is None else tuple(policies)
+    if not policies:
+        raise ConfigError("policies: give at least one policy")
+    out = Comparison(obs)
+    for p in tqdm(policies, desc="policies", unit="policy", disable=not progress, leave=False):
+        out.results[p] = run_policy(obs, p, mode=mode, config=config)
+    return out
+
+
+def markdown_table(
+    rows: Mapping[str, Mapping[str, Any]], columns: Sequence[str], key: str = "policy", digits: int = 3
+) -> str:
+    """Format ``{row_name: {column: value}}`` as a GitHub markdown table (NaN as ``–``)."""
+
+    def cell(v: Any) -> str:
+        if isinstance(v, (float, np.floating)):
+            return "–" if not math.isfinite(float(v)) else f"{float(v):.{digits}f}"
+        return str(v)
+
+    lines = ["| " + " | ".join([key, *columns]) + " |", "|" + "---|" * (len(columns) + 1)]
+    for name, r in rows.items():
+        lines.append("| " + " | ".join([name, *(cell(r.get(c, float("nan"))) for c in columns)]) + " |")
+    return "\n".join(lines)
