@@ -3,10 +3,11 @@
 ``python -m benchmarks.baseline_vpr [--seeds 3] [--presets office,campus] [--no-nordland]``
 
 For every preset x condition x descriptor: the share of queries whose best match (arg-min Euclidean distance) is
-within tolerance, with spec §2 labels (reference-to-reference error ``||xy_ref[t] - xy_ref[m]|| <= tol``, ``t`` the
-reference nearest the query's ground truth), averaged over seeds, and how the failures look (share that are gross,
-> 5 x tolerance, and their median error). Targets (spec §9.3, learned descriptors on the real data): ~90 % normal,
-~45-75 % adverse. On Nordland (summer reference, winter query) the same rate, and R@1 with ±1 frame by index, to
+within tolerance, with docs/paper.md §2 labels (reference-to-reference error ``||xy_ref[t] - xy_ref[m]|| <= tol``,
+``t`` the reference nearest the query's ground truth), averaged over seeds, and how the failures look (share that
+are gross, > 5 x tolerance, and their median error). Targets (docs/paper.md §9.3, learned descriptors on the real
+data): ~90 % normal, ~45-75 % adverse. On Nordland (summer reference, winter query) the same rate, and R@1 with
+±1 frame by index, to
 compare with ``../shared/README.md`` (SAD 0.11, HOG 0.30).
 
 The labels are computed here with numpy: ``datasets`` must not import ``integrity``.
@@ -33,7 +34,7 @@ def best_match(query_desc: np.ndarray, ref_desc: np.ndarray) -> np.ndarray:
 
 
 def reference_error_m(pair: TraversePair, match_index: np.ndarray) -> np.ndarray:
-    """Spec §2 error ``||xy_ref[t] - xy_ref[m]||`` per query, metres, shape (Nq,)."""
+    """docs/paper.md §2 error ``||xy_ref[t] - xy_ref[m]||`` per query, metres, shape (Nq,)."""
     rxy = pair.reference.gt_xyyaw[:, :2]
     qxy = pair.query.gt_xyyaw[:, :2]
     # Nearest reference to each query's ground truth, in chunks to bound memory.
@@ -98,7 +99,7 @@ def nordland_table() -> list[str]:
         f"Nordland, summer reference / winter query, {len(pair.query)} places, spacing 1 m, tolerance "
         f"{pair.tolerance_m:g} m (±1 frame)",
         "",
-        "| descriptor | in-tolerance % (spec §2 labels) | R@1 ±1 frame | README R@1 |",
+        "| descriptor | in-tolerance % (docs/paper.md §2 labels) | R@1 ±1 frame | README R@1 |",
         "|---|---|---|---|",
     ]
     readme = {"sad": 0.11, "hog": 0.30}

@@ -6,7 +6,7 @@ Run ``python -m benchmarks.bench_kalman``. Prints two tables:
   (the default) beside the same update written in numpy (the baseline, measured in the same run);
 * accuracy: mean / max position error of each policy, filtered and smoothed, beside filterpy's own
   ``KalmanFilter.rts_smoother`` run on the same forward pass (it recomputes the prior as F·x and drops the odometry,
-  ``../shared/spec/library-facts.md`` §5).
+  ``docs/libraries.md`` §5).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.se2 import increments as odometry_increments
 
 STEP_M = 0.5
-SIM_SIGMA = (0.01, 0.005, 0.004)  # per-step odometry noise of library-facts §3.3 (along m, lateral m, yaw rad)
+SIM_SIGMA = (0.01, 0.005, 0.004)  # per-step odometry noise of docs/libraries.md §3.3 (along m, lateral m, yaw rad)
 
 
 def make_log(n: int, seed: int = 0, outlier_fraction: float = 0.25, recall: float = 0.9, precision: float = 0.95):

@@ -19,7 +19,8 @@ NOTE = (
     "vprfuse.datasets.public.load_spedtest, d = (s_max - s) / (s_max - s_min) over the whole matrix. Values in %: "
     "P = precision of accepted best matches, R = share of correct best matches accepted, Acc = accuracy of the "
     "accept/reject verdict; baseline accepts all (R = 100). MLP on the 48 distance-vector features, SVM on "
-    "[grad, va], N_P/N_R distance thresholds (d <= N) calibrated to the MLP's in-sample precision/recall (spec §5)."
+    "[grad, va], N_P/N_R distance thresholds (d <= N) calibrated to the MLP's in-sample precision/recall "
+    "(docs/paper.md §5)."
 )
 
 

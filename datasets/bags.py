@@ -2,7 +2,7 @@
 
 Reading always goes through :class:`rosbags.highlevel.AnyReader` with a default typestore (ROS2 bags recorded by
 ROS carry no type definitions). A log becomes a :class:`Traverse` by the authors' frame sampling
-(``ros_tools.rip_bag``, reference-implementation §10): a row is emitted when an image stamp is more than ``1/rate``
+(``ros_tools.rip_bag``, docs/paper.md §10): a row is emitted when an image stamp is more than ``1/rate``
 after the last emitted row, holding the latest message of every other topic at or before that stamp; rows that lack
 a required topic are dropped. The spacing test looks at image stamps alone, so a row later dropped for lacking a
 topic still counts as emitted. Where the authors' code takes the latest message *since the previous row* (and drops

@@ -2,7 +2,7 @@
 
 Every descriptor maps a batch of uint8 images, ``[N, H, W]`` (grey) or ``[N, H, W, 3]`` (BGR), to an
 L2-normalised ``float32 [N, d]`` array, so that the Euclidean distance between two descriptors lies in
-``[0, 2]`` and the best match is the arg-min distance (spec §2).
+``[0, 2]`` and the best match is the arg-min distance (docs/paper.md §2).
 
 Built-ins
 ---------
@@ -15,7 +15,7 @@ Built-ins
     L2-normalised Euclidean distance is then exactly ``sqrt(SSD / n_pixels)``, a monotone function of the sum
     of squared differences. SSD and SAD rank references very similarly but not identically
     (``tests/test_descriptors.py`` measures the agreement); the Euclidean form is what the integrity features
-    of spec §1 expect.
+    of docs/paper.md §1 expect.
 ``"hog"``
     ``cv2.HOGDescriptor`` over a small window (default 64x32 px, 16 px blocks, 8 px stride and cells,
     9 bins: 756 values), the image resized to the window, then L2-normalised as a whole.

@@ -123,7 +123,7 @@ def load_nordland_pair(
     route, heading 0, in both traverses, and stamped ``k / rate_hz`` seconds after the traverse's start. The real
     frames are ~240 m of train travel apart and carry no metric pose, so the spacing is a free scale: with the
     default 1 m, a 3576-place route is 3.6 km long. ``tolerance_m = 1.5 * spacing_m``: a match one place away is
-    in tolerance and two places away is not, i.e. the usual "±1 frame" of Nordland R@1 (spec §2 labels use
+    in tolerance and two places away is not, i.e. the usual "±1 frame" of Nordland R@1 (docs/paper.md §2 labels use
     ``<=``, and the half-spacing margin keeps rounding out of it). Wheel odometry for both traverses comes from
     :func:`vprfuse.datasets.synthetic.simulate_wheel_odometry` (1-2 % scale error, heading drift, noise).
 

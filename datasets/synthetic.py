@@ -687,7 +687,7 @@ class TraversePair:
     reference, query : Traverse
         Both with images, odometry and map-frame ground truth.
     tolerance_m : float
-        In-tolerance radius for labels (spec §2: reference-to-reference error ``<=`` this).
+        In-tolerance radius for labels (docs/paper.md §2: reference-to-reference error ``<=`` this).
     preset : str
         ``"office"``, ..., or ``"nordland"`` for :func:`vprfuse.datasets.public.load_nordland_pair`.
     condition : str

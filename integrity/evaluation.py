@@ -1,15 +1,15 @@
-"""Single-query verification on real VPR outputs: the monitors on VPR-Bench's SPEDTest (issue 2, item 8).
+"""Single-query verification on real VPR outputs: the monitors on VPR-Bench's SPEDTest.
 
 For each technique, the queries are split (seeded) into a training and a test part. On the training part we fit
 the distance-only MLP (layout ``"48"``, :func:`vprfuse.integrity.features.distance_features` of each query's distance
 vector), the SVM (``[grad, va]``, :func:`vprfuse.integrity.features.svm_factors`) and the naive thresholds N_P / N_R
-(calibrated against the MLP's in-sample verdicts, spec §5). On the test part we report, for the matches each
+(calibrated against the MLP's in-sample verdicts, docs/paper.md §5). On the test part we report, for the matches each
 method accepts: precision (share of accepted best matches that are correct), recall (share of the correct best
 matches that are accepted) and accuracy (share of queries whose match is correctly accepted or rejected), beside
 the baseline that accepts everything (precision = share correct, recall 1).
 
 Recall here is the usual TP / (all correct best matches), so the baseline's recall is 1; the calibration of
-N_P / N_R itself uses the authors' definition (every rejection counts as a miss, spec §5).
+N_P / N_R itself uses the authors' definition (every rejection counts as a miss, docs/paper.md §5).
 """
 
 from __future__ import annotations

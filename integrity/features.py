@@ -4,7 +4,7 @@ The monitor of Claxton et al. (RA-L 2024) describes each VPR match by 48 statist
 distances ``D`` from the query to every reference, the best-match reference descriptor ``R``, the query descriptor
 ``Q`` and their difference ``V = R - Q``. This module implements the authors' code (pyaarapsi v0.4.0,
 ``nn_factors.make_components``), not the feature list of their ``Statistical_Features.md`` or the paper text, where
-the two differ; :func:`statistical_features` lists every difference (``../shared/spec/reference-implementation.md``
+the two differ; :func:`statistical_features` lists every difference (``docs/paper.md``
 §1).
 
 Everything is vectorised over leading batch dimensions: one call handles any number of vectors of the same length

@@ -1,6 +1,6 @@
 """Single-frame VPR matching: descriptor distances, best matches, ground-truth labels and monitor features.
 
-Follows the authors' code (``../shared/spec/reference-implementation.md`` §2): Euclidean distances between the
+Follows the authors' code (``docs/paper.md`` §2): Euclidean distances between the
 stored descriptors (not cosine), best match = ``argmin`` over all references (first index on ties), no sequence
 matching. The label of a match compares two **reference** positions: the reference nearest to the query's
 ground-truth position and the matched reference.
@@ -64,7 +64,7 @@ _GT_BLOCK_ELEMENTS = 1 << 22
 
 @dataclass(frozen=True)
 class GroundTruth:
-    """Ground truth of a set of matches (spec §2).
+    """Ground truth of a set of matches (docs/paper.md §2).
 
     Attributes
     ----------
@@ -166,7 +166,7 @@ def iter_distance_chunks(
 
 
 def ground_truth(query_xy: np.ndarray, ref_xy: np.ndarray, match_index: np.ndarray, tolerance_m: float) -> GroundTruth:
-    """True reference, match error and in-tolerance label of each query (spec §2).
+    """True reference, match error and in-tolerance label of each query (docs/paper.md §2).
 
     The true reference is the reference nearest (Euclidean, x-y) to the query's ground-truth position, first
     index on ties. The error is measured between two reference positions, ``||ref_xy[true] - ref_xy[match]||``,

@@ -1,4 +1,4 @@
-"""The paper's integrity monitor: an MLP regressing P(in tolerance) under the weighted MSE of Eq. 1 (spec §3).
+"""The paper's integrity monitor: an MLP regressing P(in tolerance) under the weighted MSE of Eq. 1 (docs/paper.md §3).
 
 Network (``n_layers=4``, ``hidden=128``, 192 inputs: 74,369 parameters, as the authors' ``BasicMLPNN``)::
 

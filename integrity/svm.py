@@ -1,4 +1,4 @@
-"""SVM baseline monitor after Carson et al. 2022 (the authors' ``RobotMonitor2D``, spec §4).
+"""SVM baseline monitor after Carson et al. 2022 (the authors' ``RobotMonitor2D``, docs/paper.md §4).
 
 Input: layout ``"svm"``, the two factors ``[grad, va]`` of each raw distance vector
 (:func:`vprfuse.integrity.features.svm_factors`). The factors are standardised (``StandardScaler`` semantics) and an RBF

@@ -1,4 +1,4 @@
-"""Naive distance-threshold monitors: accept a match whose best-match distance is small enough (spec §5).
+"""Naive distance-threshold monitors: accept a match whose best-match distance is small enough (docs/paper.md §5).
 
 :class:`ThresholdMonitor` reads layout ``"distance"`` (``X[:, 0]`` = best-match distance) and accepts ``d <= tau``
 (``d < tau`` with ``strict=True``). The paper's two diagnostic thresholds come from
@@ -30,7 +30,7 @@ class ThresholdMonitor(Monitor):
         ``tau``, in the units of the match distances. None = not fitted yet (call :meth:`fit`). NaN accepts
         nothing (what :func:`calibrate_naive_thresholds` returns when no target exists).
     strict : bool
-        Accept ``d < tau`` instead of ``d <= tau`` (the authors' Experiment 1 comparison, spec §11.7).
+        Accept ``d < tau`` instead of ``d <= tau`` (the authors' Experiment 1 comparison, docs/paper.md §11.7).
     width : float, optional
         Width ``w`` of the logistic in :meth:`predict_proba`, distance units. Default: ``WIDTH_SHARE`` (5 %) of the
         P95 - P5 spread of the distances seen by :meth:`fit` or the calibration; for a hand-built monitor
@@ -158,7 +158,7 @@ class ThresholdMonitor(Monitor):
 
 @dataclass(frozen=True)
 class NaiveThresholds:
-    """The N_P / N_R calibration of spec §5, with the curves it was read from.
+    """The N_P / N_R calibration of docs/paper.md §5, with the curves it was read from.
 
     Attributes
     ----------
@@ -204,7 +204,7 @@ class NaiveThresholds:
 def precision_recall_curve(
     best_distance: np.ndarray, labels: np.ndarray, thresholds: np.ndarray, accept: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Precision and recall of "accept ``d <= tau`` (and ``accept``)" for each ``tau``, the authors' way (spec §5).
+    """Precision and recall of "accept ``d <= tau`` (and ``accept``)" per ``tau``, the authors' way (docs/paper.md §5).
 
     TP = accepted and in tolerance, FP = accepted and not, FN = **every** rejected match (a match always exists).
     Precision = TP / (TP + FP), recall = TP / (TP + FN); NaN where the denominator is 0.
@@ -237,7 +237,7 @@ def precision_recall_curve(
 def calibrate_naive_thresholds(
     best_distance: np.ndarray, labels: np.ndarray, reference_accept: np.ndarray, n_points: int = 2000
 ) -> NaiveThresholds:
-    """N_P and N_R exactly as the authors' ``make_naive_thresholds`` (spec §5).
+    """N_P and N_R exactly as the authors' ``make_naive_thresholds`` (docs/paper.md §5).
 
     1. Sweep ``n_points`` thresholds ``linspace(min d, max d)``.
     2. Distance-only curve: accept ``d <= tau``; closed-loop curve: accept ``d <= tau`` and ``reference_accept``.

@@ -1,6 +1,6 @@
 """Training sets for the monitors: one sample per query of each (reference, query) traverse pair.
 
-As in the paper (spec §3), several pairs — each with its own tolerance — are fused into one training set.
+As in the paper (docs/paper.md §3), several pairs — each with its own tolerance — are fused into one training set.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ class LabelledMatches:
     true_index : ndarray of int, shape (N,)
         Reference frame nearest to each query's ground-truth position.
     error_m : ndarray, shape (N,)
-        Reference-to-reference error ``||ref_xy[true] - ref_xy[match]||`` in metres (spec §2).
+        Reference-to-reference error ``||ref_xy[true] - ref_xy[match]||`` in metres (docs/paper.md §2).
     labels : ndarray of int, shape (N,)
         1 where ``error_m <= tolerance_m``.
     tolerance_m : float
@@ -63,7 +63,7 @@ def label_pair(
     max_elements: int = 2**24,
     progress: bool = False,
 ) -> LabelledMatches:
-    """Match ``query`` against ``reference`` and label each best match against ground truth (spec §2)."""
+    """Match ``query`` against ``reference`` and label each best match against ground truth (docs/paper.md §2)."""
     check_pair(reference, query)
     m = match(
         query.descriptors, reference.descriptors, layouts=tuple(layouts), max_elements=max_elements, progress=progress

@@ -75,9 +75,9 @@ class TrainedMonitors:
     mlp : MLPMonitor
         The fused MLP (layout ``"192"``), trained on every training pair.
     svm : dict of str to SVMMonitor
-        One SVM per environment, trained on that environment's training pairs (as the authors, spec §4).
+        One SVM per environment, trained on that environment's training pairs (as the authors, docs/paper.md §4).
     naive : NaiveThresholds
-        N_P / N_R calibrated against the MLP's in-sample verdicts on the fused training set (spec §5).
+        N_P / N_R calibrated against the MLP's in-sample verdicts on the fused training set (docs/paper.md §5).
     features : dict of str to ndarray, shape (N_train, k)
         Fused training features per layout.
     labels : ndarray of int, shape (N_train,)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
 
@@ -253,14 +251,8 @@ def test_evaluate_localizers_hook_on_same_sets() -> None:
 
 
 # ---------------------------------------------------------------------------------------------------------------------
-# from traverses (needs vprfuse.integrity.matching, issue 2)
+# from traverses
 # ---------------------------------------------------------------------------------------------------------------------
-needs_matching = pytest.mark.skipif(
-    importlib.util.find_spec("vprfuse.integrity.matching") is None,
-    reason="vprfuse.integrity.matching (issue 2) not written yet",
-)
-
-
 def _traverse_set(seed: int = 0) -> ExperimentSet:
     """A 40 m line with random unit descriptors; the query sees them with noise, and every 25th frame aliased."""
     rng = np.random.default_rng(seed)
@@ -277,7 +269,6 @@ def _traverse_set(seed: int = 0) -> ExperimentSet:
     return ExperimentSet(reference=ref, query=qry, tolerance_m=0.5)
 
 
-@needs_matching
 def test_experiments_from_traverses_with_threshold_monitor() -> None:
     from vprfuse.fusion.evaluation.experiments import build_observations, experiment_1, experiment_2
     from vprfuse.integrity.thresholds import ThresholdMonitor

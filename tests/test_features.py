@@ -25,7 +25,7 @@ TOL = 1e-9
 
 
 def oracle48(x: np.ndarray) -> np.ndarray:
-    """The 48 features of one vector written the obvious way (spec §1.3/§1.4), one vector at a time.
+    """The 48 features of one vector written the obvious way (docs/paper.md §1.3/§1.4), one vector at a time.
 
     Degenerate cases follow the conventions documented in statistical_features (the reference raises there).
     """
@@ -82,7 +82,7 @@ def oracle48(x: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# Reference worked examples (spec §1.6).
+# Reference worked examples (docs/paper.md §1.6).
 
 
 def test_toy12_reproduces_reference(reference_examples: dict) -> None:

@@ -35,7 +35,7 @@ def synthetic_observations(
     Reference: one pose per ``step_m`` metres along a smooth curvy path. Query: the same path offset 0.1 m along
     and 0.05 m across, odometry integrated from noisy increments (1 % scale error, heading noise) in its own frame.
     Matches: the true nearest reference +-1 frame, except ``outlier_fraction`` of frames matched to a random place
-    >= 10 m away. Monitor: accepts inliers with probability 0.9 and outliers with 0.05 (library-facts §3.3), its
+    >= 10 m away. Monitor: accepts inliers with probability 0.9 and outliers with 0.05 (docs/libraries.md §3.3), its
     probability on the accepted side of 0.5 accordingly; ``svm`` a noisier gate, ``np``/``nr`` distance thresholds.
     """
     rng = np.random.default_rng(seed)

@@ -19,7 +19,7 @@ from vprfuse.fusion.core.se2 import increments as odometry_increments
 from vprfuse.fusion.core.se2 import wrap_angle
 
 STEP_M = 0.5
-# the per-step odometry noise of the simulation in ../shared/spec/library-facts.md §3.3 (along, lateral, yaw)
+# the per-step odometry noise of the simulation in docs/libraries.md §3.3 (along, lateral, yaw)
 SIM_SIGMA = (0.01, 0.005, 0.004)
 SIM_CONFIG = LocalizerConfig(odometry=OdometryNoise(sigma0=SIM_SIGMA, sigma_per_m=(0.0, 0.0, 0.0)))
 EKF_POLICIES = {name: p for name, p in POLICIES.items() if p.backend == "ekf"}

@@ -1,4 +1,4 @@
-"""The integrity monitors: MLP (spec §3), SVM (§4), naive thresholds (§5), the shared interface and file format."""
+"""The integrity monitors: MLP, SVM, naive thresholds (docs/paper.md §3-§5), the shared interface and file format."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""SPEDTest evaluation of the monitors (issue 2, item 8): structure and sanity on two real techniques."""
+"""SPEDTest evaluation of the monitors: structure and sanity on two real techniques."""
 
 from __future__ import annotations
 

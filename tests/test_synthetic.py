@@ -23,7 +23,7 @@ from vprfuse.errors import VprfuseError
 
 
 def _in_tolerance(pair: TraversePair, descriptor: str) -> tuple[np.ndarray, np.ndarray]:
-    """Spec §2 labels of the best match (numpy here: datasets must not import integrity); (labels, error_m)."""
+    """docs/paper.md §2 labels of the best match (numpy here: datasets must not import integrity); (labels, error_m)."""
     d = get_descriptor(descriptor)
     q, r = d.compute(pair.query.images), d.compute(pair.reference.images)
     m = np.argmin(2.0 - 2.0 * q.astype(np.float64) @ r.T.astype(np.float64), axis=1)

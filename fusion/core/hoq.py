@@ -1,4 +1,4 @@
-"""History-of-Queries (HoQ): the paper's reference localizer (Claxton et al. 2024, Sec. III-C; spec §6).
+"""History-of-Queries (HoQ): the paper's reference localizer (Claxton et al. 2024, Sec. III-C; docs/paper.md §6).
 
 For each decision frame ``j`` the localizer looks back over at least ``history_m`` metres of wheel odometry, takes
 the accepted (verified) VPR match with the smallest descriptor distance, and extrapolates from it along the
@@ -98,7 +98,7 @@ def nearest_value_index(sorted_values: np.ndarray, targets: np.ndarray) -> np.nd
 
 
 def first_decision_index(odometer_m: np.ndarray, history_m: float = 1.5, start_m: float = 10.0) -> int:
-    """First query frame at which HoQ makes a decision (spec §6.3).
+    """First query frame at which HoQ makes a decision (docs/paper.md §6.3).
 
     The authors' code starts at ``argmin|ω − (history + max(start − history, 0))| + 1``: the first frame *after* the
     one nearest ``max(start_m, history_m)`` metres of odometry, so the first ≈10 m of each traverse are skipped.
@@ -125,7 +125,7 @@ def first_decision_index(odometer_m: np.ndarray, history_m: float = 1.5, start_m
 
 
 def hoq_windows(odometer_m: np.ndarray, history_m: float = 1.5) -> np.ndarray:
-    """Start index of the HoQ history window of every frame (spec §6.4); the window is ``s[j]..j`` inclusive.
+    """Start index of the HoQ history window of every frame (docs/paper.md §6.4); the window is ``s[j]..j`` inclusive.
 
     As in the authors' code: ``s = argmin|ω − (ω_j − history)|`` (first index on ties), then ``s`` is decremented
     while ``ω_j − ω_s < history``, so the window always spans at least ``history_m`` of odometry. Where fewer than
@@ -197,7 +197,7 @@ def _range_argmin(values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndar
 def hoq_best_in_window(
     match_distance: np.ndarray, accepted: np.ndarray, window_start: np.ndarray, frames: np.ndarray
 ) -> np.ndarray:
-    """Best accepted query of each window (spec §6.6): ``argmin`` of the distance with rejected frames at +inf.
+    """Best accepted query of each window (docs/paper.md §6.6): ``argmin`` of the distance with rejected frames at +inf.
 
     Parameters
     ----------

@@ -68,7 +68,7 @@ def observe(
     reference, query : Traverse
         Both with descriptors of the same dimension; the reference must have ground-truth poses (the VPR fix of a
         query is the matched reference pose). The query's ground truth, when present, adds the ``"oracle"`` gate
-        (labels of spec §2, ``<=`` tolerance) and enables metrics.
+        (labels of docs/paper.md §2, ``<=`` tolerance) and enables metrics.
     monitors : mapping of str to Monitor
         Gate name to monitor, e.g. ``{"monitor": mlp, "svm": svm, "np": n_p, "nr": n_r}``; None accepts all.
     tolerance_m : float

@@ -1,4 +1,4 @@
-"""The paper's two experiments (Claxton et al. 2024, §IV; spec §6, §7) and tables shaped like its Tables I–III.
+"""The paper's two experiments (Claxton et al. 2024, §IV; docs/paper.md §6, §7) and tables shaped like its Tables I–III.
 
 Experiment 1 (single-query goal-zone missions) and Experiment 2 (History-of-Queries localization) compare the same
 methods on the same test sets: ``vpr`` (accept every match), the naive distance thresholds ``np`` (N_P) and ``nr``
@@ -138,7 +138,7 @@ def build_observations(
 
 
 def truncate_sets(reference: Traverse, query: Traverse, truncate_m: float = 5.0) -> tuple[Traverse, Traverse]:
-    """Experiment 1's truncation (spec §7): drop the last ``truncate_m`` of the reference and cut the query there.
+    """Experiment 1's truncation (docs/paper.md §7): drop the reference's last ``truncate_m``, cut the query there.
 
     The reference keeps frames ``0..r`` with ``r = argmin|s_ref − (s_ref_end − truncate_m)|`` (ground-truth arc
     length). The query keeps frames ``0..q`` where ``q`` is the first query of its second half whose ground-truth
@@ -225,7 +225,7 @@ class MissionSet:
         Ground-truth positions, metres.
     match_index : ndarray of int, shape (N,)
     labels : ndarray of bool, shape (N,)
-        Match in tolerance (reference-to-reference error ``<=`` tolerance, spec §2).
+        Match in tolerance (reference-to-reference error ``<=`` tolerance, docs/paper.md §2).
     accepted : dict of str to ndarray of bool, shape (N,)
         Verdicts per method.
     """
@@ -246,7 +246,7 @@ def mission_set(name: str, obs: VPRObservations, methods: Sequence[str]) -> Miss
         raise VprfuseError(f"experiments: set {name!r}: field 'gt_xyyaw' is missing; Experiment 1 needs ground truth")
     ref_xy, qry_xy = obs.ref_xyyaw[:, :2], obs.gt_xyyaw[:, :2]
     true_index = nearest_index(qry_xy, ref_xy)
-    labels = np.hypot(*(ref_xy[true_index] - ref_xy[obs.match_index]).T) <= obs.tolerance_m  # spec §2: <=
+    labels = np.hypot(*(ref_xy[true_index] - ref_xy[obs.match_index]).T) <= obs.tolerance_m  # docs/paper.md §2: <=
     return MissionSet(
         name=name,
         s_ref=path_length_m(ref_xy),
@@ -270,7 +270,7 @@ def draw_mission(
     start_behind_m: float = 0.5,
     impossible_window_m: float = 0.5,
 ) -> Mission:
-    """Draw one mission (spec §7), redrawing up to ``max_draws`` times while it is impossible.
+    """Draw one mission (docs/paper.md §7), redrawing up to ``max_draws`` times while it is impossible.
 
     ``ref_start`` is uniform in ``[min_start_index, idx(s_end − (L + goal_beyond_m)))`` (``idx`` = nearest
     reference arc length), ``ref_end = idx(s_ref[ref_start] + L)``; the query frames are the ground-truth nearest
@@ -321,7 +321,7 @@ def run_mission(
     s_qry: np.ndarray,
     assess_tolerance_m: float = 0.5,
 ) -> dict[str, Any]:
-    """Drive one mission with one method's verdicts (spec §7).
+    """Drive one mission with one method's verdicts (docs/paper.md §7).
 
     Arrival is flagged at the first query ``q >= qry_start`` whose match is accepted and whose matched reference
     index lies outside the band ``[lo, hi)`` (at or beyond 0.1 m past the goal — the code's sign, the paper says
@@ -453,7 +453,7 @@ def experiment_1(
     slice_lengths_m, iterations, seed
         See :func:`experiment_1_from_observations` (other keyword arguments are passed on to it).
     truncate_m : float
-        Reference truncation, metres (spec §7: 5).
+        Reference truncation, metres (docs/paper.md §7: 5).
     """
     observations = {}
     for name, s in _sets_items(sets):

@@ -1,7 +1,7 @@
 """Localization metrics: along-/cross-track error to the reference route, unaligned APE, the paper's Experiment-2
 precision and recall, and the precision/recall of the accepted VPR fixes.
 
-Conventions (spec §2, §6.8, §8; ``../shared/spec/library-facts.md`` §4):
+Conventions (docs/paper.md §2, §6.8, §8; ``docs/libraries.md`` §4):
 
 * Along-track positions are arc lengths of the reference ground-truth path (no loop wrap-around anywhere).
 * A HoQ-style estimate (with ``ref_index``) is scored as the authors' code does, ``|s_ref[true] − s_ref[est]|`` with
@@ -219,7 +219,7 @@ def along_track_error_m(est_xy: np.ndarray, gt_xy: np.ndarray, path_xy: np.ndarr
 
 
 def along_track_error_index_m(true_index: np.ndarray, est_index: np.ndarray, ref_arclength_m: np.ndarray) -> np.ndarray:
-    """The authors' Experiment-2 error ``|s_ref[true] − s_ref[est]|`` (spec §6.7), shape (N,), metres.
+    """The authors' Experiment-2 error ``|s_ref[true] − s_ref[est]|`` (docs/paper.md §6.7), shape (N,), metres.
 
     Parameters
     ----------
@@ -271,7 +271,7 @@ def _ratio(num: int, den: int) -> float:
 
 
 def history_possible(in_tolerance: np.ndarray, window_start: np.ndarray) -> np.ndarray:
-    """Experiment-2 ``possible_j``: some in-tolerance match among queries ``[s_j, j)`` (spec §6.8).
+    """Experiment-2 ``possible_j``: some in-tolerance match among queries ``[s_j, j)`` (docs/paper.md §6.8).
 
     The decision frame itself is excluded, as in the authors' ``create_confusion_columns`` (while the HoQ estimate
     window includes it).
@@ -291,7 +291,7 @@ def history_possible(in_tolerance: np.ndarray, window_start: np.ndarray) -> np.n
 
 
 def exp2_precision_recall(localized: np.ndarray, possible: np.ndarray) -> dict[str, float]:
-    """The paper's Experiment-2 confusion (spec §6.8) over the frames given.
+    """The paper's Experiment-2 confusion (docs/paper.md §6.8) over the frames given.
 
     TP = possible ∧ localized, FP = ¬possible ∧ localized, FN = possible ∧ ¬localized, TN = the rest. Precision =
     TP/(TP+FP) is the share of localizations made while a correct match lay in the history; it does not check the
@@ -307,7 +307,7 @@ def exp2_precision_recall(localized: np.ndarray, possible: np.ndarray) -> dict[s
 
 
 def fix_precision_recall(accepted: np.ndarray, labels: np.ndarray) -> dict[str, float]:
-    """Precision and recall of the accepted single-query VPR fixes, the authors' way (spec §5.2).
+    """Precision and recall of the accepted single-query VPR fixes, the authors' way (docs/paper.md §5.2).
 
     TP = accepted ∧ in tolerance, FP = accepted ∧ out of tolerance, FN = *every* rejected query (a correct reference
     always exists, so a correctly rejected bad match also counts against recall). Precision = TP/(TP+FP), recall =
@@ -405,7 +405,7 @@ def evaluate_frames(
     evaluated = np.arange(n) >= j0
 
     true_index = nearest_index(gt_xy, ref_xy)
-    ref_error = np.hypot(*(ref_xy[true_index] - ref_xy[obs.match_index]).T)  # reference-to-reference, spec §2
+    ref_error = np.hypot(*(ref_xy[true_index] - ref_xy[obs.match_index]).T)  # reference-to-reference, docs/paper.md §2
     possible = history_possible(ref_error < obs.tolerance_m, hoq_windows(obs.odometer_m, history_m))
 
     along = np.full(n, np.nan)
