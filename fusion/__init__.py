@@ -1,1 +1,41 @@
-"""The localizer: core (policies, graph, filter, HoQ), evaluation (metrics, experiments) and the application."""
+"""The localizer: core (observations, policies, graph, filter, HoQ), evaluation (metrics, comparisons, the
+paper's experiments) and the application (command line, demo, outputs, figures)."""
+
+from __future__ import annotations
+
+from vprfuse._lazy import lazy_exports
+
+_EXPORTS = {
+    "VPRObservations": "vprfuse.fusion.core.observations",
+    "Estimate": "vprfuse.fusion.core.observations",
+    "observe": "vprfuse.fusion.core.observe",
+    "localize": "vprfuse.fusion.core.localize",
+    "LocalizerConfig": "vprfuse.fusion.core.config",
+    "GraphConfig": "vprfuse.fusion.core.config",
+    "EKFConfig": "vprfuse.fusion.core.config",
+    "HoQConfig": "vprfuse.fusion.core.config",
+    "OdometryNoise": "vprfuse.fusion.core.noise",
+    "POLICIES": "vprfuse.fusion.core.policies",
+    "Policy": "vprfuse.fusion.core.policies",
+    "available_policies": "vprfuse.fusion.core.policies",
+    "get_policy": "vprfuse.fusion.core.policies",
+    "policy_set": "vprfuse.fusion.core.policies",
+    "hoq_reference": "vprfuse.fusion.core.hoq",
+    "first_decision_index": "vprfuse.fusion.core.hoq",
+    "METRIC_COLUMNS": "vprfuse.fusion.evaluation.compare",
+    "Comparison": "vprfuse.fusion.evaluation.compare",
+    "PolicyResult": "vprfuse.fusion.evaluation.compare",
+    "compare": "vprfuse.fusion.evaluation.compare",
+    "markdown_table": "vprfuse.fusion.evaluation.compare",
+    "run_policy": "vprfuse.fusion.evaluation.compare",
+    "evaluate": "vprfuse.fusion.evaluation.metrics",
+    "evaluate_frames": "vprfuse.fusion.evaluation.metrics",
+    "experiments": "vprfuse.fusion.evaluation.experiments:",
+    "plots": "vprfuse.fusion.app.plots:",
+    "write_comparison": "vprfuse.fusion.app.outputs",
+    "write_smooth": "vprfuse.fusion.app.outputs",
+    "write_tum": "vprfuse.fusion.app.outputs",
+}
+
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -13,12 +13,12 @@ from typing import Any
 
 import numpy as np
 
-from vprfuse.datasets.synthetic import TraversePair, make_pair
-from vprfuse.integrity.mlp import MLPMonitor
-from vprfuse.integrity.monitor import Monitor
-from vprfuse.integrity.svm import SVMMonitor
-from vprfuse.integrity.thresholds import NaiveThresholds, calibrate_naive_thresholds
-from vprfuse.integrity.training import LabelledMatches, fused_training_set
+from vprfuse.datasets import TraversePair, make_pair
+from vprfuse.integrity import MLPMonitor
+from vprfuse.integrity import Monitor
+from vprfuse.integrity import SVMMonitor
+from vprfuse.integrity import NaiveThresholds, calibrate_naive_thresholds
+from vprfuse.integrity import LabelledMatches, fused_training_set
 
 #: World seed shared by every notebook (a seed draws one world per preset; train and test presets never share one).
 SEED = 0

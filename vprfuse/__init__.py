@@ -11,58 +11,42 @@ The names a notebook needs, in the order of the work::
     est = vprfuse.localize(obs, "gated+cauchy", mode="smooth")
     table = vprfuse.compare(obs, ["ungated", "gated", "soft"]).table()
 
-Subpackages: :mod:`vprfuse.datasets` (bags, traverses, descriptors, synthetic and public data),
-:mod:`vprfuse.integrity` (matching, features, monitors) and :mod:`vprfuse.fusion` (localizers, policies, metrics,
-experiments, the application). Names are imported on first use, so ``import vprfuse`` is cheap.
+Subpackages, each with its own public face: :mod:`vprfuse.datasets` (bags, traverses, descriptors, synthetic and
+public data), :mod:`vprfuse.integrity` (matching, features, monitors) and :mod:`vprfuse.fusion` (localizers,
+policies, metrics, experiments, outputs). Names are imported on first use, so ``import vprfuse`` is cheap.
 """
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from vprfuse._lazy import lazy_exports
 
 __version__ = "0.2.0"
 
-#: Public name -> the module that defines it.
-_EXPORTS: dict[str, str] = {
+_EXPORTS = {
     # data in
     "Traverse": "vprfuse.datasets.traverse",
     "read_traverse": "vprfuse.datasets.bags",
-    "inspect_bag": "vprfuse.datasets.bags",
+    "inspect_bag": "vprfuse.datasets.bags:inspect",
     "get_descriptor": "vprfuse.datasets.descriptors",
-    "available_descriptors": "vprfuse.datasets.descriptors",
     "make_pair": "vprfuse.datasets.synthetic",
     # the integrity monitor
     "train_monitor": "vprfuse.integrity.training",
     "load_monitor": "vprfuse.integrity.monitor",
     # localization
+    "observe": "vprfuse.fusion.core.observe",
     "VPRObservations": "vprfuse.fusion.core.observations",
     "Estimate": "vprfuse.fusion.core.observations",
-    "observe": "vprfuse.fusion.core.observe",
     "localize": "vprfuse.fusion.core.localize",
-    "LocalizerConfig": "vprfuse.fusion.core.localize",
-    "Policy": "vprfuse.fusion.core.policies",
+    "LocalizerConfig": "vprfuse.fusion.core.config",
     "available_policies": "vprfuse.fusion.core.policies",
     "get_policy": "vprfuse.fusion.core.policies",
-    # evaluation
+    # evaluation and outputs
     "compare": "vprfuse.fusion.evaluation.compare",
-    "Comparison": "vprfuse.fusion.evaluation.compare",
     "evaluate": "vprfuse.fusion.evaluation.metrics",
+    "write_comparison": "vprfuse.fusion.app.outputs",
     # errors
     "VprfuseError": "vprfuse.errors",
 }
-_ALIASES = {"inspect_bag": "inspect"}
 
 __all__ = ["__version__", *_EXPORTS]
-
-
-def __getattr__(name: str) -> Any:
-    if name not in _EXPORTS:
-        raise AttributeError(f"module 'vprfuse' has no attribute {name!r}")
-    value = getattr(importlib.import_module(_EXPORTS[name]), _ALIASES.get(name, name))
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(__all__)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -1,0 +1,135 @@
+"""The package others adopt: ``vprfuse.*`` names, public faces that resolve, notebooks on the public faces only,
+the core apart from the application, and an install beside HuggingFace ``datasets``."""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import json
+import os
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+FACES = ("vprfuse", "vprfuse.datasets", "vprfuse.integrity", "vprfuse.fusion")
+
+
+@pytest.mark.parametrize("face", FACES)
+def test_every_public_name_resolves_and_has_a_docstring(face: str) -> None:
+    mod = importlib.import_module(face)
+    assert mod.__doc__
+    for name in mod.__all__:
+        obj = getattr(mod, name)
+        if callable(obj) and not isinstance(obj, type(sys)):
+            assert getattr(obj, "__doc__", None), f"{face}.{name} has no docstring"
+
+
+def _imports(tree: ast.AST) -> list[str]:
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            out.append(node.module)
+        elif isinstance(node, ast.Import):
+            out += [a.name for a in node.names]
+    return out
+
+
+def test_notebooks_use_only_the_public_faces() -> None:
+    for nb in sorted((ROOT / "notebooks").glob("*.ipynb")) + [ROOT / "notebooks" / "_common.py"]:
+        if nb.suffix == ".ipynb":
+            cells = json.loads(nb.read_text())["cells"]
+            src = "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "code")
+            src = "\n".join(line for line in src.splitlines() if not line.lstrip().startswith(("%", "!")))
+        else:
+            src = nb.read_text()
+        used = [m for m in _imports(ast.parse(src)) if m.startswith("vprfuse")]
+        assert used, nb
+        deep = [m for m in used if m not in FACES]
+        assert not deep, f"{nb.name} imports below the public faces: {deep}"
+
+
+def test_the_core_never_imports_the_application() -> None:
+    for folder in ("core", "evaluation"):
+        for path in (ROOT / "fusion" / folder).glob("*.py"):
+            bad = [m for m in _imports(ast.parse(path.read_text())) if m.startswith("vprfuse.fusion.app")]
+            assert not bad, f"fusion/{folder}/{path.name} imports {bad}"
+
+
+def test_layers_import_one_way() -> None:
+    rules = {"datasets": ("vprfuse.integrity", "vprfuse.fusion"), "integrity": ("vprfuse.fusion",)}
+    for folder, banned in rules.items():
+        for path in (ROOT / folder).rglob("*.py"):
+            bad = [m for m in _imports(ast.parse(path.read_text())) if m.startswith(banned)]
+            assert not bad, f"{folder}/{path.relative_to(ROOT / folder)} imports {bad}"
+
+
+def test_declared_packages_cover_every_source_folder() -> None:
+    import tomllib
+
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    declared = set(cfg["packages"])
+    roots = {v: k for k, v in cfg["package-dir"].items()}
+    found = set()
+    for folder, package in roots.items():
+        for init in (ROOT / folder).rglob("__init__.py"):
+            rel = init.parent.relative_to(ROOT / folder)
+            found.add(".".join([package, *rel.parts]) if rel.parts else package)
+    assert found == declared
+
+
+def _purelib(python: str | Path) -> str:
+    code = "import sysconfig; print(sysconfig.get_paths()['purelib'])"
+    return subprocess.run([str(python), "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+
+
+@pytest.mark.slow
+def test_installs_beside_huggingface_datasets(tmp_path: Path) -> None:
+    """A fresh virtual environment holding the vprfuse wheel, with HuggingFace ``datasets`` (a dev dependency)
+    beside it: ``import datasets`` is HuggingFace's, ``import vprfuse`` and ``vprfuse --help`` work."""
+    pytest.importorskip("datasets", reason="HuggingFace datasets is not installed (pip install -e '.[dev]')")
+    wheel_dir = tmp_path / "wheel"
+    build = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(wheel_dir),
+            str(ROOT),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    if build.returncode != 0:
+        pytest.skip(f"the wheel could not be built here: {build.stderr.strip()[-300:]}")
+    env_dir = tmp_path / "venv"
+    venv.EnvBuilder(with_pip=True).create(env_dir)
+    py = env_dir / "bin" / "python"
+    # vprfuse's dependencies and HuggingFace datasets come from this environment, after the venv's own packages;
+    # the editable install of this checkout is not on that path (its finder is only loaded from a site dir)
+    Path(_purelib(py), "dependencies.pth").write_text(_purelib(sys.executable) + "\n")
+    wheel = next(wheel_dir.glob("vprfuse-*.whl"))
+    install = subprocess.run(
+        [py, "-m", "pip", "install", "-q", "--no-deps", str(wheel)], capture_output=True, text=True
+    )
+    assert install.returncode == 0, install.stderr
+    check = (
+        "import datasets, vprfuse, vprfuse.datasets;"
+        "assert hasattr(datasets, 'load_dataset'), datasets.__file__;"
+        f"assert vprfuse.__file__.startswith({str(env_dir)!r}), vprfuse.__file__;"
+        "assert vprfuse.datasets.Traverse.__module__ == 'vprfuse.datasets.traverse';"
+        "from vprfuse.errors import VprfuseError"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    run = subprocess.run([py, "-c", check], capture_output=True, text=True, cwd=tmp_path, env=env)
+    assert run.returncode == 0, run.stderr
+    cli = subprocess.run([env_dir / "bin" / "vprfuse", "--help"], capture_output=True, text=True, cwd=tmp_path, env=env)
+    assert cli.returncode == 0 and "usage: vprfuse" in cli.stdout, cli.stderr
