@@ -15,6 +15,7 @@ from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
 from vprfuse.datasets import bags
+from vprfuse.datasets.bags import traverse_reader
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import VprfuseError
 
@@ -243,7 +244,7 @@ def test_write_refuses_to_overwrite_and_replaces_when_asked(tmp_path):
 
 def test_interrupted_write_leaves_nothing(tmp_path, monkeypatch):
     calls = {"n": 0}
-    original = bags._MessageFactory.odometry
+    original = bags.MessageBuilder.odometry
 
     def failing(self, *args):
         calls["n"] += 1
@@ -251,7 +252,7 @@ def test_interrupted_write_leaves_nothing(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return original(self, *args)
 
-    monkeypatch.setattr(bags._MessageFactory, "odometry", failing)
+    monkeypatch.setattr(bags.MessageBuilder, "odometry", failing)
     with pytest.raises(KeyboardInterrupt):
         bags.write_bag(_traverse(n=30), tmp_path / "x", format="ros2-sqlite")
     assert list(tmp_path.iterdir()) == []
@@ -528,7 +529,7 @@ def test_descriptors_computed_in_batches_match_describing_the_images(tmp_path, m
 
     tr = _traverse(n=30, colour=True)
     p = bags.write_bag(tr, tmp_path / "d.bag", image_format="compressed")
-    monkeypatch.setattr(bags, "DESCRIPTOR_BATCH", 7)  # 30 frames -> batches of 7, 7, 7, 7, 2
+    monkeypatch.setattr(traverse_reader, "DESCRIPTOR_BATCH", 7)  # 30 frames -> batches of 7, 7, 7, 7, 2
     got = bags.read_traverse(p, "/camera/image_raw", "/odom", gt_topic="/ground_truth/odom", descriptor="sad")
     assert got.images is None  # keep_images defaults to False with a descriptor
     assert got.metadata["descriptor"] == "sad"

@@ -1,0 +1,196 @@
+"""Opening bags and reading their messages: storage detection, AnyReader with a default typestore, raw iteration.
+
+Every bag is read through :class:`rosbags.highlevel.AnyReader` with a default typestore (ROS2 bags recorded by ROS
+carry no type definitions); every rosbags failure becomes one error line naming the file.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from vprfuse.datasets.bags.stamps import header_stamp_ns
+from vprfuse.errors import VprfuseError
+
+__all__ = [
+    "BagMessage",
+    "OpenBag",
+    "deserialize",
+    "iter_messages",
+    "one_line",
+    "open_bag",
+    "raw_messages",
+    "resolve_topic",
+    "storage_of",
+    "typestore",
+]
+
+
+@lru_cache(maxsize=2)
+def typestore(ros1: bool) -> Any:
+    """The default rosbags typestore: ROS1 Noetic or ROS2 Humble message definitions."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+
+
+def one_line(exc: BaseException) -> str:
+    """``Type: message`` of an exception on one line."""
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def storage_of(path: Path) -> str:
+    """The storage format of a bag path, one of ``FORMATS``, by its suffix or folder contents."""
+    if path.is_dir():
+        if any(path.glob("*.mcap")):
+            return "ros2-mcap"
+        return "ros2-sqlite"
+    if path.suffix == ".bag":
+        return "ros1"
+    if path.suffix == ".mcap":
+        return "ros2-mcap"
+    if path.suffix == ".db3":
+        return "ros2-sqlite"
+    raise VprfuseError(
+        f"{path}: unrecognised bag; expected a ROS1 '.bag' file, a ROS2 bag folder (metadata.yaml) "
+        f"or a ROS2 '.db3'/'.mcap' file"
+    )
+
+
+@dataclass(frozen=True)
+class OpenBag:
+    """An open bag: the rosbags reader, the path as given and the storage format."""
+
+    reader: Any
+    path: Path
+    storage: str
+
+
+@contextmanager
+def open_bag(path: str | os.PathLike[str]) -> Iterator[OpenBag]:
+    """Open a bag with AnyReader; every rosbags failure becomes one error naming the file."""
+    from rosbags.highlevel import AnyReader
+
+    p = Path(path)
+    if not p.exists():
+        raise VprfuseError(f"{p}: bag not found")
+    storage = storage_of(p)
+    if p.is_dir() and not (p / "metadata.yaml").exists():
+        raise VprfuseError(f"{p}: not a ROS2 bag folder; expected a 'metadata.yaml' in it")
+    try:
+        reader = AnyReader([p], default_typestore=typestore(storage == "ros1"))
+        reader.open()
+    except Exception as exc:  # rosbags, apsw, mcap and OS errors alike
+        detail = one_line(exc)
+        raise VprfuseError(f"{p}: cannot open bag ({detail}); expected an intact bag, truncated or corrupt?") from None
+    try:
+        yield OpenBag(reader, p, storage)
+    finally:
+        try:
+            reader.close()
+        except Exception:  # closing a half-read corrupt bag must not mask the real error
+            pass
+
+
+def raw_messages(bag: OpenBag, conns: list[Any], bar: tqdm | None = None) -> Iterator[tuple[Any, int, Any]]:
+    """rosbags' message stream ``(connection, receive ns, raw bytes)``, with read errors as one error line."""
+    if not conns:
+        return
+    gen = bag.reader.messages(connections=conns)
+    while True:
+        try:
+            item = next(gen)
+        except StopIteration:
+            return
+        except Exception as exc:
+            raise VprfuseError(
+                f"{bag.path}: bag is truncated or corrupt; cannot read messages ({one_line(exc)})"
+            ) from None
+        if bar is not None:
+            bar.update(1)
+        yield item
+
+
+def deserialize(bag: OpenBag, raw: Any, conn: Any, index: int) -> Any:
+    """Message ``index`` of ``conn``'s topic as a rosbags dataclass."""
+    try:
+        return bag.reader.deserialize(raw, conn.msgtype)
+    except Exception as exc:
+        raise VprfuseError(
+            f"{bag.path}: topic {conn.topic!r} message {index} cannot be deserialised as {conn.msgtype} "
+            f"({one_line(exc)}); the bag is corrupt"
+        ) from None
+
+
+def _topic_list(reader: Any) -> str:
+    items = sorted({(c.topic, c.msgtype) for c in reader.connections})
+    return ", ".join(f"{t} ({m})" for t, m in items) or "none"
+
+
+def resolve_topic(bag: OpenBag, topic: str, allowed: Sequence[str], role: str) -> list[Any]:
+    """The connections of ``topic``, checked to exist and to have one of the ``allowed`` types."""
+    if not isinstance(topic, str) or not topic:
+        raise VprfuseError(f"argument '{role}_topic': expected a topic name, got {topic!r}")
+    conns = [c for c in bag.reader.connections if c.topic == topic]
+    if not conns:
+        raise VprfuseError(
+            f"{bag.path}: {role} topic {topic!r} not in the bag; expected one of its topics: {_topic_list(bag.reader)}"
+        )
+    types = sorted({c.msgtype for c in conns})
+    if any(t not in allowed for t in types):
+        raise VprfuseError(
+            f"{bag.path}: {role} topic {topic!r} has type {', '.join(types)}; expected {' or '.join(allowed)}"
+        )
+    return conns
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    """One deserialised message (:func:`iter_messages`).
+
+    ``recv_ns`` is the bag (receive) time, ``stamp_ns`` the header stamp or ``recv_ns`` where that is zero or
+    absent; both integer nanoseconds. ``msg`` is the rosbags message dataclass.
+    """
+
+    topic: str
+    msgtype: str
+    recv_ns: int
+    stamp_ns: int
+    msg: Any
+
+
+def iter_messages(path: str | os.PathLike[str], topics: Sequence[str] | None = None) -> Iterator[BagMessage]:
+    """Deserialised messages of a bag in receive-time order.
+
+    Parameters
+    ----------
+    path : path-like
+        Any bag :func:`~vprfuse.datasets.bags.inspect` reads.
+    topics : sequence of str, optional
+        Only these topics (each must exist); all topics when omitted.
+
+    Yields
+    ------
+    BagMessage
+    """
+    with open_bag(path) as bag:
+        if topics is None:
+            conns = list(bag.reader.connections)
+        else:
+            conns = []
+            for t in topics:
+                conns += resolve_topic(bag, t, [c.msgtype for c in bag.reader.connections], "requested")
+        counts: dict[str, int] = {}
+        for conn, recv, raw in raw_messages(bag, conns):
+            i = counts.get(conn.topic, 0)
+            counts[conn.topic] = i + 1
+            msg = deserialize(bag, raw, conn, i)
+            yield BagMessage(conn.topic, conn.msgtype, int(recv), header_stamp_ns(msg, recv), msg)

@@ -1,0 +1,368 @@
+"""A bag log as a :class:`~vprfuse.datasets.traverse.Traverse`: resolve the topics, stream the messages once,
+sample rows on the image stamps, associate every other stream with each row, and assemble.
+
+Rows follow the authors' frame sampling (``ros_tools.rip_bag``, docs/paper.md §10): a row is emitted when an
+image stamp is more than ``1/rate`` after the last emitted row (less :data:`SAMPLE_TOLERANCE`), holding the latest
+message of every other topic at or before that stamp; rows that lack a required topic are dropped. The spacing test
+looks at image stamps alone, so a row later dropped for lacking a topic still counts as emitted. Where the
+authors' code takes the latest message *since the previous row* (and drops rows without one), this takes the
+latest at or before the image: the two agree for topics faster than the sampling rate, and a slower topic (AMCL
+at ~1.5 Hz) repeats its last value instead of emptying rows.
+
+Stamps are header stamps in integer nanoseconds, falling back to the receive time where the header stamp is zero
+(or the message has no header, as ``std_msgs/Float32MultiArray``).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from vprfuse.datasets.bags.convert import ArrayConverter, ImageConverter, get_converter
+from vprfuse.datasets.bags.msgtypes import DESCRIPTOR_TYPES, GT_TYPES, IMAGE_TYPES, ODOM_TYPES
+from vprfuse.datasets.bags.poses import PoseCollector, PoseSeries
+from vprfuse.datasets.bags.reader import OpenBag, deserialize, open_bag, raw_messages, resolve_topic
+from vprfuse.datasets.bags.sampling import SAMPLE_TOLERANCE, Sampler, check_rate
+from vprfuse.datasets.bags.stamps import check_increasing, header_stamp_ns, ns_to_seconds
+from vprfuse.datasets.traverse import Traverse
+from vprfuse.errors import VprfuseError
+
+__all__ = ["DESCRIPTOR_BATCH", "SAMPLE_TOLERANCE", "read_traverse"]
+
+#: Images decoded and described together when ``read_traverse`` computes descriptors.
+DESCRIPTOR_BATCH = 256
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# step 1: what is asked
+
+
+@dataclass(frozen=True)
+class _Request:
+    topics: dict[str, str]  # role -> topic, for the roles asked for
+    rate_hz: float | None
+    model: Any  # an ImageDescriptor or None
+    descriptor: str | None
+    keep_images: bool
+
+    @property
+    def sample_role(self) -> str:
+        return "image" if "image" in self.topics else "odom"
+
+
+def _request(
+    image_topic: str | None,
+    odom_topic: str,
+    gt_topic: str | None,
+    descriptor_topic: str | None,
+    rate_hz: float | None,
+    descriptor: str | None,
+    keep_images: bool | None,
+) -> _Request:
+    rate = check_rate(rate_hz)
+    if descriptor is not None and descriptor_topic is not None:
+        raise VprfuseError("arguments 'descriptor' and 'descriptor_topic': give one source of descriptors, not both")
+    if image_topic is None and descriptor is not None:
+        raise VprfuseError("argument 'descriptor': needs images to describe, but 'image_topic' is None")
+    if keep_images is None:
+        keep_images = descriptor is None and image_topic is not None
+    if keep_images and image_topic is None:
+        raise VprfuseError("argument 'keep_images': there are no images to keep when 'image_topic' is None")
+    model = None
+    if descriptor is not None:
+        from vprfuse.datasets.descriptors import get_descriptor  # lazy: the descriptor stack is optional here
+
+        model = get_descriptor(descriptor)
+    topics = {"image": image_topic, "odom": odom_topic, "gt": gt_topic, "descriptor": descriptor_topic}
+    return _Request({r: t for r, t in topics.items() if t is not None}, rate, model, descriptor, bool(keep_images))
+
+
+_ALLOWED = {"image": IMAGE_TYPES, "odom": ODOM_TYPES, "gt": GT_TYPES, "descriptor": DESCRIPTOR_TYPES}
+
+
+def _resolve_roles(bag: OpenBag, req: _Request) -> dict[str, list[Any]]:
+    """role -> connections, each topic checked to exist with an allowed type."""
+    return {role: resolve_topic(bag, topic, _ALLOWED[role], role) for role, topic in req.topics.items()}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# step 2: what each stream collects while the messages go by
+
+
+class _RowSampler:
+    """Rows on the sampled stream: strictly increasing stamps, thinned to the sampling rate."""
+
+    def __init__(self, path: Path, rate_hz: float | None) -> None:
+        self.path = path
+        self.sampler = Sampler(rate_hz)
+        self.prev_ns: int | None = None
+        self.rows_ns: list[int] = []
+
+    def take(self, topic: str, index: int, stamp_ns: int) -> bool:
+        """Whether message ``index`` (stamp ``stamp_ns``) becomes a row."""
+        if self.prev_ns is not None and stamp_ns <= self.prev_ns:
+            raise VprfuseError(
+                f"{self.path}: topic {topic!r} field 'header.stamp' must be strictly increasing; message "
+                f"{index} has {stamp_ns} ns after {self.prev_ns} ns (unsorted or duplicate stamps)"
+            )
+        self.prev_ns = stamp_ns
+        if not self.sampler.accept(stamp_ns):
+            return False
+        self.rows_ns.append(stamp_ns)
+        return True
+
+
+class _Images:
+    """Images of the sampled rows: decoded, checked to share one shape, described in batches and/or kept."""
+
+    def __init__(self, path: Path, topic: str, msgtype: str, model: Any, keep: bool) -> None:
+        conv = get_converter(msgtype)
+        assert isinstance(conv, ImageConverter)
+        self.path, self.topic, self.converter = path, topic, conv
+        self.model, self.keep = model, keep
+        self.shape: tuple[int, ...] | None = None
+        self.batch: list[np.ndarray] = []
+        self.kept: list[np.ndarray] = []
+        self.computed: list[np.ndarray] = []
+
+    @property
+    def needed(self) -> bool:
+        return self.keep or self.model is not None
+
+    def add(self, msg: Any, index: int) -> None:
+        img = self.converter.read(msg, f"{self.path}: topic {self.topic!r} message {index}")
+        if self.shape is None:
+            self.shape = img.shape
+        elif img.shape != self.shape:
+            raise VprfuseError(
+                f"{self.path}: topic {self.topic!r} message {index} field 'data': image of shape "
+                f"{img.shape}, expected {self.shape} like the first sampled image"
+            )
+        self.batch.append(img)
+        if len(self.batch) >= DESCRIPTOR_BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.batch:
+            return
+        stack = np.stack(self.batch)
+        if self.model is not None:
+            self.computed.append(np.asarray(self.model.compute(stack), dtype=np.float32))
+        if self.keep:
+            self.kept.append(stack)
+        self.batch.clear()
+
+
+class _Descriptors:
+    """Precomputed descriptors from a ``Float32MultiArray`` topic, every message."""
+
+    def __init__(self, topic: str, msgtype: str) -> None:
+        conv = get_converter(msgtype)
+        assert isinstance(conv, ArrayConverter)
+        self.topic, self.converter = topic, conv
+        self.stamps: list[int] = []
+        self.rows: list[np.ndarray] = []
+        self.label = ""
+
+    def add(self, msg: Any, stamp_ns: int) -> None:
+        vec, label = self.converter.read(msg)
+        if not self.rows:
+            self.label = label
+        self.stamps.append(stamp_ns)
+        self.rows.append(vec)
+
+    def finish(self, path: Path) -> tuple[np.ndarray, np.ndarray]:
+        """Stamps (N,) and descriptors (N, d); one length for all, stamps strictly increasing."""
+        ds = np.array(self.stamps, dtype=np.int64)
+        check_increasing(ds, path, self.topic)
+        lengths = {len(r) for r in self.rows}
+        if len(lengths) > 1:
+            raise VprfuseError(
+                f"{path}: topic {self.topic!r} field 'data': descriptors of lengths {sorted(lengths)}; "
+                f"expected one length"
+            )
+        return ds, (np.stack(self.rows) if self.rows else np.zeros((0, 0), dtype=np.float32))
+
+
+class _Streams:
+    """Everything collected in one pass over the bag."""
+
+    def __init__(self, bag: OpenBag, req: _Request, roles: dict[str, list[Any]]) -> None:
+        p = bag.path
+        self.req = req
+        self.rows = _RowSampler(p, req.rate_hz)
+        self.poses = {r: PoseCollector(req.topics[r], roles[r][0].msgtype) for r in ("odom", "gt") if r in roles}
+        self.images = (
+            _Images(p, req.topics["image"], roles["image"][0].msgtype, req.model, req.keep_images)
+            if "image" in roles
+            else None
+        )
+        self.descriptors = (
+            _Descriptors(req.topics["descriptor"], roles["descriptor"][0].msgtype) if "descriptor" in roles else None
+        )
+
+    def take(self, role: str, topic: str, index: int, msg: Any, stamp_ns: int) -> None:
+        if role in self.poses:
+            self.poses[role].add(msg, stamp_ns)
+        elif role == "descriptor":
+            self.descriptors.add(msg, stamp_ns)  # type: ignore[union-attr]
+        if role != self.req.sample_role or not self.rows.take(topic, index, stamp_ns):
+            return
+        if role == "image" and self.images.needed:  # type: ignore[union-attr]
+            self.images.add(msg, index)  # type: ignore[union-attr]
+
+
+def _read_stream(bag: OpenBag, roles: dict[str, list[Any]], streams: _Streams, progress: bool) -> None:
+    """One pass over the messages of the roles' topics (a topic may serve several roles)."""
+    by_topic: dict[str, list[str]] = {}
+    for role, conns in roles.items():
+        by_topic.setdefault(conns[0].topic, []).append(role)
+    conns = list({id(c): c for cs in roles.values() for c in cs}.values())
+    n_seen = dict.fromkeys(roles, 0)
+    bar = tqdm(total=sum(c.msgcount for c in conns), disable=not progress, desc=f"reading {bag.path.name}", unit="msg")
+    with bar:
+        for conn, recv, raw in raw_messages(bag, conns, bar):
+            topic_roles = by_topic[conn.topic]
+            msg = deserialize(bag, raw, conn, n_seen[topic_roles[0]])
+            stamp = header_stamp_ns(msg, recv)
+            for role in topic_roles:
+                index = n_seen[role]
+                n_seen[role] += 1
+                streams.take(role, conn.topic, index, msg, stamp)
+    if streams.images is not None:
+        streams.images.flush()
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# step 3: rows and the latest message of every stream at or before each
+
+
+def _associate(path: Path, rows: np.ndarray, series: dict[str, np.ndarray], sample_topic: str) -> tuple:
+    """Index into each stream per row (latest at or before it) and which rows have every stream."""
+    keep = np.ones(len(rows), dtype=bool)
+    lookups: dict[str, np.ndarray] = {}
+    for role, stamps in series.items():
+        idx = np.searchsorted(stamps, rows, side="right") - 1
+        lookups[role] = idx
+        keep &= idx >= 0
+    if not keep.any():
+        lacking = [r for r, idx in lookups.items() if not (idx >= 0).any()] or list(lookups)
+        raise VprfuseError(
+            f"{path}: none of the {len(rows)} sampled rows of {sample_topic!r} has a {'/'.join(lacking)} message "
+            f"at or before it; expected those topics to overlap in time"
+        )
+    return keep, lookups
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the reader
+
+
+def read_traverse(
+    path: str | os.PathLike[str],
+    image_topic: str | None,
+    odom_topic: str,
+    gt_topic: str | None = None,
+    descriptor_topic: str | None = None,
+    rate_hz: float | None = 10.0,
+    descriptor: str | None = None,
+    keep_images: bool | None = None,
+    progress: bool = False,
+) -> Traverse:
+    """Read a bag log as a :class:`Traverse` by the authors' frame sampling (module docstring).
+
+    Parameters
+    ----------
+    path : path-like
+        ROS1 ``.bag``, ROS2 bag folder, or ROS2 ``.db3`` / ``.mcap`` file.
+    image_topic : str or None
+        ``sensor_msgs/Image`` or ``CompressedImage`` topic; rows are sampled on its stamps. ``None`` samples on the
+        odometry stamps instead (a log without images; then no images or computed descriptors).
+    odom_topic : str
+        ``nav_msgs/Odometry`` (or ``PoseStamped`` / ``PoseWithCovarianceStamped``): ``odom_xyyaw``.
+    gt_topic : str, optional
+        Ground truth: ``Odometry``, ``PoseStamped``, ``PoseWithCovarianceStamped`` or ``NavSatFix`` (local ENU
+        metres, yaw from travel; see ``read_poses``): ``gt_xyyaw``.
+    descriptor_topic : str, optional
+        Precomputed descriptors, ``std_msgs/Float32MultiArray`` (stamped by receive time, as it has no header).
+    rate_hz : float or None
+        Sampling rate, Hz (10 as the paper); ``None`` keeps every image.
+    descriptor : str, optional
+        A :mod:`vprfuse.datasets.descriptors` registry name ("hog", "sad"): images become descriptors, computed in
+        batches of :data:`DESCRIPTOR_BATCH` while reading so that decoded images are not all held at once.
+    keep_images : bool, optional
+        Keep the decoded images; default True without ``descriptor``, False with it.
+    progress : bool
+        Show a tqdm bar over the messages read.
+
+    Returns
+    -------
+    Traverse
+        ``times_s`` are the sampled stamps as float64 seconds (``ns_to_seconds``: the nearest double, so about
+        0.24 µs resolution at epoch-scale stamps; a traverse written by ``write_bag`` reads back bitwise).
+        ``metadata``: ``source``, ``storage``, ``topics`` (role -> ``{"name", "type"}``), ``rate_hz``,
+        ``descriptor`` (the registry name, or for a descriptor topic the label its writer stored, else the topic),
+        ``sampled_on``, ``n_sampled`` and ``n_dropped`` (rows lacking a required topic).
+
+    Raises
+    ------
+    VprfuseError
+        Missing file, missing topic or one of the wrong type, corrupt or truncated bag, undecodable image, unsorted
+        or duplicate stamps, inconsistent image sizes or descriptor lengths, or no row left.
+    """
+    req = _request(image_topic, odom_topic, gt_topic, descriptor_topic, rate_hz, descriptor, keep_images)
+    with open_bag(path) as bag:
+        roles = _resolve_roles(bag, req)
+        streams = _Streams(bag, req, roles)
+        _read_stream(bag, roles, streams, progress)
+        return _assemble(bag, req, roles, streams)
+
+
+def _assemble(bag: OpenBag, req: _Request, roles: dict[str, list[Any]], streams: _Streams) -> Traverse:
+    """The traverse from what one pass collected: rows that have every stream, each stream at its row."""
+    p = bag.path
+    sample_topic = req.topics[req.sample_role]
+    if not streams.rows.rows_ns:
+        raise VprfuseError(f"{p}: topic {sample_topic!r} has no messages; expected at least one to sample rows on")
+    rows = np.array(streams.rows.rows_ns, dtype=np.int64)
+    pose_series: dict[str, PoseSeries] = {role: coll.finish(p) for role, coll in streams.poses.items()}
+    series = {role: s.stamps_ns for role, s in pose_series.items()}
+    desc_arr: np.ndarray | None = None
+    if streams.descriptors is not None:
+        series["descriptor"], desc_arr = streams.descriptors.finish(p)
+    keep, lookups = _associate(p, rows, series, sample_topic)
+
+    im = streams.images
+    images = np.concatenate(im.kept)[keep] if im is not None and im.keep and im.kept else None
+    if req.model is not None:
+        descriptors = np.concatenate(im.computed)[keep]  # type: ignore[union-attr]
+        desc_name: str | None = req.descriptor
+    elif desc_arr is not None:
+        descriptors = desc_arr[lookups["descriptor"][keep]]
+        desc_name = streams.descriptors.label or req.topics["descriptor"]  # type: ignore[union-attr]
+    else:
+        descriptors, desc_name = None, None
+    gt = pose_series.get("gt")
+    metadata: dict[str, Any] = {
+        "source": str(p),
+        "storage": bag.storage,
+        "topics": {role: {"name": conns[0].topic, "type": conns[0].msgtype} for role, conns in roles.items()},
+        "rate_hz": req.rate_hz,
+        "descriptor": desc_name,
+        "sampled_on": req.sample_role,
+        "n_sampled": int(len(rows)),
+        "n_dropped": int((~keep).sum()),
+    }
+    return Traverse(
+        times_s=ns_to_seconds(rows[keep]),
+        odom_xyyaw=pose_series["odom"].xyyaw[lookups["odom"][keep]],
+        gt_xyyaw=None if gt is None else gt.xyyaw[lookups["gt"][keep]],
+        descriptors=descriptors,
+        images=images,
+        metadata=metadata,
+    )
