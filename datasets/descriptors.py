@@ -40,7 +40,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, DataError
 
 __all__ = [
     "ImageDescriptor",
@@ -69,16 +69,16 @@ def check_images(images: Any, what: str = "images") -> np.ndarray:
 
     Raises
     ------
-    VprfuseError
+    DataError
         When the dtype is not uint8 or the shape is not one of the two above.
     """
     a = np.asarray(images)
     if a.dtype != np.uint8:
-        raise VprfuseError(f"{what}: dtype must be uint8, got {a.dtype}")
+        raise DataError(f"{what}: dtype must be uint8, got {a.dtype}")
     if not (a.ndim == 3 or (a.ndim == 4 and a.shape[-1] == 3)):
-        raise VprfuseError(f"{what}: shape must be (N, H, W) grey or (N, H, W, 3) BGR, got {a.shape}")
+        raise DataError(f"{what}: shape must be (N, H, W) grey or (N, H, W, 3) BGR, got {a.shape}")
     if a.shape[1] < 1 or a.shape[2] < 1:
-        raise VprfuseError(f"{what}: images must be at least 1x1 pixels, got {a.shape}")
+        raise DataError(f"{what}: images must be at least 1x1 pixels, got {a.shape}")
     return a
 
 
@@ -175,7 +175,7 @@ class ImageDescriptor(ABC):
 
 def _positive_int(value: Any, what: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise VprfuseError(f"argument {what!r}: expected a positive integer, got {value!r}")
+        raise ConfigError(f"argument {what!r}: expected a positive integer, got {value!r}")
     return int(value)
 
 
@@ -205,7 +205,7 @@ class SADDescriptor(ImageDescriptor):
         self.patch = _positive_int(patch, "patch")
         self.batch_size = _positive_int(batch_size, "batch_size")
         if self.width % self.patch or self.height % self.patch:
-            raise VprfuseError(
+            raise ConfigError(
                 f"argument 'patch': thumbnail {self.width}x{self.height} must be a multiple of patch={self.patch}"
             )
 
@@ -274,12 +274,12 @@ class HOGDescriptor(ImageDescriptor):
         self.batch_size = _positive_int(batch_size, "batch_size")
         for side, name in ((self.width, "width"), (self.height, "height")):
             if side < self.block or (side - self.block) % self.stride:
-                raise VprfuseError(
+                raise ConfigError(
                     f"argument {name!r}: {side} px must be >= block={self.block} and (size - block) a multiple "
                     f"of stride={self.stride}"
                 )
         if self.block % self.cell or self.block % self.stride:
-            raise VprfuseError(
+            raise ConfigError(
                 f"argument 'cell'/'stride': block={self.block} must be a multiple of cell={self.cell} "
                 f"and of stride={self.stride}"
             )
@@ -367,11 +367,11 @@ class TorchDescriptor(ImageDescriptor):
         import torch
 
         if not isinstance(module, torch.nn.Module):
-            raise VprfuseError(f"argument 'module': expected a torch.nn.Module, got {type(module).__name__}")
+            raise TypeError(f"argument 'module': expected a torch.nn.Module, got {type(module).__name__}")
         if preprocess is not None and not callable(preprocess):
-            raise VprfuseError(f"argument 'preprocess': expected a callable, got {type(preprocess).__name__}")
+            raise TypeError(f"argument 'preprocess': expected a callable, got {type(preprocess).__name__}")
         if not isinstance(name, str) or not name:
-            raise VprfuseError(f"argument 'name': expected a non-empty string, got {name!r}")
+            raise ConfigError(f"argument 'name': expected a non-empty string, got {name!r}")
         self.device = torch.device(device)
         self.module = module.to(self.device)
         self.preprocess = preprocess or default_preprocess
@@ -402,16 +402,16 @@ class TorchDescriptor(ImageDescriptor):
             self.module.train(was_training)
         if not isinstance(y, torch.Tensor) or y.ndim < 1 or y.shape[0] != images.shape[0]:
             shape = tuple(y.shape) if isinstance(y, torch.Tensor) else type(y).__name__
-            raise VprfuseError(
+            raise DataError(
                 f"descriptor {self.name!r}: module must return a tensor [n={images.shape[0]}, d], got {shape}"
             )
         out = y.reshape(y.shape[0], -1).detach().to("cpu", torch.float32).numpy()
         if self._dim is None:
             self._dim = int(out.shape[1])
         elif out.shape[1] != self._dim:
-            raise VprfuseError(f"descriptor {self.name!r}: module returned d={out.shape[1]}, expected dim={self._dim}")
+            raise DataError(f"descriptor {self.name!r}: module returned d={out.shape[1]}, expected dim={self._dim}")
         if not np.all(np.isfinite(out)):
-            raise VprfuseError(f"descriptor {self.name!r}: module returned NaN or infinite values")
+            raise DataError(f"descriptor {self.name!r}: module returned NaN or infinite values")
         return out
 
 
@@ -422,14 +422,15 @@ _REGISTRY: dict[str, Callable[..., ImageDescriptor]] = {"sad": SADDescriptor, "h
 def register_descriptor(name: str, factory: Callable[..., ImageDescriptor], overwrite: bool = False) -> None:
     """Make ``factory(**kwargs) -> ImageDescriptor`` available as ``get_descriptor(name, **kwargs)``.
 
-    Raises :class:`VprfuseError` when ``name`` is taken (unless ``overwrite``) or ``factory`` is not callable.
+    Raises :class:`~vprfuse.errors.ConfigError` when ``name`` is taken (unless ``overwrite``), ``TypeError`` when
+    ``factory`` is not callable.
     """
     if not isinstance(name, str) or not name:
-        raise VprfuseError(f"argument 'name': expected a non-empty string, got {name!r}")
+        raise ConfigError(f"argument 'name': expected a non-empty string, got {name!r}")
     if not callable(factory):
-        raise VprfuseError(f"argument 'factory': expected a callable, got {type(factory).__name__}")
+        raise TypeError(f"argument 'factory': expected a callable, got {type(factory).__name__}")
     if name in _REGISTRY and not overwrite:
-        raise VprfuseError(f"argument 'name': descriptor {name!r} is already registered (pass overwrite=True)")
+        raise ConfigError(f"argument 'name': descriptor {name!r} is already registered (pass overwrite=True)")
     _REGISTRY[name] = factory
 
 
@@ -445,7 +446,7 @@ def get_descriptor(name: str | ImageDescriptor, **kwargs: Any) -> ImageDescripto
 
     Raises
     ------
-    VprfuseError
+    ConfigError
         Unknown name (the message lists the available ones) or arguments the factory does not take.
     """
     if isinstance(name, ImageDescriptor):
@@ -453,13 +454,13 @@ def get_descriptor(name: str | ImageDescriptor, **kwargs: Any) -> ImageDescripto
     try:
         factory = _REGISTRY[name]
     except (KeyError, TypeError):
-        raise VprfuseError(
+        raise ConfigError(
             f"argument 'descriptor': unknown descriptor {name!r}; available: {', '.join(available_descriptors())}"
         ) from None
     try:
         desc = factory(**kwargs)
     except TypeError as exc:
-        raise VprfuseError(f"argument 'descriptor': bad arguments for {name!r}: {exc}") from None
+        raise ConfigError(f"argument 'descriptor': bad arguments for {name!r}: {exc}") from None
     if not isinstance(desc, ImageDescriptor):
-        raise VprfuseError(f"argument 'descriptor': factory for {name!r} returned {type(desc).__name__}")
+        raise TypeError(f"argument 'descriptor': factory for {name!r} returned {type(desc).__name__}")
     return desc

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, DataError
 
 if TYPE_CHECKING:
     from vprfuse.datasets.synthetic import TraversePair
@@ -28,7 +28,7 @@ def shared_data_root() -> Path:
 
 def _require(path: Path, what: str) -> Path:
     if not path.exists():
-        raise VprfuseError(f"{path}: {what} not found; set {DATA_ENV} to the folder holding the shared data")
+        raise DataError(f"{path}: {what} not found; set {DATA_ENV} to the folder holding the shared data")
     return path
 
 
@@ -77,7 +77,7 @@ def load_spedtest(technique: str, root: Path | None = None) -> SpedTestScores:
         sim = z["similarity"].astype(np.float64)
         correct = z["correct"].astype(bool)
     if sim.shape != correct.shape or sim.ndim != 2:
-        raise VprfuseError(f"{path}: fields 'similarity' {sim.shape} and 'correct' {correct.shape} must match")
+        raise DataError(f"{path}: fields 'similarity' {sim.shape} and 'correct' {correct.shape} must match")
     lo, hi = float(np.min(sim)), float(np.max(sim))
     dist = (hi - sim) / (hi - lo) if hi > lo else np.zeros_like(sim)
     return SpedTestScores(technique=technique, distances=dist, correct=correct)
@@ -94,7 +94,7 @@ def nordland_places(root: Path | None = None, reference: str = "summer", query: 
     qry_dir = _require(folder / query, f"Nordland season folder {query!r}")
     names = sorted({p.name for p in ref_dir.glob("*.png")} & {p.name for p in qry_dir.glob("*.png")})
     if not names:
-        raise VprfuseError(f"{folder}: no image names common to seasons {reference!r} and {query!r} (*.png)")
+        raise DataError(f"{folder}: no image names common to seasons {reference!r} and {query!r} (*.png)")
     return names
 
 
@@ -103,7 +103,7 @@ def _read_grey(path: Path) -> np.ndarray:
 
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if img is None:
-        raise VprfuseError(f"{path}: cannot decode image (expected a PNG)")
+        raise DataError(f"{path}: cannot decode image (expected a PNG)")
     return img
 
 
@@ -152,29 +152,31 @@ def load_nordland_pair(
 
     Raises
     ------
-    VprfuseError
-        Data absent (the message names the folder expected, see :data:`DATA_ENV`), or a bad argument.
+    DataError
+        Data absent (the message names the folder expected, see :data:`DATA_ENV`).
+    ConfigError
+        A bad argument.
     """
     from vprfuse.datasets.synthetic import TraversePair, simulate_wheel_odometry
     from vprfuse.datasets.traverse import Traverse
 
     if not (isinstance(spacing_m, int | float) and np.isfinite(spacing_m) and spacing_m > 0):
-        raise VprfuseError(f"argument 'spacing_m': expected a positive distance in metres, got {spacing_m!r}")
+        raise ConfigError(f"argument 'spacing_m': expected a positive distance in metres, got {spacing_m!r}")
     if not (isinstance(rate_hz, int | float) and np.isfinite(rate_hz) and rate_hz > 0):
-        raise VprfuseError(f"argument 'rate_hz': expected a positive rate in Hz, got {rate_hz!r}")
+        raise ConfigError(f"argument 'rate_hz': expected a positive rate in Hz, got {rate_hz!r}")
     if isinstance(start, bool) or not isinstance(start, int | np.integer) or start < 0:
-        raise VprfuseError(f"argument 'start': expected a non-negative integer, got {start!r}")
+        raise ConfigError(f"argument 'start': expected a non-negative integer, got {start!r}")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise VprfuseError(f"argument 'seed': expected a non-negative integer, got {seed!r}")
+        raise ConfigError(f"argument 'seed': expected a non-negative integer, got {seed!r}")
     folder = (root or shared_data_root()) / "nordland"
     names = nordland_places(root, reference, query)
     if start >= len(names):
-        raise VprfuseError(f"argument 'start': {start} is past the last of {len(names)} places in {folder}")
+        raise ConfigError(f"argument 'start': {start} is past the last of {len(names)} places in {folder}")
     if n_places is not None:
         if isinstance(n_places, bool) or not isinstance(n_places, int | np.integer) or n_places < 2:
-            raise VprfuseError(f"argument 'n_places': expected an integer >= 2 or None, got {n_places!r}")
+            raise ConfigError(f"argument 'n_places': expected an integer >= 2 or None, got {n_places!r}")
         if start + n_places > len(names):
-            raise VprfuseError(
+            raise ConfigError(
                 f"argument 'n_places': {n_places} places from start={start} exceed the {len(names)} in {folder}"
             )
         names = names[start : start + int(n_places)]
@@ -214,7 +216,7 @@ def load_nordland_pair(
         )
     shapes = {t.images.shape[1:] for t in traverses}
     if len(shapes) != 1:
-        raise VprfuseError(f"{folder}: seasons {reference!r} and {query!r} have different image sizes {sorted(shapes)}")
+        raise DataError(f"{folder}: seasons {reference!r} and {query!r} have different image sizes {sorted(shapes)}")
     return TraversePair(
         reference=traverses[0],
         query=traverses[1],

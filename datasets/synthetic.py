@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,7 +39,8 @@ import numpy as np
 from tqdm import tqdm
 
 from vprfuse.datasets.traverse import Traverse
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError
+from vprfuse.fileio import atomic_file
 
 __all__ = [
     "PRESETS",
@@ -159,12 +159,12 @@ _REFERENCE: dict[str, Any] = {
 
 
 def preset_spec(preset: str) -> PresetSpec:
-    """The :class:`PresetSpec` of ``preset``; :class:`VprfuseError` for an unknown name."""
+    """The :class:`PresetSpec` of ``preset``; :class:`~vprfuse.errors.ConfigError` for an unknown name."""
     try:
         return _SPECS[preset]
     except (KeyError, TypeError):
         expected = ", ".join(PRESETS)
-        raise VprfuseError(f"argument 'preset': unknown preset {preset!r}; expected one of {expected}") from None
+        raise ConfigError(f"argument 'preset': unknown preset {preset!r}; expected one of {expected}") from None
 
 
 def _rng(seed: int, preset: str, *stream: int) -> np.random.Generator:
@@ -174,7 +174,7 @@ def _rng(seed: int, preset: str, *stream: int) -> np.random.Generator:
 
 def _check_seed(seed: Any) -> int:
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise VprfuseError(f"argument 'seed': expected a non-negative integer, got {seed!r}")
+        raise ConfigError(f"argument 'seed': expected a non-negative integer, got {seed!r}")
     return int(seed)
 
 
@@ -267,7 +267,7 @@ def make_route(preset: str, seed: int = 0, length_m: float | None = None) -> Rou
     seed = _check_seed(seed)
     length = spec.length_m if length_m is None else float(length_m)
     if not np.isfinite(length) or length < 10.0:
-        raise VprfuseError(f"argument 'length_m': expected a route length >= 10 m, got {length_m!r}")
+        raise ConfigError(f"argument 'length_m': expected a route length >= 10 m, got {length_m!r}")
     rng = _rng(seed, preset, 0)
     if spec.kind == "office":
         aspect = rng.uniform(1.2, 2.2)
@@ -555,7 +555,7 @@ def simulate_wheel_odometry(
     """
     gt = np.asarray(gt_xyyaw, dtype=np.float64)
     if gt.ndim != 2 or gt.shape[1] != 3 or len(gt) < 1:
-        raise VprfuseError(f"argument 'gt_xyyaw': expected shape (N, 3) with N >= 1, got {gt.shape}")
+        raise ConfigError(f"argument 'gt_xyyaw': expected shape (N, 3) with N >= 1, got {gt.shape}")
 
     def signed(lo: float, hi: float) -> float:
         return float(rng.choice([-1.0, 1.0]) * rng.uniform(lo, hi))
@@ -773,7 +773,7 @@ def make_pair(
     spec = preset_spec(preset)
     if condition not in CONDITIONS:
         expected = ", ".join(CONDITIONS)
-        raise VprfuseError(f"argument 'condition': unknown condition {condition!r}; expected one of {expected}")
+        raise ConfigError(f"argument 'condition': unknown condition {condition!r}; expected one of {expected}")
     seed = _check_seed(seed)
     world = _make_world(preset, seed, length_m)
     length = world.route.length_m
@@ -851,16 +851,16 @@ def write_world(
     from vprfuse.datasets.bags import BagTopics, write_bag  # lazy: only this function needs rosbags
 
     if format not in _BAG_SUFFIX:
-        raise VprfuseError(f"argument 'format': expected one of {', '.join(_BAG_SUFFIX)}, got {format!r}")
+        raise ConfigError(f"argument 'format': expected one of {', '.join(_BAG_SUFFIX)}, got {format!r}")
     if image_format not in ("raw", "compressed"):
-        raise VprfuseError(f"argument 'image_format': expected 'raw' or 'compressed', got {image_format!r}")
+        raise ConfigError(f"argument 'image_format': expected 'raw' or 'compressed', got {image_format!r}")
     presets = [presets] if isinstance(presets, str) else list(presets)
     conditions = [conditions] if isinstance(conditions, str) else list(conditions)
     for p in presets:
         preset_spec(p)
     for c in conditions:
         if c not in CONDITIONS:
-            raise VprfuseError(
+            raise ConfigError(
                 f"argument 'conditions': unknown condition {c!r}; expected one of {', '.join(CONDITIONS)}"
             )
     out = Path(out_dir)
@@ -912,12 +912,6 @@ def write_world(
         "topics": {"image": topics.image, "odom": topics.odom, "gt": topics.gt},
         "pairs": entries,
     }
-    fd, tmp = tempfile.mkstemp(prefix=".manifest.", suffix=".tmp", dir=out)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(manifest, fh, indent=2)
-        os.replace(tmp, out / "manifest.json")
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_file(out / "manifest.json") as tmp:
+        tmp.write_text(json.dumps(manifest, indent=2))
     return written

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import DataError
+from vprfuse.fileio import atomic_file
 
 _FORMAT = "vprfuse-traverse/1"
 
@@ -83,17 +83,17 @@ class Traverse:
         return str(self.metadata.get("source", "<memory>"))
 
     def validate(self) -> None:
-        """Check shapes, finiteness and time order; raise :class:`VprfuseError` naming the field."""
+        """Check shapes, finiteness and time order; raise :class:`~vprfuse.errors.DataError` naming the field."""
         src = self.source
         t = self.times_s
         if t.ndim != 1:
-            raise VprfuseError(f"{src}: field 'times_s' must have shape (N,), got {t.shape}")
+            raise DataError(f"{src}: field 'times_s' must have shape (N,), got {t.shape}")
         n = t.shape[0]
         if not np.all(np.isfinite(t)):
-            raise VprfuseError(f"{src}: field 'times_s' has non-finite stamps at rows {_bad_rows(t)}")
+            raise DataError(f"{src}: field 'times_s' has non-finite stamps at rows {_bad_rows(t)}")
         if n > 1 and np.any(np.diff(t) <= 0):
             row = int(np.argmax(np.diff(t) <= 0)) + 1
-            raise VprfuseError(
+            raise DataError(
                 f"{src}: field 'times_s' must be strictly increasing; row {row} has {t[row]!r} "
                 f"after {t[row - 1]!r} (unsorted or duplicate stamps)"
             )
@@ -102,19 +102,19 @@ class Traverse:
             if a is None:
                 continue
             if a.shape != (n, 3):
-                raise VprfuseError(f"{src}: field '{name}' must have shape ({n}, 3), got {a.shape}")
+                raise DataError(f"{src}: field '{name}' must have shape ({n}, 3), got {a.shape}")
             if not np.all(np.isfinite(a)):
-                raise VprfuseError(f"{src}: field '{name}' has NaN or infinite values at rows {_bad_rows(a)}")
+                raise DataError(f"{src}: field '{name}' has NaN or infinite values at rows {_bad_rows(a)}")
         if self.descriptors is not None:
             d = self.descriptors
             if d.ndim != 2 or d.shape[0] != n:
-                raise VprfuseError(f"{src}: field 'descriptors' must have shape ({n}, d), got {d.shape}")
+                raise DataError(f"{src}: field 'descriptors' must have shape ({n}, d), got {d.shape}")
             if not np.all(np.isfinite(d)):
-                raise VprfuseError(f"{src}: field 'descriptors' has NaN or infinite values at rows {_bad_rows(d)}")
+                raise DataError(f"{src}: field 'descriptors' has NaN or infinite values at rows {_bad_rows(d)}")
         if self.images is not None:
             im = self.images
             if im.ndim not in (3, 4) or im.shape[0] != n or im.dtype != np.uint8:
-                raise VprfuseError(
+                raise DataError(
                     f"{src}: field 'images' must be uint8 of shape ({n}, H, W[, 3]), got {im.dtype} {im.shape}"
                 )
 
@@ -128,7 +128,7 @@ class Traverse:
     def gt_arclength_m(self) -> np.ndarray:
         """Cumulative ground-truth path length, shape (N,), metres; raises when there is no ground truth."""
         if self.gt_xyyaw is None:
-            raise VprfuseError(f"{self.source}: field 'gt_xyyaw' is missing; ground truth is needed here")
+            raise DataError(f"{self.source}: field 'gt_xyyaw' is missing; ground truth is needed here")
         return path_length_m(self.gt_xyyaw)
 
     @property
@@ -153,7 +153,7 @@ class Traverse:
 
     # ---- persistence ----
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the traverse as one ``.npz`` (atomically: temporary name, then rename)."""
+        """Write the traverse as one ``.npz``, whole or not at all (:func:`vprfuse.fileio.atomic_file`)."""
         path = Path(path)
         arrays: dict[str, np.ndarray] = {
             "format": np.array(_FORMAT),
@@ -165,15 +165,8 @@ class Traverse:
             a = getattr(self, name)
             if a is not None:
                 arrays[name] = a
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez_compressed(fh, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_file(path) as tmp, open(tmp, "wb") as fh:  # a handle: savez would append ".npz" to a name
+            np.savez_compressed(fh, **arrays)
         return path
 
     @classmethod
@@ -181,23 +174,23 @@ class Traverse:
         """Read a traverse written by :meth:`save` (``allow_pickle=False``)."""
         path = Path(path)
         if not path.exists():
-            raise VprfuseError(f"{path}: traverse file not found")
+            raise DataError(f"{path}: traverse file not found")
         try:
             with np.load(path, allow_pickle=False) as z:
                 files = set(z.files)
                 missing = [k for k in ("format", "times_s", "odom_xyyaw", "metadata_json") if k not in files]
                 if missing:
-                    raise VprfuseError(f"{path}: not a vprfuse traverse file; missing field(s) {', '.join(missing)}")
+                    raise DataError(f"{path}: not a vprfuse traverse file; missing field(s) {', '.join(missing)}")
                 if str(z["format"]) != _FORMAT:
-                    raise VprfuseError(f"{path}: field 'format' is {str(z['format'])!r}, expected {_FORMAT!r}")
+                    raise DataError(f"{path}: field 'format' is {str(z['format'])!r}, expected {_FORMAT!r}")
                 meta = json.loads(str(z["metadata_json"]))
                 meta["source"] = str(path)
                 opt = {k: (z[k] if k in files else None) for k in ("gt_xyyaw", "descriptors", "images")}
                 return cls(times_s=z["times_s"], odom_xyyaw=z["odom_xyyaw"], metadata=meta, **opt)
-        except VprfuseError:
+        except DataError:
             raise
         except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
-            raise VprfuseError(f"{path}: cannot read traverse file ({type(exc).__name__}: {exc})") from None
+            raise DataError(f"{path}: cannot read traverse file ({type(exc).__name__}: {exc})") from None
 
 
 def _bad_rows(a: np.ndarray, limit: int = 5) -> str:

@@ -1,4 +1,4 @@
-"""Bag logs in and out (datasets/bags.py): round trips through real rosbags writers/readers, sampling, real bags,
+"""Bag logs in and out (datasets/bags/): round trips through real rosbags writers/readers, sampling, real bags,
 and every kind of bad input."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from rosbags.typesys import Stores, get_typestore
 from vprfuse.datasets import bags
 from vprfuse.datasets.bags import traverse_reader
 from vprfuse.datasets.traverse import Traverse
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import BagError, ConfigError, DataError, VprfuseError
 
 T0_S = 1_714_741_164.0  # epoch-scale stamps, where float seconds cannot hold nanoseconds
 NS = 1_000_000_000
@@ -256,6 +256,44 @@ def test_interrupted_write_leaves_nothing(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         bags.write_bag(_traverse(n=30), tmp_path / "x", format="ros2-sqlite")
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("fmt", bags.FORMATS)
+def test_bags_are_written_through_the_atomic_helper(tmp_path, monkeypatch, fmt):
+    """While a bag is written only vprfuse.fileio's temporary sibling exists; the bag appears whole at the end."""
+    from vprfuse.fileio import temp_prefix
+
+    seen: list[list[str]] = []
+    original = bags.MessageBuilder.odometry
+
+    def watching(self, *args):
+        seen.append(sorted(x.name for x in tmp_path.iterdir()))
+        return original(self, *args)
+
+    monkeypatch.setattr(bags.MessageBuilder, "odometry", watching)
+    p = bags.write_bag(_traverse(n=3), _bag_path(tmp_path, "w", fmt), format=fmt)
+    assert all(len(names) == 1 and names[0].startswith(temp_prefix(p.name)) for names in seen)
+    assert sorted(x.name for x in tmp_path.iterdir()) == [p.name]
+    if fmt != "ros1":  # the storage file is named after the bag, as ROS 2 does
+        assert sorted(x.name for x in p.iterdir()) == sorted(
+            ["metadata.yaml", p.name + (".db3" if "sqlite" in fmt else ".mcap")]
+        )
+    assert bags.inspect(p).topics["/odom"].count == 3
+
+
+def test_errors_say_which_kind_of_mistake(tmp_path, small_bag):
+    """Bag problems are BagError, bad fields DataError, bad argument values ConfigError."""
+    with pytest.raises(BagError, match="not found"):
+        bags.inspect(tmp_path / "none.bag")
+    with pytest.raises(BagError, match="not in the bag"):
+        bags.read_traverse(small_bag, "/camera/image_raw", "/nope")
+    with pytest.raises(ConfigError, match="rate_hz"):
+        bags.read_traverse(small_bag, "/camera/image_raw", "/odom", rate_hz=0)
+    with pytest.raises(ConfigError, match="format"):
+        bags.write_bag(_traverse(n=3), tmp_path / "a.bag", format="ros3")
+    with pytest.raises(DataError, match="strictly increasing") as err:
+        bags.sample_indices(np.array([0, 5, 5]), 10.0)
+    assert not isinstance(err.value, BagError)
 
 
 def test_streams_left_out_when_topic_is_none(tmp_path):
@@ -744,7 +782,8 @@ def test_bad_arguments(tmp_path, small_bag):
     _one_line_error("argument 'image_format'", bags.write_bag, tr, tmp_path / "a.bag", image_format="jpeg")
     _one_line_error("needs a '.bag' file name", bags.write_bag, tr, tmp_path / "a.db3x")
     _one_line_error("ROS2 bag is a folder", bags.write_bag, tr, tmp_path / "b.bag", format="ros2-mcap")
-    _one_line_error("argument 'traverse'", bags.write_bag, {"times_s": []}, tmp_path / "c.bag")
+    with pytest.raises(TypeError, match="argument 'traverse'"):  # a programming error, not a user's
+        bags.write_bag({"times_s": []}, tmp_path / "c.bag")
     _one_line_error("distinct topics", bags.write_bag, tr, tmp_path / "d.bag", topics=bags.BagTopics(gt="/odom"))
     _one_line_error("argument 'rate_hz'", bags.read_traverse, small_bag, "/camera/image_raw", "/odom", rate_hz=-1)
     _one_line_error("argument 'rate_hz'", bags.read_traverse, small_bag, "/camera/image_raw", "/odom", rate_hz="fast")

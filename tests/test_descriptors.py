@@ -138,7 +138,7 @@ def test_registry() -> None:
         register_descriptor("sad", SADDescriptor)
     register_descriptor("sad-small", lambda **kw: SADDescriptor(width=16, height=8, patch=4, **kw))
     assert get_descriptor("sad-small").dim == 128
-    with pytest.raises(VprfuseError, match="callable"):
+    with pytest.raises(TypeError, match="callable"):  # a programming error, not a user's
         register_descriptor("x", 3)
 
 
@@ -195,7 +195,7 @@ def test_torch_plugin_custom_preprocess_and_errors(random_images: np.ndarray) ->
     assert out.shape == (len(random_images), 8)
     with pytest.raises(VprfuseError, match="expected dim=9"):
         TorchDescriptor(net, preprocess=prep, dim=9).compute(random_images)
-    with pytest.raises(VprfuseError, match="torch.nn.Module"):
+    with pytest.raises(TypeError, match="torch.nn.Module"):
         TorchDescriptor(lambda x: x)
     with pytest.raises(VprfuseError, match="must return a tensor"):
         TorchDescriptor(torch.nn.Identity(), preprocess=lambda im: torch.zeros(1, 3)).compute(random_images)

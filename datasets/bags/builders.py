@@ -18,7 +18,7 @@ from vprfuse.datasets.bags.convert.base import PLANAR_COVARIANCE_INDEX
 from vprfuse.datasets.bags.msgtypes import COMPRESSED_IMAGE, FLOAT32_ARRAY, IMAGE, ODOMETRY, PATH, POSE_STAMPED
 from vprfuse.datasets.bags.reader import typestore
 from vprfuse.datasets.bags.stamps import NS
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import DataError
 
 __all__ = ["MessageBuilder", "planar_covariance_36"]
 
@@ -112,7 +112,7 @@ class MessageBuilder:
         """``sensor_msgs/CompressedImage`` holding a lossless PNG of a mono or BGR uint8 image."""
         ok, buf = cv2.imencode(".png", np.ascontiguousarray(img))
         if not ok:  # pragma: no cover - OpenCV encodes any uint8 mono/BGR image
-            raise VprfuseError(f"image {seq}: OpenCV could not PNG-encode an image of shape {img.shape}")
+            raise DataError(f"image {seq}: OpenCV could not PNG-encode an image of shape {img.shape}")
         fmt = "mono8; png compressed" if img.ndim == 2 else "bgr8; png compressed bgr8"
         return self.types[COMPRESSED_IMAGE](
             header=self.header(seq, stamp_ns, frame), format=fmt, data=buf.reshape(-1).astype(np.uint8)

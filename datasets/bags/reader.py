@@ -17,7 +17,7 @@ from typing import Any
 from tqdm import tqdm
 
 from vprfuse.datasets.bags.stamps import header_stamp_ns
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import BagError, ConfigError
 
 __all__ = [
     "BagMessage",
@@ -59,7 +59,7 @@ def storage_of(path: Path) -> str:
         return "ros2-mcap"
     if path.suffix == ".db3":
         return "ros2-sqlite"
-    raise VprfuseError(
+    raise BagError(
         f"{path}: unrecognised bag; expected a ROS1 '.bag' file, a ROS2 bag folder (metadata.yaml) "
         f"or a ROS2 '.db3'/'.mcap' file"
     )
@@ -81,16 +81,16 @@ def open_bag(path: str | os.PathLike[str]) -> Iterator[OpenBag]:
 
     p = Path(path)
     if not p.exists():
-        raise VprfuseError(f"{p}: bag not found")
+        raise BagError(f"{p}: bag not found")
     storage = storage_of(p)
     if p.is_dir() and not (p / "metadata.yaml").exists():
-        raise VprfuseError(f"{p}: not a ROS2 bag folder; expected a 'metadata.yaml' in it")
+        raise BagError(f"{p}: not a ROS2 bag folder; expected a 'metadata.yaml' in it")
     try:
         reader = AnyReader([p], default_typestore=typestore(storage == "ros1"))
         reader.open()
     except Exception as exc:  # rosbags, apsw, mcap and OS errors alike
         detail = one_line(exc)
-        raise VprfuseError(f"{p}: cannot open bag ({detail}); expected an intact bag, truncated or corrupt?") from None
+        raise BagError(f"{p}: cannot open bag ({detail}); expected an intact bag, truncated or corrupt?") from None
     try:
         yield OpenBag(reader, p, storage)
     finally:
@@ -111,9 +111,7 @@ def raw_messages(bag: OpenBag, conns: list[Any], bar: tqdm | None = None) -> Ite
         except StopIteration:
             return
         except Exception as exc:
-            raise VprfuseError(
-                f"{bag.path}: bag is truncated or corrupt; cannot read messages ({one_line(exc)})"
-            ) from None
+            raise BagError(f"{bag.path}: bag is truncated or corrupt; cannot read messages ({one_line(exc)})") from None
         if bar is not None:
             bar.update(1)
         yield item
@@ -124,7 +122,7 @@ def deserialize(bag: OpenBag, raw: Any, conn: Any, index: int) -> Any:
     try:
         return bag.reader.deserialize(raw, conn.msgtype)
     except Exception as exc:
-        raise VprfuseError(
+        raise BagError(
             f"{bag.path}: topic {conn.topic!r} message {index} cannot be deserialised as {conn.msgtype} "
             f"({one_line(exc)}); the bag is corrupt"
         ) from None
@@ -138,15 +136,15 @@ def _topic_list(reader: Any) -> str:
 def resolve_topic(bag: OpenBag, topic: str, allowed: Sequence[str], role: str) -> list[Any]:
     """The connections of ``topic``, checked to exist and to have one of the ``allowed`` types."""
     if not isinstance(topic, str) or not topic:
-        raise VprfuseError(f"argument '{role}_topic': expected a topic name, got {topic!r}")
+        raise ConfigError(f"argument '{role}_topic': expected a topic name, got {topic!r}")
     conns = [c for c in bag.reader.connections if c.topic == topic]
     if not conns:
-        raise VprfuseError(
+        raise BagError(
             f"{bag.path}: {role} topic {topic!r} not in the bag; expected one of its topics: {_topic_list(bag.reader)}"
         )
     types = sorted({c.msgtype for c in conns})
     if any(t not in allowed for t in types):
-        raise VprfuseError(
+        raise BagError(
             f"{bag.path}: {role} topic {topic!r} has type {', '.join(types)}; expected {' or '.join(allowed)}"
         )
     return conns

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from vprfuse.datasets.bags.stamps import NS, check_increasing
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError
 
 __all__ = ["SAMPLE_TOLERANCE", "Sampler", "check_rate", "sample_indices"]
 
@@ -48,9 +48,9 @@ def check_rate(rate_hz: float | None) -> float | None:
     try:
         r = float(rate_hz)
     except (TypeError, ValueError):
-        raise VprfuseError(f"argument 'rate_hz': expected a positive number of Hz or None, got {rate_hz!r}") from None
+        raise ConfigError(f"argument 'rate_hz': expected a positive number of Hz or None, got {rate_hz!r}") from None
     if not math.isfinite(r) or r <= 0:
-        raise VprfuseError(f"argument 'rate_hz': expected a positive number of Hz or None, got {rate_hz!r}")
+        raise ConfigError(f"argument 'rate_hz': expected a positive number of Hz or None, got {rate_hz!r}")
     return r
 
 

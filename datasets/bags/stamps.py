@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import DataError
 
 __all__ = ["NS", "check_increasing", "header_stamp_ns", "ns_to_seconds", "seconds_to_ns"]
 
@@ -64,7 +64,7 @@ def check_increasing(stamps_ns: np.ndarray, path: Any, topic: str) -> None:
         d = np.diff(stamps_ns)
         if np.any(d <= 0):
             i = int(np.argmax(d <= 0)) + 1
-            raise VprfuseError(
+            raise DataError(
                 f"{path}: topic {topic!r} field 'header.stamp' must be strictly increasing; message {i} has "
                 f"{int(stamps_ns[i])} ns after {int(stamps_ns[i - 1])} ns (unsorted or duplicate stamps)"
             )

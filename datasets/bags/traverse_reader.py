@@ -30,7 +30,7 @@ from vprfuse.datasets.bags.reader import OpenBag, deserialize, open_bag, raw_mes
 from vprfuse.datasets.bags.sampling import SAMPLE_TOLERANCE, Sampler, check_rate
 from vprfuse.datasets.bags.stamps import check_increasing, header_stamp_ns, ns_to_seconds
 from vprfuse.datasets.traverse import Traverse
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import BagError, ConfigError, DataError
 
 __all__ = ["DESCRIPTOR_BATCH", "SAMPLE_TOLERANCE", "read_traverse"]
 
@@ -66,13 +66,13 @@ def _request(
 ) -> _Request:
     rate = check_rate(rate_hz)
     if descriptor is not None and descriptor_topic is not None:
-        raise VprfuseError("arguments 'descriptor' and 'descriptor_topic': give one source of descriptors, not both")
+        raise ConfigError("arguments 'descriptor' and 'descriptor_topic': give one source of descriptors, not both")
     if image_topic is None and descriptor is not None:
-        raise VprfuseError("argument 'descriptor': needs images to describe, but 'image_topic' is None")
+        raise ConfigError("argument 'descriptor': needs images to describe, but 'image_topic' is None")
     if keep_images is None:
         keep_images = descriptor is None and image_topic is not None
     if keep_images and image_topic is None:
-        raise VprfuseError("argument 'keep_images': there are no images to keep when 'image_topic' is None")
+        raise ConfigError("argument 'keep_images': there are no images to keep when 'image_topic' is None")
     model = None
     if descriptor is not None:
         from vprfuse.datasets.descriptors import get_descriptor  # lazy: the descriptor stack is optional here
@@ -106,7 +106,7 @@ class _RowSampler:
     def take(self, topic: str, index: int, stamp_ns: int) -> bool:
         """Whether message ``index`` (stamp ``stamp_ns``) becomes a row."""
         if self.prev_ns is not None and stamp_ns <= self.prev_ns:
-            raise VprfuseError(
+            raise DataError(
                 f"{self.path}: topic {topic!r} field 'header.stamp' must be strictly increasing; message "
                 f"{index} has {stamp_ns} ns after {self.prev_ns} ns (unsorted or duplicate stamps)"
             )
@@ -139,7 +139,7 @@ class _Images:
         if self.shape is None:
             self.shape = img.shape
         elif img.shape != self.shape:
-            raise VprfuseError(
+            raise DataError(
                 f"{self.path}: topic {self.topic!r} message {index} field 'data': image of shape "
                 f"{img.shape}, expected {self.shape} like the first sampled image"
             )
@@ -182,7 +182,7 @@ class _Descriptors:
         check_increasing(ds, path, self.topic)
         lengths = {len(r) for r in self.rows}
         if len(lengths) > 1:
-            raise VprfuseError(
+            raise DataError(
                 f"{path}: topic {self.topic!r} field 'data': descriptors of lengths {sorted(lengths)}; "
                 f"expected one length"
             )
@@ -252,7 +252,7 @@ def _associate(path: Path, rows: np.ndarray, series: dict[str, np.ndarray], samp
         keep &= idx >= 0
     if not keep.any():
         lacking = [r for r, idx in lookups.items() if not (idx >= 0).any()] or list(lookups)
-        raise VprfuseError(
+        raise DataError(
             f"{path}: none of the {len(rows)} sampled rows of {sample_topic!r} has a {'/'.join(lacking)} message "
             f"at or before it; expected those topics to overlap in time"
         )
@@ -311,9 +311,13 @@ def read_traverse(
 
     Raises
     ------
-    VprfuseError
-        Missing file, missing topic or one of the wrong type, corrupt or truncated bag, undecodable image, unsorted
-        or duplicate stamps, inconsistent image sizes or descriptor lengths, or no row left.
+    BagError
+        Missing file, missing topic or one of the wrong type, corrupt, truncated or damaged bag.
+    DataError
+        Undecodable image, unsorted or duplicate stamps, inconsistent image sizes or descriptor lengths, or no row
+        left.
+    ConfigError
+        A bad argument value.
     """
     req = _request(image_topic, odom_topic, gt_topic, descriptor_topic, rate_hz, descriptor, keep_images)
     with open_bag(path) as bag:
@@ -328,7 +332,7 @@ def _assemble(bag: OpenBag, req: _Request, roles: dict[str, list[Any]], streams:
     p = bag.path
     sample_topic = req.topics[req.sample_role]
     if not streams.rows.rows_ns:
-        raise VprfuseError(f"{p}: topic {sample_topic!r} has no messages; expected at least one to sample rows on")
+        raise BagError(f"{p}: topic {sample_topic!r} has no messages; expected at least one to sample rows on")
     rows = np.array(streams.rows.rows_ns, dtype=np.int64)
     pose_series: dict[str, PoseSeries] = {role: coll.finish(p) for role, coll in streams.poses.items()}
     series = {role: s.stamps_ns for role, s in pose_series.items()}

@@ -14,7 +14,7 @@ from vprfuse.datasets.bags.msgtypes import COMPRESSED_IMAGE, FLOAT32_ARRAY, IMAG
 from vprfuse.datasets.bags.stamps import seconds_to_ns
 from vprfuse.datasets.bags.writer import check_bag_path, open_writer
 from vprfuse.datasets.traverse import Traverse
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, DataError
 
 __all__ = ["BagTopics", "write_bag"]
 
@@ -50,28 +50,26 @@ class _Stream:
 
 def _check(traverse: Traverse, image_format: str, topics: BagTopics) -> None:
     if not isinstance(traverse, Traverse):
-        raise VprfuseError(f"argument 'traverse': expected a Traverse, got {type(traverse).__name__}")
+        raise TypeError(f"argument 'traverse': expected a Traverse, got {type(traverse).__name__}")
     traverse.validate()
     if image_format not in IMAGE_FORMATS:
-        raise VprfuseError(f"argument 'image_format': expected one of {', '.join(IMAGE_FORMATS)}, got {image_format!r}")
+        raise ConfigError(f"argument 'image_format': expected one of {', '.join(IMAGE_FORMATS)}, got {image_format!r}")
     if not isinstance(topics, BagTopics):
-        raise VprfuseError(f"argument 'topics': expected a BagTopics, got {type(topics).__name__}")
+        raise TypeError(f"argument 'topics': expected a BagTopics, got {type(topics).__name__}")
     if not isinstance(topics.odom, str) or not topics.odom:
-        raise VprfuseError("argument 'topics': field 'odom' must be a topic name; odometry is always written")
+        raise ConfigError("argument 'topics': field 'odom' must be a topic name; odometry is always written")
 
 
 def _streams(traverse: Traverse, topics: BagTopics, image_format: str) -> list[_Stream]:
     """The streams to write: those with a topic that the traverse has, checked to have distinct topics."""
     t_s = traverse.times_s
     if len(t_s) and (t_s[0] < 0 or t_s[-1] >= 2**31):
-        raise VprfuseError(f"{traverse.source}: field 'times_s' must lie in [0, 2**31) s for ROS stamps")
+        raise DataError(f"{traverse.source}: field 'times_s' must lie in [0, 2**31) s for ROS stamps")
     streams: list[_Stream] = []
     if topics.image is not None and traverse.images is not None:
         im = traverse.images
         if not (im.ndim == 3 or (im.ndim == 4 and im.shape[3] == 3)):
-            raise VprfuseError(
-                f"{traverse.source}: field 'images' must be mono (N,H,W) or BGR (N,H,W,3), got {im.shape}"
-            )
+            raise DataError(f"{traverse.source}: field 'images' must be mono (N,H,W) or BGR (N,H,W,3), got {im.shape}")
         streams.append(_Stream("image", topics.image, COMPRESSED_IMAGE if image_format == "compressed" else IMAGE))
     streams.append(_Stream("odom", topics.odom, ODOMETRY))
     if topics.gt is not None and traverse.gt_xyyaw is not None:
@@ -80,7 +78,7 @@ def _streams(traverse: Traverse, topics: BagTopics, image_format: str) -> list[_
         streams.append(_Stream("descriptor", topics.descriptor, FLOAT32_ARRAY))
     names = [s.topic for s in streams]
     if len(set(names)) != len(names):
-        raise VprfuseError(f"argument 'topics': streams must have distinct topics, got {names}")
+        raise ConfigError(f"argument 'topics': streams must have distinct topics, got {names}")
     return streams
 
 

@@ -12,8 +12,6 @@ the bag appears at its path only once it is complete (an error or an interrupt l
 from __future__ import annotations
 
 import os
-import shutil
-import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -21,7 +19,8 @@ from typing import Any
 
 from vprfuse.datasets.bags.builders import MessageBuilder
 from vprfuse.datasets.bags.msgtypes import FORMATS
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError
+from vprfuse.fileio import atomic_dir, atomic_file
 
 __all__ = ["BagWriter", "check_bag_path", "open_writer"]
 
@@ -49,14 +48,14 @@ class BagWriter:
 def check_bag_path(path: str | os.PathLike[str], format: str, overwrite: bool = False) -> Path:
     """``path`` checked to suit ``format`` (a ``.bag`` file for ROS1, a folder for ROS2) and to be free."""
     if format not in FORMATS:
-        raise VprfuseError(f"argument 'format': expected one of {', '.join(FORMATS)}, got {format!r}")
+        raise ConfigError(f"argument 'format': expected one of {', '.join(FORMATS)}, got {format!r}")
     p = Path(path)
     if format == "ros1" and p.suffix != ".bag":
-        raise VprfuseError(f"{p}: a ROS1 bag needs a '.bag' file name (readers tell ROS1 from ROS2 by it)")
+        raise ConfigError(f"{p}: a ROS1 bag needs a '.bag' file name (readers tell ROS1 from ROS2 by it)")
     if format != "ros1" and p.suffix == ".bag":
-        raise VprfuseError(f"{p}: a ROS2 bag is a folder; expected a name not ending in '.bag'")
+        raise ConfigError(f"{p}: a ROS2 bag is a folder; expected a name not ending in '.bag'")
     if (p.exists() or p.is_symlink()) and not overwrite:
-        raise VprfuseError(f"{p}: already exists; pass overwrite=True to replace it")
+        raise ConfigError(f"{p}: already exists; pass overwrite=True to replace it")
     return p
 
 
@@ -81,20 +80,19 @@ def open_writer(path: str | os.PathLike[str], format: str = "ros1", overwrite: b
     from rosbags.rosbag2 import Writer as Writer2
 
     p = check_bag_path(path, format, overwrite)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent))
-    target = tmp / p.name
-    try:
-        if format == "ros1":
-            writer: Any = Writer1(target)
-        else:
-            plugin = StoragePlugin.MCAP if format == "ros2-mcap" else StoragePlugin.SQLITE3
-            writer = Writer2(target, version=9, storage_plugin=plugin)
-        with writer:
+    if format == "ros1":
+        with atomic_file(p) as tmp:
+            tmp.unlink()  # rosbags creates the file itself
+            with Writer1(tmp) as writer:
+                yield BagWriter(writer, format)
+        return
+    plugin = StoragePlugin.MCAP if format == "ros2-mcap" else StoragePlugin.SQLITE3
+    with atomic_dir(p, replace=overwrite) as tmp:
+        # rosbags names the storage file after the bag folder: write the bag as tmp/<name>, then lift its files
+        # into tmp, which becomes <name>
+        staged = tmp / p.name
+        with Writer2(staged, version=9, storage_plugin=plugin) as writer:
             yield BagWriter(writer, format)
-        if p.exists() or p.is_symlink():
-            old = tmp / ".replaced"
-            os.rename(p, old)
-        os.rename(target, p)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        for f in staged.iterdir():
+            f.rename(tmp / f.name)
+        staged.rmdir()

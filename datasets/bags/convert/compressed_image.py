@@ -12,7 +12,7 @@ import numpy as np
 
 from vprfuse.datasets.bags.convert.base import ImageConverter
 from vprfuse.datasets.bags.msgtypes import COMPRESSED_IMAGE
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import DataError
 
 
 def read(msg: Any, where: str) -> np.ndarray:
@@ -23,15 +23,13 @@ def read(msg: Any, where: str) -> np.ndarray:
     except cv2.error:
         img = None
     if img is None:
-        raise VprfuseError(f"{where} field 'data': undecodable compressed image (format {msg.format!r})")
+        raise DataError(f"{where} field 'data': undecodable compressed image (format {msg.format!r})")
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
     if img.dtype == np.uint16:
         img = (img >> 8).astype(np.uint8)
     if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (3, 4)):
-        raise VprfuseError(
-            f"{where} field 'data': expected an 8/16-bit mono or colour image, got {img.dtype} {img.shape}"
-        )
+        raise DataError(f"{where} field 'data': expected an 8/16-bit mono or colour image, got {img.dtype} {img.shape}")
     if img.ndim == 3 and img.shape[2] == 4:
         img = img[:, :, :3]  # BGRA -> BGR
     return np.ascontiguousarray(img)

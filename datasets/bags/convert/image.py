@@ -12,7 +12,7 @@ import numpy as np
 
 from vprfuse.datasets.bags.convert.base import ImageConverter
 from vprfuse.datasets.bags.msgtypes import IMAGE
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import DataError
 
 __all__ = ["CONVERTER", "ENCODINGS", "read"]
 
@@ -42,13 +42,13 @@ def read(msg: Any, where: str) -> np.ndarray:
     """The image of one message as uint8 mono (H, W) or BGR (H, W, 3); ``where`` prefixes error messages."""
     enc = str(msg.encoding)
     if enc not in ENCODINGS:
-        raise VprfuseError(f"{where} field 'encoding' is {enc!r}; expected one of {', '.join(ENCODINGS)}")
+        raise DataError(f"{where} field 'encoding' is {enc!r}; expected one of {', '.join(ENCODINGS)}")
     ch, nbytes, order = ENCODINGS[enc]
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     row_bytes = w * ch * nbytes
     data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
     if h <= 0 or w <= 0 or step < row_bytes or data.size < h * step:
-        raise VprfuseError(
+        raise DataError(
             f"{where}: undecodable image; expected height*step = {h}*{step} >= {h * row_bytes} bytes with "
             f"step >= width*{ch * nbytes} = {row_bytes}, got {data.size} bytes"
         )
