@@ -15,6 +15,36 @@ from vprfuse.errors import DataError
 from vprfuse.fileio import atomic_file
 
 _FORMAT = "vprfuse-traverse/1"
+#: Fields a traverse file may leave out (files written before ``odom_covariance`` existed still load).
+_OPTIONAL = ("gt_xyyaw", "descriptors", "images", "odom_covariance")
+
+
+def covariance_problem(cov: np.ndarray) -> tuple[str, np.ndarray] | None:
+    """What is wrong with stacked covariances, and where, or None when each is a covariance.
+
+    Parameters
+    ----------
+    cov : ndarray, shape (N, k, k)
+
+    Returns
+    -------
+    (str, ndarray of int) or None
+        ``("has NaN or infinite values" | "is not symmetric" | "is not positive semi-definite", bad rows)``.
+        Symmetry is tested to 1e-6 and the smallest eigenvalue to -1e-9, both relative to the largest entry of
+        each matrix, so float rounding in a driver passes.
+    """
+    c = np.asarray(cov, dtype=np.float64)
+    finite = np.isfinite(c).all(axis=(1, 2))
+    if not finite.all():
+        return "has NaN or infinite values", np.flatnonzero(~finite)
+    scale = np.abs(c).max(axis=(1, 2), initial=0.0)
+    asym = np.abs(c - np.swapaxes(c, 1, 2)).max(axis=(1, 2), initial=0.0) > 1e-6 * scale
+    if asym.any():
+        return "is not symmetric", np.flatnonzero(asym)
+    low = np.linalg.eigvalsh(0.5 * (c + np.swapaxes(c, 1, 2)))[:, 0] < -1e-9 * scale
+    if low.any():
+        return "is not positive semi-definite", np.flatnonzero(low)
+    return None
 
 
 def path_length_m(xy: np.ndarray) -> np.ndarray:
@@ -55,6 +85,10 @@ class Traverse:
         uint8 images (mono or BGR).
     metadata : dict
         JSON-serialisable facts: ``source``, ``topics``, ``descriptor``, ``rate_hz`` and anything else.
+    odom_covariance : ndarray, shape (N, 3, 3), optional
+        Covariance of the odometry *pose* at each row, as ``nav_msgs/Odometry`` publishes it: the (x, y, yaw)
+        rows/columns of its 6x6 ``pose.covariance`` (m², m·rad, rad²), symmetric positive semi-definite. For a
+        drifting odometry it grows along the log; the localizers turn it into per-step noise.
     """
 
     times_s: np.ndarray
@@ -63,6 +97,7 @@ class Traverse:
     descriptors: np.ndarray | None = None
     images: np.ndarray | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
+    odom_covariance: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.times_s = np.asarray(self.times_s, dtype=np.float64)
@@ -73,6 +108,8 @@ class Traverse:
             self.descriptors = np.asarray(self.descriptors)
         if self.images is not None:
             self.images = np.asarray(self.images)
+        if self.odom_covariance is not None:
+            self.odom_covariance = np.asarray(self.odom_covariance, dtype=np.float64)
         self.validate()
 
     def __len__(self) -> int:
@@ -117,6 +154,13 @@ class Traverse:
                 raise DataError(
                     f"{src}: field 'images' must be uint8 of shape ({n}, H, W[, 3]), got {im.dtype} {im.shape}"
                 )
+        if self.odom_covariance is not None:
+            c = self.odom_covariance
+            if c.shape != (n, 3, 3):
+                raise DataError(f"{src}: field 'odom_covariance' must have shape ({n}, 3, 3), got {c.shape}")
+            bad = covariance_problem(c)
+            if bad is not None:
+                raise DataError(f"{src}: field 'odom_covariance' {bad[0]} at rows {_row_list(bad[1])}")
 
     # ---- derived quantities ----
     @property
@@ -149,6 +193,7 @@ class Traverse:
             descriptors=take(self.descriptors),
             images=take(self.images),
             metadata=dict(self.metadata),
+            odom_covariance=take(self.odom_covariance),
         )
 
     # ---- persistence ----
@@ -161,7 +206,7 @@ class Traverse:
             "odom_xyyaw": self.odom_xyyaw,
             "metadata_json": np.array(json.dumps(self.metadata, sort_keys=True, default=_json_default)),
         }
-        for name in ("gt_xyyaw", "descriptors", "images"):
+        for name in _OPTIONAL:
             a = getattr(self, name)
             if a is not None:
                 arrays[name] = a
@@ -185,7 +230,7 @@ class Traverse:
                     raise DataError(f"{path}: field 'format' is {str(z['format'])!r}, expected {_FORMAT!r}")
                 meta = json.loads(str(z["metadata_json"]))
                 meta["source"] = str(path)
-                opt = {k: (z[k] if k in files else None) for k in ("gt_xyyaw", "descriptors", "images")}
+                opt = {k: (z[k] if k in files else None) for k in _OPTIONAL}
                 return cls(times_s=z["times_s"], odom_xyyaw=z["odom_xyyaw"], metadata=meta, **opt)
         except DataError:
             raise
@@ -195,7 +240,10 @@ class Traverse:
 
 def _bad_rows(a: np.ndarray, limit: int = 5) -> str:
     finite = np.isfinite(a) if a.ndim == 1 else np.isfinite(a).all(axis=tuple(range(1, a.ndim)))
-    rows = np.flatnonzero(~finite)
+    return _row_list(np.flatnonzero(~finite), limit)
+
+
+def _row_list(rows: np.ndarray, limit: int = 5) -> str:
     text = ", ".join(str(int(r)) for r in rows[:limit])
     return text + (", ..." if len(rows) > limit else "")
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from vprfuse.datasets.traverse import Traverse, path_length_m
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import DataError, VprfuseError
 
 
 def _traverse(n=20, with_images=True):
@@ -56,3 +56,38 @@ def test_missing_fields_and_missing_file(tmp_path):
     trunc.write_bytes(trunc.read_bytes()[:100])
     with pytest.raises(VprfuseError, match="cannot read"):
         Traverse.load(trunc)
+
+
+def _covariances(n: int) -> np.ndarray:
+    c = np.zeros((n, 3, 3))
+    c[:, [0, 1, 2], [0, 1, 2]] = 1e-3 * (1 + np.arange(n))[:, None]
+    c[:, 0, 1] = c[:, 1, 0] = 2e-4
+    return c
+
+
+def test_odometry_covariance_round_trips_and_is_sliced(tmp_path):
+    tr = _traverse()
+    tr.odom_covariance = _covariances(len(tr))
+    tr.validate()
+    back = Traverse.load(tr.save(tmp_path / "c.npz"))
+    np.testing.assert_array_equal(back.odom_covariance, tr.odom_covariance)
+    np.testing.assert_array_equal(back.subset(np.arange(3, 9)).odom_covariance, tr.odom_covariance[3:9])
+    assert Traverse.load(_traverse().save(tmp_path / "n.npz")).odom_covariance is None
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda c: c[:, :2], r"must have shape \(20, 3, 3\)"),
+        (lambda c: np.where(np.arange(20)[:, None, None] == 4, np.nan, c), "NaN or infinite values at rows 4"),
+        (lambda c: c + np.where(np.arange(20)[:, None, None] == 6, np.triu(np.ones((3, 3)), 1), 0), "not symmetric"),
+        (
+            lambda c: c - np.where(np.arange(20)[:, None, None] == 9, np.eye(3), 0),
+            "not positive semi-definite at rows 9",
+        ),
+    ],
+)
+def test_a_bad_odometry_covariance_names_the_field(change, message):
+    tr = _traverse()
+    with pytest.raises(DataError, match=f"field 'odom_covariance'.*{message}"):
+        Traverse(tr.times_s, tr.odom_xyyaw, odom_covariance=change(_covariances(len(tr))))

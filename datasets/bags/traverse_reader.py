@@ -29,7 +29,7 @@ from vprfuse.datasets.bags.poses import PoseCollector, PoseSeries
 from vprfuse.datasets.bags.reader import OpenBag, deserialize, open_bag, raw_messages, resolve_topic
 from vprfuse.datasets.bags.sampling import SAMPLE_TOLERANCE, Sampler, check_rate
 from vprfuse.datasets.bags.stamps import check_increasing, header_stamp_ns, ns_to_seconds
-from vprfuse.datasets.traverse import Traverse
+from vprfuse.datasets.traverse import Traverse, covariance_problem
 from vprfuse.errors import BagError, ConfigError, DataError
 
 __all__ = ["DESCRIPTOR_BATCH", "SAMPLE_TOLERANCE", "read_traverse"]
@@ -49,6 +49,7 @@ class _Request:
     model: Any  # an ImageDescriptor or None
     descriptor: str | None
     keep_images: bool
+    read_covariance: bool
 
     @property
     def sample_role(self) -> str:
@@ -63,6 +64,7 @@ def _request(
     rate_hz: float | None,
     descriptor: str | None,
     keep_images: bool | None,
+    read_covariance: bool,
 ) -> _Request:
     rate = check_rate(rate_hz)
     if descriptor is not None and descriptor_topic is not None:
@@ -79,7 +81,8 @@ def _request(
 
         model = get_descriptor(descriptor)
     topics = {"image": image_topic, "odom": odom_topic, "gt": gt_topic, "descriptor": descriptor_topic}
-    return _Request({r: t for r, t in topics.items() if t is not None}, rate, model, descriptor, bool(keep_images))
+    asked = {r: t for r, t in topics.items() if t is not None}
+    return _Request(asked, rate, model, descriptor, bool(keep_images), bool(read_covariance))
 
 
 _ALLOWED = {"image": IMAGE_TYPES, "odom": ODOM_TYPES, "gt": GT_TYPES, "descriptor": DESCRIPTOR_TYPES}
@@ -273,6 +276,7 @@ def read_traverse(
     descriptor: str | None = None,
     keep_images: bool | None = None,
     progress: bool = False,
+    read_covariance: bool = True,
 ) -> Traverse:
     """Read a bag log as a :class:`Traverse` by the authors' frame sampling (module docstring).
 
@@ -299,6 +303,10 @@ def read_traverse(
         Keep the decoded images; default True without ``descriptor``, False with it.
     progress : bool
         Show a tqdm bar over the messages read.
+    read_covariance : bool
+        Fill ``odom_covariance`` from the odometry's pose covariance (``Odometry``, ``PoseWithCovarianceStamped``)
+        unless it is zero in every message; False leaves it None (for a log whose covariance is not a pose
+        covariance).
 
     Returns
     -------
@@ -307,7 +315,8 @@ def read_traverse(
         0.24 µs resolution at epoch-scale stamps; a traverse written by ``write_bag`` reads back bitwise).
         ``metadata``: ``source``, ``storage``, ``topics`` (role -> ``{"name", "type"}``), ``rate_hz``,
         ``descriptor`` (the registry name, or for a descriptor topic the label its writer stored, else the topic),
-        ``sampled_on``, ``n_sampled`` and ``n_dropped`` (rows lacking a required topic).
+        ``sampled_on``, ``n_sampled`` and ``n_dropped`` (rows lacking a required topic). ``odom_covariance`` is
+        the (x, y, yaw) block of the odometry message at each row.
 
     Raises
     ------
@@ -319,7 +328,9 @@ def read_traverse(
     ConfigError
         A bad argument value.
     """
-    req = _request(image_topic, odom_topic, gt_topic, descriptor_topic, rate_hz, descriptor, keep_images)
+    req = _request(
+        image_topic, odom_topic, gt_topic, descriptor_topic, rate_hz, descriptor, keep_images, read_covariance
+    )
     with open_bag(path) as bag:
         roles = _resolve_roles(bag, req)
         streams = _Streams(bag, req, roles)
@@ -352,6 +363,7 @@ def _assemble(bag: OpenBag, req: _Request, roles: dict[str, list[Any]], streams:
     else:
         descriptors, desc_name = None, None
     gt = pose_series.get("gt")
+    odom_cov = _odometry_covariance(p, req.topics["odom"], pose_series["odom"]) if req.read_covariance else None
     metadata: dict[str, Any] = {
         "source": str(p),
         "storage": bag.storage,
@@ -369,4 +381,19 @@ def _assemble(bag: OpenBag, req: _Request, roles: dict[str, list[Any]], streams:
         descriptors=descriptors,
         images=images,
         metadata=metadata,
+        odom_covariance=None if odom_cov is None else odom_cov[lookups["odom"][keep]],
     )
+
+
+def _odometry_covariance(path: Path, topic: str, series: PoseSeries) -> np.ndarray | None:
+    """The odometry's (x, y, yaw) pose covariance per message, checked; None where the type has none or all are 0."""
+    cov = series.covariance
+    if cov is None or not cov.any():
+        return None
+    bad = covariance_problem(cov)
+    if bad is not None:
+        raise DataError(
+            f"{path}: topic {topic!r} message {int(bad[1][0])} field 'pose.covariance': its (x, y, yaw) block "
+            f"{bad[0]}; expected a pose covariance (read_covariance=False leaves it out)"
+        )
+    return cov

@@ -88,7 +88,8 @@ def _message(build: MessageBuilder, stream: _Stream, traverse: Traverse, i: int,
         img = traverse.images[i]  # type: ignore[index]
         return build.compressed_image(i, ns, img) if stream.msgtype == COMPRESSED_IMAGE else build.image(i, ns, img)
     if stream.role == "odom":
-        return build.odometry(i, ns, "odom", traverse.odom_xyyaw[i])
+        cov = None if traverse.odom_covariance is None else traverse.odom_covariance[i]
+        return build.odometry(i, ns, "odom", traverse.odom_xyyaw[i], cov)
     if stream.role == "gt":
         return build.odometry(i, ns, "map", traverse.gt_xyyaw[i])  # type: ignore[index]
     return build.float32_array(traverse.descriptors[i], str(traverse.metadata.get("descriptor") or ""))  # type: ignore[index]
@@ -108,7 +109,8 @@ def write_bag(
     One message per row on each stream, all stamped (header and receive time) with ``times_s`` in integer
     nanoseconds (``seconds_to_ns``): images as ``sensor_msgs/Image`` ``mono8``/``bgr8`` or, with
     ``image_format="compressed"``, ``sensor_msgs/CompressedImage`` PNG (lossless); odometry and ground truth as
-    ``nav_msgs/Odometry`` (frames ``odom`` and ``map``, child ``base_link``, zero covariance and twist);
+    ``nav_msgs/Odometry`` (frames ``odom`` and ``map``, child ``base_link``, zero twist; the odometry carries
+    ``odom_covariance`` in its (x, y, yaw) pose covariance where the traverse has one, else zeros);
     descriptors as ``std_msgs/Float32MultiArray`` (float32; ``layout.dim[0].label`` holds
     ``metadata["descriptor"]``). A stream whose topic is ``None`` in ``topics``, or that the traverse lacks, is left
     out.

@@ -69,6 +69,8 @@ def observe(
         Both with descriptors of the same dimension; the reference must have ground-truth poses (the VPR fix of a
         query is the matched reference pose). The query's ground truth, when present, adds the ``"oracle"`` gate
         (labels of docs/paper.md §2, ``<=`` tolerance) and enables metrics.
+        The query's ``odom_covariance``, when the bag carried one, becomes the observations' (the localizers
+        then derive the odometry noise from it, see :mod:`vprfuse.fusion.core.noise`).
     monitors : mapping of str to Monitor
         Gate name to monitor, e.g. ``{"monitor": mlp, "svm": svm, "np": n_p, "nr": n_r}``; None accepts all.
     tolerance_m : float
@@ -106,6 +108,7 @@ def observe(
         probability=probability,
         verdicts=verdicts,
         gt_xyyaw=query.gt_xyyaw,
+        odom_covariance=query.odom_covariance,
         metadata={
             "reference": reference.source,
             "query": query.source,
