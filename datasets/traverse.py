@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,9 +11,40 @@ from typing import Any
 
 import numpy as np
 
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import DataError
+from vprfuse.fileio import atomic_file
 
 _FORMAT = "vprfuse-traverse/1"
+#: Fields a traverse file may leave out (files written before ``odom_covariance`` existed still load).
+_OPTIONAL = ("gt_xyyaw", "descriptors", "images", "odom_covariance")
+
+
+def covariance_problem(cov: np.ndarray) -> tuple[str, np.ndarray] | None:
+    """What is wrong with stacked covariances, and where, or None when each is a covariance.
+
+    Parameters
+    ----------
+    cov : ndarray, shape (N, k, k)
+
+    Returns
+    -------
+    (str, ndarray of int) or None
+        ``("has NaN or infinite values" | "is not symmetric" | "is not positive semi-definite", bad rows)``.
+        Symmetry is tested to 1e-6 and the smallest eigenvalue to -1e-9, both relative to the largest entry of
+        each matrix, so float rounding in a driver passes.
+    """
+    c = np.asarray(cov, dtype=np.float64)
+    finite = np.isfinite(c).all(axis=(1, 2))
+    if not finite.all():
+        return "has NaN or infinite values", np.flatnonzero(~finite)
+    scale = np.abs(c).max(axis=(1, 2), initial=0.0)
+    asym = np.abs(c - np.swapaxes(c, 1, 2)).max(axis=(1, 2), initial=0.0) > 1e-6 * scale
+    if asym.any():
+        return "is not symmetric", np.flatnonzero(asym)
+    low = np.linalg.eigvalsh(0.5 * (c + np.swapaxes(c, 1, 2)))[:, 0] < -1e-9 * scale
+    if low.any():
+        return "is not positive semi-definite", np.flatnonzero(low)
+    return None
 
 
 def path_length_m(xy: np.ndarray) -> np.ndarray:
@@ -55,6 +85,10 @@ class Traverse:
         uint8 images (mono or BGR).
     metadata : dict
         JSON-serialisable facts: ``source``, ``topics``, ``descriptor``, ``rate_hz`` and anything else.
+    odom_covariance : ndarray, shape (N, 3, 3), optional
+        Covariance of the odometry *pose* at each row, as ``nav_msgs/Odometry`` publishes it: the (x, y, yaw)
+        rows/columns of its 6x6 ``pose.covariance`` (m², m·rad, rad²), symmetric positive semi-definite. For a
+        drifting odometry it grows along the log; the localizers turn it into per-step noise.
     """
 
     times_s: np.ndarray
@@ -63,6 +97,7 @@ class Traverse:
     descriptors: np.ndarray | None = None
     images: np.ndarray | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
+    odom_covariance: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.times_s = np.asarray(self.times_s, dtype=np.float64)
@@ -73,6 +108,8 @@ class Traverse:
             self.descriptors = np.asarray(self.descriptors)
         if self.images is not None:
             self.images = np.asarray(self.images)
+        if self.odom_covariance is not None:
+            self.odom_covariance = np.asarray(self.odom_covariance, dtype=np.float64)
         self.validate()
 
     def __len__(self) -> int:
@@ -83,17 +120,17 @@ class Traverse:
         return str(self.metadata.get("source", "<memory>"))
 
     def validate(self) -> None:
-        """Check shapes, finiteness and time order; raise :class:`VprfuseError` naming the field."""
+        """Check shapes, finiteness and time order; raise :class:`~vprfuse.errors.DataError` naming the field."""
         src = self.source
         t = self.times_s
         if t.ndim != 1:
-            raise VprfuseError(f"{src}: field 'times_s' must have shape (N,), got {t.shape}")
+            raise DataError(f"{src}: field 'times_s' must have shape (N,), got {t.shape}")
         n = t.shape[0]
         if not np.all(np.isfinite(t)):
-            raise VprfuseError(f"{src}: field 'times_s' has non-finite stamps at rows {_bad_rows(t)}")
+            raise DataError(f"{src}: field 'times_s' has non-finite stamps at rows {_bad_rows(t)}")
         if n > 1 and np.any(np.diff(t) <= 0):
             row = int(np.argmax(np.diff(t) <= 0)) + 1
-            raise VprfuseError(
+            raise DataError(
                 f"{src}: field 'times_s' must be strictly increasing; row {row} has {t[row]!r} "
                 f"after {t[row - 1]!r} (unsorted or duplicate stamps)"
             )
@@ -102,21 +139,28 @@ class Traverse:
             if a is None:
                 continue
             if a.shape != (n, 3):
-                raise VprfuseError(f"{src}: field '{name}' must have shape ({n}, 3), got {a.shape}")
+                raise DataError(f"{src}: field '{name}' must have shape ({n}, 3), got {a.shape}")
             if not np.all(np.isfinite(a)):
-                raise VprfuseError(f"{src}: field '{name}' has NaN or infinite values at rows {_bad_rows(a)}")
+                raise DataError(f"{src}: field '{name}' has NaN or infinite values at rows {_bad_rows(a)}")
         if self.descriptors is not None:
             d = self.descriptors
             if d.ndim != 2 or d.shape[0] != n:
-                raise VprfuseError(f"{src}: field 'descriptors' must have shape ({n}, d), got {d.shape}")
+                raise DataError(f"{src}: field 'descriptors' must have shape ({n}, d), got {d.shape}")
             if not np.all(np.isfinite(d)):
-                raise VprfuseError(f"{src}: field 'descriptors' has NaN or infinite values at rows {_bad_rows(d)}")
+                raise DataError(f"{src}: field 'descriptors' has NaN or infinite values at rows {_bad_rows(d)}")
         if self.images is not None:
             im = self.images
             if im.ndim not in (3, 4) or im.shape[0] != n or im.dtype != np.uint8:
-                raise VprfuseError(
+                raise DataError(
                     f"{src}: field 'images' must be uint8 of shape ({n}, H, W[, 3]), got {im.dtype} {im.shape}"
                 )
+        if self.odom_covariance is not None:
+            c = self.odom_covariance
+            if c.shape != (n, 3, 3):
+                raise DataError(f"{src}: field 'odom_covariance' must have shape ({n}, 3, 3), got {c.shape}")
+            bad = covariance_problem(c)
+            if bad is not None:
+                raise DataError(f"{src}: field 'odom_covariance' {bad[0]} at rows {_row_list(bad[1])}")
 
     # ---- derived quantities ----
     @property
@@ -128,7 +172,7 @@ class Traverse:
     def gt_arclength_m(self) -> np.ndarray:
         """Cumulative ground-truth path length, shape (N,), metres; raises when there is no ground truth."""
         if self.gt_xyyaw is None:
-            raise VprfuseError(f"{self.source}: field 'gt_xyyaw' is missing; ground truth is needed here")
+            raise DataError(f"{self.source}: field 'gt_xyyaw' is missing; ground truth is needed here")
         return path_length_m(self.gt_xyyaw)
 
     @property
@@ -149,11 +193,12 @@ class Traverse:
             descriptors=take(self.descriptors),
             images=take(self.images),
             metadata=dict(self.metadata),
+            odom_covariance=take(self.odom_covariance),
         )
 
     # ---- persistence ----
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the traverse as one ``.npz`` (atomically: temporary name, then rename)."""
+        """Write the traverse as one ``.npz``, whole or not at all (:func:`vprfuse.fileio.atomic_file`)."""
         path = Path(path)
         arrays: dict[str, np.ndarray] = {
             "format": np.array(_FORMAT),
@@ -161,19 +206,12 @@ class Traverse:
             "odom_xyyaw": self.odom_xyyaw,
             "metadata_json": np.array(json.dumps(self.metadata, sort_keys=True, default=_json_default)),
         }
-        for name in ("gt_xyyaw", "descriptors", "images"):
+        for name in _OPTIONAL:
             a = getattr(self, name)
             if a is not None:
                 arrays[name] = a
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez_compressed(fh, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_file(path) as tmp, open(tmp, "wb") as fh:  # a handle: savez would append ".npz" to a name
+            np.savez_compressed(fh, **arrays)
         return path
 
     @classmethod
@@ -181,28 +219,31 @@ class Traverse:
         """Read a traverse written by :meth:`save` (``allow_pickle=False``)."""
         path = Path(path)
         if not path.exists():
-            raise VprfuseError(f"{path}: traverse file not found")
+            raise DataError(f"{path}: traverse file not found")
         try:
             with np.load(path, allow_pickle=False) as z:
                 files = set(z.files)
                 missing = [k for k in ("format", "times_s", "odom_xyyaw", "metadata_json") if k not in files]
                 if missing:
-                    raise VprfuseError(f"{path}: not a vprfuse traverse file; missing field(s) {', '.join(missing)}")
+                    raise DataError(f"{path}: not a vprfuse traverse file; missing field(s) {', '.join(missing)}")
                 if str(z["format"]) != _FORMAT:
-                    raise VprfuseError(f"{path}: field 'format' is {str(z['format'])!r}, expected {_FORMAT!r}")
+                    raise DataError(f"{path}: field 'format' is {str(z['format'])!r}, expected {_FORMAT!r}")
                 meta = json.loads(str(z["metadata_json"]))
                 meta["source"] = str(path)
-                opt = {k: (z[k] if k in files else None) for k in ("gt_xyyaw", "descriptors", "images")}
+                opt = {k: (z[k] if k in files else None) for k in _OPTIONAL}
                 return cls(times_s=z["times_s"], odom_xyyaw=z["odom_xyyaw"], metadata=meta, **opt)
-        except VprfuseError:
+        except DataError:
             raise
         except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
-            raise VprfuseError(f"{path}: cannot read traverse file ({type(exc).__name__}: {exc})") from None
+            raise DataError(f"{path}: cannot read traverse file ({type(exc).__name__}: {exc})") from None
 
 
 def _bad_rows(a: np.ndarray, limit: int = 5) -> str:
     finite = np.isfinite(a) if a.ndim == 1 else np.isfinite(a).all(axis=tuple(range(1, a.ndim)))
-    rows = np.flatnonzero(~finite)
+    return _row_list(np.flatnonzero(~finite), limit)
+
+
+def _row_list(rows: np.ndarray, limit: int = 5) -> str:
     text = ", ".join(str(int(r)) for r in rows[:limit])
     return text + (", ..." if len(rows) > limit else "")
 
