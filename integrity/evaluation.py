@@ -9,7 +9,7 @@ matches that are accepted) and accuracy (share of queries whose match is correct
 the baseline that accepts everything (precision = share correct, recall 1).
 
 Recall here is the usual TP / (all correct best matches), so the baseline's recall is 1; the calibration of
-N_P / N_R itself uses the authors' definition (every rejection counts as a miss, docs/paper.md §5).
+N_P / N_R itself uses the authors' definition (every rejection counts as a miss, docs/paper.md §5.2).
 """
 
 from __future__ import annotations

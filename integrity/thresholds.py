@@ -204,7 +204,7 @@ class NaiveThresholds:
 def precision_recall_curve(
     best_distance: np.ndarray, labels: np.ndarray, thresholds: np.ndarray, accept: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Precision and recall of "accept ``d <= tau`` (and ``accept``)" per ``tau``, the authors' way (docs/paper.md §5).
+    """Precision, recall of "accept ``d <= tau`` (and ``accept``)" per ``tau``, the authors' way (docs/paper.md §5.2).
 
     TP = accepted and in tolerance, FP = accepted and not, FN = **every** rejected match (a match always exists).
     Precision = TP / (TP + FP), recall = TP / (TP + FN); NaN where the denominator is 0.

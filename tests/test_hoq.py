@@ -1,4 +1,4 @@
-"""History-of-Queries reference localizer: the worked toy of docs/paper.md, a brute-force cross-check, edge cases."""
+"""History-of-Queries reference localizer: docs/paper.md §6.11's worked toy, a brute-force cross-check, edge cases."""
 
 from __future__ import annotations
 

@@ -7,8 +7,8 @@ Conventions (docs/paper.md §2, §6.8, §8; ``docs/libraries.md`` §4):
 * A HoQ-style estimate (with ``ref_index``) is scored as the authors' code does, ``|s_ref[true] − s_ref[est]|`` with
   ``true`` the reference frame nearest the query's ground truth; any other estimate by projecting both the estimate
   and the ground truth onto the reference polyline.
-* Single-query labels use ``error <= tolerance`` (§2); Experiment-2 ground truth uses strict ``<`` (the code's own
-  small inconsistency, kept).
+* Single-query labels use ``error <= tolerance`` (docs/paper.md §2); Experiment-2 ground truth uses strict ``<``
+  (the code's own small inconsistency, kept).
 * Every statistic is over the *evaluated* frames: the HoQ decision frames, i.e. from
   :func:`~vprfuse.fusion.core.hoq.first_decision_index`
   on (the first ≈``start_m`` of odometry is skipped, as in the paper).
