@@ -1,8 +1,8 @@
 """Factor-graph localizer speed and accuracy: ``python -m benchmarks.bench_graph [--quick]``.
 
 Rows, each beside a baseline measured in the same run on the same synthetic log (10 Hz, 0.1 m per frame, curvy
-route, drifting odometry, 25 % gross VPR outliers, a simulated monitor that accepts 90 % of inliers and 5 % of
-outliers):
+route, drifting odometry, 25 % gross VPR outliers, a simulated monitor with recall 0.9 and precision 0.98;
+``vprfuse.fusion.simulate_log``):
 
 1. batch smoothing (``gated``) of 36,000 frames: METIS vs COLAMD ordering; dead-reckoning vs warm-start init;
 2. batch smoothing of 100,000 frames: warm-start (the default) vs dead reckoning, both METIS;
@@ -26,48 +26,12 @@ from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig
 from vprfuse.fusion.core.localize import localize as localize_policy
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.se2 import between
+from vprfuse.fusion.evaluation.simulation import simulate_log
 
 
-def synthetic_log(n: int, seed: int = 0, step_m: float = 0.1, outlier_fraction: float = 0.25) -> VPRObservations:
-    """A long seeded log, vectorised (the test fixture's generator is O(N^2) in the nearest-reference search)."""
-    rng = np.random.default_rng(seed)
-    n_ref = n + 20
-    s = step_m * np.arange(n_ref)
-    yaw = 0.9 * np.sin(s / 23.0) + 0.5 * np.sin(s / 9.0) + s / 150.0
-    xy = np.cumsum(step_m * np.stack([np.cos(yaw), np.sin(yaw)], axis=1), axis=0)
-    ref = np.column_stack([xy, yaw])
-    sq = s[:n] + 0.03
-    gt = np.column_stack([np.interp(sq, s, xy[:, 0]), np.interp(sq, s, xy[:, 1]), np.interp(sq, s, yaw)])
-    inc = between(gt[:-1], gt[1:])
-    d = np.linalg.norm(inc[:, :2], axis=1)
-    dx = inc[:, 0] * 1.01 + rng.normal(0, 0.002 + 0.02 * d)
-    dy = inc[:, 1] + rng.normal(0, 0.001 + 0.01 * d)
-    dth = inc[:, 2] + rng.normal(0, 0.0005 + 0.01 * d) + 0.002 * d
-    th = np.concatenate([[0.3], 0.3 + np.cumsum(dth)])
-    c, si = np.cos(th[:-1]), np.sin(th[:-1])
-    ox = np.concatenate([[0.0], np.cumsum(c * dx - si * dy)])
-    oy = np.concatenate([[0.0], np.cumsum(si * dx + c * dy)])
-    odom = np.column_stack([ox, oy, np.angle(np.exp(1j * th))])
-    true_idx = np.clip(np.round(sq / step_m).astype(int), 0, n_ref - 1)
-    match = np.clip(true_idx + rng.integers(-1, 2, n), 0, n_ref - 1)
-    out = rng.random(n) < outlier_fraction
-    shift = rng.integers(int(20 / step_m), max(int(400 / step_m), int(20 / step_m) + 1), out.sum())
-    match[out] = (true_idx[out] + rng.choice([-1, 1], out.sum()) * shift) % n_ref
-    label = np.linalg.norm(ref[match, :2] - ref[true_idx, :2], axis=1) <= 1.0
-    dist = np.where(label, rng.uniform(0.3, 0.6, n), rng.uniform(0.45, 0.8, n))
-    accept = np.where(label, rng.random(n) < 0.9, rng.random(n) < 0.05)
-    prob = np.where(accept, rng.uniform(0.5, 1.0, n), rng.uniform(0.0, 0.5, n))
-    return VPRObservations(
-        times_s=0.1 * np.arange(n),
-        odom_xyyaw=odom,
-        match_index=match,
-        match_distance=dist,
-        ref_xyyaw=ref,
-        tolerance_m=1.0,
-        probability=prob,
-        verdicts={"monitor": accept, "oracle": label},
-        gt_xyyaw=gt,
-    )
+def synthetic_log(n: int, seed: int = 0) -> VPRObservations:
+    """The benchmark log: 0.1 m per frame at 10 Hz, drifting odometry, 25 % gross outliers, monitor R 0.9 / P 0.98."""
+    return simulate_log(n, step_m=0.1, outlier_fraction=0.25, odometry="drifting", monitor=(0.9, 0.98), seed=seed)
 
 
 def localize(obs: VPRObservations, policy: str, mode: str, graph: GraphConfig) -> Estimate:

@@ -23,48 +23,15 @@ from vprfuse.fusion.core.kalman import motion_jacobians
 from vprfuse.fusion.core.localize import localize
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.se2 import increments as odometry_increments
+from vprfuse.fusion.evaluation.simulation import ODOMETRY_PRESETS, simulate_log
 
 STEP_M = 0.5
-SIM_SIGMA = (0.01, 0.005, 0.004)  # per-step odometry noise of docs/libraries.md §3.3 (along m, lateral m, yaw rad)
+SIM_SIGMA = ODOMETRY_PRESETS["constant"].sigma0  # per-step odometry noise of docs/libraries.md §3.3 (m, m, rad)
 
 
-def make_log(n: int, seed: int = 0, outlier_fraction: float = 0.25, recall: float = 0.9, precision: float = 0.95):
-    """A curvy route at 0.5 m steps, noisy odometry, a reference pass and one VPR match per frame (see tests)."""
-    rng = np.random.default_rng(seed)
-    sub = 10
-    s = np.arange((n + 2) * sub) * (STEP_M / sub)
-    yaw = 0.6 * np.sin(s / 25.0) + 0.4 * np.sin(s / 9.0 + 1.0) + 0.2 * np.sin(s / 230.0)
-    xy = np.zeros((len(s), 2))
-    xy[1:, 0] = np.cumsum(np.cos(yaw[:-1])) * (STEP_M / sub)
-    xy[1:, 1] = np.cumsum(np.sin(yaw[:-1])) * (STEP_M / sub)
-    fine = np.column_stack([xy, yaw])
-    gt = fine[: n * sub : sub]
-    ref = fine[np.clip(np.arange(n) * sub + rng.integers(-4, 5, size=n), 0, None)].copy()
-    ref[:, :2] += np.column_stack([-np.sin(ref[:, 2]), np.cos(ref[:, 2])]) * rng.normal(0.0, 0.1, size=(n, 1))
-    u = odometry_increments(gt) + rng.normal(size=(n - 1, 3)) * np.asarray(SIM_SIGMA)
-    odom = np.zeros((n, 3))
-    odom[1:, 2] = np.cumsum(u[:, 2])
-    c, sn = np.cos(odom[:-1, 2]), np.sin(odom[:-1, 2])
-    odom[1:, 0] = np.cumsum(c * u[:, 0] - sn * u[:, 1])
-    odom[1:, 1] = np.cumsum(sn * u[:, 0] + c * u[:, 1])
-    # the query frame i sits closest to reference frame i; outliers are 20-400 places away
-    match = np.arange(n)
-    out = rng.random(n) < outlier_fraction
-    match[out] = (match[out] + rng.integers(20, 400, size=out.sum()) * rng.choice([-1, 1], size=out.sum())) % n
-    labels = np.linalg.norm(ref[match, :2] - gt[:, :2], axis=1) <= 1.0
-    p_in = labels.mean()
-    fa = recall * p_in * (1 - precision) / (precision * (1 - p_in))
-    monitor = np.where(labels, rng.random(n) < recall, rng.random(n) < fa)
-    return VPRObservations(
-        times_s=np.arange(n) * 0.1,
-        odom_xyyaw=odom,
-        match_index=match,
-        match_distance=rng.random(n),
-        ref_xyyaw=ref,
-        tolerance_m=1.0,
-        verdicts={"monitor": monitor, "oracle": labels},
-        gt_xyyaw=gt,
-    )
+def make_log(n: int, seed: int = 0) -> VPRObservations:
+    """0.5 m steps, constant per-step odometry noise, 25 % gross outliers, monitor R 0.90 / P 0.95 (as the tests)."""
+    return simulate_log(n, step_m=STEP_M, outlier_fraction=0.25, odometry="constant", monitor=(0.9, 0.95), seed=seed)
 
 
 def _errors(xy: np.ndarray, obs: VPRObservations, mask: np.ndarray) -> tuple[float, float]:

@@ -30,6 +30,8 @@ _EXPORTS = {
     "run_policy": "vprfuse.fusion.evaluation.compare",
     "evaluate": "vprfuse.fusion.evaluation.metrics",
     "evaluate_frames": "vprfuse.fusion.evaluation.metrics",
+    "simulate_log": "vprfuse.fusion.evaluation.simulation",
+    "SimulatedOdometry": "vprfuse.fusion.evaluation.simulation",
     "experiments": "vprfuse.fusion.evaluation.experiments:",
     "plots": "vprfuse.fusion.app.plots:",
     "write_comparison": "vprfuse.fusion.app.outputs",

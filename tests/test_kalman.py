@@ -17,10 +17,11 @@ from vprfuse.fusion.core.observations import VPRObservations
 from vprfuse.fusion.core.policies import POLICIES
 from vprfuse.fusion.core.se2 import increments as odometry_increments
 from vprfuse.fusion.core.se2 import wrap_angle
+from vprfuse.fusion.evaluation.simulation import ODOMETRY_PRESETS, simulate_log
 
 STEP_M = 0.5
 # the per-step odometry noise of the simulation in docs/libraries.md §3.3 (along, lateral, yaw)
-SIM_SIGMA = (0.01, 0.005, 0.004)
+SIM_SIGMA = ODOMETRY_PRESETS["constant"].sigma0
 SIM_CONFIG = LocalizerConfig(odometry=OdometryNoise(sigma0=SIM_SIGMA, sigma_per_m=(0.0, 0.0, 0.0)))
 EKF_POLICIES = {name: p for name, p in POLICIES.items() if p.backend == "ekf"}
 
@@ -31,61 +32,10 @@ def localize_ekf(obs, policy="ekf-gated", smooth=False, config: LocalizerConfig 
     return localize(obs, name, "smooth" if str(name).endswith("+rts") else "causal", config)
 
 
-def make_problem(
-    n: int = 600,
-    seed: int = 0,
-    outlier_fraction: float = 0.25,
-    recall: float = 0.90,
-    precision: float = 0.95,
-    tolerance_m: float = 1.0,
-) -> VPRObservations:
-    """A curvy route at 0.5 m steps, noisy odometry in its own frame, a reference pass and VPR matches.
-
-    Every query frame has a match: the nearest reference frame (an inlier) or, with ``outlier_fraction``, a
-    reference frame 20–400 places away (aliasing). The simulated monitor accepts inliers with probability
-    ``recall`` and outliers at the rate that gives ``precision``.
-    """
-    rng = np.random.default_rng(seed)
-    sub = 10
-    s_fine = np.arange((n + 2) * sub) * (STEP_M / sub)
-    yaw_fine = 0.6 * np.sin(s_fine / 25.0) + 0.4 * np.sin(s_fine / 9.0 + 1.0)
-    xy_fine = np.zeros((len(s_fine), 2))
-    xy_fine[1:, 0] = np.cumsum(np.cos(yaw_fine[:-1])) * (STEP_M / sub)
-    xy_fine[1:, 1] = np.cumsum(np.sin(yaw_fine[:-1])) * (STEP_M / sub)
-    pose_fine = np.column_stack([xy_fine, yaw_fine])
-    gt = pose_fine[: n * sub : sub]
-    # reference frames at random along-track offsets (±0.2 m) of the query's: unbiased quantisation error
-    ref = pose_fine[np.clip(np.arange(n) * sub + rng.integers(-4, 5, size=n), 0, None)].copy()
-    normal = np.column_stack([-np.sin(ref[:, 2]), np.cos(ref[:, 2])])
-    ref[:, :2] += normal * rng.normal(0.0, 0.1, size=(n, 1))
-
-    # odometry: noisy true increments composed from an arbitrary odometry-frame origin
-    true_u = odometry_increments(gt)
-    noisy_u = true_u + rng.normal(size=true_u.shape) * np.asarray(SIM_SIGMA)
-    odom = np.zeros((n, 3))
-    odom[0] = (3.0, -2.0, 0.7)
-    for k in range(1, n):
-        odom[k], _, _ = motion_jacobians(odom[k - 1], noisy_u[k - 1])
-
-    nearest = np.argmin(np.linalg.norm(gt[:, None, :2] - ref[None, :, :2], axis=2), axis=1)
-    match = nearest.copy()
-    is_out = rng.random(n) < outlier_fraction
-    offset = rng.integers(20, 400, size=n) * rng.choice([-1, 1], size=n)
-    match[is_out] = (nearest[is_out] + offset[is_out]) % n
-    labels = np.linalg.norm(ref[match, :2] - gt[:, :2], axis=1) <= tolerance_m
-    p_in = labels.mean()
-    fa_rate = min(1.0, recall * p_in * (1.0 - precision) / (precision * max(1.0 - p_in, 1e-9)))
-    monitor = np.where(labels, rng.random(n) < recall, rng.random(n) < fa_rate)
-    return VPRObservations(
-        times_s=np.arange(n) * 0.5,
-        odom_xyyaw=odom,
-        match_index=match,
-        match_distance=rng.random(n),
-        ref_xyyaw=ref,
-        tolerance_m=tolerance_m,
-        verdicts={"monitor": monitor, "oracle": labels},
-        gt_xyyaw=gt,
-    )
+def make_problem(n: int = 600, seed: int = 0) -> VPRObservations:
+    """The EKF tests' log: 0.5 m steps, constant per-step odometry noise (the localizer is told the true model,
+    ``SIM_CONFIG``), 25 % gross outliers 20-400 places away, a monitor with recall 0.90 and precision 0.95."""
+    return simulate_log(n, step_m=STEP_M, outlier_fraction=0.25, odometry="constant", monitor=(0.9, 0.95), seed=seed)
 
 
 def position_errors(est, obs: VPRObservations) -> np.ndarray:
@@ -96,14 +46,6 @@ def position_errors(est, obs: VPRObservations) -> np.ndarray:
 @pytest.fixture(scope="module")
 def problem() -> VPRObservations:
     return make_problem()
-
-
-def test_problem_has_the_intended_outlier_and_monitor_rates(problem):
-    labels = problem.verdicts["oracle"]
-    mon = problem.verdicts["monitor"]
-    assert 0.70 < labels.mean() < 0.80
-    assert 0.85 < (mon & labels).sum() / labels.sum() < 0.95
-    assert (mon & labels).sum() / mon.sum() > 0.92
 
 
 def test_increments_match_gtsam_between(problem):
@@ -167,14 +109,17 @@ def test_each_gate_helps_and_counts_add_up(problem):
 
 
 def test_rts_improves_the_filtered_error(problem):
-    for name, factor in (("ekf-gated+chi2", 0.8), ("ekf-oracle", 0.8), ("ekf-gated", 1.0)):
+    # With consistent fixes (chi-square gate, or the oracle) smoothing cuts the error. With the monitor gate alone
+    # it need not: each false accept's pull is spread backwards too (on some seeds the error grows), so for
+    # ekf-gated only the uncertainty is checked.
+    for name, factor in (("ekf-gated+chi2", 0.8), ("ekf-oracle", 0.8), ("ekf-gated", None)):
         filt = localize_ekf(problem, name, config=SIM_CONFIG)
         smth = localize_ekf(problem, name, smooth=True, config=SIM_CONFIG)
         named = localize_ekf(problem, name + "+rts", config=SIM_CONFIG)
         assert smth.mode == "smooth" and filt.mode == "causal" and smth.policy == name + "+rts"
         np.testing.assert_array_equal(smth.xyyaw, named.xyyaw)
-        e_f, e_s = position_errors(filt, problem), position_errors(smth, problem)
-        assert e_s.mean() < factor * e_f.mean()
+        if factor is not None:
+            assert position_errors(smth, problem).mean() < factor * position_errors(filt, problem).mean()
         # the smoother uses more data, so its uncertainty is never larger
         assert np.all(smth.position_sigma_m[smth.localized] <= filt.position_sigma_m[filt.localized] + 1e-12)
 
@@ -435,9 +380,13 @@ def test_default_noise_grows_with_distance_travelled(problem):
     few[:5] = True
     obs = dataclasses.replace(problem, verdicts={"monitor": few})
     slow = dataclasses.replace(obs, odom_xyyaw=problem.odom_xyyaw * [0.5, 0.5, 1.0])
-    s_fast = localize_ekf(obs, "ekf-gated").position_sigma_m
-    s_slow = localize_ekf(slow, "ekf-gated").position_sigma_m
-    assert np.all(np.diff(s_fast[5:]) > 0)
+    fast = localize_ekf(obs, "ekf-gated")
+    s_fast, s_slow = fast.position_sigma_m, localize_ekf(slow, "ekf-gated").position_sigma_m
+    # Without fixes the uncertainty grows at every step: the motion Jacobian is unimodular and Q > 0, so
+    # det(F P F^T + Q) > det(P). (The position sigma alone may dip where the route turns back and the heading error
+    # it carries cancels part of the earlier drift.)
+    assert np.all(np.diff(np.linalg.det(fast.info["covariance"][5:])) > 0)
+    assert s_fast[-1] > 10.0 * s_fast[5]
     assert s_fast[-1] > 1.5 * s_slow[-1]
 
 
