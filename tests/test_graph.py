@@ -226,10 +226,13 @@ def test_pose_fix_factor_and_odometry_covariance(obs: VPRObservations, smooth_re
     np.testing.assert_allclose(q_back[1:], q[1:] + floor, atol=1e-12)
     o = VPRObservations(**{**obs.__dict__, "odom_covariance": cumulative})
     no_floor = OdometryNoise(sigma0=(0.0, 0.0, 0.0))
-    est2 = localize(o, "gated", "smooth", GraphConfig(position_sigma="none"), odometry=no_floor)
+    # The same noise either way gives the same minimum: converged tightly the two solves agree to a few micrometres
+    # (LM's stopping point, not the model); 2 % more odometry noise would move the estimate by centimetres.
+    tight = GraphConfig(position_sigma="none", relative_error_tol=1e-9)
+    est2 = localize(o, "gated", "smooth", tight, odometry=no_floor)
     assert est2.info["odom_noise"] == "covariance:cumulative"
-    est3 = localize(obs, "gated", "smooth", GraphConfig(position_sigma="none"))
-    np.testing.assert_allclose(est2.xyyaw[est3.localized], est3.xyyaw[est3.localized], atol=1e-6)
+    est3 = localize(obs, "gated", "smooth", tight)
+    np.testing.assert_allclose(est2.xyyaw[est3.localized], est3.xyyaw[est3.localized], atol=1e-4)
     # a constant covariance (what many drivers publish) says nothing about drift: the model is used
     const = VPRObservations(**{**obs.__dict__, "odom_covariance": np.repeat(floor[None], len(obs), 0)})
     assert localize(const, "gated", "smooth", GraphConfig(position_sigma="none")).info["odom_noise"] == "model"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import vprfuse.fusion
 from vprfuse.fusion.core import se2
@@ -11,8 +12,8 @@ from vprfuse.fusion.evaluation.simulation import (
     NP_THRESHOLD,
     NR_THRESHOLD,
     ODOMETRY_PRESETS,
+    OUTLIER_ALONG_M,
     OUTLIER_MIN_M,
-    OUTLIER_PLACES,
     SVM_RATES,
     SimulatedOdometry,
     simulate_log,
@@ -50,17 +51,19 @@ def test_outlier_and_monitor_rates_are_as_asked(n, step_m, outlier_fraction, mon
 
 
 def test_matches_true_places_and_gross_outliers() -> None:
-    obs = simulate_log(400, step_m=0.25, outlier_fraction=0.3, seed=7)
+    obs = simulate_log(2000, step_m=0.25, outlier_fraction=0.3, seed=7)
     ref, gt = obs.ref_xyyaw, obs.gt_xyyaw
-    # true place by brute force (the generator searches a few places around the along-track position)
-    true_idx = np.argmin(np.linalg.norm(gt[:, None, :2] - ref[None, :, :2], axis=2), axis=1)
+    # true place over the whole reference (the generator searches a few places around the along-track position)
+    true_idx = cKDTree(ref[:, :2]).query(gt[:, :2])[1]
     outlier = obs.metadata["outlier"]
     np.testing.assert_array_equal(obs.match_index[~outlier], true_idx[~outlier])
     far = np.linalg.norm(ref[obs.match_index[outlier], :2] - ref[true_idx[outlier], :2], axis=1)
     assert far.min() >= OUTLIER_MIN_M
+    # along the route either way, round the reference (505 m, more than twice the farthest shift)
     gap = np.abs(obs.match_index[outlier] - true_idx[outlier])
-    places = np.minimum(gap, len(ref) - gap)  # either direction, round the reference
-    assert places.min() >= OUTLIER_PLACES[0] and places.max() <= OUTLIER_PLACES[1]
+    along_m = 0.25 * np.minimum(gap, len(ref) - gap)
+    assert along_m.min() >= OUTLIER_ALONG_M[0] and along_m.max() <= OUTLIER_ALONG_M[1]
+    assert along_m.max() > 0.9 * OUTLIER_ALONG_M[1] and np.median(along_m) > 50.0  # spread over the range
     # the query drives 5 cm beside the route; a correct fix is off by quantisation only, unbiased along the route
     err = ref[obs.match_index[~outlier], :2] - gt[~outlier, :2]
     heading = np.column_stack([np.cos(gt[~outlier, 2]), np.sin(gt[~outlier, 2])])

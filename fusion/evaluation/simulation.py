@@ -2,8 +2,8 @@
 
 A log is a query drive along a reference route: drifting wheel odometry, one VPR match per frame (some of them
 gross aliasing outliers) and the verdicts of simulated monitors, packed as :class:`VPRObservations`. It imitates
-the VPR-like simulation of docs/libraries.md §3.3. Everything is vectorised (a 100,000-frame log takes well under
-a second) and a seed fixes every number.
+the VPR-like simulation of docs/libraries.md §3.3. Everything is vectorised (no loop over frames, so logs of
+100,000 frames are cheap) and a seed fixes every number.
 
 Geometry: the reference is one pose per ``step_m`` along a smooth curvy route whose heading stays within
 ±1.4 rad of the x axis (so it never crosses itself). The query drives 0.05 m to the left of it at a slowly varying
@@ -22,9 +22,10 @@ from vprfuse.fusion.core.observations import VPRObservations
 
 __all__ = ["ODOMETRY_PRESETS", "SimulatedOdometry", "simulate_log"]
 
-#: Outliers match a reference place this many places away (either direction, wrapping round the reference) ...
-OUTLIER_PLACES = (20, 400)
-#: ... and at least this far (metres) from the true place.
+#: Outliers match a reference place this far along the route (metres, either direction, wrapping round the
+#: reference): 20-400 places at 0.5 m steps, the same in metres at any step ...
+OUTLIER_ALONG_M = (10.0, 200.0)
+#: ... and at least this far (metres, straight line) from the true place.
 OUTLIER_MIN_M = 10.0
 #: Match distance: uniform on these ranges for correct and for wrong matches (they overlap, as real ones do).
 DISTANCE_IN, DISTANCE_OUT = (0.3, 0.6), (0.45, 0.8)
@@ -89,10 +90,10 @@ def simulate_log(
     """A seeded synthetic VPR log: route, drifting odometry, VPR matches with gross outliers, monitor verdicts.
 
     Matches: each frame's true place (the reference pose nearest its ground truth) or, for a random
-    ``outlier_fraction`` of frames exactly (rounded), an aliasing outlier: a place ``OUTLIER_PLACES`` (20-400)
-    places away and at least ``OUTLIER_MIN_M`` (10 m) from the true place. Labels are the paper's
-    (docs/paper.md §2: reference-to-reference error ``<= tolerance_m``), so with ``tolerance_m < 10`` an outlier is
-    exactly an out-of-tolerance match.
+    ``outlier_fraction`` of frames exactly (rounded), an aliasing outlier: a place ``OUTLIER_ALONG_M`` (10-200 m)
+    along the route from the true place and at least ``OUTLIER_MIN_M`` (10 m) from it in a straight line. Labels
+    are the paper's (docs/paper.md §2: reference-to-reference error ``<= tolerance_m``), so with
+    ``tolerance_m < 10`` an outlier is exactly an out-of-tolerance match.
 
     Verdicts: ``"monitor"`` accepts ``round(recall n_in)`` randomly chosen inliers and as many outliers as give
     ``precision`` (rounded; all outliers when there are too few); ``"svm"`` the same with ``SVM_RATES``;
@@ -134,7 +135,7 @@ def simulate_log(
     outlier = np.zeros(n, dtype=bool)
     outlier[rng.permutation(n)[: int(round(outlier_fraction * n))]] = True
     match = true_idx.copy()
-    match[outlier] = _outlier_places(ref, true_idx[outlier], rng)
+    match[outlier] = _outlier_places(ref, true_idx[outlier], float(step_m), rng)
     label = np.hypot(*(ref[match, :2] - ref[true_idx, :2]).T) <= tolerance_m
 
     dist = np.where(label, rng.uniform(*DISTANCE_IN, n), rng.uniform(*DISTANCE_OUT, n))
@@ -227,14 +228,16 @@ def _odometry(gt: np.ndarray, odo: SimulatedOdometry, rng: np.random.Generator) 
     return np.column_stack([x, y, se2.wrap_angle(yaw)])
 
 
-def _outlier_places(ref: np.ndarray, true_idx: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """A wrong place for each true place: ``OUTLIER_PLACES`` away and at least ``OUTLIER_MIN_M`` from it."""
+def _outlier_places(ref: np.ndarray, true_idx: np.ndarray, step_m: float, rng: np.random.Generator) -> np.ndarray:
+    """A wrong place for each true place: ``OUTLIER_ALONG_M`` along the route and ``OUTLIER_MIN_M`` from it."""
+    lo = max(1, int(np.ceil(OUTLIER_ALONG_M[0] / step_m - 1e-9)))
+    hi = max(lo, int(np.floor(OUTLIER_ALONG_M[1] / step_m + 1e-9)))
     out = np.empty_like(true_idx)
     todo = np.arange(len(true_idx))
     for _ in range(200):  # rejection sampling; a draw is rejected only where the route curls back
         if todo.size == 0:
             return out
-        shift = rng.integers(OUTLIER_PLACES[0], OUTLIER_PLACES[1] + 1, todo.size) * rng.choice([-1, 1], todo.size)
+        shift = rng.integers(lo, hi + 1, todo.size) * rng.choice([-1, 1], todo.size)
         cand = (true_idx[todo] + shift) % len(ref)
         ok = np.hypot(*(ref[cand, :2] - ref[true_idx[todo], :2]).T) >= OUTLIER_MIN_M
         out[todo[ok]] = cand[ok]
