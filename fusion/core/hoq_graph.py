@@ -35,7 +35,7 @@ def hoq_best_fix(
 ) -> np.ndarray:
     """Frame of the best verified fix in each frame's HoQ history, shape (N,) int, -1 where none.
 
-    Window and choice as docs/paper.md §6.4–6.5: the window of decision frame j is frames s..j inclusive, ``s`` from
+    Window and choice as docs/paper.md §6.4–6.6: the window of decision frame j is frames s..j inclusive, ``s`` from
     :func:`~vprfuse.fusion.core.hoq.hoq_windows`;
     b = the accepted frame of least match distance in it (first on ties). Frames
     before the first decision index (§6.3) get -1.
