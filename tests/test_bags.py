@@ -33,9 +33,12 @@ def _traverse(n: int = 30, colour: bool = False, seed: int = 0) -> Traverse:
     rng = np.random.default_rng(seed)
     times = T0_S + np.arange(n) * 0.1 + rng.uniform(-2e-4, 2e-4, n)  # a 10 Hz camera with a little jitter
     shape = (n, 24, 32, 3) if colour else (n, 24, 32)
+    # odometry a plausible random walk (read_traverse refuses implausible steps); ground truth anything at all
+    walk = rng.normal(0, 50, 2) + np.cumsum(rng.normal(0, 0.05, (n, 2)), axis=0)
+    heading = _wrap(rng.uniform(-math.pi, math.pi) + np.cumsum(rng.normal(0, 0.05, n)))
     return Traverse(
         times_s=times,
-        odom_xyyaw=np.c_[rng.normal(0, 50, (n, 2)), rng.uniform(-math.pi, math.pi, n)],
+        odom_xyyaw=np.c_[walk, heading],
         gt_xyyaw=np.c_[rng.normal(0, 50, (n, 2)), rng.uniform(-math.pi, math.pi, n)],
         descriptors=rng.normal(size=(n, 16)).astype(np.float32),
         images=rng.integers(0, 256, shape, dtype=np.uint8),
@@ -357,7 +360,7 @@ def test_rows_take_latest_message_at_or_before_the_image(tmp_path, fmt):
     for k, s in enumerate(image_ns):
         entries.append(("/cam", IMAGE_T, s + 40_000_000, kit.mono(s, img + k)))
     for k, s in enumerate(odom_ns):  # received 30 ms after stamping: association must use stamps
-        entries.append(("/odom", ODOM_T, s + 30_000_000, kit.odom(s, float(k), 0.0, 0.0)))
+        entries.append(("/odom", ODOM_T, s + 30_000_000, kit.odom(s, 0.01 * k, 0.0, 0.0)))  # 1 cm per message
     for k, s in enumerate(gt_ns):
         entries.append(("/gt", "geometry_msgs/msg/PoseStamped", s, kit.pose_stamped(s, 0.0, float(k), 0.0)))
     entries.sort(key=lambda e: e[2])
@@ -368,7 +371,7 @@ def test_rows_take_latest_message_at_or_before_the_image(tmp_path, fmt):
     want_rows = [s for s in sampled if s >= odom_ns[0] and s >= gt_ns[0]]
     np.testing.assert_array_equal(bags.seconds_to_ns(tr.times_s), want_rows)
     for s, o, g, im in zip(want_rows, tr.odom_xyyaw[:, 0], tr.gt_xyyaw[:, 1], tr.images[:, 0, 0], strict=True):
-        assert o == max(k for k, os_ in enumerate(odom_ns) if os_ <= s)
+        assert o == 0.01 * max(k for k, os_ in enumerate(odom_ns) if os_ <= s)
         assert g == max(k for k, gs in enumerate(gt_ns) if gs <= s)
         assert im == image_ns.index(s)
     assert tr.metadata["n_sampled"] == len(sampled)
@@ -381,7 +384,7 @@ def test_zero_header_stamp_falls_back_to_receive_time(tmp_path):
     for i in range(10):
         recv = 50 * NS + i * 100_000_000
         entries.append(("/cam", IMAGE_T, recv, kit.mono(0, np.full((2, 3), i, np.uint8))))
-        entries.append(("/odom", ODOM_T, recv, kit.odom(recv - 1, float(i), 0.0, 0.0)))
+        entries.append(("/odom", ODOM_T, recv, kit.odom(recv - 1, 0.1 * i, 0.0, 0.0)))
     p = write_messages(tmp_path / "z.bag", "ros1", entries)
     tr = bags.read_traverse(p, "/cam", "/odom")
     np.testing.assert_array_equal(bags.seconds_to_ns(tr.times_s), [50 * NS + i * 100_000_000 for i in range(10)])
@@ -391,11 +394,12 @@ def test_zero_header_stamp_falls_back_to_receive_time(tmp_path):
 def test_sampling_on_odometry_when_there_are_no_images(tmp_path):
     kit = Kit(False)
     entries = [
-        ("/odom", ODOM_T, 7 * NS + i * 20_000_000, kit.odom(7 * NS + i * 20_000_000, i, -i, 0.1)) for i in range(100)
+        ("/odom", ODOM_T, 7 * NS + i * 20_000_000, kit.odom(7 * NS + i * 20_000_000, 0.01 * i, -0.01 * i, 0.1))
+        for i in range(100)
     ]
     p = write_messages(tmp_path / "od", "ros2-sqlite", entries)
     tr = bags.read_traverse(p, None, "/odom", rate_hz=10.0)
-    np.testing.assert_array_equal(tr.odom_xyyaw[:, 0], np.arange(0, 100, 5))
+    np.testing.assert_array_equal(tr.odom_xyyaw[:, 0], 0.01 * np.arange(0, 100, 5))
     np.testing.assert_allclose(tr.odom_xyyaw[:, 2], 0.1, atol=1e-15)
     assert tr.images is None and tr.metadata["sampled_on"] == "odom"
 
@@ -504,11 +508,11 @@ def test_navsatfix_becomes_local_metres_with_heading_of_travel(tmp_path):
     north = np.r_[np.zeros(11), [0.0, 0.0], np.arange(2, 21, 2.0)]
     entries = []
     for i, (e, n) in enumerate(zip(east, north, strict=True)):
-        s = 1 * NS + i * 100_000_000
+        s = 1 * NS + i * NS  # 1 Hz: a 2 m/s walk
         lat, lon = math.degrees(lat0 + n / m_rad), math.degrees(lon0 + e / n_rad)
         entries.append(("/gps/fix", "sensor_msgs/msg/NavSatFix", s, kit.navsat(s, lat, lon, 40.0)))
         entries.append(("/odom", ODOM_T, s, kit.odom(s, e, n, 0.0)))
-    s = 1 * NS + len(east) * 100_000_000
+    s = 1 * NS + len(east) * NS
     entries.append(("/gps/fix", "sensor_msgs/msg/NavSatFix", s, kit.navsat(s, 0.0, 0.0, 0.0, status=-1)))  # NO_FIX
     p = write_messages(tmp_path / "gps.bag", "ros1", entries)
     fix = bags.read_poses(p, "/gps/fix")

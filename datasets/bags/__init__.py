@@ -1,6 +1,7 @@
 """Bag logs in and out: ROS1 ``.bag``, ROS2 sqlite3 and ROS2 mcap, read and written with rosbags.
 
-Modules: :mod:`~.reader` (opening, storage detection, raw iteration), :mod:`~.summary` (:func:`inspect`),
+Modules: :mod:`~.reader` (opening, storage detection), :mod:`~.stream` (the one pass over the messages every
+reader makes) and :mod:`~.damage` (what the bag records it holds), :mod:`~.summary` (:func:`inspect`),
 :mod:`~.sampling` (the authors' frame sampling), :mod:`~.convert` (one converter per ROS message type),
 :mod:`~.poses` (pose series), :mod:`~.traverse_reader` (:func:`read_traverse`), :mod:`~.writer` (a writer for any
 format), :mod:`~.builders` (messages to write) and :mod:`~.traverse_writer` (:func:`write_bag`).
@@ -14,6 +15,7 @@ from __future__ import annotations
 from vprfuse.datasets.bags.builders import MessageBuilder
 from vprfuse.datasets.bags.convert import CONVERTERS, get_converter
 from vprfuse.datasets.bags.convert.navsatfix import GNSS_MIN_STEP_M
+from vprfuse.datasets.bags.damage import PartialRead, PartialReadWarning
 from vprfuse.datasets.bags.msgtypes import (
     COMPRESSED_IMAGE,
     DESCRIPTOR_TYPES,
@@ -31,9 +33,10 @@ from vprfuse.datasets.bags.msgtypes import (
     POSE_STAMPED,
 )
 from vprfuse.datasets.bags.poses import PoseSeries, read_poses
-from vprfuse.datasets.bags.reader import BagMessage, iter_messages
+from vprfuse.datasets.bags.reader import BagMessage
 from vprfuse.datasets.bags.sampling import SAMPLE_TOLERANCE, sample_indices
 from vprfuse.datasets.bags.stamps import ns_to_seconds, seconds_to_ns
+from vprfuse.datasets.bags.stream import iter_messages
 from vprfuse.datasets.bags.summary import BagInfo, TopicInfo, inspect
 from vprfuse.datasets.bags.traverse_reader import DESCRIPTOR_BATCH, read_traverse
 from vprfuse.datasets.bags.traverse_writer import BagTopics, write_bag
@@ -63,6 +66,8 @@ __all__ = [
     "BagTopics",
     "BagWriter",
     "MessageBuilder",
+    "PartialRead",
+    "PartialReadWarning",
     "PoseSeries",
     "TopicInfo",
     "get_converter",

@@ -8,12 +8,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from vprfuse.datasets.bags.convert import PoseConverter, get_converter, planar_covariance
 from vprfuse.datasets.bags.msgtypes import GT_TYPES
-from vprfuse.datasets.bags.reader import deserialize, open_bag, raw_messages, resolve_topic
-from vprfuse.datasets.bags.stamps import check_increasing, header_stamp_ns, ns_to_seconds
+from vprfuse.datasets.bags.reader import open_bag, resolve_topic
+from vprfuse.datasets.bags.stamps import check_increasing, ns_to_seconds
+from vprfuse.datasets.bags.stream import MessageStream
 
 __all__ = ["PoseCollector", "PoseSeries", "read_poses"]
 
@@ -90,7 +90,9 @@ class PoseCollector:
         )
 
 
-def read_poses(path: str | os.PathLike[str], topic: str, progress: bool = False) -> PoseSeries:
+def read_poses(
+    path: str | os.PathLike[str], topic: str, progress: bool = False, allow_partial: bool = False
+) -> PoseSeries:
     """Every pose on one topic, with its covariance where the type has one.
 
     Parameters
@@ -105,6 +107,8 @@ def read_poses(path: str | os.PathLike[str], topic: str, progress: bool = False)
         previous heading (leading ones the first heading); fixes with status NO_FIX or NaN position are skipped.
     progress : bool
         Show a tqdm bar.
+    allow_partial : bool
+        Keep what a damaged bag still holds (with a warning) instead of raising :class:`~vprfuse.errors.BagError`.
 
     Returns
     -------
@@ -114,9 +118,8 @@ def read_poses(path: str | os.PathLike[str], topic: str, progress: bool = False)
     with open_bag(path) as bag:
         conns = resolve_topic(bag, topic, GT_TYPES, "pose")
         coll = PoseCollector(topic, conns[0].msgtype)
-        bar = tqdm(total=sum(c.msgcount for c in conns), disable=not progress, desc=f"poses {topic}", unit="msg")
-        with bar:
-            for i, (conn, recv, raw) in enumerate(raw_messages(bag, conns, bar)):
-                msg = deserialize(bag, raw, conn, i)
-                coll.add(msg, header_stamp_ns(msg, recv))
+        for m in MessageStream(
+            bag, conns, allow_partial=allow_partial, progress=f"poses {topic}" if progress else None
+        ):
+            coll.add(m.msg, m.stamp_ns)
         return coll.finish(bag.path)

@@ -1,4 +1,4 @@
-"""Opening bags and reading their messages: storage detection, AnyReader with a default typestore, raw iteration.
+"""Opening bags: storage detection, AnyReader with a default typestore, topics checked by name and type.
 
 Every bag is read through :class:`rosbags.highlevel.AnyReader` with a default typestore (ROS2 bags recorded by ROS
 carry no type definitions); every rosbags failure becomes one error line naming the file.
@@ -14,19 +14,13 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
-from vprfuse.datasets.bags.stamps import header_stamp_ns
 from vprfuse.errors import BagError, ConfigError
 
 __all__ = [
     "BagMessage",
     "OpenBag",
-    "deserialize",
-    "iter_messages",
     "one_line",
     "open_bag",
-    "raw_messages",
     "resolve_topic",
     "storage_of",
     "typestore",
@@ -100,34 +94,6 @@ def open_bag(path: str | os.PathLike[str]) -> Iterator[OpenBag]:
             pass
 
 
-def raw_messages(bag: OpenBag, conns: list[Any], bar: tqdm | None = None) -> Iterator[tuple[Any, int, Any]]:
-    """rosbags' message stream ``(connection, receive ns, raw bytes)``, with read errors as one error line."""
-    if not conns:
-        return
-    gen = bag.reader.messages(connections=conns)
-    while True:
-        try:
-            item = next(gen)
-        except StopIteration:
-            return
-        except Exception as exc:
-            raise BagError(f"{bag.path}: bag is truncated or corrupt; cannot read messages ({one_line(exc)})") from None
-        if bar is not None:
-            bar.update(1)
-        yield item
-
-
-def deserialize(bag: OpenBag, raw: Any, conn: Any, index: int) -> Any:
-    """Message ``index`` of ``conn``'s topic as a rosbags dataclass."""
-    try:
-        return bag.reader.deserialize(raw, conn.msgtype)
-    except Exception as exc:
-        raise BagError(
-            f"{bag.path}: topic {conn.topic!r} message {index} cannot be deserialised as {conn.msgtype} "
-            f"({one_line(exc)}); the bag is corrupt"
-        ) from None
-
-
 def _topic_list(reader: Any) -> str:
     items = sorted({(c.topic, c.msgtype) for c in reader.connections})
     return ", ".join(f"{t} ({m})" for t, m in items) or "none"
@@ -155,7 +121,8 @@ class BagMessage:
     """One deserialised message (:func:`iter_messages`).
 
     ``recv_ns`` is the bag (receive) time, ``stamp_ns`` the header stamp or ``recv_ns`` where that is zero or
-    absent; both integer nanoseconds. ``msg`` is the rosbags message dataclass.
+    absent; both integer nanoseconds. ``msg`` is the rosbags message dataclass. ``index`` counts the messages of
+    the topic from 0 in the order stored (a message that could not be read keeps its number).
     """
 
     topic: str
@@ -163,32 +130,4 @@ class BagMessage:
     recv_ns: int
     stamp_ns: int
     msg: Any
-
-
-def iter_messages(path: str | os.PathLike[str], topics: Sequence[str] | None = None) -> Iterator[BagMessage]:
-    """Deserialised messages of a bag in receive-time order.
-
-    Parameters
-    ----------
-    path : path-like
-        Any bag :func:`~vprfuse.datasets.bags.inspect` reads.
-    topics : sequence of str, optional
-        Only these topics (each must exist); all topics when omitted.
-
-    Yields
-    ------
-    BagMessage
-    """
-    with open_bag(path) as bag:
-        if topics is None:
-            conns = list(bag.reader.connections)
-        else:
-            conns = []
-            for t in topics:
-                conns += resolve_topic(bag, t, [c.msgtype for c in bag.reader.connections], "requested")
-        counts: dict[str, int] = {}
-        for conn, recv, raw in raw_messages(bag, conns):
-            i = counts.get(conn.topic, 0)
-            counts[conn.topic] = i + 1
-            msg = deserialize(bag, raw, conn, i)
-            yield BagMessage(conn.topic, conn.msgtype, int(recv), header_stamp_ns(msg, recv), msg)
+    index: int = -1

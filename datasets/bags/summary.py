@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from vprfuse.datasets.bags.damage import expected_counts
 from vprfuse.datasets.bags.msgtypes import (
     DESCRIPTOR_TYPES,
     GT_TYPES,
@@ -16,7 +17,8 @@ from vprfuse.datasets.bags.msgtypes import (
     ODOM_TYPES,
     ODOMETRY,
 )
-from vprfuse.datasets.bags.reader import open_bag, raw_messages
+from vprfuse.datasets.bags.reader import open_bag
+from vprfuse.datasets.bags.stream import MessageStream
 
 __all__ = ["BagInfo", "TopicInfo", "inspect"]
 
@@ -62,6 +64,9 @@ class TopicInfo:
         ``(count - 1) / (last - first)`` over receive times, Hz; ``None`` with fewer than two messages.
     first_s, last_s : float or None
         First and last receive times, s.
+    expected : int or None
+        Messages the bag's own index or summary records for the topic (more than ``count`` only in a bag read
+        with ``allow_partial``).
     """
 
     name: str
@@ -70,6 +75,7 @@ class TopicInfo:
     rate_hz: float | None
     first_s: float | None
     last_s: float | None
+    expected: int | None = None
 
     @property
     def duration_s(self) -> float:
@@ -92,6 +98,8 @@ class BagInfo:
         Receive times of the first and last message and their difference, s (0 for an empty bag).
     topics : dict[str, TopicInfo]
         By topic name, sorted.
+    partial : str or None
+        What a partial read (``allow_partial``) could not read; None for an intact bag.
     """
 
     path: Path
@@ -101,6 +109,7 @@ class BagInfo:
     end_s: float
     duration_s: float
     topics: dict[str, TopicInfo]
+    partial: str | None = None
 
     def suggest_topics(self) -> dict[str, str | None]:
         """Propose topics for ``read_traverse`` by message type and name.
@@ -164,7 +173,8 @@ class BagInfo:
     def __str__(self) -> str:
         rows = [("topic", "type", "count", "rate Hz")]
         for t in self.topics.values():
-            rows.append((t.name, t.msgtype, str(t.count), "-" if t.rate_hz is None else f"{t.rate_hz:.2f}"))
+            count = str(t.count) if t.expected is None or t.expected <= t.count else f"{t.count} of {t.expected}"
+            rows.append((t.name, t.msgtype, count, "-" if t.rate_hz is None else f"{t.rate_hz:.2f}"))
         w = [max(len(r[i]) for r in rows) for i in range(4)]
         head = (
             f"{self.path}  ({self.storage}, {self.duration_s:.3f} s, {self.message_count} messages, "
@@ -173,16 +183,23 @@ class BagInfo:
         lines = [head]
         for r in rows:
             lines.append(f"{r[0]:<{w[0]}}  {r[1]:<{w[1]}}  {r[2]:>{w[2]}}  {r[3]:>{w[3]}}")
+        if self.partial:
+            lines.append(f"DAMAGED: {self.partial}")
         return "\n".join(lines)
 
 
-def inspect(path: str | os.PathLike[str]) -> BagInfo:
+def inspect(path: str | os.PathLike[str], allow_partial: bool = False) -> BagInfo:
     """Summarise a bag: topics with types, counts and rates, duration and storage format.
+
+    Every message is read (not deserialised), so a damaged bag is found here: reading fewer messages than the
+    bag's index or summary records, or a read error, is a :class:`~vprfuse.errors.BagError`.
 
     Parameters
     ----------
     path : path-like
         ROS1 ``.bag``, ROS2 bag folder, or ROS2 ``.db3`` / ``.mcap`` file.
+    allow_partial : bool
+        Summarise what a damaged bag still holds instead (``BagInfo.partial`` says what is missing).
 
     Returns
     -------
@@ -194,10 +211,12 @@ def inspect(path: str | os.PathLike[str]) -> BagInfo:
         first: dict[str, int] = {}
         last: dict[str, int] = {}
         counts: dict[str, int] = {}
-        for conn, recv, _raw in raw_messages(bag, list(reader.connections)):
-            first.setdefault(conn.topic, recv)
-            last[conn.topic] = recv
-            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+        stream = MessageStream(bag, list(reader.connections), allow_partial=allow_partial, deserialize=False)
+        for m in stream:
+            first.setdefault(m.topic, m.recv_ns)
+            last[m.topic] = m.recv_ns
+            counts[m.topic] = counts.get(m.topic, 0) + 1
+        expected = expected_counts(bag)
         topics: dict[str, TopicInfo] = {}
         for name, info in sorted(reader.topics.items()):
             n = counts.get(name, 0)
@@ -210,6 +229,7 @@ def inspect(path: str | os.PathLike[str]) -> BagInfo:
                 rate_hz=rate,
                 first_s=None if t0 is None else t0 / 1e9,
                 last_s=None if t1 is None else t1 / 1e9,
+                expected=expected[name].count if name in expected else None,
             )
         total = sum(counts.values())
         start = min(first.values()) if first else 0
@@ -222,4 +242,5 @@ def inspect(path: str | os.PathLike[str]) -> BagInfo:
             end_s=end / 1e9,
             duration_s=(end - start) / 1e9,
             topics=topics,
+            partial=None if stream.partial is None else stream.partial.message,
         )

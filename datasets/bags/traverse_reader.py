@@ -21,14 +21,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from vprfuse.datasets.bags.convert import ArrayConverter, ImageConverter, get_converter
+from vprfuse.datasets.bags.damage import PartialRead
+from vprfuse.datasets.bags.motion import MAX_SPEED_MPS, MAX_YAW_RATE_RPS, check_motion, check_motion_limits
 from vprfuse.datasets.bags.msgtypes import DESCRIPTOR_TYPES, GT_TYPES, IMAGE_TYPES, ODOM_TYPES
 from vprfuse.datasets.bags.poses import PoseCollector, PoseSeries
-from vprfuse.datasets.bags.reader import OpenBag, deserialize, open_bag, raw_messages, resolve_topic
+from vprfuse.datasets.bags.reader import OpenBag, open_bag, resolve_topic
 from vprfuse.datasets.bags.sampling import SAMPLE_TOLERANCE, Sampler, check_rate
-from vprfuse.datasets.bags.stamps import check_increasing, header_stamp_ns, ns_to_seconds
+from vprfuse.datasets.bags.stamps import check_increasing, ns_to_seconds
+from vprfuse.datasets.bags.stream import MessageStream
 from vprfuse.datasets.traverse import Traverse, covariance_problem
 from vprfuse.errors import BagError, ConfigError, DataError
 
@@ -50,6 +52,8 @@ class _Request:
     descriptor: str | None
     keep_images: bool
     read_covariance: bool
+    max_speed: float
+    max_yaw_rate: float
 
     @property
     def sample_role(self) -> str:
@@ -65,8 +69,11 @@ def _request(
     descriptor: str | None,
     keep_images: bool | None,
     read_covariance: bool,
+    max_speed: float | None,
+    max_yaw_rate: float | None,
 ) -> _Request:
     rate = check_rate(rate_hz)
+    limits = check_motion_limits(max_speed, max_yaw_rate)
     if descriptor is not None and descriptor_topic is not None:
         raise ConfigError("arguments 'descriptor' and 'descriptor_topic': give one source of descriptors, not both")
     if image_topic is None and descriptor is not None:
@@ -82,7 +89,7 @@ def _request(
         model = get_descriptor(descriptor)
     topics = {"image": image_topic, "odom": odom_topic, "gt": gt_topic, "descriptor": descriptor_topic}
     asked = {r: t for r, t in topics.items() if t is not None}
-    return _Request(asked, rate, model, descriptor, bool(keep_images), bool(read_covariance))
+    return _Request(asked, rate, model, descriptor, bool(keep_images), bool(read_covariance), *limits)
 
 
 _ALLOWED = {"image": IMAGE_TYPES, "odom": ODOM_TYPES, "gt": GT_TYPES, "descriptor": DESCRIPTOR_TYPES}
@@ -220,25 +227,21 @@ class _Streams:
             self.images.add(msg, index)  # type: ignore[union-attr]
 
 
-def _read_stream(bag: OpenBag, roles: dict[str, list[Any]], streams: _Streams, progress: bool) -> None:
-    """One pass over the messages of the roles' topics (a topic may serve several roles)."""
+def _read_stream(
+    bag: OpenBag, roles: dict[str, list[Any]], streams: _Streams, progress: bool, allow_partial: bool
+) -> PartialRead | None:
+    """One pass over the messages of the roles' topics (a topic may serve several roles); what a partial read lost."""
     by_topic: dict[str, list[str]] = {}
     for role, conns in roles.items():
         by_topic.setdefault(conns[0].topic, []).append(role)
     conns = list({id(c): c for cs in roles.values() for c in cs}.values())
-    n_seen = dict.fromkeys(roles, 0)
-    bar = tqdm(total=sum(c.msgcount for c in conns), disable=not progress, desc=f"reading {bag.path.name}", unit="msg")
-    with bar:
-        for conn, recv, raw in raw_messages(bag, conns, bar):
-            topic_roles = by_topic[conn.topic]
-            msg = deserialize(bag, raw, conn, n_seen[topic_roles[0]])
-            stamp = header_stamp_ns(msg, recv)
-            for role in topic_roles:
-                index = n_seen[role]
-                n_seen[role] += 1
-                streams.take(role, conn.topic, index, msg, stamp)
+    stream = MessageStream(bag, conns, allow_partial, progress=f"reading {bag.path.name}" if progress else None)
+    for m in stream:
+        for role in by_topic[m.topic]:
+            streams.take(role, m.topic, m.index, m.msg, m.stamp_ns)
     if streams.images is not None:
         streams.images.flush()
+    return stream.partial
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -277,6 +280,9 @@ def read_traverse(
     keep_images: bool | None = None,
     progress: bool = False,
     read_covariance: bool = True,
+    allow_partial: bool = False,
+    max_speed: float | None = MAX_SPEED_MPS,
+    max_yaw_rate: float | None = MAX_YAW_RATE_RPS,
 ) -> Traverse:
     """Read a bag log as a :class:`Traverse` by the authors' frame sampling (module docstring).
 
@@ -307,6 +313,17 @@ def read_traverse(
         Fill ``odom_covariance`` from the odometry's pose covariance (``Odometry``, ``PoseWithCovarianceStamped``)
         unless it is zero in every message; False leaves it None (for a log whose covariance is not a pose
         covariance).
+    allow_partial : bool
+        Keep what a damaged bag still holds instead of raising :class:`~vprfuse.errors.BagError`: rows are sampled
+        from the messages that could be read, a :class:`~vprfuse.datasets.bags.damage.PartialReadWarning` says
+        what was lost, and so does ``metadata["partial_read"]``.
+    max_speed : float or None
+        m/s (default :data:`~vprfuse.datasets.bags.motion.MAX_SPEED_MPS`); an odometry message that moves faster
+        from the previous one is a :class:`~vprfuse.errors.DataError` naming it and its stamp (a glitch or a reset
+        of the odometry frame: split the log there, see :mod:`vprfuse.datasets.bags.motion`). ``None`` or ``inf``:
+        no limit.
+    max_yaw_rate : float or None
+        rad/s (default :data:`~vprfuse.datasets.bags.motion.MAX_YAW_RATE_RPS`), the same for the heading.
 
     Returns
     -------
@@ -315,7 +332,8 @@ def read_traverse(
         0.24 µs resolution at epoch-scale stamps; a traverse written by ``write_bag`` reads back bitwise).
         ``metadata``: ``source``, ``storage``, ``topics`` (role -> ``{"name", "type"}``), ``rate_hz``,
         ``descriptor`` (the registry name, or for a descriptor topic the label its writer stored, else the topic),
-        ``sampled_on``, ``n_sampled`` and ``n_dropped`` (rows lacking a required topic). ``odom_covariance`` is
+        ``sampled_on``, ``n_sampled``, ``n_dropped`` (rows lacking a required topic) and ``partial_read`` (None,
+        or ``{"message", "topics": {topic: {"expected", "read"}}}`` after a partial read). ``odom_covariance`` is
         the (x, y, yaw) block of the odometry message at each row.
 
     Raises
@@ -323,19 +341,30 @@ def read_traverse(
     BagError
         Missing file, missing topic or one of the wrong type, corrupt, truncated or damaged bag.
     DataError
-        Undecodable image, unsorted or duplicate stamps, inconsistent image sizes or descriptor lengths, or no row
-        left.
+        Implausible odometry (a step over ``max_speed`` or ``max_yaw_rate``), undecodable image, unsorted or
+        duplicate stamps, inconsistent image sizes or descriptor lengths, or no row left.
     ConfigError
         A bad argument value.
     """
     req = _request(
-        image_topic, odom_topic, gt_topic, descriptor_topic, rate_hz, descriptor, keep_images, read_covariance
+        image_topic,
+        odom_topic,
+        gt_topic,
+        descriptor_topic,
+        rate_hz,
+        descriptor,
+        keep_images,
+        read_covariance,
+        max_speed,
+        max_yaw_rate,
     )
     with open_bag(path) as bag:
         roles = _resolve_roles(bag, req)
         streams = _Streams(bag, req, roles)
-        _read_stream(bag, roles, streams, progress)
-        return _assemble(bag, req, roles, streams)
+        partial = _read_stream(bag, roles, streams, progress, allow_partial)
+        tr = _assemble(bag, req, roles, streams)
+        tr.metadata["partial_read"] = None if partial is None else partial.as_metadata()
+        return tr
 
 
 def _assemble(bag: OpenBag, req: _Request, roles: dict[str, list[Any]], streams: _Streams) -> Traverse:
@@ -346,6 +375,7 @@ def _assemble(bag: OpenBag, req: _Request, roles: dict[str, list[Any]], streams:
         raise BagError(f"{p}: topic {sample_topic!r} has no messages; expected at least one to sample rows on")
     rows = np.array(streams.rows.rows_ns, dtype=np.int64)
     pose_series: dict[str, PoseSeries] = {role: coll.finish(p) for role, coll in streams.poses.items()}
+    check_motion(p, pose_series["odom"], req.max_speed, req.max_yaw_rate)
     series = {role: s.stamps_ns for role, s in pose_series.items()}
     desc_arr: np.ndarray | None = None
     if streams.descriptors is not None:

@@ -10,6 +10,9 @@ Topic names and other defaults may come from a TOML file given with ``--config``
     [extract]
     descriptor = "hog"
     rate_hz = 10.0
+    max_speed = 5.0          # m/s, odometry steps faster than this are refused
+    max_yaw_rate = 6.283     # rad/s
+    allow_partial = false    # keep what a damaged bag still holds
 """
 
 from __future__ import annotations
@@ -53,7 +56,29 @@ def _topics(args: argparse.Namespace) -> dict[str, Any]:
         ext["descriptor"] = args.descriptor
     if getattr(args, "rate", None) is not None:
         ext["rate_hz"] = args.rate
+    for key in ("max_speed", "max_yaw_rate"):
+        if getattr(args, key, None) is not None:
+            ext[key] = getattr(args, key)
+    if getattr(args, "allow_partial", False):
+        ext["allow_partial"] = True
     return {"topics": topics, "extract": ext}
+
+
+def _warnings_to_stderr(fn, *args, **kwargs):
+    """Run ``fn``; a partial read's warning becomes one ``vprfuse: warning:`` line on stderr."""
+    import warnings
+
+    from vprfuse.datasets.bags import PartialReadWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PartialReadWarning)
+        out = fn(*args, **kwargs)
+    for w in caught:
+        if issubclass(w.category, PartialReadWarning):
+            print(f"vprfuse: warning: {' '.join(str(w.message).split())}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return out
 
 
 def _load_traverse(path: str, args: argparse.Namespace, role: str):
@@ -73,6 +98,7 @@ def _load_traverse(path: str, args: argparse.Namespace, role: str):
 def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", keep_images: bool | None = None):
     """Read a bag into a traverse with the topic flags / config; images become descriptors (HOG by default)."""
     from vprfuse.datasets.bags import read_traverse
+    from vprfuse.datasets.bags.motion import MAX_SPEED_MPS, MAX_YAW_RATE_RPS
 
     cfg = _topics(args)
     t, e = cfg["topics"], cfg["extract"]
@@ -84,7 +110,8 @@ def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", kee
             f"{path}: {what}give --image-topic or --descriptor-topic (VPR needs images or descriptors); "
             "see 'vprfuse inspect'"
         )
-    return read_traverse(
+    return _warnings_to_stderr(
+        read_traverse,
         path,
         image_topic=t.get("image"),
         odom_topic=t["odom"],
@@ -94,6 +121,9 @@ def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", kee
         descriptor=e.get("descriptor", "hog") if t.get("image") and not t.get("descriptor") else None,
         keep_images=keep_images,
         progress=True,
+        allow_partial=bool(e.get("allow_partial", False)),
+        max_speed=e.get("max_speed", MAX_SPEED_MPS),
+        max_yaw_rate=e.get("max_yaw_rate", MAX_YAW_RATE_RPS),
     )
 
 
@@ -162,7 +192,7 @@ def _observe(args: argparse.Namespace):
 def cmd_inspect(args: argparse.Namespace) -> int:
     from vprfuse.datasets.bags import inspect
 
-    info = inspect(args.bag)
+    info = _warnings_to_stderr(inspect, args.bag, allow_partial=args.allow_partial)
     print(info)
     print("\nsuggested topics:")
     suggestion = {k: v for k, v in info.suggest_topics().items() if v}
@@ -310,6 +340,23 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--descriptor", help="image descriptor for image topics: hog (default) or sad")
     g.add_argument("--rate", type=float, help="sampling rate in Hz (default 10)")
     g.add_argument("--config", help="TOML file with [topics] image/odom/gt/descriptor and [extract] defaults")
+    g.add_argument(
+        "--allow-partial",
+        action="store_true",
+        help="read what a damaged bag still holds (says so on stderr and in the traverse) instead of refusing it",
+    )
+    g.add_argument(
+        "--max-speed",
+        type=float,
+        metavar="M/S",
+        help="refuse odometry steps faster than this (default 5; inf: no limit)",
+    )
+    g.add_argument(
+        "--max-yaw-rate",
+        type=float,
+        metavar="RAD/S",
+        help="refuse odometry turning faster than this (default 6.28, one turn a second; inf: no limit)",
+    )
 
 
 def _add_run_flags(p: argparse.ArgumentParser) -> None:
@@ -341,6 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("inspect", help="topics, types, counts, rates and duration of a bag")
     p.add_argument("bag", help="ROS1 .bag, ROS2 folder, .db3 or .mcap")
+    p.add_argument("--allow-partial", action="store_true", help="summarise what a damaged bag still holds")
     p.set_defaults(func=cmd_inspect)
 
     p = sub.add_parser("extract", help="read a bag into a traverse file (descriptors, odometry, ground truth)")

@@ -1,0 +1,98 @@
+"""Implausible odometry is caught: a step faster than a maximum speed or yaw rate is an error, not a pose.
+
+Wheel odometry moves smoothly; a step of a kilometre in one message is a glitch or a reset of the odometry frame
+(a driver restart, a ``reset_odom`` service, a visual odometry that relocalized), and fed to a localizer it puts
+the estimate that far off. The check runs on every message of the odometry topic, before rows are sampled:
+
+* speed: the planar distance between consecutive messages over the time between their stamps;
+* yaw rate: the wrapped yaw change over the same time.
+
+Steps shorter than :data:`MIN_STEP_S` are measured as that long, so the stamp jitter of a fast topic does not
+make a normal step look fast; a real jump still shows (1 km in one message is 20 km/s).
+
+A reset of the odometry frame is exactly such a jump and is refused the same way: the message names the
+message and its stamp, so the log can be split there and each part used as its own traverse. It is not joined
+automatically because the motion during the reset is unknown: bridging it with zero (or constant-velocity) motion
+would hand the localizers a made-up step with a confident noise model. Where the robot really moves faster (a car,
+a drone, a hand-held camera), raise the limit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vprfuse.datasets.bags.poses import PoseSeries
+from vprfuse.datasets.bags.stamps import NS
+from vprfuse.errors import ConfigError, DataError
+
+__all__ = ["MAX_SPEED_MPS", "MAX_YAW_RATE_RPS", "MIN_STEP_S", "check_motion", "check_motion_limits"]
+
+#: Default maximum odometry speed, m/s: generous for ground robots (the real Jackal log in the shared data peaks
+#: at 2.0 m/s, the TurtleBot log at 0.5 m/s); a car or a drone log needs a higher limit.
+MAX_SPEED_MPS = 5.0
+#: Default maximum odometry yaw rate, rad/s: one turn a second, above what wheeled bases turn on the spot (the
+#: real Jackal log peaks at 1.6 rad/s, the TurtleBot log at 1.0 rad/s), while a heading reset of more than 0.3 rad
+#: between two messages exceeds it.
+MAX_YAW_RATE_RPS = 2.0 * math.pi
+#: Steps shorter than this (s) are measured as this long.
+MIN_STEP_S = 0.05
+
+
+def check_motion_limits(max_speed: float | None, max_yaw_rate: float | None) -> tuple[float, float]:
+    """Both limits as positive floats (``inf`` for None: no check); anything else is a ConfigError."""
+    out = []
+    for name, value in (("max_speed", max_speed), ("max_yaw_rate", max_yaw_rate)):
+        if value is None:
+            out.append(math.inf)
+            continue
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            v = math.nan
+        if isinstance(value, bool) or not v > 0:  # rejects NaN too
+            unit = "m/s" if name == "max_speed" else "rad/s"
+            raise ConfigError(f"argument '{name}': expected a positive number of {unit} (inf: no limit), got {value!r}")
+        out.append(v)
+    return out[0], out[1]
+
+
+def check_motion(path: object, series: PoseSeries, max_speed: float, max_yaw_rate: float) -> None:
+    """Raise a DataError naming the first message of ``series`` that moves faster than either limit.
+
+    Parameters
+    ----------
+    path : path-like
+        The bag, for the message.
+    series : PoseSeries
+        The odometry topic's poses, stamps strictly increasing.
+    max_speed : float
+        m/s; ``inf`` disables the check.
+    max_yaw_rate : float
+        rad/s; ``inf`` disables the check.
+    """
+    if len(series) < 2 or (math.isinf(max_speed) and math.isinf(max_yaw_rate)):
+        return
+    xyyaw = series.xyyaw
+    dt = np.diff(series.stamps_ns) / NS
+    span = np.maximum(dt, MIN_STEP_S)
+    dist = np.hypot(np.diff(xyyaw[:, 0]), np.diff(xyyaw[:, 1]))
+    turn = np.abs(np.angle(np.exp(1j * np.diff(xyyaw[:, 2]))))
+    fast = (dist / span > max_speed) | (turn / span > max_yaw_rate)
+    if not fast.any():
+        return
+    i = int(np.argmax(fast))
+    k = i + 1
+    if dist[i] / span[i] > max_speed:
+        what = f"moves {dist[i]:.3f} m in {dt[i]:.3f} s ({dist[i] / span[i]:.3g} m/s; limit max_speed = {max_speed:g})"
+    else:
+        what = (
+            f"turns {turn[i]:.3f} rad in {dt[i]:.3f} s ({turn[i] / span[i]:.3g} rad/s; limit max_yaw_rate = "
+            f"{max_yaw_rate:g})"
+        )
+    raise DataError(
+        f"{path}: topic {series.topic!r} message {k} (stamp {int(series.stamps_ns[k]) / NS:.9f} s) {what} after "
+        f"message {k - 1}; a glitch or a reset of the odometry frame? Split the log there, or raise the limit if "
+        f"the robot really moves this fast"
+    )
