@@ -299,6 +299,32 @@ def test_errors_say_which_kind_of_mistake(tmp_path, small_bag):
     assert not isinstance(err.value, BagError)
 
 
+def test_the_generic_writer_and_its_builders(tmp_path):
+    """open_writer + MessageBuilder write PoseStamped, Path and Odometry (with covariance) that read back."""
+    poses = np.c_[np.linspace(0, 2, 6), np.linspace(0, 1, 6), np.linspace(0, 0.5, 6)]
+    stamps = [3 * NS + i * 100_000_000 for i in range(6)]
+    cov = np.diag([0.1, 0.2, 0.03])
+    for fmt in bags.FORMATS:
+        with bags.open_writer(_bag_path(tmp_path, f"w_{fmt}", fmt), fmt) as w:
+            ps, path, od = (
+                w.add_topic(t, m) for t, m in (("/p", bags.POSE_STAMPED), ("/path", bags.PATH), ("/o", ODOM_T))
+            )
+            for i, ns in enumerate(stamps):
+                w.write(ps, ns, w.build.pose_stamped(i, ns, "map", poses[i]))
+                w.write(od, ns, w.build.odometry(i, ns, "map", poses[i], cov))
+            w.write(path, stamps[-1], w.build.path(0, stamps[-1], "map", stamps, poses))
+        p = _bag_path(tmp_path, f"w_{fmt}", fmt)
+        got = bags.read_poses(p, "/p")
+        np.testing.assert_allclose(got.xyyaw, poses, atol=1e-12)
+        np.testing.assert_array_equal(got.stamps_ns, stamps)
+        np.testing.assert_array_equal(bags.read_poses(p, "/o").covariance, np.broadcast_to(cov, (6, 3, 3)))
+        (msg,) = [m.msg for m in bags.iter_messages(p, ["/path"])]
+        assert [q.pose.position.x for q in msg.poses] == poses[:, 0].tolist()
+        assert [q.header.stamp.nanosec for q in msg.poses] == [s % NS for s in stamps]
+        with pytest.raises(ConfigError, match="already exists"), bags.open_writer(p, fmt):
+            pass
+
+
 def test_streams_left_out_when_topic_is_none(tmp_path):
     tr = _traverse(n=8)
     p = bags.write_bag(tr, tmp_path / "o.bag", topics=bags.BagTopics(image=None, gt=None))
@@ -550,6 +576,7 @@ def test_inspect_table_and_topic_suggestions(tmp_path):
     assert info.topics["/imu/data"].rate_hz == pytest.approx(20.0)
     assert info.topics["/imu/data"].duration_s == pytest.approx(1.0)
     assert info.topics["/odom/true"].count == 11 and info.topics["/odom/true"].rate_hz == pytest.approx(10.0)
+    assert all(t.expected == t.count for t in info.topics.values()) and info.partial is None
     assert info.suggest_topics() == {
         "image_topic": "/camera/color/image_raw",
         "odom_topic": "/jackal_velocity_controller/odom",

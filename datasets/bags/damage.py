@@ -136,10 +136,12 @@ def _where(topic: str, recv_ns: list[int], blocks: list[Block]) -> str:
     """Where the messages of ``topic`` start to be missing: a chunk's byte offset, else a receive time."""
     for b in blocks:
         want = b.counts.get(topic, 0)
-        if want and bisect.bisect_right(recv_ns, b.end_ns) - bisect.bisect_left(recv_ns, b.start_ns) < want:
+        lo, hi = bisect.bisect_left(recv_ns, b.start_ns), bisect.bisect_right(recv_ns, b.end_ns)
+        if want and hi - lo < want:
+            last = f"the last one read received at {recv_ns[hi - 1] / NS:.3f} s" if hi > lo else "none read"
             return (
-                f"the loss starts in the chunk at byte {b.offset} of {b.file.name} (messages received "
-                f"{b.start_ns / NS:.3f}-{b.end_ns / NS:.3f} s)"
+                f"the loss starts in the chunk at byte {b.offset} of {b.file.name} (holding {want} of them, received "
+                f"{b.start_ns / NS:.3f}-{b.end_ns / NS:.3f} s; {last})"
             )
     if not recv_ns:
         return "none could be read"

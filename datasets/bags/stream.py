@@ -94,8 +94,8 @@ class MessageStream:
             except StopIteration:
                 return
             except Exception as exc:  # rosbags, apsw, lz4, bz2 and zstd errors alike
-                after = "before the first message" if last_ns is None else f"after receive time {last_ns / NS:.3f} s"
-                self._damaged(f"{p}: bag is truncated or corrupt; cannot read messages {after} ({one_line(exc)})")
+                what = "the first message" if last_ns is None else f"messages after receive time {last_ns / NS:.3f} s"
+                self._damaged(f"{p}: bag is truncated or corrupt; cannot read {what} ({one_line(exc)})")
                 start = self._resume_after(last_ns)  # only reached with allow_partial
                 if start is None:
                     return

@@ -1,0 +1,303 @@
+"""Fault injection: small bags of each storage kind, damaged at any byte, through the real command line.
+
+Each damaged bag is truncated at a byte, overwritten with random bytes at an offset, or has a block zeroed, then
+extracted with ``vprfuse extract``. The property: exit 0 with every frame, or exit 2 with exactly one
+``vprfuse: error:`` line and no output file; never a traceback, never fewer frames without a word. Hypothesis is
+derandomized, so CI runs the same damaged bags every time. Set ``VPRFUSE_FAULT_COUNTS`` to a file name to get the
+counts per kind (tried, read whole, refused, silent losses, tracebacks) as JSON.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from vprfuse.datasets import bags
+from vprfuse.datasets.traverse import Traverse
+from vprfuse.errors import BagError
+from vprfuse.fusion.app.cli import main
+
+N_FRAMES = 30
+T0_NS = 1_700_000_000 * 10**9
+TOPICS = ["--image-topic", "/cam", "--odom-topic", "/odom", "--gt-topic", "/gt"]
+# every image becomes a frame (a 1 kHz sampling rate keeps a 10 Hz camera whole), SAD descriptors are cheap
+EXTRACT = ["--descriptor", "sad", "--rate", "1000"]
+EXAMPLES = 40  # per kind
+COUNTS: dict[str, Counter] = {}
+
+# damage: (kind, offset or cut, payload); offsets are taken modulo the file size
+DAMAGE = st.one_of(
+    st.tuples(st.just("truncate"), st.integers(0, 2**31), st.just(b"")),
+    st.tuples(st.just("random"), st.integers(0, 2**31), st.binary(min_size=1, max_size=512)),
+    st.tuples(st.just("zeros"), st.integers(0, 2**31), st.integers(1, 4096).map(bytes)),
+)
+
+
+def _small_log(path: Path, fmt: str) -> Path:
+    """30 frames at 10 Hz: 12x16 images (PNG-compressed in the mcap), odometry and ground truth 20 ms earlier."""
+    rng = np.random.default_rng(7)
+    images = rng.integers(0, 256, (N_FRAMES, 12, 16), dtype=np.uint8)
+    with bags.open_writer(path, fmt) as w:
+        cam = w.add_topic("/cam", bags.COMPRESSED_IMAGE if fmt == "ros2-mcap" else bags.IMAGE)
+        odom, gt = w.add_topic("/odom", bags.ODOMETRY), w.add_topic("/gt", bags.ODOMETRY)
+        for i in range(N_FRAMES):
+            ns = T0_NS + i * 100_000_000
+            pose = (0.05 * i, 0.01 * i, 0.02 * i)  # 0.5 m/s, turning slowly
+            w.write(odom, ns - 20_000_000, w.build.odometry(i, ns - 20_000_000, "odom", pose))
+            w.write(gt, ns - 20_000_000, w.build.odometry(i, ns - 20_000_000, "map", (1 + pose[0], pose[1], pose[2])))
+            img = images[i]
+            w.write(cam, ns, w.build.compressed_image(i, ns, img) if fmt == "ros2-mcap" else w.build.image(i, ns, img))
+    return path
+
+
+def _storage_file(bag: Path) -> Path:
+    return bag if bag.is_file() else next(f for f in bag.iterdir() if f.suffix in (".db3", ".mcap"))
+
+
+def _damage(bag: Path, damage: tuple[str, int, bytes]) -> None:
+    f = _storage_file(bag)
+    data = bytearray(f.read_bytes())
+    how, at, payload = damage
+    at %= len(data)
+    if how == "truncate":
+        del data[at:]
+    else:
+        data[at : at + len(payload)] = payload[: len(data) - at]
+    f.write_bytes(bytes(data))
+
+
+def _extract(bag: Path, out: Path, *extra: str) -> tuple[int, str]:
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        rc = main(["extract", str(bag), *TOPICS, *EXTRACT, *extra, "--out", str(out)])
+    return rc, err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def intact(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("intact")
+    logs = {fmt: _small_log(root / ("log.bag" if fmt == "ros1" else f"log_{fmt}"), fmt) for fmt in bags.FORMATS}
+    for fmt, bag in logs.items():  # the undamaged bags read whole
+        rc, err = _extract(bag, root / f"{fmt}.npz")
+        assert rc == 0, err
+        assert len(Traverse.load(root / f"{fmt}.npz")) == N_FRAMES
+    yield logs
+    if os.environ.get("VPRFUSE_FAULT_COUNTS"):
+        Path(os.environ["VPRFUSE_FAULT_COUNTS"]).write_text(json.dumps({k: dict(v) for k, v in COUNTS.items()}))
+
+
+def _check(kind: str, rc: int, err: str, out: Path, allow_partial: bool = False) -> None:
+    """The property, with the outcome counted."""
+    counts = COUNTS.setdefault(kind, Counter())
+    counts["tried"] += 1
+    errors = [line for line in err.splitlines() if line.startswith("vprfuse: error:")]
+    if "Traceback" in err or rc not in (0, 2):
+        counts["tracebacks"] += 1
+        pytest.fail(f"{kind}: exit {rc} with a traceback:\n{err}")
+    if rc == 2:
+        counts["refused"] += 1
+        assert len(errors) == 1, err
+        assert list(out.parent.iterdir()) == [], "an output or a temporary file was left behind"
+        return
+    tr = Traverse.load(out)
+    if len(tr) == N_FRAMES and tr.metadata["partial_read"] is None:
+        counts["whole"] += 1
+        assert not errors
+        return
+    if allow_partial and tr.metadata["partial_read"] is not None and "vprfuse: warning: partial read" in err:
+        counts["partial, said so"] += 1
+        return
+    counts["silent losses"] += 1
+    pytest.fail(f"{kind}: exit 0 with {len(tr)} of {N_FRAMES} frames and no word of it:\n{err}")
+
+
+def _bag_name(kind: str) -> str:
+    return "log.bag" if kind == "ros1" else f"log_{kind}"
+
+
+@contextlib.contextmanager
+def _damaged_copy(intact: dict[str, Path], kind: str, damage: tuple[str, int, bytes]):
+    """A damaged copy of the kind's bag and an empty output folder: (bag, out file)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        bag, out = Path(tmp) / "in" / _bag_name(kind), Path(tmp) / "out" / "out.npz"
+        bag.parent.mkdir()
+        out.parent.mkdir()
+        (shutil.copy2 if intact[kind].is_file() else shutil.copytree)(intact[kind], bag)
+        _damage(bag, damage)
+        yield bag, out
+
+
+_SETTINGS = {
+    "derandomize": True,
+    "deadline": None,
+    "database": None,
+    "suppress_health_check": [HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+}
+
+
+@pytest.mark.parametrize("kind", bags.FORMATS)
+@settings(max_examples=EXAMPLES, **_SETTINGS)
+@given(damage=DAMAGE)
+def test_a_damaged_bag_is_read_whole_or_refused_in_one_line(intact, kind, damage):
+    with _damaged_copy(intact, kind, damage) as (bag, out):
+        rc, err = _extract(bag, out)
+        _check(kind, rc, err, out)
+
+
+@pytest.mark.parametrize("kind", bags.FORMATS)
+@settings(max_examples=EXAMPLES // 4, **_SETTINGS)
+@given(damage=DAMAGE)
+def test_allow_partial_keeps_what_it_can_and_says_so(intact, kind, damage):
+    with _damaged_copy(intact, kind, damage) as (bag, out):
+        rc, err = _extract(bag, out, "--allow-partial")
+        _check(f"{kind} --allow-partial", rc, err, out, allow_partial=True)
+
+
+@pytest.mark.parametrize("kind", bags.FORMATS)
+def test_the_real_entry_point_refuses_a_truncated_bag_in_one_line(intact, kind, tmp_path):
+    bag = tmp_path / _bag_name(kind)
+    (shutil.copy2 if intact[kind].is_file() else shutil.copytree)(intact[kind], bag)
+    _damage(bag, ("truncate", len(_storage_file(bag).read_bytes()) * 2 // 3, b""))
+    out = tmp_path / "out.npz"
+    cmd = [sys.executable, "-m", "vprfuse", "extract", str(bag), *TOPICS, *EXTRACT, "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("vprfuse: error:")]
+    assert proc.returncode == 2 and len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "truncated or corrupt" in lines[0] and not out.exists()
+
+
+# ---- the cases of issue 9, as regression tests -------------------------------------------------------------------
+
+N_BIG = 142
+BIG_FLAGS = ["--image-topic", "/cam", "--odom-topic", "/odom", "--gt-topic", "/gt", "--descriptor", "sad"]
+
+
+def _big_log(path: Path, fmt: str, image_format: str, colour: bool = False) -> Path:
+    """142 synthetic frames (the size of the reported log); ``colour`` swaps in 96x128 BGR noise (5 MiB of chunks)."""
+    from vprfuse.datasets.synthetic import make_pair
+
+    q = make_pair("office", "normal", seed=5, length_m=20.0).query.subset(slice(0, N_BIG))
+    if colour:
+        q.images = np.random.default_rng(9).integers(0, 256, (N_BIG, 96, 128, 3), dtype=np.uint8)
+    topics = bags.BagTopics(image="/cam", odom="/odom", gt="/gt")
+    return bags.write_bag(q, path, format=fmt, topics=topics, image_format=image_format)
+
+
+def _cli(*argv: str) -> tuple[int, str, str]:
+    err, out = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+        rc = main(list(argv))
+    return rc, out.getvalue(), err.getvalue()
+
+
+def _lines(text: str, prefix: str) -> list[str]:
+    return [line for line in text.splitlines() if line.startswith(prefix)]
+
+
+def test_the_reported_mcap_with_4_kib_of_random_bytes_in_the_middle(tmp_path):
+    """Reported: a ROS2 mcap with 4 KiB of random bytes in the middle gave 21 of 142 frames with exit 0."""
+    bag = _big_log(tmp_path / "q", "ros2-mcap", "compressed")
+    f = _storage_file(bag)
+    data = bytearray(f.read_bytes())
+    mid = len(data) // 2
+    data[mid : mid + 4096] = np.random.default_rng(0).integers(0, 256, 4096, dtype=np.uint8).tobytes()
+    f.write_bytes(bytes(data))
+    out = tmp_path / "q.npz"
+
+    rc, _, err = _cli("extract", str(bag), *BIG_FLAGS, "--out", str(out))
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and "Traceback" not in err and not out.exists()
+    read = int(line.split(" could be read")[0].split()[-1])
+    assert 0 < read < N_BIG
+    assert f"has {N_BIG} messages by the bag's metadata.yaml but {read} could be read" in line
+    assert "the loss starts in the chunk at byte" in line and f.name in line
+    rc, _, err = _cli("inspect", str(bag))
+    assert rc == 2 and len(_lines(err, "vprfuse: error:")) == 1
+
+    rc, _, err = _cli("extract", str(bag), *BIG_FLAGS, "--allow-partial", "--out", str(out))
+    (warning,) = _lines(err, "vprfuse: warning:")
+    assert rc == 0 and "partial read allowed" in warning and not _lines(err, "vprfuse: error:")
+    tr = Traverse.load(out)
+    rec = tr.metadata["partial_read"]
+    assert len(tr) == read and rec["message"] in warning
+    assert rec["topics"]["/cam"] == {"expected": N_BIG, "read": read}
+    rc, stdout, err = _cli("inspect", str(bag), "--allow-partial")
+    assert rc == 0 and f"{read} of {N_BIG}" in stdout and "DAMAGED" in stdout
+    assert len(_lines(err, "vprfuse: warning:")) == 1
+    # the library readers alike
+    with pytest.raises(BagError, match=f"{N_BIG} messages"):
+        list(bags.iter_messages(bag, ["/odom"]))
+    with pytest.warns(bags.PartialReadWarning, match="partial read allowed"):
+        assert len(bags.read_poses(bag, "/odom", allow_partial=True)) == read
+
+
+def test_allow_partial_reads_on_after_an_unreadable_chunk(tmp_path):
+    """A ROS1 bag with 64 KiB zeroed in its third chunk: refused; with --allow-partial the chunks after it are kept."""
+    from vprfuse.datasets.bags.damage import index_blocks
+    from vprfuse.datasets.bags.reader import open_bag
+
+    bag = _big_log(tmp_path / "q.bag", "ros1", "raw", colour=True)
+    with open_bag(bag) as b:
+        blocks = index_blocks(b)
+    assert len(blocks) >= 4
+    data = bytearray(bag.read_bytes())
+    start = blocks[2].offset + 512  # past the chunk's header (read on opening), over at least one record header
+    data[start : start + 65536] = bytes(65536)
+    bag.write_bytes(bytes(data))
+    out = tmp_path / "q.npz"
+
+    rc, _, err = _cli("extract", str(bag), *BIG_FLAGS, "--out", str(out))
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and "truncated or corrupt; cannot read messages after receive time" in line and not out.exists()
+
+    rc, _, err = _cli("extract", str(bag), *BIG_FLAGS, "--allow-partial", "--out", str(out))
+    assert rc == 0 and len(_lines(err, "vprfuse: warning:")) == 1
+    tr = Traverse.load(out)
+    assert N_BIG - blocks[2].counts["/cam"] <= len(tr) < N_BIG  # at most the damaged chunk is lost
+    t = bags.seconds_to_ns(tr.times_s)
+    assert t[-1] >= blocks[-1].start_ns  # read on to the last chunk
+    assert (np.diff(t) > 10**9).any()  # with the damaged chunk's span missing
+    assert tr.metadata["partial_read"]["topics"]["/cam"] == {"expected": N_BIG, "read": len(tr)}
+
+
+def test_a_1_km_odometry_jump_is_refused_unless_the_limit_is_raised(tmp_path):
+    """Reported: a 1 km jump in one odometry message went through without a word."""
+    from vprfuse.datasets.synthetic import make_pair
+
+    q = make_pair("office", "normal", seed=6, length_m=15.0).query
+    odom = q.odom_xyyaw.copy()
+    odom[60:, 0] += 1000.0
+    jump = bags.write_bag(Traverse(q.times_s, odom, q.gt_xyyaw, images=q.images), tmp_path / "jump.bag")
+    stamp = bags.seconds_to_ns(q.times_s[60:61])[0] / 1e9
+    out = tmp_path / "j.npz"
+    flags = ["--image-topic", "/camera/image_raw", "--odom-topic", "/odom", "--descriptor", "sad"]
+    rc, _, err = _cli("extract", str(jump), *flags, "--out", str(out))
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and not out.exists()
+    assert "topic '/odom' message 60" in line and f"stamp {stamp:.9f} s" in line and "max_speed = 5" in line
+    assert _cli("extract", str(jump), *flags, "--max-speed", "2e4", "--out", str(out))[0] == 0
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[extract]\nmax_speed = 2e4\n")
+    assert _cli("extract", str(jump), *flags, "--config", str(cfg), "--force", "--out", str(out))[0] == 0
+    assert _cli("extract", str(jump), *flags, "--max-speed", "0", "--force", "--out", str(out))[0] == 2
+
+    turn = q.odom_xyyaw.copy()
+    turn[40:, 2] = np.angle(np.exp(1j * (turn[40:, 2] + 2.0)))  # a heading reset of 2 rad
+    reset = bags.write_bag(Traverse(q.times_s, turn, images=q.images), tmp_path / "reset.bag")
+    rc, _, err = _cli("extract", str(reset), *flags, "--out", str(tmp_path / "r.npz"))
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and "message 40" in line and "max_yaw_rate" in line
+    assert _cli("extract", str(reset), *flags, "--max-yaw-rate", "inf", "--out", str(tmp_path / "r.npz"))[0] == 0
