@@ -301,3 +301,19 @@ def test_a_1_km_odometry_jump_is_refused_unless_the_limit_is_raised(tmp_path):
     (line,) = _lines(err, "vprfuse: error:")
     assert rc == 2 and "message 40" in line and "max_yaw_rate" in line
     assert _cli("extract", str(reset), *flags, "--max-yaw-rate", "inf", "--out", str(tmp_path / "r.npz"))[0] == 0
+
+
+def test_sqlite_rows_missing_against_metadata_yaml(intact, tmp_path):
+    """A ROS2 sqlite3 bag whose database lost rows its metadata.yaml counts: refused, naming where."""
+    import sqlite3
+
+    bag = tmp_path / "lost"
+    shutil.copytree(intact["ros2-sqlite"], bag)
+    with contextlib.closing(sqlite3.connect(_storage_file(bag))) as db, db:
+        topic_id = db.execute("SELECT id FROM topics WHERE name = '/cam'").fetchone()[0]
+        ids = [r[0] for r in db.execute("SELECT id FROM messages WHERE topic_id = ? ORDER BY timestamp", (topic_id,))]
+        db.executemany("DELETE FROM messages WHERE id = ?", [(i,) for i in ids[10:15]])
+    rc, _, err = _cli("extract", str(bag), *TOPICS, *EXTRACT, "--out", str(tmp_path / "o.npz"))
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and f"topic '/cam' has {N_FRAMES} messages by the bag's metadata.yaml but {N_FRAMES - 5}" in line
+    assert "messages are missing after message 9" in line
