@@ -1,41 +1,312 @@
 """Writing files and folders so that they appear whole or not at all: the one place vprfuse writes atomically.
 
-Everything is first written under a temporary sibling name, ``.<name>.vprfuse-<pid>-<random>.tmp``, and renamed
-into place only when complete; a failure or an interrupt removes the temporary. The name carries the writing
-process's id so that leftovers of a killed process can be recognised.
+Everything is first written under a temporary sibling, ``.<name>.vprfuse-<pid>-<host>-<random>.tmp`` (a folder;
+a file is written inside it under its own name), and renamed into place only when complete; a failure or an
+interrupt removes the temporary. The name carries the writing process's id and a tag of its host, so that the
+next write into the same folder sweeps the leftovers of a process that is gone (and never anything else).
+
+Every output folder holds a marker, :data:`MARKER`. An existing folder is replaced only when it has one and is not
+the working directory, the home directory, ``/`` or one of their parents; old and new are then exchanged in one
+rename (Linux ``renameat2(RENAME_EXCHANGE)``; elsewhere two renames with the interrupt signals held back), so the
+path always holds one complete output, and the old one is removed only after the swap. Outputs get the modes
+the umask allows (``mkdtemp``/``mkstemp`` would leave them 0700/0600).
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
+import hashlib
+import json
 import os
+import re
+import secrets
 import shutil
+import signal
+import socket
+import sys
 import tempfile
-from collections.abc import Iterator
+import threading
+import time
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-__all__ = ["atomic_dir", "atomic_file", "temp_prefix"]
+from vprfuse.errors import ConfigError
+
+__all__ = [
+    "MARKER",
+    "atomic_dir",
+    "atomic_file",
+    "check_name",
+    "check_replaceable_dir",
+    "check_writable",
+    "cleanup",
+    "commit_mark",
+    "committed",
+    "is_output_dir",
+    "protected_reason",
+    "sweep_stale",
+    "temp_prefix",
+]
+
+#: Marker file written into every output folder; only folders holding one are ever replaced.
+MARKER = ".vprfuse-output.json"
+#: Bytes of the output name kept in a temporary's name (so that the temporary stays within NAME_MAX).
+_NAME_BYTES = 180
+_HOST = hashlib.sha1(socket.gethostname().encode()).hexdigest()[:6]
+_TEMP_RE = re.compile(r"^\..*\.vprfuse-(?P<pid>[0-9]+)-(?P<host>[0-9a-f]{6})-[a-z0-9_]+\.tmp$", re.DOTALL)
+_INTERRUPTS = tuple(getattr(signal, s) for s in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, s))
+
+_live: set[Path] = set()  # temporaries of this process not yet removed
+_committed: list[Path] = []  # outputs this process put in place
 
 
 def temp_prefix(name: str) -> str:
-    """Prefix of the temporary siblings of an output called ``name``."""
-    return f".{name}.vprfuse-{os.getpid()}-"
+    """Prefix of the temporary siblings of an output called ``name`` (owner pid and host tag included)."""
+    short = os.fsencode(name)[:_NAME_BYTES].decode(errors="ignore")
+    return f".{short}.vprfuse-{os.getpid()}-{_HOST}-"
 
 
+def _umask() -> int:
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)  # no /proc: read it by setting it (and put it back at once)
+    os.umask(mask)
+    return mask
+
+
+def _alive(pid: int) -> bool:
+    if pid <= 0:
+        return True  # not a pid we could have written; keep it
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    except OSError:
+        return True
+    return True
+
+
+def sweep_stale(folder: str | os.PathLike[str]) -> list[Path]:
+    """Remove the temporaries in ``folder`` left by vprfuse processes of this host that are gone.
+
+    Only names of the form written by :func:`temp_prefix` whose pid is no longer running are touched; symbolic
+    links never. Returns the removed paths.
+    """
+    removed = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for e in entries:
+        m = _TEMP_RE.match(e.name)
+        if m is None or m["host"] != _HOST or _alive(int(m["pid"])) or e.is_symlink():
+            continue
+        try:
+            if e.is_dir(follow_symlinks=False):
+                shutil.rmtree(e.path)
+            else:
+                os.unlink(e.path)
+            removed.append(Path(e.path))
+        except OSError:  # another sweeper got there first, or not ours to remove
+            pass
+    return removed
+
+
+def cleanup() -> None:
+    """Remove every temporary this process still holds (after an interrupt that cut a clean-up short)."""
+    for p in list(_live):
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        elif p.exists():
+            with contextlib.suppress(OSError):
+                p.unlink()
+        _live.discard(p)
+
+
+def commit_mark() -> int:
+    """A mark to pass to :func:`committed` as ``since``: outputs put in place from now on."""
+    return len(_committed)
+
+
+def committed(path: str | os.PathLike[str], since: int = 0) -> bool:
+    """Whether this process has put a complete output at ``path`` (after the :func:`commit_mark` ``since``)."""
+    p = Path(os.path.abspath(path))
+    return any(Path(os.path.abspath(c)) == p for c in _committed[since:])
+
+
+def _fsync_dir(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _new_temp_dir(parent: Path, name: str) -> Path:
+    tmp = Path(tempfile.mkdtemp(prefix=temp_prefix(name), suffix=".tmp", dir=parent))
+    _live.add(tmp)
+    return tmp
+
+
+def _drop(tmp: Path) -> None:
+    shutil.rmtree(tmp, ignore_errors=True)
+    _live.discard(tmp)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# checks made before any work
+def _name_max(folder: Path) -> int:
+    try:
+        return int(os.pathconf(folder, "PC_NAME_MAX"))
+    except (OSError, ValueError, AttributeError):
+        return 255
+
+
+def _existing_ancestor(path: Path) -> Path:
+    p = path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_name(path: str | os.PathLike[str]) -> Path:
+    """Raise :class:`~vprfuse.errors.ConfigError` when a name in ``path`` is longer than the file system allows."""
+    out = Path(path)
+    limit = _name_max(_existing_ancestor(out.absolute().parent))
+    name = os.fsencode(out.name)
+    if len(name) > limit:
+        raise ConfigError(f"{str(out)[:60]}...: output name is {len(name)} bytes long; names are limited to {limit}")
+    for part in out.parent.parts:
+        if len(os.fsencode(part)) > limit:
+            raise ConfigError(f"{out}: folder name {part[:40]!r}... is longer than {limit} bytes")
+    return out
+
+
+def check_writable(path: str | os.PathLike[str]) -> Path:
+    """Raise :class:`~vprfuse.errors.ConfigError` unless an output can be created at ``path``.
+
+    Checks the names (:func:`check_name`) and that the parent folder (or its nearest existing ancestor, where
+    folders will be created) is a folder this process can create entries in, by creating and removing a
+    temporary there: a real test, right for read-only file systems, ACLs and root alike.
+    """
+    out = check_name(path)
+    anchor = _existing_ancestor(out.absolute().parent)
+    if not anchor.is_dir():
+        raise ConfigError(f"{out}: {anchor} is not a folder")
+    try:
+        probe = tempfile.mkdtemp(prefix=temp_prefix(out.name), suffix=".tmp", dir=anchor)
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise ConfigError(f"{out}: cannot write in {anchor} ({why}); choose another --out") from None
+    os.rmdir(probe)
+    return out
+
+
+def protected_reason(path: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str]] = ()) -> str | None:
+    """Why ``path`` must never be replaced, or None.
+
+    It is protected when it is (or holds) the working directory, the home directory or the file-system root, or
+    is (or holds) one of ``inputs``.
+    """
+    p = Path(os.path.realpath(path))
+    if p == Path(p.anchor):
+        return "is the file-system root"
+    here = Path.cwd().resolve()
+    if here == p:
+        return "is the working directory"
+    if here.is_relative_to(p):
+        return f"holds the working directory {here}"
+    with contextlib.suppress(RuntimeError, KeyError):
+        home = Path.home().resolve()
+        if home == p:
+            return "is the home directory"
+        if home.is_relative_to(p):
+            return f"holds the home directory {home}"
+    for i in inputs:
+        ip = Path(os.path.realpath(i))
+        if ip == p:
+            return f"is an input of this run ({i})"
+        if ip.is_relative_to(p):
+            return f"holds an input of this run ({i})"
+    return None
+
+
+def is_output_dir(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is a folder (not a link) that vprfuse wrote: it holds a readable :data:`MARKER`."""
+    p = Path(path)
+    if p.is_symlink() or not p.is_dir():
+        return False
+    try:
+        meta = json.loads((p / MARKER).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
+    return isinstance(meta, dict) and meta.get("tool") == "vprfuse"
+
+
+def check_replaceable_dir(path: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str]] = ()) -> None:
+    """Raise :class:`~vprfuse.errors.ConfigError` unless the existing ``path`` may be replaced by a new output."""
+    p = Path(path)
+    reason = protected_reason(p, inputs)
+    if reason is None and p.is_symlink():
+        reason = "is a symbolic link"
+    elif reason is None and not p.is_dir():
+        reason = "is a file, not an output folder"
+    elif reason is None and not is_output_dir(p):
+        reason = f"was not written by vprfuse (no {MARKER} in it)"
+    if reason:
+        raise ConfigError(f"{p}: {reason}; --force replaces only an output folder vprfuse wrote; choose another --out")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# writing
 @contextlib.contextmanager
 def atomic_file(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a temporary path beside ``path`` to write; it replaces ``path`` only when the block succeeds."""
+    """Yield a temporary path to write; it replaces ``path`` only when the block succeeds.
+
+    The yielded path has ``path``'s name (so writers that look at the suffix behave) inside a private temporary
+    folder beside ``path``; anything else written there, and the folder, is removed afterwards.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=temp_prefix(path.name), suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
+    sweep_stale(path.parent)
+    tmpdir = _new_temp_dir(path.parent, path.name)
+    tmp = tmpdir / path.name
     try:
         yield tmp
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        if not tmp.is_file():
+            raise FileNotFoundError(f"{path}: the writer produced no file")
+        os.chmod(tmp, 0o666 & ~_umask())  # writers using mkstemp leave 0600
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        with _signals_held():
+            os.replace(tmp, path)
+            _committed.append(path)
+        _fsync_dir(path.parent)
+    finally:
+        _drop(tmpdir)
+
+
+def _write_marker(folder: Path) -> None:
+    from vprfuse import __version__
+
+    meta = {
+        "tool": "vprfuse",
+        "version": __version__,
+        "command": list(sys.argv),
+        "pid": os.getpid(),
+        "written_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    (folder / MARKER).write_text(json.dumps(meta, indent=2) + "\n")
 
 
 @contextlib.contextmanager
@@ -45,21 +316,106 @@ def atomic_dir(path: str | os.PathLike[str], replace: bool = False) -> Iterator[
     Parameters
     ----------
     path : path-like
-        The folder to create.
+        The folder to create; it receives the :data:`MARKER` file.
     replace : bool
-        Replace an existing ``path`` once the new folder is complete; otherwise an existing ``path`` raises
-        ``FileExistsError`` at the rename.
+        Replace an existing ``path`` once the new folder is complete, if :func:`check_replaceable_dir` allows;
+        otherwise an existing ``path`` raises ``FileExistsError`` and is left untouched.
     """
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=temp_prefix(out.name), suffix=".tmp", dir=out.parent))
+    sweep_stale(out.parent)
+    if os.path.lexists(out) and replace:
+        check_replaceable_dir(out)  # before the work, not only at the swap
+    tmp = _new_temp_dir(out.parent, out.name)
+    aside = None
     try:
         yield tmp
-        if out.exists():
+        _write_marker(tmp)
+        os.chmod(tmp, 0o777 & ~_umask())
+        _fsync_dir(tmp)
+        if os.path.lexists(out):
             if not replace:
                 raise FileExistsError(f"{out}: already exists")
-            shutil.rmtree(out)
-        os.replace(tmp, out)
+            check_replaceable_dir(out)
+            with _signals_held():  # an interrupt lands after the swap and its bookkeeping, never between
+                aside = _swap(tmp, out)  # the old output now lies at ``aside``
+        else:
+            with _signals_held():
+                try:
+                    os.rename(tmp, out)
+                except OSError as exc:
+                    if exc.errno in (errno.EEXIST, errno.ENOTEMPTY):
+                        raise FileExistsError(f"{out}: appeared while this output was being written") from None
+                    raise
+                _committed.append(out)
+        _fsync_dir(out.parent)
+    finally:
+        _drop(tmp)
+        if aside is not None:
+            _drop(aside)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Atomically exchange two paths (Linux renameat2 RENAME_EXCHANGE); False where the system cannot."""
+    fn = _renameat2()
+    if fn is None:
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    if fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.ENOTSUP):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def _renameat2():
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    fn.restype = ctypes.c_int
+    return fn
+
+
+def _swap(new: Path, out: Path) -> Path:
+    """Put the complete folder ``new`` at ``out``; return where the old ``out`` now lies (to be removed).
+
+    Called with the interrupt signals held (:func:`_signals_held`): the fallback's two renames are not separable.
+    """
+    if _exchange(new, out):
+        _committed.append(out)
+        return new
+    aside = out.parent / f"{temp_prefix(out.name)}old{secrets.token_hex(4)}.tmp"
+    os.rename(out, aside)
+    _live.add(aside)
+    try:
+        os.rename(new, out)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        os.rename(aside, out)  # put the old output back
+        _live.discard(aside)
         raise
+    _committed.append(out)
+    return aside
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Hold SIGINT/SIGTERM/SIGHUP back for a few system calls that must not be separated; deliver them after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+    previous = {}
+    for s in _INTERRUPTS:
+        previous[s] = signal.signal(s, lambda signum, frame: pending.append(signum))
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, signal.SIG_DFL if h is None else h)
+        for s in dict.fromkeys(pending):
+            signal.raise_signal(s)

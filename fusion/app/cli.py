@@ -1,7 +1,11 @@
 """The ``vprfuse`` command line: a thin layer over the library (:mod:`vprfuse`, :mod:`vprfuse.fusion.app.demo`).
 
-Exit codes: 0 success, 2 a user error (one line on stderr saying what and how to fix it), 1 an internal error.
-Topic names and other defaults may come from a TOML file given with ``--config``::
+Exit codes: 0 success; 2 a user error (one line on stderr saying what and how to fix it; checked before any heavy
+work where it can be); 3 ``smooth``/``compare`` ran and wrote their outputs but nothing could be scored
+(``metrics.json`` field ``not_scored`` and stderr say why; ``--allow-unscored`` makes that 0); 128+n interrupted by
+signal n (SIGINT, SIGTERM, SIGHUP: temporaries removed, one line saying what is on disk); 1 an internal error.
+Topic names and other defaults may come from a TOML file given with ``--config`` (checked against
+:data:`vprfuse.fusion.app.configfile.SCHEMA`)::
 
     [topics]
     image = "/camera/image_raw/compressed"
@@ -15,34 +19,60 @@ Topic names and other defaults may come from a TOML file given with ``--config``
 from __future__ import annotations
 
 import argparse
+import math
+import os
+import signal
 import sys
-import tomllib
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from vprfuse import __version__
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, VprfuseError
 
 _BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+#: Accepted localization tolerances, metres: from ground-truth accuracy (1 cm) to coarse outdoor VPR (100 m);
+#: far larger ones make the VPR fixes uninformative and the factor graph indeterminate.
+TOLERANCE_RANGE_M = (0.01, 100.0)
+#: Exit code of a run that wrote its outputs but could not be scored.
+EXIT_UNSCORED = 3
 
 
 # ---------------------------------------------------------------------------------------------------------------
 # helpers shared by the subcommands
-def _load_config(path: str | None) -> dict[str, Any]:
-    if not path:
-        return {}
-    p = Path(path)
-    if not p.exists():
-        raise VprfuseError(f"{p}: config file not found")
-    try:
-        return tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise VprfuseError(f"{p}: not valid TOML ({exc})") from None
+def _number(kind: type, lo: float, hi: float, unit: str = "", lo_open: bool = False) -> Callable[[str], Any]:
+    """An argparse ``type`` accepting a finite ``kind`` in [lo, hi] (or (lo, hi] with ``lo_open``)."""
+
+    def parse(text: str) -> Any:
+        try:
+            v = kind(text)
+        except ValueError:
+            what = "an integer" if kind is int else "a number"
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not math.isfinite(v) or v > hi or v < lo or (lo_open and v == lo):
+            low = f"greater than {lo:g}" if lo_open else f"at least {lo:g}"
+            raise argparse.ArgumentTypeError(f"expected a number {low} and at most {hi:g}{unit}, got {text}")
+        return v
+
+    return parse
+
+
+_tolerance_type = _number(float, *TOLERANCE_RANGE_M, " m")
+_SEED = _number(int, 0, 2**32 - 1)
+
+
+def _check_tolerance(tol: float, where: str) -> float:
+    lo, hi = TOLERANCE_RANGE_M
+    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and lo <= tol <= hi):
+        raise ConfigError(f"{where}: tolerance {tol!r} m is outside {lo:g}..{hi:g} m; give --tolerance")
+    return float(tol)
 
 
 def _topics(args: argparse.Namespace) -> dict[str, Any]:
-    cfg = _load_config(getattr(args, "config", None))
+    from vprfuse.fusion.app.configfile import load_config
+
+    cfg = load_config(getattr(args, "config", None))
     topics = dict(cfg.get("topics", {}))
     ext = dict(cfg.get("extract", {}))
     for key in ("image", "odom", "gt", "descriptor"):
@@ -97,21 +127,29 @@ def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", kee
     )
 
 
-def _check_out_file(out: Path, force: bool) -> None:
+def _inputs(args: argparse.Namespace) -> list[str]:
+    """Every input path of the command (never replaced by ``--force``)."""
+    paths = [getattr(args, k, None) for k in ("bag", "reference", "query", "monitor", "config")]
+    paths += [spec.partition("=")[2] for spec in getattr(args, "baseline", None) or []]
+    for group in (getattr(args, "pair", None) or []) + (getattr(args, "set", None) or []):
+        paths += list(group[:2])
+    return [str(p) for p in paths if p]
+
+
+def _check_out_file(args: argparse.Namespace, file_format: str) -> Path:
+    """Fail before any work when the output file cannot be written (or replaced, with --force)."""
     from vprfuse.fusion.app.outputs import check_new_output
 
-    check_new_output(out, force, what="file")
+    return check_new_output(args.out, args.force, what="file", inputs=_inputs(args), file_format=file_format)
 
 
 def _tolerance(args: argparse.Namespace, *traverses) -> float:
     if getattr(args, "tolerance", None) is not None:
-        if args.tolerance <= 0:
-            raise VprfuseError(f"--tolerance must be a positive number of metres, got {args.tolerance}")
         return float(args.tolerance)
     for tr in traverses:
         tol = tr.metadata.get("tolerance_m")
         if tol:
-            return float(tol)
+            return _check_tolerance(tol, f"{tr.source}: metadata 'tolerance_m'")
     raise VprfuseError("--tolerance is required (the traverses do not record one), e.g. --tolerance 1.0")
 
 
@@ -133,10 +171,10 @@ def _monitors(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _check_out_dir(args: argparse.Namespace) -> None:
-    """Fail before any expensive work when the output directory is taken."""
+    """Fail before any expensive work when the output directory cannot be written (or replaced, with --force)."""
     from vprfuse.fusion.app.outputs import check_new_output
 
-    check_new_output(args.out, args.force)
+    check_new_output(args.out, args.force, inputs=_inputs(args))
 
 
 def _check_policies(policies: Sequence[str], mode: str) -> None:
@@ -149,12 +187,33 @@ def _check_policies(policies: Sequence[str], mode: str) -> None:
 
 def _observe(args: argparse.Namespace):
     from vprfuse.fusion.core.observe import observe
+    from vprfuse.fusion.evaluation.metrics import unscorable_reason
 
     ref = _load_traverse(args.reference, args, "reference")
     qry = _load_traverse(args.query, args, "query")
     if ref.gt_xyyaw is None:
         raise VprfuseError(f"{args.reference}: the reference has no ground-truth poses; extract it with --gt-topic")
-    return observe(ref, qry, _monitors(args), _tolerance(args, qry, ref), progress=True)
+    tol = _tolerance(args, qry, ref)
+    monitors = _monitors(args)
+    reason = unscorable_reason(qry.odometer_m, qry.gt_xyyaw is not None)
+    if reason and not args.allow_unscored:
+        raise VprfuseError(f"{args.query}: {reason}; pass --allow-unscored to localize it anyway")
+    return observe(ref, qry, monitors, tol, progress=True)
+
+
+def _report_unscored(args: argparse.Namespace, reasons: dict[str, str | None]) -> int:
+    """One stderr line per unscored policy; the exit code (3 when none was scored, unless --allow-unscored)."""
+    for policy, why in reasons.items():
+        if why:
+            print(f"vprfuse: warning: {policy}: not scored: {why}", file=sys.stderr)
+    if all(reasons.values()) and not args.allow_unscored:
+        print(
+            f"vprfuse: nothing could be scored (see 'not_scored' in {args.out}/metrics.json); "
+            "pass --allow-unscored to accept such runs (exit 0)",
+            file=sys.stderr,
+        )
+        return EXIT_UNSCORED
+    return 0
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -174,8 +233,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_extract(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    _check_out_file(out, args.force)
+    out = _check_out_file(args, "traverse")
     tr = _read_bag(args.bag, args, keep_images=args.keep_images)
     if args.tolerance:
         tr.metadata["tolerance_m"] = float(args.tolerance)
@@ -186,10 +244,10 @@ def cmd_extract(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from vprfuse.fileio import atomic_file
     from vprfuse.integrity.training import train_monitor
 
-    out = Path(args.out)
-    _check_out_file(out, args.force)
+    out = _check_out_file(args, "monitor")
     pairs = []
     tols = args.tolerance or []
     if tols and len(tols) not in (1, len(args.pair)):
@@ -200,11 +258,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         tol = tols[i if len(tols) > 1 else 0] if tols else q.metadata.get("tolerance_m")
         if not tol:
             raise VprfuseError(f"--tolerance is required for pair {ref} {qry} (the traverses do not record one)")
-        pairs.append((r, q, float(tol)))
+        pairs.append((r, q, _check_tolerance(tol, f"{qry}: metadata 'tolerance_m'")))
     monitor, summary = train_monitor(
         pairs, kind=args.kind, layout=args.layout, alpha=args.alpha, epochs=args.epochs, seed=args.seed
     )
-    monitor.save(out)
+    with atomic_file(out) as tmp:  # a pid-named temporary that a later run can sweep
+        monitor.save(tmp)
     print(f"wrote {out}: {summary}")
     return 0
 
@@ -223,7 +282,7 @@ def cmd_smooth(args: argparse.Namespace) -> int:
         if k in result.metrics:
             print(f"  {k:22s} {result.metrics[k]:.3f}")
     print(f"wrote {args.out}/trajectory.tum, frames.csv, metrics.json, figures/")
-    return 0
+    return _report_unscored(args, {args.policy: result.not_scored})
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -244,7 +303,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     write_comparison(args.out, comp, force=args.force, extra={"policies": policies, "mode": args.mode})
     print(comp.markdown())
     print(f"\nwrote {args.out}/metrics.json, comparison.csv, trajectories/, figures/")
-    return 0
+    return _report_unscored(args, {p: r.not_scored for p, r in comp.results.items()})
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -256,9 +315,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     sets = {}
     for i, (ref, qry, tol) in enumerate(args.set):
         try:
-            tol_m = float(tol)
-        except ValueError:
-            raise VprfuseError(f"--set {ref} {qry} {tol}: TOL must be a tolerance in metres") from None
+            tol_m = _tolerance_type(tol)
+        except argparse.ArgumentTypeError as exc:
+            raise VprfuseError(f"--set {ref} {qry} {tol}: TOL must be a tolerance in metres ({exc})") from None
         name = f"set{i + 1}:{Path(qry).stem}"
         sets[name] = ex.ExperimentSet(_load_traverse(ref, args, "reference"), _load_traverse(qry, args, "query"), tol_m)
     gates = _monitors(args)
@@ -273,11 +332,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             "by_set": ex.exp2_table(result, which="both", by="set"),
         }
     text = "\n\n".join(f"### {k}\n\n{ex.format_markdown(v)}" for k, v in tables.items())
-    print(text)
-    if args.out:
-        with atomic_output_dir(args.out, force=args.force) as tmp:
+    if args.out:  # written before printing, so that a closed stdout cannot cost the tables
+        with atomic_output_dir(args.out, force=args.force, inputs=_inputs(args)) as tmp:
             write_json(tmp / "tables.json", tables)
             (tmp / "tables.md").write_text(text + "\n")
+    print(text)
+    if args.out:
         print(f"\nwrote {args.out}/tables.json, tables.md")
     return 0
 
@@ -308,7 +368,8 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--gt-topic", help="ground truth: Odometry, PoseStamped, PoseWithCovarianceStamped or NavSatFix")
     g.add_argument("--descriptor-topic", help="precomputed descriptors (std_msgs/Float32MultiArray)")
     g.add_argument("--descriptor", help="image descriptor for image topics: hog (default) or sad")
-    g.add_argument("--rate", type=float, help="sampling rate in Hz (default 10)")
+    rate = _number(float, 0.0, 1000.0, " Hz", lo_open=True)
+    g.add_argument("--rate", type=rate, help="sampling rate in Hz (default 10)")
     g.add_argument("--config", help="TOML file with [topics] image/odom/gt/descriptor and [extract] defaults")
 
 
@@ -322,17 +383,24 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
         metavar="NAME=PATH",
         help="extra gate for the svm/np/nr policies, e.g. svm=svm.npz (repeatable)",
     )
-    p.add_argument("--tolerance", type=float, help="localization tolerance in m (default: recorded in the traverse)")
+    p.add_argument(
+        "--tolerance", type=_tolerance_type, help="localization tolerance in m (default: recorded in the traverse)"
+    )
     p.add_argument("--mode", choices=("smooth", "causal"), default="smooth", help="batch smoothing or causal")
     p.add_argument("--out", required=True, help="output directory (must not exist unless --force)")
-    p.add_argument("--force", action="store_true", help="replace an existing output directory")
+    p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
+    p.add_argument(
+        "--allow-unscored",
+        action="store_true",
+        help="accept a query that cannot be scored (no ground truth, too short, nothing localized): exit 0",
+    )
     _add_topic_flags(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
     from vprfuse.fusion.core.policies import policy_set
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="vprfuse",
         description="Robot localization that trusts VPR only where a learned integrity monitor verifies it.",
     )
@@ -347,8 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("bag")
     p.add_argument("--out", required=True, help="traverse file to write (.npz)")
     p.add_argument("--keep-images", action="store_true", help="also store the images in the traverse file")
-    p.add_argument("--tolerance", type=float, help="record a localization tolerance (m) in the traverse")
-    p.add_argument("--force", action="store_true", help="replace an existing output file")
+    p.add_argument("--tolerance", type=_tolerance_type, help="record a localization tolerance (m) in the traverse")
+    p.add_argument("--force", action="store_true", help="replace an existing traverse file that vprfuse wrote")
     _add_topic_flags(p)
     p.set_defaults(func=cmd_extract)
 
@@ -362,15 +430,23 @@ def build_parser() -> argparse.ArgumentParser:
         help="reference and query traverse (.npz) or bags; repeat to fuse several pairs",
     )
     p.add_argument(
-        "--tolerance", type=float, action="append", help="tolerance in m: one for all pairs or one per --pair, in order"
+        "--tolerance",
+        type=_tolerance_type,
+        action="append",
+        help="tolerance in m: one for all pairs or one per --pair, in order",
     )
     p.add_argument("--kind", choices=("mlp", "svm", "threshold"), default="mlp")
     p.add_argument("--layout", choices=("192", "48"), default="192", help="MLP input: full 192 or distance-only 48")
-    p.add_argument("--alpha", type=float, default=3.0, help="weight of out-of-tolerance samples in the MLP loss")
-    p.add_argument("--epochs", type=int, default=50)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--alpha",
+        type=_number(float, 0.0, 1000.0, lo_open=True),
+        default=3.0,
+        help="weight of out-of-tolerance samples in the MLP loss",
+    )
+    p.add_argument("--epochs", type=_number(int, 1, 100_000), default=50)
+    p.add_argument("--seed", type=_SEED, default=0)
     p.add_argument("--out", required=True, help="monitor file to write (.npz)")
-    p.add_argument("--force", action="store_true")
+    p.add_argument("--force", action="store_true", help="replace an existing monitor file that vprfuse wrote")
     _add_topic_flags(p)
     p.set_defaults(func=cmd_train)
 
@@ -399,10 +475,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--monitor", required=True)
     p.add_argument("--baseline", action="append", metavar="NAME=PATH")
-    p.add_argument("--iterations", type=int, default=50, help="Experiment 1: missions per slice length")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--iterations", type=_number(int, 1, 100_000), default=50, help="Experiment 1: missions per slice length"
+    )
+    p.add_argument("--seed", type=_SEED, default=0)
     p.add_argument("--out", help="directory for the tables (JSON, CSV, markdown)")
-    p.add_argument("--force", action="store_true")
+    p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
     _add_topic_flags(p)
     p.set_defaults(func=cmd_experiment)
 
@@ -412,27 +490,130 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the whole job on embedded synthetic worlds: bags, training, comparison, report")
     p.add_argument("--out", default="demo_out", help="output directory (default demo_out)")
     p.add_argument("--quick", action="store_true", help="smaller worlds and fewer epochs (a smoke run)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--force", action="store_true", help="replace an existing output directory")
+    p.add_argument("--seed", type=_SEED, default=0)
+    p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
     p.set_defaults(func=cmd_demo)
     return parser
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``vprfuse: error: ...`` then a hint, exit 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"vprfuse: error: {' '.join(message.split())}\ntry '{self.prog} --help'\n")
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT, SIGTERM or SIGHUP arrived: unwinds like Ctrl-C so that every temporary is removed."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _on_signal(signum: int, frame: Any) -> None:
+    raise Interrupted(signum)
+
+
+class _PipeGuard:
+    """A stdout/stderr that treats a closed reader (``| head``) as the end of output rather than an error."""
+
+    def __init__(self, stream: Any):
+        self._stream = stream
+        self.closed_reader = False
+
+    def _closed(self) -> None:
+        self.closed_reader = True
+        try:  # later writes, and the interpreter's last flush, go nowhere instead of failing
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, self._stream.fileno())
+            os.close(devnull)
+        except (OSError, ValueError, AttributeError):
+            pass
+
+    def write(self, text: str) -> int:
+        if not self.closed_reader:
+            try:
+                return self._stream.write(text)
+            except BrokenPipeError:
+                self._closed()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.closed_reader:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._closed()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
+def _interrupted(signum: int, out: str | None, mark: int) -> int:
+    """Remove what is left of this run's temporaries; say truthfully what is on disk; exit code 128+n."""
+    from vprfuse import fileio
+
+    fileio.cleanup()
+    name = signal.Signals(signum).name
+    if not out:
+        state = "no output was written"
+    elif fileio.committed(out, since=mark):
+        state = f"{out} holds the complete new output"
+    elif os.path.lexists(out):
+        state = f"{out} was left as it was"
+    else:
+        state = f"no output was written ({out} does not exist)"
+    print(f"vprfuse: interrupted by {name}; {state}; temporary files removed", file=sys.stderr)
+    return 128 + signum
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if getattr(args, "func", None) is None:
-        parser.print_help()
-        return 0
+    from vprfuse.fileio import commit_mark
+
+    streams = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _PipeGuard(sys.stdout), _PipeGuard(sys.stderr)
     try:
+        parser = build_parser()
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:  # --help, --version, or a usage error already reported in one line
+            return exc.code if isinstance(exc.code, int) else 0 if exc.code is None else 2
+        if getattr(args, "func", None) is None:
+            parser.print_help()
+            return 0
+        mark = commit_mark()
+        handlers = {}
+        if threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+                handlers[s] = signal.signal(s, _on_signal)
+        try:
+            return _run(args)
+        except KeyboardInterrupt as exc:
+            for s in handlers:  # a second Ctrl-C must not cut the clean-up short
+                signal.signal(s, signal.SIG_IGN)
+            return _interrupted(getattr(exc, "signum", signal.SIGINT), getattr(args, "out", None), mark)
+        finally:
+            for s, h in handlers.items():
+                signal.signal(s, signal.SIG_DFL if h is None else h)
+    finally:
+        sys.stdout.flush()  # while guarded: a reader that left after the last write ends nothing in error
+        sys.stdout, sys.stderr = streams
+
+
+def _run(args: argparse.Namespace) -> int:
+    try:
+        if getattr(args, "config", None):  # a mistake in it is reported before any work
+            from vprfuse.fusion.app.configfile import load_config
+
+            load_config(args.config)
         return int(args.func(args) or 0)
     except (VprfuseError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError) as exc:
         msg = " ".join(str(exc).split())
         print(f"vprfuse: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("vprfuse: interrupted; no output was written", file=sys.stderr)
-        return 130
+        raise
     except Exception as exc:  # an internal error: say so plainly, keep the traceback for a bug report
         import traceback
 

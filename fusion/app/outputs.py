@@ -11,38 +11,111 @@ import csv
 import json
 import math
 import os
-from collections.abc import Iterator, Mapping, Sequence
+import zipfile
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from vprfuse import fileio
 from vprfuse.datasets.traverse import path_length_m
 from vprfuse.errors import ConfigError, DataError
-from vprfuse.fileio import atomic_dir, atomic_file
+from vprfuse.fileio import atomic_file
 from vprfuse.fusion.app import plots
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.evaluation.compare import EXTRA_COLUMNS, METRIC_COLUMNS, Comparison, PolicyResult
 
 
-def check_new_output(path: str | os.PathLike[str], force: bool = False, what: str = "directory") -> Path:
-    """Raise :class:`VprfuseError` when ``path`` exists and ``force`` is not set; callers check before long work."""
-    out = Path(path)
-    if out.exists() and not force:
-        raise ConfigError(f"{out}: output {what} already exists; choose another --out or pass --force")
-    return out
+def check_new_output(
+    path: str | os.PathLike[str],
+    force: bool = False,
+    what: str = "directory",
+    inputs: Iterable[str | os.PathLike[str]] = (),
+    file_format: str | None = None,
+) -> Path:
+    """Raise :class:`~vprfuse.errors.ConfigError` unless an output can be written at ``path``; call before long work.
+
+    Parameters
+    ----------
+    path : path-like
+        The output (``--out``).
+    force : bool
+        Allow replacing an existing output; only one vprfuse wrote (a folder with :data:`vprfuse.fileio.MARKER`,
+        or a ``.npz`` of kind ``file_format``), never the working or home directory, ``/``, or anything holding
+        one of ``inputs``.
+    what : {"directory", "file"}
+        What the output is.
+    inputs : iterable of path-like
+        The run's input files and folders (reference, query, monitors, config), never replaced.
+    file_format : {"traverse", "monitor"}, optional
+        For ``what="file"``: the kind of vprfuse file that ``--force`` may replace.
+    """
+    out = fileio.check_name(path)
+    if os.path.lexists(out):
+        if not force:
+            raise ConfigError(f"{out}: output {what} already exists; choose another --out or pass --force")
+        if what == "directory":
+            fileio.check_replaceable_dir(out, inputs)
+        else:
+            _check_replaceable_file(out, inputs, file_format)
+    return fileio.check_writable(out)
+
+
+def vprfuse_file_format(path: str | os.PathLike[str]) -> str | None:
+    """``"traverse"`` or ``"monitor"`` for a ``.npz`` file vprfuse wrote (read without unpickling), else None."""
+    from vprfuse.datasets.traverse import FILE_FORMAT as TRAVERSE_FORMAT
+    from vprfuse.integrity.monitor import FILE_FORMAT as MONITOR_FORMAT
+
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+        return None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        return None
+    try:
+        with z:
+            if "format" in z.files and str(z["format"]) == TRAVERSE_FORMAT:
+                return "traverse"
+            if "metadata" in z.files and json.loads(str(z["metadata"][()])).get("format") == MONITOR_FORMAT:
+                return "monitor"
+    except (OSError, ValueError, EOFError, KeyError, AttributeError, zipfile.BadZipFile):
+        return None
+    return None
+
+
+def _check_replaceable_file(out: Path, inputs: Iterable[str | os.PathLike[str]], file_format: str | None) -> None:
+    reason = fileio.protected_reason(out, inputs)
+    if reason is None and out.is_symlink():
+        reason = "is a symbolic link"
+    elif reason is None and not out.is_file():
+        reason = "is not a regular file"
+    elif reason is None and (found := vprfuse_file_format(out)) != file_format:
+        kind = f"a vprfuse {file_format} file" if file_format else "a file vprfuse wrote"
+        reason = f"is not {kind}" + (f" (it is a {found} file)" if found else "")
+    if reason:
+        raise ConfigError(f"{out}: {reason}; --force replaces only a file of the same kind vprfuse wrote")
 
 
 @contextlib.contextmanager
-def atomic_output_dir(out_dir: str | os.PathLike[str], force: bool = False) -> Iterator[Path]:
+def atomic_output_dir(
+    out_dir: str | os.PathLike[str], force: bool = False, inputs: Iterable[str | os.PathLike[str]] = ()
+) -> Iterator[Path]:
     """Yield a temporary sibling of ``out_dir`` to write into; rename it to ``out_dir`` only on success.
 
     An interrupted or failed run removes the temporary folder, so ``out_dir`` never holds half-written output.
-    An existing ``out_dir`` is an error unless ``force`` (then it is replaced once the new output is complete).
+    An existing ``out_dir`` is an error unless ``force`` and :func:`check_new_output` allows replacing it; the new
+    output then takes its place in one exchange once complete (see :func:`vprfuse.fileio.atomic_dir`).
     """
-    out = check_new_output(out_dir, force)
-    with atomic_dir(out, replace=force) as tmp:
+    out = check_new_output(out_dir, force, inputs=inputs)
+    with fileio.atomic_dir(out, replace=force) as tmp:
         yield tmp
+
+
+def _obs_inputs(obs: VPRObservations) -> list[str]:
+    """The reference and query files the observations came from (protected from ``--force``)."""
+    paths = [obs.metadata.get(k) for k in ("reference", "query")]
+    return [str(p) for p in paths if isinstance(p, (str, os.PathLike)) and os.path.exists(p)]
 
 
 def _clean(obj: Any) -> Any:
@@ -69,7 +142,11 @@ def write_json(path: str | os.PathLike[str], obj: Any) -> Path:
 
 
 def write_csv(path: str | os.PathLike[str], columns: Mapping[str, Sequence[Any] | np.ndarray]) -> Path:
-    """Write equal-length columns as a CSV with a header row; floats with 9 significant digits."""
+    """Write equal-length columns as a CSV with a header row.
+
+    Floats are written as the shortest decimal that reads back to the same float64 (``repr``), so every float
+    column round-trips bitwise; NaN is an empty cell, infinities ``inf``/``-inf``, booleans 0/1.
+    """
     path = Path(path)
     names = list(columns)
     cols = [np.asarray(columns[k]) for k in names]
@@ -81,7 +158,9 @@ def write_csv(path: str | os.PathLike[str], columns: Mapping[str, Sequence[Any] 
         if isinstance(v, (bool, np.bool_)):
             return str(int(v))
         if isinstance(v, (float, np.floating)):
-            return "" if not math.isfinite(float(v)) else f"{float(v):.9g}"
+            return "" if math.isnan(float(v)) else repr(float(v))
+        if isinstance(v, np.integer):
+            return str(int(v))
         return str(v)
 
     with atomic_file(path) as tmp, tmp.open("w", newline="") as fh:
@@ -135,7 +214,9 @@ def write_tum(path: str | os.PathLike[str], estimate: Estimate) -> Path:
 
 
 def frames_columns(obs: VPRObservations, result: PolicyResult) -> dict[str, Any]:
-    """The per-frame table of ``frames.csv``."""
+    """The per-frame table of ``frames.csv``: ``time_s`` (float seconds) with ``stamp_ns`` (integer ns) beside it."""
+    from vprfuse.datasets.bags import seconds_to_ns
+
     est = result.estimate
     n = len(obs)
     gt = obs.gt_xyyaw if obs.gt_xyyaw is not None else np.full((n, 3), np.nan)
@@ -143,6 +224,7 @@ def frames_columns(obs: VPRObservations, result: PolicyResult) -> dict[str, Any]
     accepted = obs.verdicts.get("monitor", np.ones(n, bool))
     return {
         "time_s": obs.times_s,
+        "stamp_ns": seconds_to_ns(obs.times_s),
         "match_index": obs.match_index,
         "match_distance": obs.match_distance,
         "probability": prob,
@@ -165,8 +247,11 @@ def _along_query_m(obs: VPRObservations) -> np.ndarray:
 def write_smooth(
     out_dir: str | os.PathLike[str], obs: VPRObservations, result: PolicyResult, force: bool = False
 ) -> Path:
-    """Write ``trajectory.tum``, ``frames.csv``, ``metrics.json`` and ``figures/*.png`` for one policy."""
-    with atomic_output_dir(out_dir, force=force) as tmp:
+    """Write ``trajectory.tum``, ``frames.csv``, ``metrics.json`` and ``figures/*.png`` for one policy.
+
+    ``metrics.json`` holds ``not_scored``: null, or why the run could not be scored (``result.not_scored``).
+    """
+    with atomic_output_dir(out_dir, force=force, inputs=_obs_inputs(obs)) as tmp:
         write_tum(tmp / "trajectory.tum", result.estimate)
         write_csv(tmp / "frames.csv", frames_columns(obs, result))
         write_json(
@@ -175,6 +260,7 @@ def write_smooth(
                 "policy": result.estimate.policy,
                 "mode": result.estimate.mode,
                 "metrics": result.metrics,
+                "not_scored": getattr(result, "not_scored", None),
                 "metadata": obs.metadata,
             },
         )
@@ -197,12 +283,16 @@ def write_smooth(
 def write_comparison(
     out_dir: str | os.PathLike[str], comparison: Comparison, force: bool = False, extra: Mapping[str, Any] | None = None
 ) -> Path:
-    """Write ``metrics.json``, ``comparison.csv``, ``comparison.md``, per-policy TUM files and the figures."""
+    """Write ``metrics.json``, ``comparison.csv``, ``comparison.md``, per-policy TUM files and the figures.
+
+    Each policy's row of ``metrics.json`` holds ``not_scored``: null, or why that policy could not be scored.
+    """
     obs = comparison.obs
-    with atomic_output_dir(out_dir, force=force) as tmp:
+    with atomic_output_dir(out_dir, force=force, inputs=_obs_inputs(obs)) as tmp:
         columns = METRIC_COLUMNS + EXTRA_COLUMNS
         table = {p: {k: m.get(k) for k in columns} for p, m in comparison.table().items()}
-        write_json(tmp / "metrics.json", table)
+        reasons = {p: getattr(r, "not_scored", None) for p, r in comparison.results.items()}
+        write_json(tmp / "metrics.json", {p: row | {"not_scored": reasons.get(p)} for p, row in table.items()})
         write_table_csv(tmp / "comparison.csv", table)
         (tmp / "comparison.md").write_text(comparison.markdown() + "\n")
         traj = tmp / "trajectories"

@@ -35,11 +35,15 @@ EXTRA_COLUMNS = ("strict_precision", "cross_track_mean_m", "fix_precision", "fix
 
 @dataclass
 class PolicyResult:
-    """One policy's estimate, its metrics and its per-frame along-track error (m, NaN where not localized)."""
+    """One policy's estimate, its metrics and its per-frame along-track error (m, NaN where not localized).
+
+    ``not_scored`` says why the metrics are empty (no ground truth, a query too short, nothing localized), or None.
+    """
 
     estimate: Estimate
     metrics: dict[str, float]
     along_track_m: np.ndarray
+    not_scored: str | None = None
 
 
 @dataclass
@@ -63,14 +67,17 @@ def run_policy(
 ) -> PolicyResult:
     """Localize with one policy and evaluate it (metrics need the query's ground truth)."""
     est = localize(obs, policy, mode=mode, config=config)
+    reason = fm.unscorable_reason(obs.odometer_m, obs.gt_xyyaw is not None)
     if obs.gt_xyyaw is None:
         m = {"localized_fraction": float(np.mean(est.localized)), "wall_s": est.info.get("wall_s", np.nan)}
-        return PolicyResult(est, m, np.full(len(obs), np.nan))
+        return PolicyResult(est, m, np.full(len(obs), np.nan), reason)
     # One along-track form for every policy, so HoQ's reference indices and graph poses compare like for like.
     m = fm.evaluate(est, obs, along_track="polyline")
     m["wall_s"] = float(est.info.get("wall_s", np.nan))
     frames = fm.evaluate_frames(est, obs, along_track="polyline")
-    return PolicyResult(est, m, frames.along_track_m)
+    if reason is None and not m["n_localized"]:
+        reason = f"policy {policy!r} localized none of the {int(m['n_frames'])} evaluated frames"
+    return PolicyResult(est, m, frames.along_track_m, reason)
 
 
 def compare(

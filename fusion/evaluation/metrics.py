@@ -40,6 +40,7 @@ __all__ = [
     "nearest_index",
     "project_to_path",
     "summarize",
+    "unscorable_reason",
 ]
 
 EVALUATE_KEYS = (
@@ -435,6 +436,33 @@ def evaluate_frames(
         tolerance_m=float(obs.tolerance_m),
         along_track_form=form,
     )
+
+
+def unscorable_reason(
+    odometer_m: np.ndarray, has_ground_truth: bool = True, history_m: float = 1.5, start_m: float = 10.0
+) -> str | None:
+    """Why no localization of a query can be scored, or None when it can (checkable before any localization).
+
+    Parameters
+    ----------
+    odometer_m : ndarray, shape (N,)
+        The query's cumulative wheel-odometry path length, metres.
+    has_ground_truth : bool
+        Whether the query has ground-truth poses.
+    history_m, start_m : float
+        As in :func:`evaluate`: scoring starts after :func:`~vprfuse.fusion.core.hoq.first_decision_index`.
+    """
+    if not has_ground_truth:
+        return "the query has no ground truth, so its estimate cannot be scored"
+    w = np.asarray(odometer_m, dtype=np.float64)
+    if w.size == 0:
+        return "the query has no frames"
+    if first_decision_index(w, history_m, start_m) >= w.size:
+        return (
+            f"the query is {w[-1]:.1f} m long (wheel odometry) and scoring starts after "
+            f"{max(start_m, history_m):g} m, so no frame is evaluated"
+        )
+    return None
 
 
 def _stat(x: np.ndarray, fn) -> float:

@@ -1,0 +1,89 @@
+"""The ``--config`` TOML file of the command line: read it and check it against :data:`SCHEMA` before any work.
+
+A mistake (an unknown table or key, a value of the wrong type or out of range, ``topics = "..."`` where a
+``[topics]`` table is meant) is one :class:`~vprfuse.errors.ConfigError` naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from vprfuse.errors import ConfigError
+
+__all__ = ["SCHEMA", "load_config"]
+
+# A check returns None when the value is acceptable, else what was expected.
+Check = Callable[[Any], str | None]
+
+
+def _string(v: Any) -> str | None:
+    return None if isinstance(v, str) and v else "a non-empty string"
+
+
+def number_in(lo: float, hi: float, unit: str = "") -> Check:
+    """Check for a finite number (not a boolean) with ``lo < v <= hi``."""
+
+    def check(v: Any) -> str | None:
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and lo < v <= hi
+        return None if ok else f"a number greater than {lo:g} and at most {hi:g}{unit}"
+
+    return check
+
+
+#: Table -> key -> check of its value. Add a key here when a subcommand starts reading one.
+SCHEMA: dict[str, dict[str, Check]] = {
+    "topics": {"image": _string, "odom": _string, "gt": _string, "descriptor": _string},
+    "extract": {"descriptor": _string, "rate_hz": number_in(0.0, 1000.0, " Hz")},
+}
+
+_TOML_TYPES = ((bool, "a boolean"), (int, "an integer"), (float, "a float"), (str, "a string"), (list, "an array"))
+
+
+def _describe(v: Any) -> str:
+    if isinstance(v, dict):
+        return "a table"
+    return next((name for t, name in _TOML_TYPES if isinstance(v, t)), f"a {type(v).__name__}")
+
+
+def load_config(path: str | os.PathLike[str] | None) -> dict[str, dict[str, Any]]:
+    """Read and check a ``--config`` file; ``{}`` when ``path`` is empty.
+
+    Returns
+    -------
+    dict
+        ``{table: {key: value}}`` with only the tables and keys of :data:`SCHEMA`.
+    """
+    if not path:
+        return {}
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{p}: config file not found" if not p.exists() else f"{p}: config path is not a file")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{p}: cannot read config file ({exc})") from None
+    tables = ", ".join(f"[{t}]" for t in SCHEMA)
+    for table, body in data.items():
+        if table not in SCHEMA:
+            raise ConfigError(f"{p}: unknown table or key '{table}'; expected the tables {tables}")
+        keys = ", ".join(SCHEMA[table])
+        if not isinstance(body, dict):
+            raise ConfigError(
+                f"{p}: key '{table}' is {_describe(body)}; expected a table [{table}] with keys {keys}, e.g. "
+                f'[{table}] then {next(iter(SCHEMA[table]))} = "..."'
+            )
+        for key, value in body.items():
+            check = SCHEMA[table].get(key)
+            if check is None:
+                raise ConfigError(f"{p}: unknown key '{key}' in [{table}]; expected one of {keys}")
+            expected = check(value)
+            if expected:
+                raise ConfigError(f"{p}: [{table}] {key} is {value!r}; expected {expected}")
+    return data
