@@ -221,11 +221,12 @@ def protected_reason(path: str | os.PathLike[str], inputs: Iterable[str | os.Pat
     p = Path(os.path.realpath(path))
     if p == Path(p.anchor):
         return "is the file-system root"
-    here = Path.cwd().resolve()
-    if here == p:
-        return "is the working directory"
-    if here.is_relative_to(p):
-        return f"holds the working directory {here}"
+    with contextlib.suppress(OSError):  # a working directory that was removed protects nothing
+        here = Path.cwd().resolve()
+        if here == p:
+            return "is the working directory"
+        if here.is_relative_to(p):
+            return f"holds the working directory {here}"
     with contextlib.suppress(RuntimeError, KeyError):
         home = Path.home().resolve()
         if home == p:

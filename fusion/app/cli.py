@@ -37,6 +37,8 @@ _BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 TOLERANCE_RANGE_M = (0.01, 100.0)
 #: Exit code of a run that wrote its outputs but could not be scored.
 EXIT_UNSCORED = 3
+#: Signals handled like Ctrl-C: temporaries removed, exit code 128 + n.
+_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -572,7 +574,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from vprfuse.fileio import commit_mark
 
     streams = sys.stdout, sys.stderr
-    sys.stdout, sys.stderr = _PipeGuard(sys.stdout), _PipeGuard(sys.stderr)
+    sys.stdout, sys.stderr = (None if s is None else _PipeGuard(s) for s in streams)
     try:
         parser = build_parser()
         try:
@@ -585,7 +587,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         mark = commit_mark()
         handlers = {}
         if threading.current_thread() is threading.main_thread():
-            for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            for s in _SIGNALS:
                 handlers[s] = signal.signal(s, _on_signal)
         try:
             return _run(args)
@@ -597,7 +599,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             for s, h in handlers.items():
                 signal.signal(s, signal.SIG_DFL if h is None else h)
     finally:
-        sys.stdout.flush()  # while guarded: a reader that left after the last write ends nothing in error
+        if sys.stdout is not None:  # flushed while guarded: a reader that left after the last write is no error
+            sys.stdout.flush()
         sys.stdout, sys.stderr = streams
 
 
