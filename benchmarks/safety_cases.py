@@ -387,26 +387,17 @@ def case_force_ok(d):
     return p.returncode, last(p) or "(ok)", f"{listing(w)} | run/: {listing(w / 'run')} policy={m['policy']}"
 
 
+def train_threshold(d, out, *extra):
+    return run(["train", "--pair", d["tref"], d["tqry"], "--tolerance", "0.5", "--kind", "threshold",
+                "--out", str(out), *extra])  # fmt: skip
+
+
 def case_train_over_traverse(d):
     w = ROOT / "train_over"
     shutil.rmtree(w, ignore_errors=True)
     w.mkdir()
     shutil.copy(d["qry"], w / "q.npz")
-    p = run(
-        [
-            "train",
-            "--pair",
-            d["tref"],
-            d["tqry"],
-            "--tolerance",
-            "0.5",
-            "--kind",
-            "threshold",
-            "--out",
-            str(w / "q.npz"),
-            "--force",
-        ]
-    )
+    p = train_threshold(d, w / "q.npz", "--force")
     kind = "traverse" if "times_s" in np.load(w / "q.npz").files else "monitor (the traverse is gone)"
     return p.returncode, last(p), f"q.npz is a {kind} file"
 
@@ -441,20 +432,7 @@ def case_never_localized(d):
     q = Traverse.load(d["qry"])
     q.descriptors = q.descriptors + np.float32(1000.0)  # a blinded camera: every match far, every fix rejected
     q.save(w / "far.npz")
-    p = run(
-        [
-            "train",
-            "--pair",
-            d["tref"],
-            d["tqry"],
-            "--tolerance",
-            "0.5",
-            "--kind",
-            "threshold",
-            "--out",
-            str(w / "thr.npz"),
-        ]
-    )
+    p = train_threshold(d, w / "thr.npz")
     assert p.returncode == 0, p.stderr
     p = run(
         [

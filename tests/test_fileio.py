@@ -22,7 +22,7 @@ def _tree(p: Path) -> dict[str, str]:
 
 
 def _output(path: Path, files: dict[str, str]) -> Path:
-    with atomic_dir(path) as tmp:
+    with atomic_dir(path, marker=True) as tmp:
         for name, text in files.items():
             (tmp / name).write_text(text)
     return path
@@ -40,7 +40,7 @@ def test_replace_refuses_a_folder_vprfuse_did_not_write(tmp_path):
     mine = tmp_path / "thesis"
     mine.mkdir()
     (mine / "chapter1.tex").write_text("years of work")
-    with pytest.raises(ConfigError, match="not written by vprfuse"), atomic_dir(mine, replace=True) as tmp:
+    with pytest.raises(ConfigError, match="not written by vprfuse"), atomic_dir(mine, replace=True, marker=True) as tmp:
         (tmp / "a.txt").write_text("new")
     assert _tree(mine) == {"chapter1.tex": "years of work"}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["thesis"]
@@ -95,7 +95,7 @@ def test_force_interrupted_before_the_swap_keeps_the_old_output_whole(tmp_path, 
     out = _output(tmp_path / "run", {"a.txt": "old", "b.txt": "old"})
     before = _tree(out)
     _interrupt_at(monkeypatch, "_swap")
-    with pytest.raises(KeyboardInterrupt), atomic_dir(out, replace=True) as tmp:
+    with pytest.raises(KeyboardInterrupt), atomic_dir(out, replace=True, marker=True) as tmp:
         (tmp / "c.txt").write_text("new")
     assert _tree(out) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
@@ -105,7 +105,7 @@ def test_force_interrupted_while_removing_the_old_output_leaves_the_new_one(tmp_
     out = _output(tmp_path / "run", {"a.txt": "old", "b.txt": "old"})
     mark = fileio.commit_mark()
     _interrupt_at(monkeypatch, "_drop", after_calls=0)
-    with pytest.raises(KeyboardInterrupt), atomic_dir(out, replace=True) as tmp:
+    with pytest.raises(KeyboardInterrupt), atomic_dir(out, replace=True, marker=True) as tmp:
         (tmp / "c.txt").write_text("new")
     assert fileio.committed(out, since=mark)
     tree = _tree(out)
@@ -131,7 +131,7 @@ def test_force_without_rename_exchange_holds_signals_between_the_two_renames(tmp
     monkeypatch.setattr(os, "rename", rename)
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        with pytest.raises(KeyboardInterrupt), atomic_dir(out, replace=True) as tmp:
+        with pytest.raises(KeyboardInterrupt), atomic_dir(out, replace=True, marker=True) as tmp:
             (tmp / "n.txt").write_text("new")
     finally:
         signal.signal(signal.SIGINT, previous)
@@ -201,3 +201,23 @@ def test_name_longer_than_the_file_system_allows_is_a_user_error(tmp_path):
         fileio.check_writable(tmp_path / ("x" * 300))
     assert fileio.check_writable(tmp_path / "new" / "run") == tmp_path / "new" / "run"
     assert not (tmp_path / "new").exists() and list(tmp_path.iterdir()) == []
+
+
+def test_a_folder_of_a_fixed_format_gets_no_marker_but_keeps_the_protections(tmp_path, monkeypatch):
+    """E.g. a ROS 2 bag folder: exactly the files its writer made; replacing it still never hits the cwd."""
+    bag = tmp_path / "bag"
+    for text in ("first", "second"):
+        with atomic_dir(bag, replace=True) as tmp:
+            (tmp / "metadata.yaml").write_text(text)
+    assert _tree(bag) == {"metadata.yaml": "second"}
+    monkeypatch.chdir(bag)
+    with pytest.raises(ConfigError, match="working directory"), atomic_dir(bag, replace=True):
+        pass
+
+
+def test_atomic_file_yields_an_empty_file_a_writer_may_recreate(tmp_path):
+    with atomic_file(tmp_path / "a.bag") as tmp:
+        assert tmp.is_file() and tmp.stat().st_size == 0
+        tmp.unlink()  # writers such as rosbags' create the file themselves
+        tmp.write_bytes(b"bag")
+    assert (tmp_path / "a.bag").read_bytes() == b"bag"

@@ -5,11 +5,11 @@ a file is written inside it under its own name), and renamed into place only whe
 interrupt removes the temporary. The name carries the writing process's id and a tag of its host, so that the
 next write into the same folder sweeps the leftovers of a process that is gone (and never anything else).
 
-Every output folder holds a marker, :data:`MARKER`. An existing folder is replaced only when it has one and is not
-the working directory, the home directory, ``/`` or one of their parents; old and new are then exchanged in one
-rename (Linux ``renameat2(RENAME_EXCHANGE)``; elsewhere two renames with the interrupt signals held back), so the
-path always holds one complete output, and the old one is removed only after the swap. Outputs get the modes
-the umask allows (``mkdtemp``/``mkstemp`` would leave them 0700/0600).
+Every output folder of the command line holds a marker, :data:`MARKER`, and only a folder holding one is replaced
+there. No folder is ever replaced that is the working directory, the home directory, ``/`` or one of their
+parents. Old and new are exchanged in one rename (Linux ``renameat2(RENAME_EXCHANGE)``; elsewhere two renames with
+the interrupt signals held back), so the path always holds one complete output, and the old one is removed only
+after the swap. Outputs get the modes the umask allows (``mkdtemp``/``mkstemp`` would leave them 0700/0600).
 """
 
 from __future__ import annotations
@@ -254,15 +254,21 @@ def is_output_dir(path: str | os.PathLike[str]) -> bool:
     return isinstance(meta, dict) and meta.get("tool") == "vprfuse"
 
 
-def check_replaceable_dir(path: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str]] = ()) -> None:
-    """Raise :class:`~vprfuse.errors.ConfigError` unless the existing ``path`` may be replaced by a new output."""
+def check_replaceable_dir(
+    path: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str]] = (), need_marker: bool = True
+) -> None:
+    """Raise :class:`~vprfuse.errors.ConfigError` unless the existing folder ``path`` may be replaced.
+
+    Never a protected path (:func:`protected_reason`), a link or a file; with ``need_marker`` only a folder that
+    holds :data:`MARKER`.
+    """
     p = Path(path)
     reason = protected_reason(p, inputs)
     if reason is None and p.is_symlink():
         reason = "is a symbolic link"
     elif reason is None and not p.is_dir():
         reason = "is a file, not an output folder"
-    elif reason is None and not is_output_dir(p):
+    elif reason is None and need_marker and not is_output_dir(p):
         reason = f"was not written by vprfuse (no {MARKER} in it)"
     if reason:
         raise ConfigError(f"{p}: {reason}; --force replaces only an output folder vprfuse wrote; choose another --out")
@@ -274,8 +280,9 @@ def check_replaceable_dir(path: str | os.PathLike[str], inputs: Iterable[str | o
 def atomic_file(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path to write; it replaces ``path`` only when the block succeeds.
 
-    The yielded path has ``path``'s name (so writers that look at the suffix behave) inside a private temporary
-    folder beside ``path``; anything else written there, and the folder, is removed afterwards.
+    The yielded path is an empty file with ``path``'s name (so writers that look at the suffix behave) inside a
+    private temporary folder beside ``path``; a writer may also remove it and create it anew. Anything else
+    written in that folder, and the folder, is removed afterwards.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -283,6 +290,7 @@ def atomic_file(path: str | os.PathLike[str]) -> Iterator[Path]:
     tmpdir = _new_temp_dir(path.parent, path.name)
     tmp = tmpdir / path.name
     try:
+        os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
         yield tmp
         if not tmp.is_file():
             raise FileNotFoundError(f"{path}: the writer produced no file")
@@ -311,33 +319,37 @@ def _write_marker(folder: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_dir(path: str | os.PathLike[str], replace: bool = False) -> Iterator[Path]:
+def atomic_dir(path: str | os.PathLike[str], replace: bool = False, marker: bool = False) -> Iterator[Path]:
     """Yield a temporary folder beside ``path`` to fill; it becomes ``path`` only when the block succeeds.
 
     Parameters
     ----------
     path : path-like
-        The folder to create; it receives the :data:`MARKER` file.
+        The folder to create.
     replace : bool
         Replace an existing ``path`` once the new folder is complete, if :func:`check_replaceable_dir` allows;
         otherwise an existing ``path`` raises ``FileExistsError`` and is left untouched.
+    marker : bool
+        Write :data:`MARKER` into the folder, and replace only a folder that holds one: every output folder of
+        the command line does (a folder of a fixed format, such as a ROS 2 bag, does not).
     """
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     sweep_stale(out.parent)
     if os.path.lexists(out) and replace:
-        check_replaceable_dir(out)  # before the work, not only at the swap
+        check_replaceable_dir(out, need_marker=marker)  # before the work, not only at the swap
     tmp = _new_temp_dir(out.parent, out.name)
     aside = None
     try:
         yield tmp
-        _write_marker(tmp)
+        if marker:
+            _write_marker(tmp)
         os.chmod(tmp, 0o777 & ~_umask())
         _fsync_dir(tmp)
         if os.path.lexists(out):
             if not replace:
                 raise FileExistsError(f"{out}: already exists")
-            check_replaceable_dir(out)
+            check_replaceable_dir(out, need_marker=marker)
             with _signals_held():  # an interrupt lands after the swap and its bookkeeping, never between
                 aside = _swap(tmp, out)  # the old output now lies at ``aside``
         else:

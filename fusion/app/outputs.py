@@ -108,7 +108,7 @@ def atomic_output_dir(
     output then takes its place in one exchange once complete (see :func:`vprfuse.fileio.atomic_dir`).
     """
     out = check_new_output(out_dir, force, inputs=inputs)
-    with fileio.atomic_dir(out, replace=force) as tmp:
+    with fileio.atomic_dir(out, replace=force, marker=True) as tmp:
         yield tmp
 
 
