@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,7 +41,6 @@ from tqdm import tqdm
 
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import VprfuseError
-from vprfuse.fileio import atomic_file
 
 __all__ = [
     "PRESETS",
@@ -912,6 +912,12 @@ def write_world(
         "topics": {"image": topics.image, "odom": topics.odom, "gt": topics.gt},
         "pairs": entries,
     }
-    with atomic_file(out / "manifest.json") as tmp:
-        tmp.write_text(json.dumps(manifest, indent=2))
+    fd, tmp = tempfile.mkstemp(prefix=".manifest.", suffix=".tmp", dir=out)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(manifest, fh, indent=2)
+        os.replace(tmp, out / "manifest.json")
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return written

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,10 +13,8 @@ from typing import Any
 import numpy as np
 
 from vprfuse.errors import VprfuseError
-from vprfuse.fileio import atomic_file
 
-#: Value of the ``format`` field of every traverse file.
-FILE_FORMAT = "vprfuse-traverse/1"
+_FORMAT = "vprfuse-traverse/1"
 
 
 def path_length_m(xy: np.ndarray) -> np.ndarray:
@@ -157,7 +156,7 @@ class Traverse:
         """Write the traverse as one ``.npz`` (atomically: temporary name, then rename)."""
         path = Path(path)
         arrays: dict[str, np.ndarray] = {
-            "format": np.array(FILE_FORMAT),
+            "format": np.array(_FORMAT),
             "times_s": self.times_s,
             "odom_xyyaw": self.odom_xyyaw,
             "metadata_json": np.array(json.dumps(self.metadata, sort_keys=True, default=_json_default)),
@@ -166,8 +165,15 @@ class Traverse:
             a = getattr(self, name)
             if a is not None:
                 arrays[name] = a
-        with atomic_file(path) as tmp, open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
         return path
 
     @classmethod
@@ -182,8 +188,8 @@ class Traverse:
                 missing = [k for k in ("format", "times_s", "odom_xyyaw", "metadata_json") if k not in files]
                 if missing:
                     raise VprfuseError(f"{path}: not a vprfuse traverse file; missing field(s) {', '.join(missing)}")
-                if str(z["format"]) != FILE_FORMAT:
-                    raise VprfuseError(f"{path}: field 'format' is {str(z['format'])!r}, expected {FILE_FORMAT!r}")
+                if str(z["format"]) != _FORMAT:
+                    raise VprfuseError(f"{path}: field 'format' is {str(z['format'])!r}, expected {_FORMAT!r}")
                 meta = json.loads(str(z["metadata_json"]))
                 meta["source"] = str(path)
                 opt = {k: (z[k] if k in files else None) for k in ("gt_xyyaw", "descriptors", "images")}

@@ -235,11 +235,14 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_extract(args: argparse.Namespace) -> int:
+    from vprfuse.fileio import atomic_file
+
     out = _check_out_file(args, "traverse")
     tr = _read_bag(args.bag, args, keep_images=args.keep_images)
     if args.tolerance:
         tr.metadata["tolerance_m"] = float(args.tolerance)
-    tr.save(out)
+    with atomic_file(out) as tmp:  # a pid-named temporary that a later run can sweep
+        tr.save(tmp)
     d = "none" if tr.descriptors is None else f"{tr.descriptors.shape[1]}-d {tr.metadata.get('descriptor', '')}"
     print(f"wrote {out}: {len(tr)} frames, descriptors {d}, ground truth {'yes' if tr.gt_xyyaw is not None else 'no'}")
     return 0

@@ -64,7 +64,7 @@ def check_new_output(
 
 def vprfuse_file_format(path: str | os.PathLike[str]) -> str | None:
     """``"traverse"`` or ``"monitor"`` for a ``.npz`` file vprfuse wrote (read without unpickling), else None."""
-    from vprfuse.datasets.traverse import FILE_FORMAT as TRAVERSE_FORMAT
+    from vprfuse.datasets.traverse import _FORMAT as TRAVERSE_FORMAT  # the traverse file's own format tag
     from vprfuse.integrity.monitor import FILE_FORMAT as MONITOR_FORMAT
 
     try:
