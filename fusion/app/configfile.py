@@ -25,12 +25,17 @@ def _string(v: Any) -> str | None:
     return None if isinstance(v, str) and v else "a non-empty string"
 
 
+def _boolean(v: Any) -> str | None:
+    return None if isinstance(v, bool) else "true or false"
+
+
 def number_in(lo: float, hi: float, unit: str = "") -> Check:
-    """Check for a finite number (not a boolean) with ``lo < v <= hi``."""
+    """Check for a number (not a boolean, not NaN) with ``lo < v <= hi``; ``hi = inf`` admits ``inf``."""
 
     def check(v: Any) -> str | None:
-        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and lo < v <= hi
-        return None if ok else f"a number greater than {lo:g} and at most {hi:g}{unit}"
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and lo < v <= hi
+        upper = "inf (no limit)" if math.isinf(hi) else f"{hi:g}{unit}"
+        return None if ok else f"a number greater than {lo:g} and at most {upper}"
 
     return check
 
@@ -38,7 +43,13 @@ def number_in(lo: float, hi: float, unit: str = "") -> Check:
 #: Table -> key -> check of its value. Add a key here when a subcommand starts reading one.
 SCHEMA: dict[str, dict[str, Check]] = {
     "topics": {"image": _string, "odom": _string, "gt": _string, "descriptor": _string},
-    "extract": {"descriptor": _string, "rate_hz": number_in(0.0, 1000.0, " Hz")},
+    "extract": {
+        "descriptor": _string,
+        "rate_hz": number_in(0.0, 1000.0, " Hz"),
+        "max_speed": number_in(0.0, math.inf),  # m/s, read by datasets.bags (odometry plausibility)
+        "max_yaw_rate": number_in(0.0, math.inf),  # rad/s
+        "allow_partial": _boolean,
+    },
 }
 
 _TOML_TYPES = ((bool, "a boolean"), (int, "an integer"), (float, "a float"), (str, "a string"), (list, "an array"))
