@@ -26,6 +26,7 @@ _EXPORTS = {
     "Comparison": "vprfuse.fusion.evaluation.compare",
     "PolicyResult": "vprfuse.fusion.evaluation.compare",
     "compare": "vprfuse.fusion.evaluation.compare",
+    "compare_pair": "vprfuse.fusion.evaluation.compare",
     "markdown_table": "vprfuse.fusion.evaluation.compare",
     "run_policy": "vprfuse.fusion.evaluation.compare",
     "evaluate": "vprfuse.fusion.evaluation.metrics",
@@ -35,6 +36,9 @@ _EXPORTS = {
     "write_comparison": "vprfuse.fusion.app.outputs",
     "write_smooth": "vprfuse.fusion.app.outputs",
     "write_tum": "vprfuse.fusion.app.outputs",
+    "sweep": "vprfuse.fusion.app.sweep",
+    "load_manifest": "vprfuse.fusion.app.manifest",
+    "SWEEP_COLUMNS": "vprfuse.fusion.app.sweep",
 }
 
 __all__ = list(_EXPORTS)

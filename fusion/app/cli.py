@@ -24,8 +24,6 @@ from typing import Any
 from vprfuse import __version__
 from vprfuse.errors import VprfuseError
 
-_BAG_SUFFIXES = (".bag", ".mcap", ".db3")
-
 
 # ---------------------------------------------------------------------------------------------------------------
 # helpers shared by the subcommands
@@ -59,20 +57,16 @@ def _topics(args: argparse.Namespace) -> dict[str, Any]:
 def _load_traverse(path: str, args: argparse.Namespace, role: str):
     """A traverse file (.npz) or a bag read with the topic flags/config."""
     from vprfuse.datasets.traverse import Traverse
+    from vprfuse.fusion.app.inputs import input_kind
 
-    p = Path(path)
-    if not p.exists():
-        raise VprfuseError(f"{p}: {role} not found (expected a traverse .npz from 'vprfuse extract' or a bag)")
-    if p.suffix == ".npz":
-        return Traverse.load(p)
-    if p.is_dir() or p.suffix in _BAG_SUFFIXES:
-        return _read_bag(p, args, role)
-    raise VprfuseError(f"{p}: {role} must be a .npz traverse file or a bag (.bag, .mcap, .db3 or a ROS2 bag folder)")
+    if input_kind(path, role) == "traverse":
+        return Traverse.load(path)
+    return _read_bag(path, args, role)
 
 
 def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", keep_images: bool | None = None):
     """Read a bag into a traverse with the topic flags / config; images become descriptors (HOG by default)."""
-    from vprfuse.datasets.bags import read_traverse
+    from vprfuse.fusion.app.inputs import bag_settings, read_bag
 
     cfg = _topics(args)
     t, e = cfg["topics"], cfg["extract"]
@@ -84,17 +78,7 @@ def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", kee
             f"{path}: {what}give --image-topic or --descriptor-topic (VPR needs images or descriptors); "
             "see 'vprfuse inspect'"
         )
-    return read_traverse(
-        path,
-        image_topic=t.get("image"),
-        odom_topic=t["odom"],
-        gt_topic=t.get("gt"),
-        descriptor_topic=t.get("descriptor"),
-        rate_hz=e.get("rate_hz", 10.0),
-        descriptor=e.get("descriptor", "hog") if t.get("image") and not t.get("descriptor") else None,
-        keep_images=keep_images,
-        progress=True,
-    )
+    return read_bag(path, bag_settings(t, e), keep_images=keep_images, progress=True)
 
 
 def _check_out_file(out: Path, force: bool) -> None:
@@ -116,20 +100,15 @@ def _tolerance(args: argparse.Namespace, *traverses) -> float:
 
 
 def _monitors(args: argparse.Namespace) -> dict[str, Any]:
-    from vprfuse.integrity.monitor import load_monitor
+    from vprfuse.fusion.app.inputs import load_monitors
 
-    p = Path(args.monitor)
-    if not p.exists():
-        raise VprfuseError(f"{p}: monitor file not found; train one with 'vprfuse train'")
-    monitors = {"monitor": load_monitor(p)}
+    baselines = {}
     for spec in getattr(args, "baseline", None) or []:
         name, sep, path = spec.partition("=")
         if not sep or name not in ("svm", "np", "nr"):
             raise VprfuseError(f"--baseline {spec!r}: expected NAME=PATH with NAME one of svm, np, nr")
-        if not Path(path).exists():
-            raise VprfuseError(f"{path}: baseline monitor file not found")
-        monitors[name] = load_monitor(path)
-    return monitors
+        baselines[name] = path
+    return load_monitors(args.monitor, baselines)
 
 
 def _check_out_dir(args: argparse.Namespace) -> None:
@@ -229,7 +208,7 @@ def cmd_smooth(args: argparse.Namespace) -> int:
 def cmd_compare(args: argparse.Namespace) -> int:
     from vprfuse.fusion.app.outputs import write_comparison
     from vprfuse.fusion.core.policies import policy_set
-    from vprfuse.fusion.evaluation.compare import compare
+    from vprfuse.fusion.evaluation.compare import compare_pair
 
     if args.policies:
         policies = [p.strip() for p in args.policies.split(",") if p.strip()]
@@ -237,10 +216,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
         policies = list(policy_set("compare", args.mode))
     _check_out_dir(args)
     _check_policies(policies, args.mode)
-    obs = _observe(args)
-    if "oracle" in policies and "oracle" not in obs.verdicts:
-        raise VprfuseError(f"{args.query}: policy 'oracle' needs the query's ground truth; extract it with --gt-topic")
-    comp = compare(obs, policies, mode=args.mode)
+    ref = _load_traverse(args.reference, args, "reference")
+    qry = _load_traverse(args.query, args, "query")
+    tolerance = _tolerance(args, qry, ref)
+    comp = compare_pair(ref, qry, _monitors(args), tolerance, policies, modes=(args.mode,), progress=True)[args.mode]
     write_comparison(args.out, comp, force=args.force, extra={"policies": policies, "mode": args.mode})
     print(comp.markdown())
     print(f"\nwrote {args.out}/metrics.json, comparison.csv, trajectories/, figures/")
@@ -280,6 +259,26 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             (tmp / "tables.md").write_text(text + "\n")
         print(f"\nwrote {args.out}/tables.json, tables.md")
     return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from vprfuse.fusion.app.manifest import load_manifest
+    from vprfuse.fusion.app.sweep import sweep
+
+    manifest = load_manifest(args.manifest)  # every problem before any work
+    try:
+        rows = sweep(manifest, args.out, args.scheduler, args.workers, resume=args.resume, force=args.force)
+    except KeyboardInterrupt:
+        print(
+            f"vprfuse: interrupted; finished pairs are kept in {args.out}/pairs; rerun with --resume", file=sys.stderr
+        )
+        return 130
+    failed = sorted({r["pair"] for r in rows if r["status"] == "error"})
+    n = len({r["pair"] for r in rows})
+    print(f"{n - len(failed)} of {n} pairs ok; wrote {args.out}/results.csv, summary.md, heatmap.png, pairs/")
+    for name in failed:
+        print(f"  failed: {name}: {next(r['error'] for r in rows if r['pair'] == name)}", file=sys.stderr)
+    return 4 if failed else 0
 
 
 def cmd_policies(args: argparse.Namespace) -> int:
@@ -405,6 +404,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true")
     _add_topic_flags(p)
     p.set_defaults(func=cmd_experiment)
+
+    p = sub.add_parser(
+        "sweep",
+        help="many (reference, query) pairs x policies x modes on Dask; one results table (exit 4: some pairs failed)",
+    )
+    p.add_argument("manifest", help="TOML manifest: policies, modes, monitor, [topics], [[pairs]] (docs/scaling.md)")
+    p.add_argument("--out", required=True, help="sweep folder: results.csv, summary.md, heatmap.png, pairs/")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler (default: an embedded cluster)")
+    p.add_argument("--workers", type=int, help="worker processes of the embedded cluster (default: one per core)")
+    p.add_argument("--resume", action="store_true", help="keep the pairs already done with the same inputs")
+    p.add_argument("--force", action="store_true", help="recompute every pair of an earlier sweep in --out")
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("policies", help="list the localization policies: back end, modes, what each does")
     p.set_defaults(func=cmd_policies)

@@ -68,8 +68,11 @@ def write_json(path: str | os.PathLike[str], obj: Any) -> Path:
     return path
 
 
-def write_csv(path: str | os.PathLike[str], columns: Mapping[str, Sequence[Any] | np.ndarray]) -> Path:
-    """Write equal-length columns as a CSV with a header row; floats with 9 significant digits."""
+def write_csv(
+    path: str | os.PathLike[str], columns: Mapping[str, Sequence[Any] | np.ndarray], exact: bool = False
+) -> Path:
+    """Write equal-length columns as a CSV with a header row; floats with 9 significant digits, or with the
+    shortest digits that read back bitwise when ``exact``; NaN as an empty cell."""
     path = Path(path)
     names = list(columns)
     cols = [np.asarray(columns[k]) for k in names]
@@ -81,7 +84,8 @@ def write_csv(path: str | os.PathLike[str], columns: Mapping[str, Sequence[Any] 
         if isinstance(v, (bool, np.bool_)):
             return str(int(v))
         if isinstance(v, (float, np.floating)):
-            return "" if not math.isfinite(float(v)) else f"{float(v):.9g}"
+            v = float(v)
+            return "" if not math.isfinite(v) else repr(v) if exact else f"{v:.9g}"
         return str(v)
 
     with atomic_file(path) as tmp, tmp.open("w", newline="") as fh:

@@ -149,6 +149,47 @@ def plot_precision_recall(
     return _save(fig, path)
 
 
+def plot_heatmap(
+    path: str | os.PathLike[str],
+    panels: Mapping[str, np.ndarray],
+    row_labels: list[str],
+    col_labels: list[str],
+    label: str = "mean along-track error (m)",
+    title: str = "Mean along-track error, policy x pair",
+) -> Path:
+    """One heat map per panel (e.g. per mode) of ``values[row, col]`` on a shared log colour scale.
+
+    NaN cells (a failed pair) are grey with a cross; values are written in the cells while they fit.
+    """
+    from matplotlib.colors import LogNorm
+
+    arrays = {k: np.asarray(v, float) for k, v in panels.items()}
+    finite = np.concatenate([a[np.isfinite(a) & (a > 0)] for a in arrays.values()] + [np.empty(0)])
+    lo, hi = (finite.min(), finite.max()) if finite.size else (1e-2, 1.0)
+    norm = LogNorm(vmin=lo, vmax=max(hi, lo * 1.01))
+    n_r, n_c = len(row_labels), len(col_labels)
+    w = min(max(5.0, 0.55 * n_c + 2.5), 40.0)
+    h = min(max(2.0, 0.32 * n_r + 1.4), 12.0)
+    fig, axes = plt.subplots(len(arrays), 1, figsize=(w, h * len(arrays)), squeeze=False, layout="constrained")
+    cmap = plt.get_cmap("viridis").with_extremes(bad="0.85")
+    im = None
+    for ax, (name, a) in zip(axes[:, 0], arrays.items(), strict=True):
+        im = ax.imshow(np.where(a > 0, a, np.nan), cmap=cmap, norm=norm, aspect="auto", interpolation="nearest")
+        ax.set_yticks(range(n_r), row_labels, fontsize=7)
+        ax.set_xticks(range(n_c), col_labels if n_c <= 80 else [""] * n_c, fontsize=7, rotation=60, ha="right")
+        ax.set_title(name, fontsize=9)
+        for r, c in zip(*np.nonzero(~np.isfinite(a)), strict=True):
+            ax.plot(c, r, "x", color="0.4", ms=5)
+        if n_r * n_c <= 400:
+            for (r, c), v in np.ndenumerate(a):
+                if np.isfinite(v):
+                    dark = norm(max(v, lo)) < 0.6
+                    ax.text(c, r, f"{v:.2g}", ha="center", va="center", fontsize=6, color="w" if dark else "k")
+    fig.colorbar(im, ax=axes[:, 0].tolist(), label=label, shrink=0.9)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
 def _colors(n: int) -> list:
     """Distinct colours for n lines (tab10 up to 10, tab20 beyond, where tab10 would repeat)."""
     cmap = plt.get_cmap("tab10" if n <= 10 else "tab20")

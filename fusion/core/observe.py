@@ -60,6 +60,7 @@ def observe(
     metadata: Mapping[str, Any] | None = None,
     max_elements: int = 2**24,
     progress: bool = False,
+    workers: int | None = None,
 ) -> VPRObservations:
     """Match every query frame against the reference and record what each monitor says of the match.
 
@@ -81,13 +82,22 @@ def observe(
         Merged into the observations' metadata.
     max_elements : int
         Bound on distance-matrix elements held at once during matching.
+    workers : int, optional
+        Matching threads (default: every CPU this process may use); the result does not depend on it.
     """
     check_pair(reference, query, need_query_gt=False)
     for name, mon in monitors.items():
         if mon is not None:
             check_monitor_fits(mon, query, name=f"{name} monitor")
     layouts = tuple(sorted({m.layout for m in monitors.values() if m is not None} | {"distance"}))
-    m = match(query.descriptors, reference.descriptors, layouts=layouts, max_elements=max_elements, progress=progress)
+    m = match(
+        query.descriptors,
+        reference.descriptors,
+        layouts=layouts,
+        max_elements=max_elements,
+        progress=progress,
+        workers=workers,
+    )
     verdicts = {"vpr": np.ones(len(query), dtype=bool)}
     for name, mon in monitors.items():
         verdicts[name] = accept(mon, m.features, m.match_distance, comparison)

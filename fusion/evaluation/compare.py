@@ -10,14 +10,26 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from vprfuse.errors import ConfigError
+from vprfuse.datasets.traverse import Traverse
+from vprfuse.errors import ConfigError, DataError
 from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.localize import localize
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.core.policies import policy_set
 from vprfuse.fusion.evaluation import metrics as fm
+from vprfuse.integrity.monitor import Monitor
 
-__all__ = ["EXTRA_COLUMNS", "METRIC_COLUMNS", "Comparison", "PolicyResult", "compare", "markdown_table", "run_policy"]
+__all__ = [
+    "EXTRA_COLUMNS",
+    "METRIC_COLUMNS",
+    "Comparison",
+    "PolicyResult",
+    "compare",
+    "compare_pair",
+    "markdown_table",
+    "run_policy",
+]
 
 #: The main columns of a comparison, in table order.
 METRIC_COLUMNS = (
@@ -87,6 +99,58 @@ def compare(
     out = Comparison(obs)
     for p in tqdm(policies, desc="policies", unit="policy", disable=not progress, leave=False):
         out.results[p] = run_policy(obs, p, mode=mode, config=config)
+    return out
+
+
+def compare_pair(
+    reference: Traverse,
+    query: Traverse,
+    monitors: Mapping[str, Monitor | None],
+    tolerance_m: float,
+    policies: Sequence[str] | None = None,
+    modes: Sequence[str] = ("smooth",),
+    progress: bool = False,
+    workers: int | None = None,
+) -> dict[str, Comparison]:
+    """Match a query against a reference once, then :func:`compare` the policies in each mode.
+
+    The per-pair work of ``vprfuse compare`` (one mode) and ``vprfuse sweep`` (every mode of a manifest).
+
+    Parameters
+    ----------
+    reference, query : Traverse
+        With descriptors; the reference with ground-truth poses.
+    monitors : mapping of str to Monitor
+        Gates, as :func:`vprfuse.fusion.observe` takes them.
+    tolerance_m : float
+        Localization tolerance, metres.
+    policies : sequence of str, optional
+        Default: the ``"compare"`` set that can run in each mode.
+    modes : sequence of {"smooth", "causal"}
+    workers : int, optional
+        Matching threads (default: every CPU this process may use); the result does not depend on it.
+
+    Returns
+    -------
+    dict of str to Comparison
+        One per mode, in the order given.
+
+    Raises
+    ------
+    DataError
+        The reference has no ground truth, or ``"oracle"`` is asked of a query without it.
+    """
+    if reference.gt_xyyaw is None:
+        raise DataError(f"{reference.source}: the reference has no ground-truth poses; extract it with --gt-topic")
+    obs = observe(reference, query, monitors, tolerance_m, progress=progress, workers=workers)
+    out = {}
+    for mode in modes:
+        names = policy_set("compare", mode) if policies is None else tuple(policies)
+        if "oracle" in names and "oracle" not in obs.verdicts:
+            raise DataError(
+                f"{query.source}: policy 'oracle' needs the query's ground truth; extract it with --gt-topic"
+            )
+        out[mode] = compare(obs, names, mode=mode, progress=progress)
     return out
 
 

@@ -1,0 +1,98 @@
+"""A run's inputs: a traverse file (.npz) or a bag log read with topic settings, and the monitor files.
+
+``vprfuse compare`` and ``vprfuse sweep`` read their inputs through these functions, so the same bag with the same
+settings gives the same traverse in both.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+from vprfuse.errors import DataError
+
+__all__ = ["BAG_SUFFIXES", "bag_settings", "content_digest", "input_kind", "load_monitors", "read_bag"]
+
+#: File endings of bag logs (a ROS2 bag may also be a folder).
+BAG_SUFFIXES: tuple[str, ...] = (".bag", ".mcap", ".db3")
+
+
+def input_kind(path: str | os.PathLike[str], role: str) -> Literal["traverse", "bag"]:
+    """Whether ``path`` is a traverse file or a bag log.
+
+    Raises
+    ------
+    DataError
+        ``path`` is missing, or neither a ``.npz`` nor a bag.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise DataError(f"{p}: {role} not found (expected a traverse .npz from 'vprfuse extract' or a bag)")
+    if p.suffix == ".npz":
+        return "traverse"
+    if p.is_dir() or p.suffix in BAG_SUFFIXES:
+        return "bag"
+    raise DataError(f"{p}: {role} must be a .npz traverse file or a bag (.bag, .mcap, .db3 or a ROS2 bag folder)")
+
+
+def bag_settings(topics: Mapping[str, Any], extract: Mapping[str, Any]) -> dict[str, Any]:
+    """Keyword arguments of :func:`vprfuse.datasets.read_traverse` for topic names and extraction defaults.
+
+    Parameters
+    ----------
+    topics : mapping
+        ``image``, ``odom``, ``gt``, ``descriptor`` topic names (missing ones are None).
+    extract : mapping
+        ``descriptor`` (image descriptor, default ``"hog"``; used only for an image topic without a descriptor
+        topic) and ``rate_hz`` (default 10).
+    """
+    image, desc_topic = topics.get("image"), topics.get("descriptor")
+    return {
+        "image_topic": image,
+        "odom_topic": topics.get("odom"),
+        "gt_topic": topics.get("gt"),
+        "descriptor_topic": desc_topic,
+        "rate_hz": extract.get("rate_hz", 10.0),
+        "descriptor": extract.get("descriptor", "hog") if image and not desc_topic else None,
+    }
+
+
+def read_bag(
+    path: str | os.PathLike[str], settings: Mapping[str, Any], keep_images: bool | None = None, progress: bool = False
+):
+    """Read a bag into a :class:`~vprfuse.datasets.traverse.Traverse` with :func:`bag_settings` ``settings``."""
+    from vprfuse.datasets.bags import read_traverse
+
+    return read_traverse(path, **settings, keep_images=keep_images, progress=progress)
+
+
+def load_monitors(
+    monitor: str | os.PathLike[str], baselines: Mapping[str, str | os.PathLike[str]] | None = None
+) -> dict[str, Any]:
+    """The gates of a run: ``{"monitor": primary, "svm"/"np"/"nr": baseline, ...}`` loaded from their files."""
+    from vprfuse.integrity.monitor import load_monitor
+
+    p = Path(monitor)
+    if not p.exists():
+        raise DataError(f"{p}: monitor file not found; train one with 'vprfuse train'")
+    out = {"monitor": load_monitor(p)}
+    for name, path in (baselines or {}).items():
+        if not Path(path).exists():
+            raise DataError(f"{path}: baseline monitor file not found")
+        out[name] = load_monitor(path)
+    return out
+
+
+def content_digest(path: str | os.PathLike[str]) -> str:
+    """SHA-256 (hex) of a file's bytes, or of a folder's files (relative names and bytes, in sorted order)."""
+    p = Path(path)
+    if p.is_file():
+        with p.open("rb") as fh:
+            return hashlib.file_digest(fh, "sha256").hexdigest()
+    h = hashlib.sha256()
+    for f in sorted(q for q in p.rglob("*") if q.is_file()):
+        h.update(f.relative_to(p).as_posix().encode() + b"\0" + content_digest(f).encode())
+    return h.hexdigest()

@@ -1,0 +1,271 @@
+"""The manifest of ``vprfuse sweep``: which (reference, query) pairs to run with which policies, modes and settings.
+
+A TOML file; paths are relative to the file::
+
+    policies = ["ungated", "gated", "soft", "robust:cauchy", "gated+cauchy", "oracle"]
+    modes = ["smooth", "causal"]            # default ["smooth"]
+    monitor = "monitors/mlp.npz"            # default for every pair; a pair may name its own
+    baselines = { svm = "monitors/svm.npz" }  # optional gates of the svm/np/nr policies
+    descriptor = "hog"                      # image descriptor when an input is a bag (default hog)
+    rate_hz = 10.0                          # bag sampling rate (default 10)
+    tolerance = 0.5                         # metres; default for every pair
+    [topics]                                # topic names for bags; a pair may override some
+    image = "/camera/image_raw"
+    odom = "/odom"
+    gt = "/ground_truth"
+    [[pairs]]
+    name = "route1-2026-03-02"              # default: the query's file name without its suffix
+    reference = "logs/route1_ref.bag"       # a bag or a traverse .npz
+    query = "logs/route1_2026-03-02.mcap"
+    tolerance = 0.5                         # also: monitor, baselines, descriptor, rate_hz, topics = {...}
+
+:func:`load_manifest` checks all of it before any work: every key known, every path present, every topic a bag
+needs named, every policy known and able to run in every mode, names unique.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from vprfuse.errors import ConfigError, VprfuseError
+
+__all__ = ["InputSpec", "PairSpec", "SweepManifest", "load_manifest"]
+
+_TOP_KEYS = {"policies", "modes", "monitor", "baselines", "descriptor", "rate_hz", "tolerance", "topics", "pairs"}
+_PAIR_KEYS = {"name", "reference", "query", "monitor", "baselines", "descriptor", "rate_hz", "tolerance", "topics"}
+_TOPIC_KEYS = ("image", "odom", "gt", "descriptor")
+_BASELINES = ("svm", "np", "nr")
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    """One input of a pair: where it is and, for a bag, how to read it.
+
+    ``label`` is the path as the manifest writes it; ``settings`` the :func:`vprfuse.fusion.app.inputs.bag_settings`
+    of a bag (None for a traverse file).
+    """
+
+    path: str
+    label: str
+    settings: Mapping[str, Any] | None = None
+
+    @property
+    def is_bag(self) -> bool:
+        return self.settings is not None
+
+
+@dataclass(frozen=True)
+class PairSpec:
+    """One (reference, query) pair with its own monitor files and tolerance (m)."""
+
+    name: str
+    reference: InputSpec
+    query: InputSpec
+    tolerance_m: float
+    monitor: str
+    baselines: Mapping[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SweepManifest:
+    """A validated manifest: every pair is localized with every policy in every mode."""
+
+    path: Path
+    policies: tuple[str, ...]
+    modes: tuple[str, ...]
+    pairs: tuple[PairSpec, ...]
+
+
+class _Problems:
+    """Every problem of a manifest, reported as one line: the first, and how many more."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.items = path, []
+
+    def add(self, where: str, text: str) -> None:
+        self.items.append(f"{where}: {text}")
+
+    def raise_any(self) -> None:
+        if self.items:
+            more = (
+                f" (and {len(self.items) - 1} more problem{'s' * (len(self.items) > 2)})" if len(self.items) > 1 else ""
+            )
+            raise ConfigError(f"{self.path}: {self.items[0]}{more}")
+
+
+def load_manifest(path: str | os.PathLike[str]) -> SweepManifest:
+    """Read and check a sweep manifest (module docstring).
+
+    Raises
+    ------
+    ConfigError
+        One line: the file, the first problem's field and what was expected, and how many other problems exist.
+    """
+    from vprfuse.datasets.descriptors import available_descriptors
+    from vprfuse.fusion.app.inputs import bag_settings, input_kind
+    from vprfuse.fusion.core.policies import MODES, get_policy, policy_set
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{p}: manifest not found")
+    try:
+        doc = tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    base = p.resolve().parent
+    bad = _Problems(p)
+    for k in sorted(set(doc) - _TOP_KEYS):
+        bad.add(k, f"unknown key; expected one of {', '.join(sorted(_TOP_KEYS))}")
+
+    modes = _str_list(doc.get("modes", ["smooth"]), "modes", bad)
+    for m in modes:
+        if m not in MODES:
+            bad.add("modes", f"unknown mode {m!r}; expected smooth or causal")
+    modes = [m for m in modes if m in MODES]
+    if "policies" in doc:
+        policies = _str_list(doc["policies"], "policies", bad)
+    else:  # the compare set that every mode can run
+        policies = [q for q in policy_set("compare", modes[0] if modes else "smooth") if _runs(q, modes)]
+    if len(set(policies)) != len(policies):
+        bad.add("policies", "a policy is listed twice")
+    gates = set()
+    for name in policies:
+        try:
+            pol = get_policy(name)
+            for m in modes:
+                pol.run_mode(m)
+            gates.add(pol.gate)
+        except VprfuseError as exc:
+            bad.add("policies", str(exc))
+
+    topics = _table(doc.get("topics", {}), "topics", bad)
+    pairs_doc = doc.get("pairs")
+    if not isinstance(pairs_doc, list) or not pairs_doc or not all(isinstance(q, dict) for q in pairs_doc):
+        bad.add("pairs", "expected one or more [[pairs]] tables with reference and query")
+        pairs_doc = []
+    pairs: list[PairSpec] = []
+    names: set[str] = set()
+    descriptors = available_descriptors()
+    for i, pd in enumerate(pairs_doc):
+        where = f"pairs[{i}]"
+        for k in sorted(set(pd) - _PAIR_KEYS):
+            bad.add(f"{where}.{k}", f"unknown key; expected one of {', '.join(sorted(_PAIR_KEYS))}")
+        inputs = {}
+        for role in ("reference", "query"):
+            label = pd.get(role)
+            if not isinstance(label, str) or not label:
+                bad.add(f"{where}.{role}", "expected the path of a bag or a traverse .npz")
+                continue
+            full = (base / label).resolve()
+            try:
+                inputs[role] = (label, full, input_kind(full, role))
+            except VprfuseError as exc:
+                bad.add(f"{where}.{role}", str(exc))
+        query = pd.get("query")
+        name = pd.get("name", Path(query).stem if isinstance(query, str) and query else None)
+        if not isinstance(name, str) or not _NAME.fullmatch(name):
+            bad.add(f"{where}.name", f"{name!r}: expected letters, digits, '.', '_', '+', '-' (a folder name)")
+        elif name in names:
+            bad.add(f"{where}.name", f"{name!r} is used by another pair; names must be unique")
+        names.add(str(name))
+        where = f"pairs[{i}] ({name})"
+
+        tol = pd.get("tolerance", doc.get("tolerance"))
+        if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not math.isfinite(tol) or tol <= 0:
+            bad.add(f"{where}.tolerance", f"expected a positive number of metres (here or at the top), got {tol!r}")
+        monitor = pd.get("monitor", doc.get("monitor"))
+        monitor_path = _file(base, monitor, f"{where}.monitor", "monitor file (here or at the top)", bad)
+        baselines = {}
+        for k, v in (
+            _table(doc.get("baselines", {}), "baselines", bad)
+            | _table(pd.get("baselines", {}), f"{where}.baselines", bad)
+        ).items():
+            if k not in _BASELINES:
+                bad.add(f"{where}.baselines", f"unknown gate {k!r}; expected svm, np or nr")
+            else:
+                baselines[k] = _file(base, v, f"{where}.baselines.{k}", "baseline monitor file", bad)
+        for g in sorted(gates & set(_BASELINES) - set(baselines)):
+            bad.add(f"{where}.baselines", f"a policy gates on {g!r}; name its monitor file in baselines")
+
+        pair_topics = topics | _table(pd.get("topics", {}), f"{where}.topics", bad)
+        for k in sorted(set(pair_topics) - set(_TOPIC_KEYS)):
+            bad.add(f"{where}.topics", f"unknown topic role {k!r}; expected one of {', '.join(_TOPIC_KEYS)}")
+        extract = {
+            "descriptor": pd.get("descriptor", doc.get("descriptor", "hog")),
+            "rate_hz": pd.get("rate_hz", doc.get("rate_hz", 10.0)),
+        }
+        specs = {}
+        for role, (label, full, kind) in inputs.items():
+            settings = None
+            if kind == "bag":
+                settings = bag_settings(pair_topics, extract)
+                _check_bag(settings, role, "oracle" in gates and role == "query", descriptors, f"{where}", bad)
+            specs[role] = InputSpec(str(full), label, settings)
+        if len(specs) == 2 and monitor_path and not bad.items:
+            pairs.append(PairSpec(str(name), specs["reference"], specs["query"], float(tol), monitor_path, baselines))
+    bad.raise_any()
+    return SweepManifest(p, tuple(policies), tuple(modes), tuple(pairs))
+
+
+def _runs(policy: str, modes: list[str]) -> bool:
+    from vprfuse.fusion.core.policies import get_policy
+
+    try:
+        return all(get_policy(policy).run_mode(m) for m in modes)
+    except VprfuseError:
+        return False
+
+
+def _check_bag(
+    settings: Mapping[str, Any], role: str, need_gt: bool, descriptors: list[str], where: str, bad: _Problems
+) -> None:
+    """The topics and extraction settings a bag input needs, named."""
+    if not settings["odom_topic"]:
+        bad.add(f"{where}.topics.odom", f"the {role} is a bag; name its wheel-odometry topic")
+    if not settings["image_topic"] and not settings["descriptor_topic"]:
+        bad.add(f"{where}.topics.image", f"the {role} is a bag; name an image (or descriptor) topic")
+    if (role == "reference" or need_gt) and not settings["gt_topic"]:
+        why = "the reference's poses are the VPR fixes" if role == "reference" else "policy 'oracle' needs it"
+        bad.add(f"{where}.topics.gt", f"the {role} is a bag; name its ground-truth topic ({why})")
+    desc = settings["descriptor"]
+    if desc is not None and desc not in descriptors:
+        bad.add(f"{where}.descriptor", f"unknown descriptor {desc!r}; expected one of {', '.join(descriptors)}")
+    rate = settings["rate_hz"]
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or rate <= 0:
+        bad.add(f"{where}.rate_hz", f"expected a positive sampling rate in Hz, got {rate!r}")
+    for k in ("image_topic", "odom_topic", "gt_topic", "descriptor_topic"):
+        if settings[k] is not None and not isinstance(settings[k], str):
+            bad.add(f"{where}.topics.{k.removesuffix('_topic')}", f"expected a topic name, got {settings[k]!r}")
+
+
+def _str_list(value: Any, where: str, bad: _Problems) -> list[str]:
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
+        bad.add(where, f"expected a non-empty list of names, got {value!r}")
+        return []
+    return list(value)
+
+
+def _table(value: Any, where: str, bad: _Problems) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        bad.add(where, f"expected a table, got {value!r}")
+        return {}
+    return dict(value)
+
+
+def _file(base: Path, value: Any, where: str, what: str, bad: _Problems) -> str:
+    if not isinstance(value, str) or not value:
+        bad.add(where, f"expected the path of a {what}")
+        return ""
+    full = (base / value).resolve()
+    if not full.is_file():
+        bad.add(where, f"{value}: {what.split(' (')[0]} not found")
+        return ""
+    return str(full)
