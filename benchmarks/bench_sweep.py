@@ -112,7 +112,7 @@ def per_log_costs(root: Path, minutes: float, monitor: Path, modes: list[str]) -
     from vprfuse.fusion.app.inputs import bag_settings, load_monitors, read_bag
     from vprfuse.fusion.app.outputs import write_comparison
     from vprfuse.fusion.core.observe import observe
-    from vprfuse.fusion.evaluation.compare import compare
+    from vprfuse.fusion.evaluation.compare import Comparison, run_policy
 
     pair = make_pair("campus", "adverse", seed=7, length_m=minutes * 60 * 0.5)  # ~0.5 m/s
     paths = [write_bag(tr, root / f"{role}.bag") for role, tr in (("ref", pair.reference), ("qry", pair.query))]
@@ -123,10 +123,18 @@ def per_log_costs(root: Path, minutes: float, monitor: Path, modes: list[str]) -
     out["extract_s"] = (time.perf_counter() - t0) / 2
     out["frames"] = (len(ref) + len(qry)) / 2
     t0 = time.perf_counter()
-    obs = observe(ref, qry, load_monitors(monitor), 0.5)
+    obs = observe(ref, qry, load_monitors(monitor), 0.5, workers=1)  # as in a single-threaded worker
     out["match_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    comps = {m: compare(obs, POLICIES, mode=m, progress=False) for m in modes}
+    comps = {m: Comparison(obs) for m in modes}
+    for m, comp in comps.items():
+        for policy in POLICIES:
+            try:
+                comp.results[policy] = run_policy(obs, policy, mode=m)
+            except Exception as exc:  # a failure is a finding to report, not a reason to lose the other figures
+                print(
+                    f"  per-log costs: {policy} ({m}) FAILED: {type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+                )
     out["localize_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     for m, c in comps.items():

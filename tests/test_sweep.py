@@ -8,6 +8,7 @@ import json
 import logging
 import math
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -290,6 +291,7 @@ def test_manifest_paths_are_relative_to_it_and_pairs_override(world):
     assert a.reference.settings["rate_hz"] == 5.0 and a.reference.settings["descriptor"] == "hog"
     assert b.tolerance_m == 0.5 and b.query.settings["descriptor"] == "sad"
     assert b.query.settings["odom_topic"] == "/wheels" and b.query.settings["image_topic"] == TOPICS["image"]
+    assert all(len(pickle.dumps(p)) < 2048 for p in m.pairs)  # a task carries paths and settings, not data
 
 
 def test_out_folder_of_someone_else_or_an_earlier_sweep(world, tmp_path):

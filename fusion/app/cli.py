@@ -410,11 +410,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="many (reference, query) pairs x policies x modes on Dask; one results table (exit 4: some pairs failed)",
     )
     p.add_argument("manifest", help="TOML manifest: policies, modes, monitor, [topics], [[pairs]] (docs/scaling.md)")
-    p.add_argument("--out", required=True, help="sweep folder: results.csv, summary.md, heatmap.png, pairs/")
+    p.add_argument("--out", required=True, metavar="DIR", help="sweep folder: results.csv, summary.md, pairs/, ...")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler (default: an embedded cluster)")
-    p.add_argument("--workers", type=int, help="worker processes of the embedded cluster (default: one per core)")
-    p.add_argument("--resume", action="store_true", help="keep the pairs already done with the same inputs")
-    p.add_argument("--force", action="store_true", help="recompute every pair of an earlier sweep in --out")
+    p.add_argument("--workers", type=int, metavar="N", help="processes of the embedded cluster (default: one per core)")
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true", help="keep the pairs already done with the same inputs")
+    again.add_argument("--force", action="store_true", help="recompute every pair of an earlier sweep in DIR")
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("policies", help="list the localization policies: back end, modes, what each does")
