@@ -47,8 +47,11 @@ def bag_settings(topics: Mapping[str, Any], extract: Mapping[str, Any]) -> dict[
         ``image``, ``odom``, ``gt``, ``descriptor`` topic names (missing ones are None).
     extract : mapping
         ``descriptor`` (image descriptor, default ``"hog"``; used only for an image topic without a descriptor
-        topic) and ``rate_hz`` (default 10).
+        topic), ``rate_hz`` (default 10), ``allow_partial`` (default False), ``max_speed`` (m/s) and
+        ``max_yaw_rate`` (rad/s) (defaults of :mod:`vprfuse.datasets.bags.motion`).
     """
+    from vprfuse.datasets.bags.motion import MAX_SPEED_MPS, MAX_YAW_RATE_RPS
+
     image, desc_topic = topics.get("image"), topics.get("descriptor")
     return {
         "image_topic": image,
@@ -57,6 +60,9 @@ def bag_settings(topics: Mapping[str, Any], extract: Mapping[str, Any]) -> dict[
         "descriptor_topic": desc_topic,
         "rate_hz": extract.get("rate_hz", 10.0),
         "descriptor": extract.get("descriptor", "hog") if image and not desc_topic else None,
+        "allow_partial": bool(extract.get("allow_partial", False)),
+        "max_speed": extract.get("max_speed", MAX_SPEED_MPS),
+        "max_yaw_rate": extract.get("max_yaw_rate", MAX_YAW_RATE_RPS),
     }
 
 

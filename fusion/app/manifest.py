@@ -8,6 +8,9 @@ A TOML file; paths are relative to the file::
     baselines = { svm = "monitors/svm.npz" }  # optional gates of the svm/np/nr policies
     descriptor = "hog"                      # image descriptor when an input is a bag (default hog)
     rate_hz = 10.0                          # bag sampling rate (default 10)
+    max_speed = 5.0                         # m/s and rad/s: odometry steps beyond these are refused
+    max_yaw_rate = 6.283
+    allow_partial = false                   # keep what a damaged bag still holds (default: the pair fails)
     tolerance = 0.5                         # metres; default for every pair
     [topics]                                # topic names for bags; a pair may override some
     image = "/camera/image_raw"
@@ -17,7 +20,7 @@ A TOML file; paths are relative to the file::
     name = "route1-2026-03-02"              # default: the query's file name without its suffix
     reference = "logs/route1_ref.bag"       # a bag or a traverse .npz
     query = "logs/route1_2026-03-02.mcap"
-    tolerance = 0.5                         # also: monitor, baselines, descriptor, rate_hz, topics = {...}
+    tolerance = 0.5                         # also monitor, baselines, topics = {...} and the bag settings
 
 :func:`load_manifest` checks all of it before any work: every key known, every path present, every topic a bag
 needs named, every policy known and able to run in every mode, names unique.
@@ -38,8 +41,9 @@ from vprfuse.errors import ConfigError, VprfuseError
 
 __all__ = ["InputSpec", "PairSpec", "SweepManifest", "load_manifest"]
 
-_TOP_KEYS = {"policies", "modes", "monitor", "baselines", "descriptor", "rate_hz", "tolerance", "topics", "pairs"}
-_PAIR_KEYS = {"name", "reference", "query", "monitor", "baselines", "descriptor", "rate_hz", "tolerance", "topics"}
+_EXTRACT_KEYS = {"descriptor", "rate_hz", "max_speed", "max_yaw_rate", "allow_partial"}
+_TOP_KEYS = {"policies", "modes", "monitor", "baselines", "tolerance", "topics", "pairs"} | _EXTRACT_KEYS
+_PAIR_KEYS = {"name", "reference", "query", "monitor", "baselines", "tolerance", "topics"} | _EXTRACT_KEYS
 _TOPIC_KEYS = ("image", "odom", "gt", "descriptor")
 _BASELINES = ("svm", "np", "nr")
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
@@ -198,10 +202,9 @@ def load_manifest(path: str | os.PathLike[str]) -> SweepManifest:
         pair_topics = topics | _table(pd.get("topics", {}), f"{where}.topics", bad)
         for k in sorted(set(pair_topics) - set(_TOPIC_KEYS)):
             bad.add(f"{where}.topics", f"unknown topic role {k!r}; expected one of {', '.join(_TOPIC_KEYS)}")
-        extract = {
-            "descriptor": pd.get("descriptor", doc.get("descriptor", "hog")),
-            "rate_hz": pd.get("rate_hz", doc.get("rate_hz", 10.0)),
-        }
+        extract = {k: pd[k] if k in pd else doc[k] for k in _EXTRACT_KEYS if k in pd or k in doc}
+        if not isinstance(extract.get("allow_partial", False), bool):
+            bad.add(f"{where}.allow_partial", f"expected true or false, got {extract['allow_partial']!r}")
         specs = {}
         for role, (label, full, kind) in inputs.items():
             settings = None
@@ -238,9 +241,10 @@ def _check_bag(
     desc = settings["descriptor"]
     if desc is not None and desc not in descriptors:
         bad.add(f"{where}.descriptor", f"unknown descriptor {desc!r}; expected one of {', '.join(descriptors)}")
-    rate = settings["rate_hz"]
-    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or rate <= 0:
-        bad.add(f"{where}.rate_hz", f"expected a positive sampling rate in Hz, got {rate!r}")
+    for key, what in (("rate_hz", "sampling rate in Hz"), ("max_speed", "m/s"), ("max_yaw_rate", "rad/s")):
+        v = settings[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            bad.add(f"{where}.{key}", f"expected a positive number ({what}), got {v!r}")
     for k in ("image_topic", "odom_topic", "gt_topic", "descriptor_topic"):
         if settings[k] is not None and not isinstance(settings[k], str):
             bad.add(f"{where}.topics.{k.removesuffix('_topic')}", f"expected a topic name, got {settings[k]!r}")
