@@ -195,12 +195,12 @@ def test_resume_after_an_interrupted_sweep_recomputes_nothing_that_finished(worl
 
     table = (out / "results.csv").read_bytes()
     records = {name: _pair_record(out, name) for name, *_ in pairs}
-    again = sweep(manifest, out, scheduler=cluster.scheduler_address, resume=True, progress=False)
+    args = ["sweep", str(manifest), "--out", str(out), "--scheduler", cluster.scheduler_address, "--resume"]
+    assert main(args) == 0  # every pair done: nothing recomputed, the same table
     run = json.loads((out / "sweep.json").read_text())
     assert all(p["resumed"] for p in run["pairs"].values())
     assert {name: _pair_record(out, name) for name, *_ in pairs} == records
     assert (out / "results.csv").read_bytes() == table
-    assert all(_same(a[c], b[c]) for a, b in zip(again, rows, strict=True) for c in METRIC_COLUMNS)
 
     # a pair that kills its worker on every attempt is marked as error; the others complete
     crash = _manifest(
