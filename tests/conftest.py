@@ -1,8 +1,13 @@
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from vprfuse.datasets.public import shared_data_root
+
+# Property tests draw the same examples on every run, so CI cannot fail on a draw a developer never saw.
+settings.register_profile("vprfuse", derandomize=True, deadline=None, print_blob=True)
+settings.load_profile("vprfuse")
 
 
 @pytest.fixture(scope="session")

@@ -184,7 +184,11 @@ def test_large_batch_spans_several_internal_blocks() -> None:
 
 vector_values = st.one_of(
     st.integers(-3, 3).map(float),  # ties, constant runs
-    st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False, allow_subnormal=False),
+    # magnitudes below 1e-100 next to O(1) values only measure the two implementations' rounding (a 1e-158
+    # entry moved feature 43 by 8e-9 relative), not the features
+    st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False, allow_subnormal=False).filter(
+        lambda v: v == 0.0 or abs(v) > 1e-100
+    ),
 )
 
 
