@@ -9,7 +9,8 @@ matches that are accepted) and accuracy (share of queries whose match is correct
 the baseline that accepts everything (precision = share correct, recall 1).
 
 Recall here is the usual TP / (all correct best matches), so the baseline's recall is 1; the calibration of
-N_P / N_R itself uses the authors' definition (every rejection counts as a miss, docs/paper.md §5).
+N_P / N_R itself uses the authors' query recall (every rejection counts as a miss, docs/paper.md §5); both are
+defined in :mod:`vprfuse.integrity.precision_recall`.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ import io
 import json
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -28,9 +28,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from vprfuse.datasets.public import SpedTestScores, load_spedtest, spedtest_techniques
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, DataError
+from vprfuse.fileio import atomic_file
 from vprfuse.integrity.features import distance_features, svm_factors
 from vprfuse.integrity.mlp import MLPMonitor
+from vprfuse.integrity.precision_recall import acceptance_metrics
 from vprfuse.integrity.svm import SVMMonitor
 from vprfuse.integrity.thresholds import ThresholdMonitor, calibrate_naive_thresholds
 
@@ -64,42 +66,12 @@ def split_queries(n_queries: int, train_fraction: float = 0.5, seed: int = 0) ->
     ``round(train_fraction * n_queries)`` queries train (at least one on each side).
     """
     if not 0.0 < train_fraction < 1.0:
-        raise VprfuseError(f"train_fraction: expected a share in (0, 1), got {train_fraction!r}")
+        raise ConfigError(f"train_fraction: expected a share in (0, 1), got {train_fraction!r}")
     if n_queries < 2:
-        raise VprfuseError(f"n_queries: need at least 2 queries to split, got {n_queries}")
+        raise DataError(f"n_queries: need at least 2 queries to split, got {n_queries}")
     n_train = min(max(1, round(train_fraction * n_queries)), n_queries - 1)
     perm = np.random.default_rng(seed).permutation(n_queries)
     return np.sort(perm[:n_train]), np.sort(perm[n_train:])
-
-
-def acceptance_metrics(accepted: np.ndarray, labels: np.ndarray) -> dict[str, float]:
-    """Quality of a set of accepted best matches.
-
-    Parameters
-    ----------
-    accepted : ndarray of bool, shape (N,)
-        Which queries' best matches a method accepts.
-    labels : ndarray, shape (N,)
-        1 where the best match is correct.
-
-    Returns
-    -------
-    dict
-        ``precision`` = TP / accepted (NaN if nothing accepted), ``recall`` = TP / correct (NaN if none correct),
-        ``accuracy`` = (TP + TN) / N, ``accepted_fraction``, ``n_accepted``.
-    """
-    acc = np.asarray(accepted, dtype=bool)
-    y = np.asarray(labels).astype(bool)
-    tp = int(np.sum(acc & y))
-    tn = int(np.sum(~acc & ~y))
-    n_acc, n_pos = int(acc.sum()), int(y.sum())
-    return {
-        "precision": tp / n_acc if n_acc else math.nan,
-        "recall": tp / n_pos if n_pos else math.nan,
-        "accuracy": (tp + tn) / y.size if y.size else math.nan,
-        "accepted_fraction": n_acc / y.size if y.size else math.nan,
-        "n_accepted": n_acc,
-    }
 
 
 def evaluate_scores(
@@ -127,7 +99,7 @@ def evaluate_scores(
     list of dict
         One row per method of :data:`METHODS`: ``technique, method, precision, recall, accuracy,
         accepted_fraction, n_accepted, n_train, n_test, train_correct, test_correct`` and, for the thresholds,
-        ``threshold_distance``, ``target_precision``, ``target_recall``.
+        ``threshold_distance``, ``target_precision``, ``target_query_recall``.
     """
     labels = scores.labels
     best = scores.distances[np.arange(labels.size), scores.match_index]
@@ -160,7 +132,7 @@ def evaluate_scores(
             mon: ThresholdMonitor = thresholds[method]
             row["threshold_distance"] = mon.threshold_distance
             row["target_precision"] = cal.target_precision
-            row["target_recall"] = cal.target_recall
+            row["target_query_recall"] = cal.target_query_recall
         rows.append(row)
     return rows
 
@@ -182,7 +154,7 @@ def evaluate_spedtest(
     names = list(available if techniques is None else techniques)
     unknown = [t for t in names if t not in available]
     if unknown:
-        raise VprfuseError(f"techniques: unknown SPEDTest technique(s) {unknown}, expected some of {available}")
+        raise ConfigError(f"techniques: unknown SPEDTest technique(s) {unknown}, expected some of {available}")
     rows: list[dict[str, Any]] = []
     for name in tqdm(names, desc="SPEDTest", unit="technique", disable=not progress):
         rows += evaluate_scores(load_spedtest(name, root), train_fraction, seed, mlp_params, progress=False)
@@ -216,16 +188,9 @@ def format_markdown(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+def _write_text(path: Path, text: str) -> None:
+    with atomic_file(path) as tmp:
+        tmp.write_text(text, encoding="utf-8", newline="")
 
 
 def write_results(rows: Sequence[dict[str, Any]], out_dir: str | os.PathLike, settings: dict[str, Any]) -> list[Path]:
@@ -243,7 +208,7 @@ def write_results(rows: Sequence[dict[str, Any]], out_dir: str | os.PathLike, se
     writer.writeheader()
     writer.writerows(rows)
     csv_path, json_path = out / "spedtest_eval.csv", out / "spedtest_eval.json"
-    _atomic_write_text(csv_path, buf.getvalue())
+    _write_text(csv_path, buf.getvalue())
     clean = [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()} for r in rows]
-    _atomic_write_text(json_path, json.dumps({"settings": settings, "rows": clean}, indent=1) + "\n")
+    _write_text(json_path, json.dumps({"settings": settings, "rows": clean}, indent=1) + "\n")
     return [csv_path, json_path]

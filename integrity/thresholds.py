@@ -2,7 +2,7 @@
 
 :class:`ThresholdMonitor` reads layout ``"distance"`` (``X[:, 0]`` = best-match distance) and accepts ``d <= tau``
 (``d < tau`` with ``strict=True``). The paper's two diagnostic thresholds come from
-:func:`calibrate_naive_thresholds`: ``N_P`` matches the MLP's training precision, ``N_R`` its training recall.
+:func:`calibrate_naive_thresholds`: ``N_P`` matches the MLP's training precision, ``N_R`` its training query recall.
 Which comparison to use follows the authors: Experiment 1 accepts ``d < N`` (strict), Experiment 2 ``d <= N``.
 """
 
@@ -14,8 +14,9 @@ from typing import Any, Literal, Self
 import numpy as np
 from scipy.special import expit
 
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, DataError
 from vprfuse.integrity.monitor import Monitor, check_labels
+from vprfuse.integrity.precision_recall import precision_recall_curve
 
 #: Logistic width of :meth:`ThresholdMonitor.predict_proba` as a share of the training distances' P95 - P5 spread.
 WIDTH_SHARE = 0.05
@@ -52,12 +53,12 @@ class ThresholdMonitor(Monitor):
         tau = None if threshold_distance is None else _as_float(threshold_distance, "threshold_distance")
         self.threshold_distance = tau
         if self.threshold_distance is not None and self.threshold_distance == -np.inf:
-            raise VprfuseError("threshold_distance: expected a finite distance, +inf (accept all) or NaN, got -inf")
+            raise ConfigError("threshold_distance: expected a finite distance, +inf (accept all) or NaN, got -inf")
         self.strict = bool(strict)
         if width is not None:
             width = _as_float(width, "width")
             if not (np.isfinite(width) and width > 0):
-                raise VprfuseError(f"width: expected a positive distance, got {width!r}")
+                raise ConfigError(f"width: expected a positive distance, got {width!r}")
         self.width = width
         self.width_: float | None = None
 
@@ -67,7 +68,7 @@ class ThresholdMonitor(Monitor):
     ) -> ThresholdMonitor:
         """The ``N_P`` (``which="n_p"``) or ``N_R`` (``"n_r"``) monitor of a :func:`calibrate_naive_thresholds` run."""
         if which not in ("n_p", "n_r"):
-            raise VprfuseError(f"which: expected 'n_p' or 'n_r', got {which!r}")
+            raise ConfigError(f"which: expected 'n_p' or 'n_r', got {which!r}")
         mon = cls(getattr(calibration, which), strict=strict)
         mon.width_ = _width_from_spread(calibration.distance_spread)
         return mon
@@ -163,19 +164,20 @@ class NaiveThresholds:
     Attributes
     ----------
     n_p, n_r : float
-        Distance thresholds whose distance-only precision (N_P) / recall (N_R) is closest to the target; NaN when
-        the target is undefined (the reference accepts nothing).
-    target_precision, target_recall : float
-        The reference's (MLP's) in-sample precision and recall: the closed-loop curve at the last threshold.
-    precision_at_n_p, recall_at_n_r : float
+        Distance thresholds whose distance-only precision (N_P) / query recall (N_R) is closest to the target; NaN
+        when the target is undefined (the reference accepts nothing). Recall here is the authors' query recall
+        (:mod:`vprfuse.integrity.precision_recall`: every rejection is a miss).
+    target_precision, target_query_recall : float
+        The reference's (MLP's) in-sample precision and query recall: the closed-loop curve at the last threshold.
+    precision_at_n_p, query_recall_at_n_r : float
         What the distance-only rule reaches at N_P / N_R.
     n_p_index, n_r_index : int
         Their indices into ``thresholds`` (-1 when undefined).
     thresholds : ndarray, shape (n_points,)
         ``linspace(min d, max d, n_points)``.
-    precision, recall : ndarray, shape (n_points,)
+    precision, query_recall : ndarray, shape (n_points,)
         Distance-only curve: accept ``d <= tau``.
-    closed_precision, closed_recall : ndarray, shape (n_points,)
+    closed_precision, closed_query_recall : ndarray, shape (n_points,)
         Closed-loop curve: accept ``d <= tau`` and the reference's verdict.
     distance_spread : float
         P95 - P5 of the calibration distances (sets the width of the monitors' probabilities).
@@ -184,54 +186,21 @@ class NaiveThresholds:
     n_p: float
     n_r: float
     target_precision: float
-    target_recall: float
+    target_query_recall: float
     precision_at_n_p: float
-    recall_at_n_r: float
+    query_recall_at_n_r: float
     n_p_index: int
     n_r_index: int
     thresholds: np.ndarray
     precision: np.ndarray
-    recall: np.ndarray
+    query_recall: np.ndarray
     closed_precision: np.ndarray
-    closed_recall: np.ndarray
+    closed_query_recall: np.ndarray
     distance_spread: float
 
     def monitors(self, strict: bool = False) -> dict[str, ThresholdMonitor]:
         """``{"n_p": ThresholdMonitor(N_P), "n_r": ThresholdMonitor(N_R)}`` with the given comparison."""
         return {w: ThresholdMonitor.from_calibration(self, w, strict=strict) for w in ("n_p", "n_r")}
-
-
-def precision_recall_curve(
-    best_distance: np.ndarray, labels: np.ndarray, thresholds: np.ndarray, accept: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Precision and recall of "accept ``d <= tau`` (and ``accept``)" per ``tau``, the authors' way (docs/paper.md §5).
-
-    TP = accepted and in tolerance, FP = accepted and not, FN = **every** rejected match (a match always exists).
-    Precision = TP / (TP + FP), recall = TP / (TP + FN); NaN where the denominator is 0.
-
-    Parameters
-    ----------
-    best_distance, labels : ndarray, shape (N,)
-    thresholds : ndarray, shape (T,)
-    accept : ndarray of bool, shape (N,), optional
-        Extra acceptance verdicts (the closed-loop curve); default all True.
-
-    Returns
-    -------
-    precision, recall : ndarray, shape (T,)
-    """
-    d = np.asarray(best_distance, dtype=np.float64)
-    y = np.asarray(labels).astype(bool)
-    ok = np.ones(d.shape, dtype=bool) if accept is None else np.asarray(accept, dtype=bool)
-    order = np.argsort(d, kind="stable")
-    below = np.searchsorted(d[order], np.asarray(thresholds, dtype=np.float64), side="right")
-    accepted = np.concatenate([[0], np.cumsum(ok[order])])[below]
-    tp = np.concatenate([[0], np.cumsum((ok & y)[order])])[below]
-    fn = d.size - accepted
-    with np.errstate(divide="ignore", invalid="ignore"):
-        precision = np.where(accepted > 0, tp / accepted, np.nan)
-        recall = np.where(tp + fn > 0, tp / (tp + fn), np.nan)
-    return precision, recall
 
 
 def calibrate_naive_thresholds(
@@ -241,11 +210,12 @@ def calibrate_naive_thresholds(
 
     1. Sweep ``n_points`` thresholds ``linspace(min d, max d)``.
     2. Distance-only curve: accept ``d <= tau``; closed-loop curve: accept ``d <= tau`` and ``reference_accept``.
-       Metrics of :func:`precision_recall_curve` (FN = all rejected).
-    3. Targets = the closed-loop precision and recall at the last threshold (every distance passes, so: the
+       Precision and the authors' query recall (every rejection is a miss) of
+       :func:`~vprfuse.integrity.precision_recall.precision_recall_curve`.
+    3. Targets = the closed-loop precision and query recall at the last threshold (every distance passes, so: the
        reference monitor alone).
     4. N_P = the threshold whose distance-only precision is closest to the target precision (NaN precisions
-       ignored), N_R likewise for recall; ties go to the largest index.
+       ignored), N_R likewise for query recall; ties go to the largest index.
 
     Parameters
     ----------
@@ -265,35 +235,38 @@ def calibrate_naive_thresholds(
     try:
         d = np.asarray(best_distance, dtype=np.float64)
     except (TypeError, ValueError):
-        raise VprfuseError("best_distance: expected a 1-D array of distances") from None
+        raise DataError("best_distance: expected a 1-D array of distances") from None
     if d.ndim != 1 or d.size == 0:
-        raise VprfuseError(f"best_distance: expected a non-empty 1-D array of distances, got shape {d.shape}")
+        raise DataError(f"best_distance: expected a non-empty 1-D array of distances, got shape {d.shape}")
     bad = np.flatnonzero(~np.isfinite(d))
     if bad.size:
-        raise VprfuseError(f"best_distance: row {bad[0]} is not finite; distances must be finite")
+        raise DataError(f"best_distance: row {bad[0]} is not finite; distances must be finite")
     y = check_labels(labels, d.size, "labels")
     ref = check_labels(reference_accept, d.size, "reference_accept").astype(bool)
     if int(n_points) != n_points or n_points < 2:
-        raise VprfuseError(f"n_points: expected an integer >= 2, got {n_points!r}")
+        raise ConfigError(f"n_points: expected an integer >= 2, got {n_points!r}")
     thresholds = np.linspace(d.min(), d.max(), int(n_points))
-    precision, recall = precision_recall_curve(d, y, thresholds)
-    closed_p, closed_r = precision_recall_curve(d, y, thresholds, accept=ref)
+    # accept d <= tau  <=>  -d >= -tau (negation is exact)
+    open_curve = precision_recall_curve(-d, y, -thresholds)
+    closed_curve = precision_recall_curve(-d, y, -thresholds, accept=ref)
+    precision, recall = open_curve.precision, open_curve.query_recall
+    closed_p, closed_r = closed_curve.precision, closed_curve.query_recall
     target_p, target_r = float(closed_p[-1]), float(closed_r[-1])
     i_p, i_r = _closest_last(precision, target_p), _closest_last(recall, target_r)
     return NaiveThresholds(
         n_p=float(thresholds[i_p]) if i_p >= 0 else float("nan"),
         n_r=float(thresholds[i_r]) if i_r >= 0 else float("nan"),
         target_precision=target_p,
-        target_recall=target_r,
+        target_query_recall=target_r,
         precision_at_n_p=float(precision[i_p]) if i_p >= 0 else float("nan"),
-        recall_at_n_r=float(recall[i_r]) if i_r >= 0 else float("nan"),
+        query_recall_at_n_r=float(recall[i_r]) if i_r >= 0 else float("nan"),
         n_p_index=i_p,
         n_r_index=i_r,
         thresholds=thresholds,
         precision=precision,
-        recall=recall,
+        query_recall=recall,
         closed_precision=closed_p,
-        closed_recall=closed_r,
+        closed_query_recall=closed_r,
         distance_spread=_spread(d),
     )
 
@@ -324,4 +297,4 @@ def _as_float(value: Any, name: str) -> float:
     try:
         return float(value)
     except (TypeError, ValueError):
-        raise VprfuseError(f"{name}: expected a number, got {value!r}") from None
+        raise ConfigError(f"{name}: expected a number, got {value!r}") from None

@@ -1,4 +1,4 @@
-"""Metrics: route projection, along-/cross-track error, APE, Exp-2 precision/recall worked by hand, TUM output."""
+"""Metrics: route projection, along-/cross-track error, APE, Exp-2 and fix precision/recalls by hand, TUM output."""
 
 from __future__ import annotations
 
@@ -14,7 +14,6 @@ from vprfuse.fusion.evaluation.metrics import (
     EVALUATE_KEYS,
     ape_statistics,
     evaluate,
-    fix_precision_recall,
     history_possible,
     nearest_index,
     project_to_path,
@@ -76,8 +75,6 @@ def test_ape_and_fix_metrics_known_values() -> None:
     st = ape_statistics(est, gt)
     assert st["max"] == 5.0 and st["median"] == 1.0
     assert st["mean"] == pytest.approx(2.0) and st["rmse"] == pytest.approx(np.sqrt(26 / 3))
-    fx = fix_precision_recall(np.array([1, 1, 1, 0, 0], bool), np.array([1, 1, 0, 1, 0], bool))
-    assert fx["precision"] == pytest.approx(2 / 3) and fx["recall"] == pytest.approx(2 / 4)
 
 
 def test_history_possible_excludes_decision_frame() -> None:
@@ -124,7 +121,8 @@ def test_experiment2_numbers_by_hand_baseline() -> None:
     assert r["along_track_max_m"] == pytest.approx(20.0) and r["along_track_median_m"] == 0.0
     assert r["strict_precision"] == pytest.approx(26 / 33)
     assert r["ape_max_m"] == pytest.approx(20.0) and r["cross_track_mean_m"] == 0.0
-    assert r["fix_precision"] == pytest.approx(29 / 33) and r["fix_recall"] == 1.0  # FN = rejected, none here
+    assert r["fix_precision"] == pytest.approx(29 / 33) and r["fix_recall"] == 1.0  # nothing rejected
+    assert r["fix_query_recall"] == 1.0
 
 
 def test_experiment2_numbers_by_hand_verified() -> None:
@@ -137,7 +135,10 @@ def test_experiment2_numbers_by_hand_verified() -> None:
     assert r["n_localized"] == 32 and r["localized_fraction"] == pytest.approx(32 / 33)
     assert r["precision"] == pytest.approx(31 / 32) and r["recall"] == 1.0
     assert r["along_track_max_m"] == 0.0 and r["strict_precision"] == 1.0
-    assert r["fix_precision"] == 1.0 and r["fix_recall"] == pytest.approx(29 / 33)
+    # the 4 rejected fixes are all wrong: every good fix is accepted (recall 1), but the authors' query recall
+    # counts the 4 rejections as misses
+    assert r["fix_precision"] == 1.0 and r["fix_recall"] == 1.0
+    assert r["fix_query_recall"] == pytest.approx(29 / 33)
 
 
 def test_polyline_form_agrees_on_a_straight_route_and_cross_track() -> None:

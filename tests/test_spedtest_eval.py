@@ -53,7 +53,7 @@ def test_spedtest_evaluation_on_two_techniques(shared_data, tmp_path):
         assert base["precision"] == pytest.approx(base["test_correct"])
         assert base["accuracy"] == pytest.approx(base["precision"])
         assert not math.isnan(per["mlp"]["precision"])  # the MLP accepts something and its precision is reported
-        assert per["n_p"]["threshold_distance"] <= 1.0 and per["n_r"]["target_recall"] > 0
+        assert per["n_p"]["threshold_distance"] <= 1.0 and per["n_r"]["target_query_recall"] > 0
     table = format_markdown(rows)
     assert table.count("\n") == 1 + 2 + 1 and "NetVLAD" in table and "**mean**" in table
     csv_path, json_path = write_results(rows, tmp_path / "out", {"seed": 0})

@@ -30,7 +30,14 @@ METRIC_COLUMNS = (
     "localized_fraction",
 )
 #: Further columns of ``comparison.csv`` / ``metrics.json``.
-EXTRA_COLUMNS = ("strict_precision", "cross_track_mean_m", "fix_precision", "fix_recall", "wall_s")
+EXTRA_COLUMNS = (
+    "strict_precision",
+    "cross_track_mean_m",
+    "fix_precision",
+    "fix_recall",
+    "fix_query_recall",
+    "wall_s",
+)
 
 
 @dataclass

@@ -1,5 +1,6 @@
 """Localization metrics: along-/cross-track error to the reference route, unaligned APE, the paper's Experiment-2
-precision and recall, and the precision/recall of the accepted VPR fixes.
+precision and recall, and the precision and recalls of the accepted VPR fixes (counts and ratios from
+:mod:`vprfuse.integrity.precision_recall`).
 
 Conventions (docs/paper.md §2, §6.8, §8; ``docs/libraries.md`` §4):
 
@@ -25,6 +26,7 @@ from scipy.spatial import cKDTree
 from vprfuse.errors import VprfuseError
 from vprfuse.fusion.core.hoq import first_decision_index, hoq_windows
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
+from vprfuse.integrity.precision_recall import confusion
 
 __all__ = [
     "FrameEvaluation",
@@ -34,8 +36,6 @@ __all__ = [
     "ape_statistics",
     "evaluate",
     "evaluate_frames",
-    "exp2_precision_recall",
-    "fix_precision_recall",
     "history_possible",
     "nearest_index",
     "project_to_path",
@@ -57,6 +57,7 @@ EVALUATE_KEYS = (
     "localized_fraction",
     "fix_precision",
     "fix_recall",
+    "fix_query_recall",
     "n_frames",
 )
 
@@ -290,37 +291,6 @@ def history_possible(in_tolerance: np.ndarray, window_start: np.ndarray) -> np.n
     return (c[j] - c[s]) > 0
 
 
-def exp2_precision_recall(localized: np.ndarray, possible: np.ndarray) -> dict[str, float]:
-    """The paper's Experiment-2 confusion (docs/paper.md §6.8) over the frames given.
-
-    TP = possible ∧ localized, FP = ¬possible ∧ localized, FN = possible ∧ ¬localized, TN = the rest. Precision =
-    TP/(TP+FP) is the share of localizations made while a correct match lay in the history; it does not check the
-    estimate itself (see ``strict_precision`` in :func:`summarize`). NaN where a denominator is 0.
-    """
-    loc = np.asarray(localized, dtype=bool)
-    pos = np.asarray(possible, dtype=bool)
-    tp = int(np.sum(loc & pos))
-    fp = int(np.sum(loc & ~pos))
-    fn = int(np.sum(~loc & pos))
-    tn = int(np.sum(~loc & ~pos))
-    return {"tp": tp, "fp": fp, "fn": fn, "tn": tn, "precision": _ratio(tp, tp + fp), "recall": _ratio(tp, tp + fn)}
-
-
-def fix_precision_recall(accepted: np.ndarray, labels: np.ndarray) -> dict[str, float]:
-    """Precision and recall of the accepted single-query VPR fixes, the authors' way (docs/paper.md §5.2).
-
-    TP = accepted ∧ in tolerance, FP = accepted ∧ out of tolerance, FN = *every* rejected query (a correct reference
-    always exists, so a correctly rejected bad match also counts against recall). Precision = TP/(TP+FP), recall =
-    TP/(TP+FN); the accept-all baseline has recall 1. NaN where a denominator is 0.
-    """
-    acc = np.asarray(accepted, dtype=bool)
-    y = np.asarray(labels, dtype=bool)
-    tp = int(np.sum(acc & y))
-    fp = int(np.sum(acc & ~y))
-    fn = int(np.sum(~acc))
-    return {"tp": tp, "fp": fp, "fn": fn, "precision": _ratio(tp, tp + fp), "recall": _ratio(tp, tp + fn)}
-
-
 # ---------------------------------------------------------------------------------------------------------------------
 # per-frame evaluation and summary
 # ---------------------------------------------------------------------------------------------------------------------
@@ -457,8 +427,9 @@ def summarize(frames: Sequence[FrameEvaluation]) -> dict[str, float]:
     cross = np.abs(cat("cross_track_m")[loc])
     pos = cat("position_error_m")[loc]
     tol = np.concatenate([np.full(int(f.evaluated.sum()), f.tolerance_m) for f in frames])[loc]
-    pr = exp2_precision_recall(loc, cat("possible"))
-    fix = fix_precision_recall(cat("fix_accepted"), cat("fix_label"))
+    # Experiment 2 counts a localization as a positive and "a correct match lay in the history" as in tolerance
+    pr = confusion(loc, cat("possible"))
+    fix = confusion(cat("fix_accepted"), cat("fix_label"))
     n_eval = int(loc.size)
     return {
         "along_track_mean_m": _stat(along, np.mean),
@@ -470,12 +441,13 @@ def summarize(frames: Sequence[FrameEvaluation]) -> dict[str, float]:
         "ape_mean_m": _stat(pos, np.mean),
         "ape_median_m": _stat(pos, np.median),
         "ape_max_m": _stat(pos, np.max),
-        "precision": pr["precision"],
-        "recall": pr["recall"],
+        "precision": pr.precision,
+        "recall": pr.recall,
         "strict_precision": _ratio(int(np.sum(along < tol)), int(along.size)),
         "localized_fraction": _ratio(int(loc.sum()), n_eval) if n_eval else float("nan"),
-        "fix_precision": fix["precision"],
-        "fix_recall": fix["recall"],
+        "fix_precision": fix.precision,
+        "fix_recall": fix.recall,
+        "fix_query_recall": fix.query_recall,
         "n_frames": float(n_eval),
         "n_localized": float(loc.sum()),
     }
@@ -501,7 +473,7 @@ def evaluate(
         HoQ window and start offset, metres: define the evaluated frames (from the first decision index) and the
         Experiment-2 ``possible`` window.
     gate : str, optional
-        Verdicts scored by ``fix_precision``/``fix_recall``; default ``estimate.info["gate"]`` when present, else
+        Verdicts scored by the ``fix_*`` metrics; default ``estimate.info["gate"]`` when present, else
         ``"monitor"`` when computed, else ``"vpr"``.
     along_track : {"auto", "index", "polyline"}
         ``"index"`` = the authors' ``|s_ref[true] − s_ref[est]|`` (needs ``estimate.ref_index``), ``"polyline"`` =
@@ -514,8 +486,9 @@ def evaluate(
         ``along_track_{mean,median,max}_m``, ``cross_track_mean_m`` (mean |signed offset| of the estimate from the
         route) and ``cross_track_max_m``, ``ape_{rmse,mean,median,max}_m`` (unaligned, planar), ``precision`` and
         ``recall`` (Experiment 2, §6.8), ``strict_precision`` (share of localized frames with along-track error
-        < tolerance), ``localized_fraction``, ``fix_precision``/``fix_recall`` (the gate's accepted fixes, labels
-        ``<=`` tolerance, FN = every rejected query), ``n_frames`` (evaluated) and ``n_localized``. Errors are NaN
-        when nothing is localized.
+        < tolerance), ``localized_fraction``, ``fix_precision``, ``fix_recall`` and ``fix_query_recall`` (the gate's
+        accepted fixes, labels ``<=`` tolerance; recall = accepted share of the in-tolerance fixes, query recall =
+        the authors' TP / (TP + every rejected query), :mod:`vprfuse.integrity.precision_recall`), ``n_frames``
+        (evaluated) and ``n_localized``. Errors are NaN when nothing is localized.
     """
     return summarize([evaluate_frames(estimate, obs, history_m, start_m, gate, along_track)])
