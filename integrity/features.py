@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import DataError
 
 __all__ = [
     "LAYOUTS",
@@ -31,11 +31,15 @@ __all__ = [
 N_FEATURES = 48
 """Number of statistics per vector."""
 
-LAYOUTS: dict[str, int] = {"192": 192, "48": 48, "svm": 2, "distance": 1}
+LAYOUTS: dict[str, int] = {"192": 192, "48": 48, "svm": 2, "distance": 1, "odo": 6, "48+odo": 54}
 """Feature layouts monitors consume, with their widths.
 
 ``"192"``: :func:`monitor_features` (blocks D, R, Q, V); ``"48"``: :func:`distance_features` (the D block alone);
 ``"svm"``: :func:`svm_factors` (grad, va); ``"distance"``: the best-match distance alone (threshold monitors).
+Not in the paper: ``"odo"``, the odometry consistency of the match with earlier matches
+(:func:`vprfuse.integrity.consistency.odometry_consistency`), and ``"48+odo"``, the D block followed by it. These
+two need the query's odometry and the reference poses, so :func:`vprfuse.integrity.matching.match` leaves them to
+:func:`vprfuse.integrity.consistency.add_sequence_layouts`.
 """
 
 # Percentile fractions 0, 0.05, ..., 1 (numpy divides the percentages by 100 the same way).
@@ -112,15 +116,15 @@ def statistical_features(x: np.ndarray) -> np.ndarray:
 
     Raises
     ------
-    VprfuseError
+    DataError
         When ``x`` is not real, has no last axis or an empty one, or holds NaN or inf.
     """
     arr = _as_real_array(x, "x")
     if arr.ndim == 0:
-        raise VprfuseError("x: shape (); expected an array of shape (..., n) with n >= 1")
+        raise DataError("x: shape (); expected an array of shape (..., n) with n >= 1")
     n = arr.shape[-1]
     if n == 0:
-        raise VprfuseError(f"x: shape {arr.shape} has an empty last axis; expected n >= 1 values per vector")
+        raise DataError(f"x: shape {arr.shape} has an empty last axis; expected n >= 1 values per vector")
     flat = arr.reshape(-1, n)
     _check_finite(flat, "x")
     return _features_blocks(flat).reshape(*arr.shape[:-1], N_FEATURES)
@@ -169,7 +173,7 @@ def monitor_features(distances: np.ndarray, best_ref_desc: np.ndarray, query_des
 
     Raises
     ------
-    VprfuseError
+    DataError
         On non-finite values (naming the array and the first bad row), an empty reference set or mismatched
         shapes.
     """
@@ -177,11 +181,11 @@ def monitor_features(distances: np.ndarray, best_ref_desc: np.ndarray, query_des
     ref = _check_matrix(best_ref_desc, "best_ref_desc", "d", "descriptor")
     qry = _check_matrix(query_desc, "query_desc", "d", "descriptor")
     if ref.shape != qry.shape:
-        raise VprfuseError(
+        raise DataError(
             f"best_ref_desc: shape {ref.shape} differs from query_desc {qry.shape}; expected the same (N, d)"
         )
     if dist.shape[0] != qry.shape[0]:
-        raise VprfuseError(
+        raise DataError(
             f"distances: {dist.shape[0]} rows but query_desc has {qry.shape[0]}; expected one row per query"
         )
     common = np.result_type(ref.dtype, qry.dtype)
@@ -459,7 +463,7 @@ def _gradient_at_min(x: np.ndarray, rows: np.ndarray, k: np.ndarray) -> np.ndarr
 def _as_real_array(values: object, name: str) -> np.ndarray:
     arr = np.asarray(values)
     if arr.dtype.kind not in "fiub":
-        raise VprfuseError(f"{name}: dtype {arr.dtype}; expected real numbers (float32 or float64)")
+        raise DataError(f"{name}: dtype {arr.dtype}; expected real numbers (float32 or float64)")
     if arr.dtype not in (np.float32, np.float64):
         arr = arr.astype(np.float64)
     return np.ascontiguousarray(arr) if arr.ndim else arr
@@ -474,15 +478,15 @@ def _check_finite(arr2d: np.ndarray, name: str) -> None:
             return
     if not np.isfinite(arr2d).all():
         row = int(np.flatnonzero(~np.isfinite(arr2d).all(axis=1))[0])
-        raise VprfuseError(f"{name}: row {row} contains NaN or inf; expected finite values")
+        raise DataError(f"{name}: row {row} contains NaN or inf; expected finite values")
 
 
 def _check_matrix(values: object, name: str, width_name: str, what: str) -> np.ndarray:
     """A finite 2-D float32/float64 array with at least one column."""
     arr = _as_real_array(values, name)
     if arr.ndim != 2:
-        raise VprfuseError(f"{name}: shape {arr.shape}; expected a 2-D array (N, {width_name})")
+        raise DataError(f"{name}: shape {arr.shape}; expected a 2-D array (N, {width_name})")
     if arr.shape[1] == 0:
-        raise VprfuseError(f"{name}: shape {arr.shape} has an empty {what}; expected {width_name} >= 1")
+        raise DataError(f"{name}: shape {arr.shape} has an empty {what}; expected {width_name} >= 1")
     _check_finite(arr, name)
     return arr

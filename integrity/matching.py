@@ -31,7 +31,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, DataError
 from vprfuse.integrity.features import (
     LAYOUTS,
     N_FEATURES,
@@ -149,7 +149,7 @@ def iter_distance_chunks(
 
     Raises
     ------
-    VprfuseError
+    DataError
         On bad descriptors or when ``max_elements < Nr`` (one query's distances would not fit).
     """
     qry, ref = _check_descriptors(query_desc, ref_desc)  # checked now, not at the first next()
@@ -190,21 +190,21 @@ def ground_truth(query_xy: np.ndarray, ref_xy: np.ndarray, match_index: np.ndarr
     qxy = _check_xy(query_xy, "query_xy")
     rxy = _check_xy(ref_xy, "ref_xy")
     if rxy.shape[0] == 0:
-        raise VprfuseError("ref_xy: shape (0, 2); expected at least one reference position")
+        raise DataError("ref_xy: shape (0, 2); expected at least one reference position")
     idx = np.asarray(match_index)
     if idx.ndim != 1 or idx.shape[0] != qxy.shape[0]:
-        raise VprfuseError(f"match_index: shape {idx.shape}; expected ({qxy.shape[0]},), one index per query")
+        raise DataError(f"match_index: shape {idx.shape}; expected ({qxy.shape[0]},), one index per query")
     if idx.size and idx.dtype.kind not in "iu":
-        raise VprfuseError(f"match_index: dtype {idx.dtype}; expected integer reference indices")
+        raise DataError(f"match_index: dtype {idx.dtype}; expected integer reference indices")
     idx = idx.astype(np.int64)
     bad = np.flatnonzero((idx < 0) | (idx >= rxy.shape[0]))
     if bad.size:
-        raise VprfuseError(
+        raise DataError(
             f"match_index: row {bad[0]} is {idx[bad[0]]}; expected an index in [0, {rxy.shape[0]}) of ref_xy"
         )
     tol = float(tolerance_m)
     if not np.isfinite(tol) or tol < 0:
-        raise VprfuseError(f"tolerance_m: {tolerance_m!r}; expected a finite distance >= 0 (m)")
+        raise ConfigError(f"tolerance_m: {tolerance_m!r}; expected a finite distance >= 0 (m)")
 
     true_index = np.empty(qxy.shape[0], dtype=np.int64)
     step = max(1, _GT_BLOCK_ELEMENTS // rxy.shape[0])
@@ -268,95 +268,109 @@ def match(
         docstring.
     """
     qry, ref = _check_descriptors(query_desc, ref_desc)
-    wanted = _check_layouts(layouts)
-    rows = _chunk_rows(ref.shape[0], max_elements)
-    n_q, n_ref = qry.shape[0], ref.shape[0]
-    match_index = np.empty(n_q, dtype=np.int64)
-    match_distance = np.empty(n_q)
-    features = {name: np.empty((n_q, LAYOUTS[name])) for name in wanted}
-    n_workers = max(1, int(workers) if workers is not None else _available_cpus())
-    # Tasks in flight together hold at most ``rows`` queries' products.
-    task_rows = max(1, min(_GEMM_ROWS, rows // n_workers))
-    n_workers = max(1, min(n_workers, rows // task_rows))
-    block_rows = max(1, _TASK_ELEMENTS // n_ref)
-    desc_rows = max(1, _TASK_ELEMENTS // ref.shape[1])
-    want_192 = "192" in features
-    want_d_block = want_192 or "48" in features or "svm" in features
-    ref_t = ref.T
-    # R-block statistics of each distinct matched reference, computed once: slot[j] is reference j's row of store.
-    store = np.empty((min(n_q, n_ref) if want_192 else 0, N_FEATURES))
-    slot = np.full(n_ref if want_192 else 0, -1, dtype=np.intp)
-    n_stored = 0
-    # The statistics are many short numpy calls, which threads slow down by contending for the GIL: one thread at
-    # a time computes them while the others run their matrix products, which hold no GIL.
-    feature_lock = threading.Lock() if n_workers > 1 and want_d_block else nullcontext()
+    job = _MatchJob(qry, ref, _check_layouts(layouts), _chunk_rows(ref.shape[0], max_elements), workers)
+    job.run(progress)
+    return VPRMatches(match_index=job.match_index, match_distance=job.match_distance, features=job.features)
 
-    def distance_block(rows_q: slice, gram: np.ndarray) -> None:
-        """Distances, best match and D block of some queries, from their products ``gram``."""
-        dist = np.empty(gram.shape)
-        q = qry[rows_q]
-        _finish_distances(gram, _squared_norms(q), ref_sq_job.result(), dist)
-        best = np.argmin(dist, axis=1)
-        match_index[rows_q] = best
-        # The best match's distance, recomputed directly in float64 (exact where the GEMM form cancels).
-        diff = np.subtract(q, ref[best], dtype=np.float64)
-        best_d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-        dist[np.arange(best.size), best] = best_d
-        match_distance[rows_q] = best_d
-        if "distance" in features:
-            features["distance"][rows_q, 0] = best_d
-        if want_d_block:
-            d_block, svm = _features_and_svm(dist)
-            for name, value in (("48", d_block), ("svm", svm)):
-                if name in features:
-                    features[name][rows_q] = value
-            if want_192:
-                features["192"][rows_q, :N_FEATURES] = d_block
 
-    def descriptor_block(rows_q: slice) -> None:
-        """R, Q and V blocks of some queries whose best matches are known."""
-        nonlocal n_stored
-        out = features["192"]
-        q = qry[rows_q]
-        best = match_index[rows_q]
-        out[rows_q, 2 * N_FEATURES : 3 * N_FEATURES] = _features_blocks(q)
-        out[rows_q, 3 * N_FEATURES :] = _features_blocks(np.subtract(ref[best], q))
-        unique = np.unique(best)
-        new = unique[slot[unique] < 0]
-        store[n_stored : n_stored + new.size] = _features_blocks(ref[new])
-        slot[new] = np.arange(n_stored, n_stored + new.size)
-        n_stored += new.size
-        out[rows_q, N_FEATURES : 2 * N_FEATURES] = store[slot[best]]
+class _MatchJob:
+    """The steps of :func:`match` and the state they share: outputs, the R-block store, the work split."""
 
-    def query_task(task: slice) -> int:
+    def __init__(self, qry: np.ndarray, ref: np.ndarray, wanted: tuple[str, ...], rows: int, workers: int | None):
+        self.qry, self.ref, self.ref_t = qry, ref, ref.T
+        n_q, n_ref = qry.shape[0], ref.shape[0]
+        self.match_index = np.empty(n_q, dtype=np.int64)
+        self.match_distance = np.empty(n_q)
+        self.features = {name: np.empty((n_q, LAYOUTS[name])) for name in wanted}
+        self.want_192 = "192" in self.features
+        self.want_d_block = self.want_192 or "48" in self.features or "svm" in self.features
+        self._split_work(n_q, n_ref, rows, workers)
+        # R-block statistics of each distinct matched reference, computed once: slot[j] is reference j's row of store.
+        self.store = np.empty((min(n_q, n_ref) if self.want_192 else 0, N_FEATURES))
+        self.slot = np.full(n_ref if self.want_192 else 0, -1, dtype=np.intp)
+        self.n_stored = 0
+        # The statistics are many short numpy calls, which threads slow down by contending for the GIL: one thread
+        # at a time computes them while the others run their matrix products, which hold no GIL.
+        self.feature_lock = threading.Lock() if self.n_workers > 1 and self.want_d_block else nullcontext()
+        self.ref_sq_job = None
+
+    def _split_work(self, n_q: int, n_ref: int, rows: int, workers: int | None) -> None:
+        """Workers, queries per task (tasks in flight together hold at most ``rows`` queries' products), blocks."""
+        n_workers = max(1, int(workers) if workers is not None else _available_cpus())
+        self.task_rows = max(1, min(_GEMM_ROWS, rows // n_workers))
+        self.n_workers = max(1, min(n_workers, rows // self.task_rows))
+        self.block_rows = max(1, _TASK_ELEMENTS // n_ref)
+        self.desc_rows = max(1, _TASK_ELEMENTS // self.ref.shape[1])
+        self.tasks = _task_slices(n_q, self.task_rows, self.n_workers)
+
+    def run(self, progress: bool) -> None:
+        """Run every task, on a thread pool when there are several workers."""
+        with (
+            # Single-threaded BLAS always: workers run their products side by side, and the products' rounding
+            # (which depends on BLAS's own thread count) is the same on every machine, so results do not depend on
+            # the cores.
+            threadpool_limits(limits=1, user_api="blas"),  # restored after the pool
+            ThreadPoolExecutor(max_workers=self.n_workers) as pool,
+            tqdm(total=self.qry.shape[0], unit="query", desc="VPR matching", disable=not progress) as bar,
+        ):
+            self.ref_sq_job = pool.submit(_squared_norms, self.ref)  # overlaps the first matrix products
+            tasks = self.tasks
+            for done in map(self.query_task, tasks) if self.n_workers == 1 else pool.map(self.query_task, tasks):
+                bar.update(done)
+
+    def query_task(self, task: slice) -> int:
         """One matrix product for some queries, then the rest a cache-sized block of queries at a time."""
         if task.stop - task.start == 1:
             # BLAS takes another (GEMV) path for a single row, with other rounding: pad to two rows so every query's
             # products are the same bits whatever the task sizes.
-            gram = np.matmul(qry[[task.start, task.start]], ref_t)[:1]
+            gram = np.matmul(self.qry[[task.start, task.start]], self.ref_t)[:1]
         else:
-            gram = np.matmul(qry[task], ref_t)
-        with feature_lock:
-            for sub in range(0, gram.shape[0], block_rows):
-                local = slice(sub, min(sub + block_rows, gram.shape[0]))
-                distance_block(slice(task.start + local.start, task.start + local.stop), gram[local])
+            gram = np.matmul(self.qry[task], self.ref_t)
+        with self.feature_lock:
+            for sub in range(0, gram.shape[0], self.block_rows):
+                local = slice(sub, min(sub + self.block_rows, gram.shape[0]))
+                self.distance_block(slice(task.start + local.start, task.start + local.stop), gram[local])
             # Descriptor blocks by their own block size (the distance blocks are short when Nr is large).
-            for start in range(task.start, task.stop, desc_rows) if want_192 else ():
-                descriptor_block(slice(start, min(start + desc_rows, task.stop)))
+            for start in range(task.start, task.stop, self.desc_rows) if self.want_192 else ():
+                self.descriptor_block(slice(start, min(start + self.desc_rows, task.stop)))
         return gram.shape[0]
 
-    tasks = _task_slices(n_q, task_rows, n_workers)
-    with (
-        # Single-threaded BLAS always: workers run their products side by side, and the products' rounding (which
-        # depends on BLAS's own thread count) is the same on every machine, so results do not depend on the cores.
-        threadpool_limits(limits=1, user_api="blas"),  # restored after the pool
-        ThreadPoolExecutor(max_workers=n_workers) as pool,
-        tqdm(total=n_q, unit="query", desc="VPR matching", disable=not progress) as bar,
-    ):
-        ref_sq_job = pool.submit(_squared_norms, ref)  # overlaps the first matrix products
-        for done in map(query_task, tasks) if n_workers == 1 else pool.map(query_task, tasks):
-            bar.update(done)
-    return VPRMatches(match_index=match_index, match_distance=match_distance, features=features)
+    def distance_block(self, rows_q: slice, gram: np.ndarray) -> None:
+        """Distances, best match and D block of some queries, from their products ``gram``."""
+        features = self.features
+        dist = np.empty(gram.shape)
+        q = self.qry[rows_q]
+        _finish_distances(gram, _squared_norms(q), self.ref_sq_job.result(), dist)
+        best = np.argmin(dist, axis=1)
+        self.match_index[rows_q] = best
+        # The best match's distance, recomputed directly in float64 (exact where the GEMM form cancels).
+        diff = np.subtract(q, self.ref[best], dtype=np.float64)
+        best_d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        dist[np.arange(best.size), best] = best_d
+        self.match_distance[rows_q] = best_d
+        if "distance" in features:
+            features["distance"][rows_q, 0] = best_d
+        if self.want_d_block:
+            d_block, svm = _features_and_svm(dist)
+            for name, value in (("48", d_block), ("svm", svm)):
+                if name in features:
+                    features[name][rows_q] = value
+            if self.want_192:
+                features["192"][rows_q, :N_FEATURES] = d_block
+
+    def descriptor_block(self, rows_q: slice) -> None:
+        """R, Q and V blocks of some queries whose best matches are known."""
+        out = self.features["192"]
+        q = self.qry[rows_q]
+        best = self.match_index[rows_q]
+        out[rows_q, 2 * N_FEATURES : 3 * N_FEATURES] = _features_blocks(q)
+        out[rows_q, 3 * N_FEATURES :] = _features_blocks(np.subtract(self.ref[best], q))
+        unique = np.unique(best)
+        new = unique[self.slot[unique] < 0]
+        self.store[self.n_stored : self.n_stored + new.size] = _features_blocks(self.ref[new])
+        self.slot[new] = np.arange(self.n_stored, self.n_stored + new.size)
+        self.n_stored += new.size
+        out[rows_q, N_FEATURES : 2 * N_FEATURES] = self.store[self.slot[best]]
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -374,9 +388,9 @@ def _chunk_rows(n_ref: int, max_elements: int) -> int:
     try:
         limit = int(max_elements)
     except (TypeError, ValueError):
-        raise VprfuseError(f"max_elements: {max_elements!r}; expected a positive integer") from None
+        raise ConfigError(f"max_elements: {max_elements!r}; expected a positive integer") from None
     if limit < n_ref:
-        raise VprfuseError(
+        raise ConfigError(
             f"max_elements: {limit} is below the {n_ref} references; expected at least one query's distances"
         )
     return limit // n_ref
@@ -441,13 +455,13 @@ def _check_descriptors(query_desc: object, ref_desc: object) -> tuple[np.ndarray
     ref = _as_real_array(ref_desc, "ref_desc")
     for arr, name, rows in ((qry, "query_desc", "Nq"), (ref, "ref_desc", "Nr")):
         if arr.ndim != 2:
-            raise VprfuseError(f"{name}: shape {arr.shape}; expected a 2-D array ({rows}, d)")
+            raise DataError(f"{name}: shape {arr.shape}; expected a 2-D array ({rows}, d)")
     if ref.shape[0] == 0:
-        raise VprfuseError(f"ref_desc: shape {ref.shape}; expected a non-empty reference set (Nr >= 1)")
+        raise DataError(f"ref_desc: shape {ref.shape}; expected a non-empty reference set (Nr >= 1)")
     if ref.shape[1] == 0:
-        raise VprfuseError(f"ref_desc: shape {ref.shape}; expected descriptors of dimension d >= 1")
+        raise DataError(f"ref_desc: shape {ref.shape}; expected descriptors of dimension d >= 1")
     if qry.shape[1] != ref.shape[1]:
-        raise VprfuseError(
+        raise DataError(
             f"query_desc: descriptor dimension {qry.shape[1]} differs from ref_desc's {ref.shape[1]}; "
             "expected the same d"
         )
@@ -458,16 +472,23 @@ def _check_descriptors(query_desc: object, ref_desc: object) -> tuple[np.ndarray
 
 
 def _check_layouts(layouts: Iterable[str] | str) -> tuple[str, ...]:
+    from vprfuse.integrity.consistency import SEQUENCE_LAYOUTS
+
     names = (layouts,) if isinstance(layouts, str) else tuple(layouts)
     for name in names:
+        if name in SEQUENCE_LAYOUTS:
+            raise ConfigError(
+                f"layouts: {name!r} needs odometry and reference poses; match the descriptor layouts, then call "
+                "vprfuse.integrity.consistency.add_sequence_layouts"
+            )
         if name not in LAYOUTS:
-            raise VprfuseError(f"layouts: unknown layout {name!r}; expected some of {sorted(LAYOUTS)}")
+            raise ConfigError(f"layouts: unknown layout {name!r}; expected some of {sorted(LAYOUTS)}")
     return tuple(dict.fromkeys(names))
 
 
 def _check_xy(values: object, name: str) -> np.ndarray:
     arr = _as_real_array(values, name).astype(np.float64, copy=False)
     if arr.ndim != 2 or arr.shape[1] != 2:
-        raise VprfuseError(f"{name}: shape {arr.shape}; expected (N, 2) x, y positions (m)")
+        raise DataError(f"{name}: shape {arr.shape}; expected (N, 2) x, y positions (m)")
     _check_finite(arr, name)
     return arr

@@ -149,7 +149,8 @@ def test_svm_factors_are_grad_and_va_of_spec_section4(reference_examples: dict) 
 
 
 def test_layouts_contract() -> None:
-    assert LAYOUTS == {"192": 192, "48": 48, "svm": 2, "distance": 1}
+    # the paper's layouts, unchanged, plus vprfuse's odometry-consistency layouts
+    assert LAYOUTS == {"192": 192, "48": 48, "svm": 2, "distance": 1, "odo": 6, "48+odo": 54}
 
 
 # ---------------------------------------------------------------------------------------------------------------
