@@ -1,4 +1,4 @@
-"""The integrity monitor: matching, the 48x4 statistical features, the MLP, the SVM and threshold baselines."""
+"""The integrity monitor: matching, features, the MLP, the SVM and threshold baselines, training, calibration."""
 
 from __future__ import annotations
 
@@ -23,10 +23,18 @@ _EXPORTS = {
     "ThresholdMonitor": "vprfuse.integrity.thresholds",
     "calibrate_naive_thresholds": "vprfuse.integrity.thresholds",
     "LabelledMatches": "vprfuse.integrity.training",
+    "TrainingReport": "vprfuse.integrity.training",
+    "TrainingSet": "vprfuse.integrity.training",
+    "training_set": "vprfuse.integrity.training",
+    "Calibration": "vprfuse.integrity.calibration",
+    "expected_calibration_error": "vprfuse.integrity.calibration",
     "fused_training_set": "vprfuse.integrity.training",
     "label_pair": "vprfuse.integrity.training",
     "train_monitor": "vprfuse.integrity.training",
-    "acceptance_metrics": "vprfuse.integrity.evaluation",
+    "acceptance_metrics": "vprfuse.integrity.precision_recall",
+    "average_precision": "vprfuse.integrity.precision_recall",
+    "confusion": "vprfuse.integrity.precision_recall",
+    "precision_recall_curve": "vprfuse.integrity.precision_recall",
 }
 
 __all__ = list(_EXPORTS)

@@ -8,11 +8,17 @@ Network (``n_layers=4``, ``hidden=128``, 192 inputs: 74,369 parameters, as the a
 Inputs are standardised with a scaler fitted on all training rows (scikit-learn ``StandardScaler`` semantics,
 stored as plain mean/scale arrays). Training: Adam, the weighted MSE of :func:`weighted_mse`, fixed epochs and the
 state after the last epoch (no early stopping), as in the authors' code. Accept where the output is ``>= 0.5``.
+
+vprfuse's additions: :func:`vprfuse.integrity.training.train_monitor` may attach a
+:class:`~vprfuse.integrity.calibration.Calibration` fitted on held-out scores (then :meth:`MLPMonitor.predict_proba`
+is calibrated and :meth:`MLPMonitor.raw_proba` is the network output) and set :attr:`threshold` for a target
+precision; ``fit(..., on_epoch=...)`` lets model selection read several epochs of one run.
 """
 
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from typing import Any, Self
 
 import numpy as np
@@ -20,7 +26,8 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, DataError
+from vprfuse.integrity.calibration import Calibration
 from vprfuse.integrity.monitor import (
     Monitor,
     check_layout,
@@ -28,6 +35,8 @@ from vprfuse.integrity.monitor import (
     fit_standard_scaler,
 )
 
+#: Fewer rows than this are refused by :meth:`MLPMonitor.fit` (as is data of one class).
+MIN_FIT_ROWS = 10
 #: Batching schemes accepted by :class:`MLPMonitor` (see its ``batching`` parameter).
 BATCHING = ("authors", "shuffle")
 
@@ -177,22 +186,22 @@ class MLPMonitor(Monitor):
         self.layout = check_layout(layout)
         for name, value in (("hidden", hidden), ("n_layers", n_layers), ("batch_size", batch_size)):
             if int(value) != value or value < 1:
-                raise VprfuseError(f"{name}: expected a positive integer, got {value!r}")
+                raise ConfigError(f"{name}: expected a positive integer, got {value!r}")
         for name, value in (("epochs", epochs), ("patience", patience), ("predict_batch_size", predict_batch_size)):
             if int(value) != value or value < 1:
-                raise VprfuseError(f"{name}: expected a positive integer, got {value!r}")
+                raise ConfigError(f"{name}: expected a positive integer, got {value!r}")
         if not 0.0 <= dropout < 1.0:
-            raise VprfuseError(f"dropout: expected a rate in [0, 1), got {dropout!r}")
+            raise ConfigError(f"dropout: expected a rate in [0, 1), got {dropout!r}")
         if not (np.isfinite(alpha) and alpha > 0):
-            raise VprfuseError(f"alpha: expected a positive weight, got {alpha!r}")
+            raise ConfigError(f"alpha: expected a positive weight, got {alpha!r}")
         if not (np.isfinite(lr) and lr > 0):
-            raise VprfuseError(f"lr: expected a positive learning rate, got {lr!r}")
+            raise ConfigError(f"lr: expected a positive learning rate, got {lr!r}")
         if not 0.0 <= validation_fraction < 1.0:
-            raise VprfuseError(f"validation_fraction: expected a share in [0, 1), got {validation_fraction!r}")
+            raise ConfigError(f"validation_fraction: expected a share in [0, 1), got {validation_fraction!r}")
         if early_stopping and validation_fraction == 0.0:
-            raise VprfuseError("early_stopping: needs validation_fraction > 0 (a validation loss to watch)")
+            raise ConfigError("early_stopping: needs validation_fraction > 0 (a validation loss to watch)")
         if batching not in BATCHING:
-            raise VprfuseError(f"batching: expected one of {BATCHING}, got {batching!r}")
+            raise ConfigError(f"batching: expected one of {BATCHING}, got {batching!r}")
         self.hidden = int(hidden)
         self.n_layers = int(n_layers)
         self.dropout = float(dropout)
@@ -212,6 +221,7 @@ class MLPMonitor(Monitor):
         self.scaler_mean_: np.ndarray | None = None
         self.scaler_scale_: np.ndarray | None = None
         self.history_: dict[str, Any] = {}
+        self.calibration_: Calibration | None = None
 
     def get_params(self) -> dict[str, Any]:
         """Constructor parameters (scikit-learn style)."""
@@ -242,7 +252,13 @@ class MLPMonitor(Monitor):
         val_rows = np.concatenate(val) if val else np.zeros(0, dtype=np.int64)
         return [train[i] for i in order], val_rows
 
-    def fit(self, X: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None) -> Self:
+    def fit(
+        self,
+        X: np.ndarray,
+        y: np.ndarray,
+        groups: np.ndarray | None = None,
+        on_epoch: Callable[[int, MLPMonitor], None] | None = None,
+    ) -> Self:
         """Standardise the features, then train the network.
 
         Parameters
@@ -254,17 +270,21 @@ class MLPMonitor(Monitor):
         groups : ndarray, shape (N,), optional
             Block id per row (e.g. which training traverse it came from). With ``batching="authors"`` batches never
             span two blocks and the validation split is drawn per block, as the authors did per environment.
+        on_epoch : callable, optional
+            Called as ``on_epoch(epoch, self)`` after each epoch (0-based) with the network in eval mode, so that
+            :meth:`predict_proba` gives that epoch's outputs (model selection reads several epochs of one run).
 
         Returns
         -------
         MLPMonitor
             ``self``, fitted.
         """
-        X, y = self._check_Xy(X, y)
+        X, y = self._check_Xy(X, y, min_rows=MIN_FIT_ROWS)
+        self.calibration_ = None  # a calibration belongs to the network it was fitted for
         if groups is not None:
             groups = np.asarray(groups)
             if groups.shape != (X.shape[0],):
-                raise VprfuseError(f"groups: expected one block id per row of X ({X.shape[0]},), got {groups.shape}")
+                raise DataError(f"groups: expected one block id per row of X ({X.shape[0]},), got {groups.shape}")
         self.scaler_mean_, self.scaler_scale_ = fit_standard_scaler(X)
         xs = torch.from_numpy(self._scale(X))
         ys = torch.from_numpy(y.astype(np.float32))
@@ -312,6 +332,10 @@ class MLPMonitor(Monitor):
                             if stale >= self.patience:
                                 break
                 bar.set_postfix(postfix)
+                if on_epoch is not None:
+                    net.eval()
+                    self.network_ = net
+                    on_epoch(epoch, self)
             bar.close()
             if best_state is not None:
                 net.load_state_dict(best_state)
@@ -326,8 +350,8 @@ class MLPMonitor(Monitor):
     def _scale(self, X: np.ndarray) -> np.ndarray:
         return ((X - self.scaler_mean_) / self.scaler_scale_).astype(np.float32)
 
-    def predict_proba(self, X: np.ndarray) -> np.ndarray:
-        """Network output (eval mode: no dropout) per row, shape (N,), float64 in [0, 1]."""
+    def raw_proba(self, X: np.ndarray) -> np.ndarray:
+        """Network output (eval mode: no dropout) per row, shape (N,), float64 in [0, 1]: the uncalibrated score."""
         self._require_fitted()
         X = self._check_X(X)
         xs = torch.from_numpy(self._scale(X))
@@ -339,6 +363,12 @@ class MLPMonitor(Monitor):
                 out[start:stop] = self.network_(xs[start:stop]).squeeze(1).numpy()
         return out
 
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """``P(in tolerance)`` per row, shape (N,): the calibrated network output where :attr:`calibration_` is set
+        (by :func:`vprfuse.integrity.training.train_monitor`), else the raw output (:meth:`raw_proba`)."""
+        raw = self.raw_proba(X)
+        return raw if self.calibration_ is None else self.calibration_(raw)
+
     # --- persistence ---------------------------------------------------------------------------------------------
     def _is_fitted(self) -> bool:
         return self.network_ is not None
@@ -349,7 +379,12 @@ class MLPMonitor(Monitor):
         for name, tensor in self.network_.state_dict().items():
             arrays[f"param__{name}"] = tensor.detach().cpu().numpy().copy()
             names.append(name)
-        return {"params": self.get_params(), "history": self.history_, "state_dict_keys": names}, arrays
+        meta = {"params": self.get_params(), "history": self.history_, "state_dict_keys": names}
+        if self.calibration_ is not None:
+            cal_meta, cal_arrays = self.calibration_.to_state()
+            meta["calibration"] = cal_meta
+            arrays.update(cal_arrays)
+        return meta, arrays
 
     @classmethod
     def _from_state(cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> Self:
@@ -367,6 +402,8 @@ class MLPMonitor(Monitor):
         net.eval()
         mon.network_, mon.scaler_mean_, mon.scaler_scale_ = net, mean, scale
         mon.history_ = dict(meta.get("history", {}))
+        if meta.get("calibration") is not None:
+            mon.calibration_ = Calibration.from_state(meta["calibration"], arrays)
         return mon
 
 

@@ -6,8 +6,10 @@ Every integrity monitor (the MLP of the paper, the SVM of Carson et al. 2022, th
 
 Files: one ``.npz`` per monitor, read with ``np.load(allow_pickle=False)`` only. It holds the string fields
 ``kind``, ``layout`` and ``metadata`` (a JSON object: format, kind, layout, threshold, hyperparameters, library
-versions and whatever else the subclass records) plus the subclass's numeric arrays under ``a__<name>``. Files are
-written to a temporary name in the target folder and renamed, so an interrupted save leaves nothing half-written.
+versions, ``training_context``, ``training_report`` and whatever else the subclass records) plus the subclass's
+numeric arrays under ``a__<name>``. Files are written through :func:`vprfuse.fileio.atomic_file`, so an interrupted
+save leaves nothing half-written. A file that cannot be read as a monitor raises
+:class:`~vprfuse.errors.MonitorFileError`.
 """
 
 from __future__ import annotations
@@ -16,7 +18,6 @@ import importlib
 import json
 import os
 import platform
-import tempfile
 import zipfile
 from abc import ABC, abstractmethod
 from pathlib import Path
@@ -24,7 +25,8 @@ from typing import Any, ClassVar, Self
 
 import numpy as np
 
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, DataError, MonitorFileError, VprfuseError
+from vprfuse.fileio import atomic_file
 from vprfuse.integrity.features import LAYOUTS
 
 #: Value of the ``format`` metadata field of every monitor file.
@@ -59,7 +61,7 @@ def library_versions() -> dict[str, str]:
 def check_layout(layout: str, name: str = "layout") -> str:
     """Return ``layout`` if it is a key of :data:`~vprfuse.integrity.features.LAYOUTS`, else raise an error."""
     if not isinstance(layout, str) or layout not in LAYOUTS:
-        raise VprfuseError(f"{name}: unknown feature layout {layout!r}, expected one of {sorted(LAYOUTS)}")
+        raise ConfigError(f"{name}: unknown feature layout {layout!r}, expected one of {sorted(LAYOUTS)}")
     return layout
 
 
@@ -68,25 +70,25 @@ def check_labels(y: Any, n_rows: int, name: str = "y") -> np.ndarray:
 
     Raises
     ------
-    VprfuseError
+    DataError
         If ``y`` is not 1-D of length ``n_rows`` or holds anything other than 0/1 (``bool`` is accepted).
     """
     try:
         arr = np.asarray(y)
     except Exception as exc:
-        raise VprfuseError(f"{name}: labels must be an array of 0/1 values ({exc})") from None
+        raise DataError(f"{name}: labels must be an array of 0/1 values ({exc})") from None
     if arr.ndim != 1:
-        raise VprfuseError(f"{name}: labels must be 1-D with one value per row, got shape {arr.shape}")
+        raise DataError(f"{name}: labels must be 1-D with one value per row, got shape {arr.shape}")
     if arr.shape[0] != n_rows:
-        raise VprfuseError(f"{name}: expected {n_rows} labels (one per row of X), got {arr.shape[0]}")
+        raise DataError(f"{name}: expected {n_rows} labels (one per row of X), got {arr.shape[0]}")
     if arr.dtype == bool:
         return arr.astype(np.int64)
     if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
-        raise VprfuseError(f"{name}: labels must be 0 or 1, got dtype {arr.dtype}")
+        raise DataError(f"{name}: labels must be 0 or 1, got dtype {arr.dtype}")
     bad = np.flatnonzero((arr != 0) & (arr != 1))
     if bad.size:
         first = arr[bad[0]].item()
-        raise VprfuseError(f"{name}: labels must be 0 or 1, got {first!r} at row {bad[0]} ({bad.size} bad rows)")
+        raise DataError(f"{name}: labels must be 0 or 1, got {first!r} at row {bad[0]} ({bad.size} bad rows)")
     return arr.astype(np.int64)
 
 
@@ -97,69 +99,69 @@ def check_features(X: Any, layout: str, name: str = "X") -> np.ndarray:
 
     Raises
     ------
-    VprfuseError
+    DataError
         On a wrong width (naming the expected layout and width), a non-numeric array, or a non-finite row.
     """
     width = LAYOUTS[layout]
     try:
         arr = np.asarray(X, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise VprfuseError(f"{name}: features must be a numeric array ({exc})") from None
+        raise DataError(f"{name}: features must be a numeric array ({exc})") from None
     if arr.ndim == 1 and width == 1:
         arr = arr[:, None]
     if arr.ndim != 2:
-        raise VprfuseError(
+        raise DataError(
             f"{name}: monitor expects layout {layout!r} ({width} features) as a 2-D array (rows x features), "
             f"got shape {arr.shape}"
         )
     if arr.shape[1] != width:
-        raise VprfuseError(f"{name}: monitor expects layout {layout!r} ({width} features), got {arr.shape[1]} columns")
+        raise DataError(f"{name}: monitor expects layout {layout!r} ({width} features), got {arr.shape[1]} columns")
     bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
     if bad.size:
         more = f" ({bad.size} rows in all)" if bad.size > 1 else ""
-        raise VprfuseError(f"{name}: row {bad[0]} holds a NaN or infinite feature{more}; features must be finite")
+        raise DataError(f"{name}: row {bad[0]} holds a NaN or infinite feature{more}; features must be finite")
     return arr
 
 
 def _monitor_class(kind: str, path: Path) -> type[Monitor]:
     if kind not in KINDS:
-        raise VprfuseError(f"{path}: field 'kind' is {kind!r}, expected one of {sorted(KINDS)}")
+        raise MonitorFileError(f"{path}: field 'kind' is {kind!r}, expected one of {sorted(KINDS)}")
     module, name = KINDS[kind]
     return getattr(importlib.import_module(module), name)
 
 
 def _read_file(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Read a monitor file: (metadata dict, arrays by name). Anything that is not one raises VprfuseError."""
+    """Read a monitor file: (metadata dict, arrays by name). Anything that is not one raises MonitorFileError."""
     path = Path(path)
     if not path.is_file():
-        raise VprfuseError(f"{path}: monitor file not found")
+        raise MonitorFileError(f"{path}: monitor file not found")
     not_monitor = f"{path}: not a vprfuse monitor file"
     try:
         z = np.load(path, allow_pickle=False)
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-        raise VprfuseError(f"{not_monitor} (expected an .npz archive; {exc})") from None
+        raise MonitorFileError(f"{not_monitor} (expected an .npz archive; {exc})") from None
     if not isinstance(z, np.lib.npyio.NpzFile):
-        raise VprfuseError(f"{not_monitor} (a single .npy array, expected an .npz archive)")
+        raise MonitorFileError(f"{not_monitor} (a single .npy array, expected an .npz archive)")
     try:
         with z:
             if "metadata" not in z.files:
-                raise VprfuseError(f"{not_monitor} (field 'metadata' missing)")
+                raise MonitorFileError(f"{not_monitor} (field 'metadata' missing)")
             meta = json.loads(str(z["metadata"][()]))
             arrays = {k[len(_ARRAY_PREFIX) :]: z[k] for k in z.files if k.startswith(_ARRAY_PREFIX)}
-    except VprfuseError:
+    except MonitorFileError:
         raise
     except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError, TypeError) as exc:
-        raise VprfuseError(f"{path}: monitor file is truncated or corrupt ({type(exc).__name__}: {exc})") from None
+        raise MonitorFileError(f"{path}: monitor file is truncated or corrupt ({type(exc).__name__}: {exc})") from None
     if not isinstance(meta, dict) or meta.get("format") != FILE_FORMAT:
-        raise VprfuseError(f"{not_monitor} (field 'metadata.format' is not {FILE_FORMAT!r})")
+        raise MonitorFileError(f"{not_monitor} (field 'metadata.format' is not {FILE_FORMAT!r})")
     if int(meta.get("format_version", -1)) > FORMAT_VERSION:
-        raise VprfuseError(
+        raise MonitorFileError(
             f"{path}: field 'format_version' is {meta.get('format_version')}, this vprfuse reads up to "
             f"{FORMAT_VERSION}; upgrade vprfuse"
         )
     for field in ("kind", "layout"):
         if not isinstance(meta.get(field), str):
-            raise VprfuseError(f"{path}: field 'metadata.{field}' missing or not a string")
+            raise MonitorFileError(f"{path}: field 'metadata.{field}' missing or not a string")
     return meta, arrays
 
 
@@ -182,9 +184,12 @@ class Monitor(ABC):
     kind: ClassVar[str]
     layout: str
     threshold: float
-    #: What the monitor was trained on (descriptor name and dimension, tolerances, sources); saved with it, so a
-    #: user cannot silently apply a monitor to features of another descriptor.
+    #: What the monitor was trained on (descriptor name and dimension, layout, tolerances, sources, environments);
+    #: saved with it, so a user cannot silently apply a monitor to features of another descriptor.
     training_context: dict[str, Any]
+    #: How it was trained: model-selection candidates and scores, the choice, calibration (see
+    #: :class:`vprfuse.integrity.training.TrainingReport`); saved with it.
+    training_report: dict[str, Any]
 
     @property
     def n_features(self) -> int:
@@ -229,7 +234,7 @@ class Monitor(ABC):
         self._require_fitted()
         path = Path(path)
         if not path.parent.is_dir():
-            raise VprfuseError(f"{path}: folder {path.parent} does not exist")
+            raise ConfigError(f"{path}: folder {path.parent} does not exist")
         extra, arrays = self._state()
         meta = {
             "format": FILE_FORMAT,
@@ -239,6 +244,7 @@ class Monitor(ABC):
             "threshold": float(self.threshold),
             "versions": library_versions(),
             "training_context": dict(getattr(self, "training_context", {}) or {}),
+            "training_report": dict(getattr(self, "training_report", {}) or {}),
             **extra,
         }
         payload: dict[str, np.ndarray] = {
@@ -248,17 +254,10 @@ class Monitor(ABC):
         }
         for name, arr in arrays.items():
             payload[_ARRAY_PREFIX + name] = np.asarray(arr)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, **payload)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_file(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **payload)
+            fh.flush()
+            os.fsync(fh.fileno())
         return path
 
     @classmethod
@@ -271,15 +270,21 @@ class Monitor(ABC):
         meta, arrays = _read_file(path)
         target = _monitor_class(meta["kind"], Path(path))
         if cls is not Monitor and not issubclass(target, cls):
-            raise VprfuseError(f"{path}: field 'kind' is {meta['kind']!r}, expected {cls.kind!r}")
-        check_layout(meta["layout"], name=f"{path}: field 'layout'")
+            raise MonitorFileError(f"{path}: field 'kind' is {meta['kind']!r}, expected {cls.kind!r}")
+        if meta["layout"] not in LAYOUTS:
+            raise MonitorFileError(f"{path}: field 'layout' is {meta['layout']!r}, expected one of {sorted(LAYOUTS)}")
         try:
             monitor = target._from_state(meta, arrays)
             monitor.training_context = dict(meta.get("training_context") or {})
-        except VprfuseError:
+            monitor.training_report = dict(meta.get("training_report") or {})
+        except MonitorFileError:
             raise
+        except VprfuseError as exc:  # a parameter stored in the file that the constructor refuses
+            raise MonitorFileError(f"{path}: monitor file holds an invalid setting ({exc})") from None
         except (KeyError, ValueError, TypeError, IndexError, RuntimeError) as exc:
-            raise VprfuseError(f"{path}: monitor file is incomplete or corrupt ({type(exc).__name__}: {exc})") from None
+            raise MonitorFileError(
+                f"{path}: monitor file is incomplete or corrupt ({type(exc).__name__}: {exc})"
+            ) from None
         return monitor
 
     @abstractmethod
@@ -297,16 +302,24 @@ class Monitor(ABC):
     # --- helpers for subclasses ----------------------------------------------------------------------------------
     def _require_fitted(self) -> None:
         if not self._is_fitted():
-            raise VprfuseError(f"{type(self).__name__}: monitor is not fitted; call fit(X, y) or load a saved one")
+            raise ValueError(f"{type(self).__name__}: monitor is not fitted; call fit(X, y) or load a saved one")
 
     def _check_X(self, X: Any, name: str = "X") -> np.ndarray:
         return check_features(X, self.layout, name)
 
-    def _check_Xy(self, X: Any, y: Any) -> tuple[np.ndarray, np.ndarray]:
+    def _check_Xy(self, X: Any, y: Any, min_rows: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Validated features and labels to fit on: at least ``min_rows`` rows and both classes."""
         X = self._check_X(X)
         if X.shape[0] == 0:
-            raise VprfuseError("X: no rows to fit on")
-        return X, check_labels(y, X.shape[0])
+            raise DataError("X: no rows to fit on")
+        y = check_labels(y, X.shape[0])
+        n_in = int(y.sum())
+        if X.shape[0] < min_rows or n_in in (0, y.size):
+            raise DataError(
+                f"{type(self).__name__}: {y.size} training rows, {n_in} in tolerance and {y.size - n_in} out; "
+                f"fitting needs at least {min_rows} rows and samples of each class"
+            )
+        return X, y
 
     def __repr__(self) -> str:
         state = "fitted" if self._is_fitted() else "not fitted"
@@ -314,13 +327,13 @@ class Monitor(ABC):
 
 
 def check_probability_threshold(threshold: Any, name: str = "threshold") -> float:
-    """Return ``threshold`` as a float in [0, 1], else raise :class:`VprfuseError`."""
+    """Return ``threshold`` as a float in [0, 1], else raise :class:`ConfigError`."""
     try:
         t = float(threshold)
     except (TypeError, ValueError):
-        raise VprfuseError(f"{name}: expected a probability in [0, 1], got {threshold!r}") from None
+        raise ConfigError(f"{name}: expected a probability in [0, 1], got {threshold!r}") from None
     if not 0.0 <= t <= 1.0:
-        raise VprfuseError(f"{name}: expected a probability in [0, 1], got {t}")
+        raise ConfigError(f"{name}: expected a probability in [0, 1], got {t}")
     return t
 
 
@@ -329,7 +342,7 @@ def load_monitor(path: str | os.PathLike) -> Monitor:
 
     Raises
     ------
-    VprfuseError
+    MonitorFileError
         If the file is missing, is not a monitor file, is truncated, or names an unknown kind.
     """
     return Monitor.load(path)

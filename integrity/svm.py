@@ -23,7 +23,7 @@ from typing import Any, Self
 import numpy as np
 from scipy.special import expit
 
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, DataError
 from vprfuse.integrity.monitor import Monitor, check_probability_threshold, fit_standard_scaler
 
 #: Rows per block when evaluating the kernel (bounds the (rows, n_support, 2) temporary).
@@ -76,13 +76,13 @@ class SVMMonitor(Monitor):
     ) -> None:
         self.layout = "svm"
         if not (np.isfinite(C) and C > 0):
-            raise VprfuseError(f"C: expected a positive regularisation constant, got {C!r}")
+            raise ConfigError(f"C: expected a positive regularisation constant, got {C!r}")
         if not (gamma in ("scale", "auto") or (isinstance(gamma, int | float) and np.isfinite(gamma) and gamma > 0)):
-            raise VprfuseError(f"gamma: expected 'scale', 'auto' or a positive number, got {gamma!r}")
+            raise ConfigError(f"gamma: expected 'scale', 'auto' or a positive number, got {gamma!r}")
         if class_weight not in ("balanced", None):
-            raise VprfuseError(f"class_weight: expected 'balanced' or None, got {class_weight!r}")
+            raise ConfigError(f"class_weight: expected 'balanced' or None, got {class_weight!r}")
         if int(cv) != cv or cv < 2:
-            raise VprfuseError(f"cv: expected an integer >= 2, got {cv!r}")
+            raise ConfigError(f"cv: expected an integer >= 2, got {cv!r}")
         self.C = float(C)
         self.gamma = gamma if isinstance(gamma, str) else float(gamma)
         self.class_weight = class_weight
@@ -114,7 +114,7 @@ class SVMMonitor(Monitor):
         X, y = self._check_Xy(X, y)
         counts = np.bincount(y, minlength=2)
         if counts.min() < self.cv:
-            raise VprfuseError(
+            raise DataError(
                 f"y: the SVM needs at least {self.cv} samples of each class (cv={self.cv}), got {counts[0]} "
                 f"out-of-tolerance (0) and {counts[1]} in-tolerance (1)"
             )

@@ -1,18 +1,62 @@
-"""Training sets for the monitors: one sample per query of each (reference, query) traverse pair.
+"""Training the monitors: the one entry point, :func:`train_monitor`, used by the CLI, the demo and the notebooks.
 
-As in the paper (docs/paper.md §3), several pairs — each with its own tolerance — are fused into one training set.
+A training set holds one sample per query of each (reference, query, tolerance) pair; as in the paper
+(docs/paper.md §3) several pairs are fused. What :func:`train_monitor` does with it depends on ``preset``:
+
+* ``"paper"``: the paper's MLP exactly (layout 192, alpha 3, 50 epochs of batch 8 at lr 1e-5, the authors' batching,
+  accept where the raw output is >= 0.5); no selection, no calibration.
+* ``"auto"`` (default): model selection, calibration and an operating point, all from held-out data
+  (:mod:`vprfuse.integrity.selection`). The folds are the environments when the pairs are tagged with two or more,
+  else the pairs, else two contiguous halves of the one pair. Every candidate (layout x alpha x epochs) is scored by
+  its mean held-out average precision; the best is refitted on every pair. Its held-out scores calibrate
+  ``predict_proba`` and set the threshold that reaches ``target_precision`` on every held-out fold, also on worlds
+  with as few as ``min_inlier_share`` good matches.
+
+Every monitor it returns records what it was trained on (descriptor name and dimension, layout, pairs,
+tolerances, environments) in ``training_context`` and the selection and calibration in ``training_report``, both
+saved with the monitor.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from vprfuse.datasets.traverse import Traverse
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, DataError, MonitorFileError
+from vprfuse.integrity.consistency import SEQUENCE_LAYOUTS, add_sequence_layouts, descriptor_layouts
 from vprfuse.integrity.matching import VPRMatches, ground_truth, match
+from vprfuse.integrity.precision_recall import acceptance_metrics
+
+__all__ = [
+    "KINDS",
+    "MIN_PER_CLASS",
+    "MIN_SAMPLES",
+    "PRESETS",
+    "LabelledMatches",
+    "TrainingReport",
+    "TrainingSet",
+    "check_monitor_fits",
+    "check_pair",
+    "descriptor_context",
+    "fused_training_set",
+    "label_pair",
+    "train_monitor",
+    "training_set",
+]
+
+#: Monitor kinds :func:`train_monitor` fits ("np"/"nr": the naive thresholds matched to a reference monitor).
+KINDS = ("mlp", "svm", "threshold", "np", "nr")
+#: Training presets.
+PRESETS = ("auto", "paper")
+#: Every layout a training set can provide.
+ALL_LAYOUTS = ("192", "48", "svm", "distance", "48+odo", "odo")
+#: Fewer training samples than this, or fewer than :data:`MIN_PER_CLASS` of either class, are refused.
+MIN_SAMPLES = 50
+MIN_PER_CLASS = 5
 
 
 @dataclass
@@ -40,19 +84,41 @@ class LabelledMatches:
 
 
 def check_pair(reference: Traverse, query: Traverse, need_query_gt: bool = True) -> None:
-    """Raise :class:`VprfuseError` unless both traverses carry compatible descriptors and the needed ground truth."""
+    """Raise :class:`DataError` unless both traverses carry compatible descriptors and the needed ground truth."""
     for role, tr in (("reference", reference), ("query", query)):
         if tr.descriptors is None:
-            raise VprfuseError(f"{tr.source}: {role} traverse has no field 'descriptors'; extract it with --descriptor")
+            raise DataError(f"{tr.source}: {role} traverse has no field 'descriptors'; extract it with --descriptor")
     if reference.descriptors.shape[1] != query.descriptors.shape[1]:
-        raise VprfuseError(
+        raise DataError(
             f"{query.source}: query descriptors have dimension {query.descriptors.shape[1]}, "
             f"the reference {reference.source} has {reference.descriptors.shape[1]}; use the same descriptor for both"
         )
     if reference.gt_xyyaw is None:
-        raise VprfuseError(f"{reference.source}: reference traverse has no ground-truth poses (field 'gt_xyyaw')")
+        raise DataError(f"{reference.source}: reference traverse has no ground-truth poses (field 'gt_xyyaw')")
     if need_query_gt and query.gt_xyyaw is None:
-        raise VprfuseError(f"{query.source}: query traverse has no ground-truth poses (field 'gt_xyyaw'), needed here")
+        raise DataError(f"{query.source}: query traverse has no ground-truth poses (field 'gt_xyyaw'), needed here")
+
+
+def pair_features(
+    reference: Traverse,
+    query: Traverse,
+    tolerance_m: float,
+    layouts: Sequence[str],
+    max_elements: int = 2**24,
+    progress: bool = False,
+) -> VPRMatches:
+    """Match ``query`` against ``reference`` and compute ``layouts``, the odometry-consistency ones included."""
+    layouts = tuple(dict.fromkeys(layouts))
+    m = match(
+        query.descriptors,
+        reference.descriptors,
+        layouts=descriptor_layouts(layouts),
+        max_elements=max_elements,
+        progress=progress,
+    )
+    add_sequence_layouts(m.features, layouts, m.match_index, reference.gt_xyyaw, query.odom_xyyaw, tolerance_m)
+    m.features = {k: m.features[k] for k in layouts}
+    return m
 
 
 def label_pair(
@@ -65,11 +131,81 @@ def label_pair(
 ) -> LabelledMatches:
     """Match ``query`` against ``reference`` and label each best match against ground truth (docs/paper.md §2)."""
     check_pair(reference, query)
-    m = match(
-        query.descriptors, reference.descriptors, layouts=tuple(layouts), max_elements=max_elements, progress=progress
-    )
+    m = pair_features(reference, query, tolerance_m, layouts, max_elements, progress)
     gt = ground_truth(query.gt_xyyaw[:, :2], reference.gt_xyyaw[:, :2], m.match_index, tolerance_m)
     return LabelledMatches(m, gt.true_index, gt.error_m, gt.labels, float(tolerance_m))
+
+
+@dataclass
+class TrainingSet:
+    """Labelled matches of several training pairs, with every layout, and what they were made of.
+
+    Attributes
+    ----------
+    pairs : list of (Traverse, Traverse, float)
+        ``(reference, query, tolerance_m)``.
+    per_pair : list of LabelledMatches
+    environments : list of str or None
+        Environment tag of each pair (None: untagged).
+    """
+
+    pairs: list[tuple[Traverse, Traverse, float]]
+    per_pair: list[LabelledMatches]
+    environments: list[str | None] = field(default_factory=list)
+
+    def features(self, layout: str) -> np.ndarray:
+        """Stacked features of ``layout``, shape (N, LAYOUTS[layout])."""
+        if layout not in self.per_pair[0].matches.features:
+            raise ConfigError(f"training set: layout {layout!r} was not computed; expected one of {self.layouts}")
+        return np.concatenate([p.matches.features[layout] for p in self.per_pair])
+
+    @property
+    def layouts(self) -> list[str]:
+        return list(self.per_pair[0].matches.features)
+
+    @property
+    def labels(self) -> np.ndarray:
+        """1 where the best match is in tolerance, shape (N,)."""
+        return np.concatenate([p.labels for p in self.per_pair])
+
+    @property
+    def pair_index(self) -> np.ndarray:
+        """Which pair each row came from, shape (N,), int."""
+        return np.concatenate([np.full(len(p.labels), i) for i, p in enumerate(self.per_pair)])
+
+    def subset(self, pairs: Sequence[int]) -> TrainingSet:
+        """The training set of some of the pairs (by index)."""
+        idx = list(pairs)
+        return TrainingSet(
+            [self.pairs[i] for i in idx], [self.per_pair[i] for i in idx], [self.environments[i] for i in idx]
+        )
+
+
+def training_set(
+    pairs: Sequence[tuple[Traverse, Traverse, float]],
+    environments: Sequence[str | None] | None = None,
+    layouts: Sequence[str] = ALL_LAYOUTS,
+    max_elements: int = 2**24,
+    progress: bool = False,
+) -> TrainingSet:
+    """Match and label every ``(reference, query, tolerance_m)`` pair, computing ``layouts`` once for all.
+
+    Parameters
+    ----------
+    environments : sequence of str, optional
+        One tag per pair (e.g. ``["office", "office", "campus"]``): model selection then holds out one environment
+        at a time. Default: each query's ``metadata["environment"]`` where present.
+    """
+    if not pairs:
+        raise ConfigError("training: at least one (reference, query) pair is needed")
+    pairs = [(r, q, float(t)) for r, q, t in pairs]
+    _check_same_descriptor(pairs)
+    if environments is None:
+        environments = [q.metadata.get("environment") for _, q, _ in pairs]
+    elif len(environments) != len(pairs):
+        raise ConfigError(f"training: {len(environments)} environment tags for {len(pairs)} pairs; give one per pair")
+    per_pair = [label_pair(r, q, tol, layouts, max_elements, progress) for r, q, tol in pairs]
+    return TrainingSet(pairs, per_pair, [None if e is None else str(e) for e in environments])
 
 
 def fused_training_set(
@@ -78,93 +214,268 @@ def fused_training_set(
     max_elements: int = 2**24,
     progress: bool = False,
 ) -> tuple[dict[str, np.ndarray], np.ndarray, list[LabelledMatches]]:
-    """Stack the labelled matches of several ``(reference, query, tolerance_m)`` pairs into one training set.
+    """The stacked features (one matrix per layout), labels and per-pair matches of several pairs."""
+    ts = training_set(pairs, layouts=layouts, max_elements=max_elements, progress=progress)
+    return {k: ts.features(k) for k in layouts}, ts.labels, ts.per_pair
 
-    Returns
-    -------
-    features : dict of str to ndarray, shape (N_total, k)
-        One matrix per requested layout.
-    labels : ndarray of int, shape (N_total,)
-    per_pair : list of LabelledMatches
+
+@dataclass
+class TrainingReport:
+    """What :func:`train_monitor` did: data, candidates and their validation scores, choice, calibration.
+
+    ``str(report)`` is the summary ``vprfuse train`` prints; :meth:`to_dict` is what the monitor file keeps.
     """
-    if not pairs:
-        raise VprfuseError("training: at least one (reference, query) pair is needed")
-    per_pair = [label_pair(r, q, tol, layouts, max_elements, progress) for r, q, tol in pairs]
-    features = {k: np.concatenate([p.matches.features[k] for p in per_pair]) for k in layouts}
-    labels = np.concatenate([p.labels for p in per_pair])
-    return features, labels, per_pair
+
+    kind: str
+    preset: str
+    samples: int
+    in_tolerance_share: float
+    folds: str = ""
+    candidates: list[dict[str, Any]] = field(default_factory=list)
+    chosen: dict[str, Any] = field(default_factory=dict)
+    calibration: dict[str, Any] = field(default_factory=dict)
+    in_sample: dict[str, float] = field(default_factory=dict)
+    naive: Any = None
+
+    def to_dict(self) -> dict[str, Any]:
+        keys = ("kind", "preset", "samples", "in_tolerance_share", "folds", "candidates", "chosen", "calibration")
+        return {k: getattr(self, k) for k in keys} | {"in_sample": self.in_sample}
+
+    def __str__(self) -> str:
+        lines = [
+            f"{self.kind} monitor ({self.preset}) on {self.samples} samples ({self.in_tolerance_share:.1%} in "
+            f"tolerance); in-sample precision {self.in_sample.get('precision', float('nan')):.3f}, "
+            f"recall {self.in_sample.get('recall', float('nan')):.3f}"
+        ]
+        if self.candidates:
+            lines.append(f"model selection, {self.folds}: mean held-out average precision per candidate")
+            for c in self.candidates:
+                mark = "*" if all(c[k] == self.chosen.get(k) for k in ("layout", "alpha", "epochs")) else " "
+                folds = " ".join(f"{a:.3f}" for a in c["ap_folds"])
+                lines.append(
+                    f" {mark} layout {c['layout']:>6s}  alpha {c['alpha']:<4g} epochs {c['epochs']:<3d} "
+                    f"AP {c['ap_mean']:.3f}  ({folds})"
+                )
+        cal = self.calibration
+        if cal:
+            lines.append(
+                f"calibration ({cal['method']}, held-out): ECE {cal['ece_before']:.3f} raw -> "
+                f"{cal['ece_after']:.3f} calibrated (cross-fitted over folds)"
+            )
+            reach = "reached" if cal["reached"] else "NOT reached on every held-out fold (most precise threshold kept)"
+            lines.append(
+                f"operating point: target precision {cal['target_precision']:g} at in-tolerance shares down to "
+                f"{cal['min_inlier_share']:g} {reach}; threshold {cal['threshold']:.3f}; held-out precision "
+                f"{cal['held_out_precision']:.3f}, recall {cal['held_out_recall']:.3f}"
+            )
+        return "\n".join(lines)
 
 
 def train_monitor(
-    pairs: Sequence[tuple[Traverse, Traverse, float]],
+    pairs: Sequence[tuple[Traverse, Traverse, float]] | TrainingSet,
     kind: str = "mlp",
-    layout: str = "192",
-    alpha: float = 3.0,
-    epochs: int = 50,
+    *,
+    preset: str = "auto",
+    environments: Sequence[str | None] | None = None,
+    layout: str | Sequence[str] | None = None,
+    alpha: float | Sequence[float] | None = None,
+    epochs: int | Sequence[int] | None = None,
+    target_precision: float | None = None,
+    min_inlier_share: float | None = None,
+    calibration: str = "platt",
+    reference: Any = None,
+    mlp_params: dict[str, Any] | None = None,
     seed: int = 0,
     progress: bool = True,
-):
-    """Fit one monitor of ``kind`` ("mlp", "svm" or "threshold") on the fused training set of ``pairs``.
+) -> tuple[Any, TrainingReport]:
+    """Fit one monitor of ``kind`` on training pairs; the one training entry point.
+
+    Parameters
+    ----------
+    pairs : sequence of (Traverse, Traverse, float) or TrainingSet
+        ``(reference, query, tolerance_m)`` pairs, or a :class:`TrainingSet` already built (to fit several kinds on
+        the same matches).
+    kind : {"mlp", "svm", "threshold", "np", "nr"}
+        ``"threshold"``: the distance threshold of best training accuracy; ``"np"`` / ``"nr"``: the paper's naive
+        thresholds whose precision / query recall match ``reference``'s in-sample verdicts (docs/paper.md §5).
+    preset : {"auto", "paper"}
+        MLP only; see the module docstring.
+    environments : sequence of str, optional
+        One environment tag per pair (ignored when ``pairs`` is a TrainingSet).
+    layout, alpha, epochs : optional
+        MLP: a value or a list of values; ``"auto"`` searches these instead of its defaults
+        (:data:`vprfuse.integrity.selection.AUTO_LAYOUTS`, ``AUTO_ALPHAS``, ``AUTO_EPOCHS``), ``"paper"`` uses the
+        single value given instead of the paper's.
+    target_precision : float, optional
+        ``"auto"``: precision the acceptance threshold must reach on held-out data (default
+        :data:`vprfuse.integrity.selection.DEFAULT_TARGET_PRECISION`).
+    min_inlier_share : float, optional
+        ``"auto"``: the threshold keeps ``target_precision`` down to worlds with this share of in-tolerance matches
+        (default :data:`vprfuse.integrity.selection.DEFAULT_MIN_INLIER_SHARE`).
+    calibration : {"platt", "isotonic"}
+        ``"auto"``: how ``predict_proba`` is calibrated (:mod:`vprfuse.integrity.calibration`).
+    reference : Monitor, optional
+        ``"np"`` / ``"nr"``: the monitor whose in-sample verdicts the thresholds match.
+    mlp_params : dict, optional
+        Further :class:`~vprfuse.integrity.mlp.MLPMonitor` parameters (e.g. ``lr``, ``batch_size``).
+    seed : int
+        Seeds every fit (and so the selection).
+    progress : bool
+        tqdm bars.
 
     Returns
     -------
     monitor : Monitor
-    summary : str
-        One line: samples, in-tolerance share, in-sample precision/recall.
+    report : TrainingReport
+
+    Raises
+    ------
+    DataError
+        Fewer than :data:`MIN_SAMPLES` samples or fewer than :data:`MIN_PER_CLASS` of either class.
+    ConfigError
+        An unknown kind, preset or parameter.
     """
-    from vprfuse.integrity.mlp import MLPMonitor
-    from vprfuse.integrity.svm import SVMMonitor
-    from vprfuse.integrity.thresholds import ThresholdMonitor
-
+    if kind not in KINDS:
+        raise ConfigError(f"training: kind must be one of {', '.join(KINDS)}; got {kind!r}")
+    if preset not in PRESETS:
+        raise ConfigError(f"training: preset must be one of {', '.join(PRESETS)}; got {preset!r}")
+    ts = pairs if isinstance(pairs, TrainingSet) else training_set(pairs, environments, progress=progress)
+    labels = ts.labels
+    check_training_labels(labels)
     if kind == "mlp":
-        monitor = MLPMonitor(layout=layout, alpha=alpha, epochs=epochs, seed=seed, progress=progress)
-    elif kind == "svm":
-        monitor = SVMMonitor()
-    elif kind == "threshold":
-        monitor = ThresholdMonitor()
+        from vprfuse.integrity.selection import fit_mlp
+
+        monitor, report = fit_mlp(
+            ts,
+            preset=preset,
+            layouts=_as_tuple(layout),
+            alphas=_as_tuple(alpha),
+            epochs=_as_tuple(epochs),
+            target_precision=target_precision,
+            calibration=calibration,
+            min_inlier_share=min_inlier_share,
+            mlp_params=mlp_params,
+            seed=seed,
+            progress=progress,
+        )
     else:
-        raise VprfuseError(f"--kind must be one of mlp, svm, threshold; got {kind!r}")
-    features, labels, _ = fused_training_set(pairs, layouts=(monitor.layout,), progress=progress)
-    monitor.fit(features[monitor.layout], labels)
-    monitor.training_context = descriptor_context(pairs)
-    accepted = monitor.predict(features[monitor.layout])
-    return monitor, _summary(kind, labels, accepted)
+        monitor, report = _fit_baseline(ts, kind, reference)
+    monitor.training_context = descriptor_context(ts.pairs, monitor.layout, ts.environments)
+    monitor.training_report = report.to_dict()
+    report.in_sample = _in_sample(monitor, ts)
+    monitor.training_report["in_sample"] = report.in_sample
+    return monitor, report
 
 
-def _summary(kind: str, labels: np.ndarray, accepted: np.ndarray) -> str:
-    from vprfuse.integrity.evaluation import acceptance_metrics
+def _fit_baseline(ts: TrainingSet, kind: str, reference: Any) -> tuple[Any, TrainingReport]:
+    from vprfuse.integrity.svm import SVMMonitor
+    from vprfuse.integrity.thresholds import ThresholdMonitor, calibrate_naive_thresholds
 
-    m = acceptance_metrics(accepted, labels)
-    return (
-        f"{kind} monitor on {len(labels)} samples ({labels.mean():.1%} in tolerance); "
-        f"in-sample precision {m['precision']:.3f}, recall {m['recall']:.3f}"
-    )
+    labels = ts.labels
+    report = TrainingReport(kind=kind, preset="paper", samples=int(labels.size), in_tolerance_share=labels.mean())
+    if kind == "svm":
+        return SVMMonitor().fit(ts.features("svm"), labels), report
+    if kind == "threshold":
+        return ThresholdMonitor().fit(ts.features("distance"), labels), report
+    if reference is None:
+        raise ConfigError(f"training: kind {kind!r} needs the reference monitor whose verdicts it matches")
+    verdicts = reference.predict(_layout_features(ts, reference.layout))
+    naive = calibrate_naive_thresholds(ts.features("distance")[:, 0], labels, verdicts)
+    report.naive = naive
+    report.chosen = {"threshold_distance": float(naive.n_p if kind == "np" else naive.n_r)}
+    return naive.monitors()["n_p" if kind == "np" else "n_r"], report
 
 
-def descriptor_context(pairs: Sequence[tuple[Traverse, Traverse, float]]) -> dict:
-    """The facts a monitor must be applied consistently with: descriptor name and dimension, tolerances, sources."""
+def _layout_features(ts: TrainingSet, layout: str) -> np.ndarray:
+    if layout not in ts.layouts:
+        raise ConfigError(f"training: the reference monitor reads layout {layout!r}, not in this training set")
+    return ts.features(layout)
+
+
+def _in_sample(monitor: Any, ts: TrainingSet) -> dict[str, float]:
+    m = acceptance_metrics(monitor.predict(ts.features(monitor.layout)), ts.labels)
+    return {k: float(m[k]) for k in ("precision", "recall", "accepted_fraction")}
+
+
+def _as_tuple(value: Any) -> tuple | None:
+    if value is None:
+        return None
+    if isinstance(value, str | int | float):
+        return (value,)
+    return tuple(value)
+
+
+def check_training_labels(labels: np.ndarray) -> None:
+    """Refuse training data that are too few or of one class, with one line saying what is needed."""
+    n = int(labels.size)
+    n_in = int(np.sum(labels))
+    if n < MIN_SAMPLES or min(n_in, n - n_in) < MIN_PER_CLASS:
+        raise DataError(
+            f"training: {n} samples, {n_in} in tolerance and {n - n_in} out; at least {MIN_SAMPLES} samples with "
+            f"{MIN_PER_CLASS} of each class are needed (a monitor learns what a wrong match looks like from wrong "
+            "matches): add pairs, e.g. an adverse-condition query, or check --tolerance"
+        )
+
+
+def _check_same_descriptor(pairs: list[tuple[Traverse, Traverse, float]]) -> None:
+    names = {q.metadata.get("descriptor") for _, q, _ in pairs} | {r.metadata.get("descriptor") for r, _, _ in pairs}
+    names.discard(None)
+    dims = {tr.descriptors.shape[1] for r, q, _ in pairs for tr in (r, q) if tr.descriptors is not None}
+    if len(names) > 1 or len(dims) > 1:
+        raise DataError(
+            f"training: the pairs use different descriptors ({sorted(names)}, dimensions {sorted(dims)}); "
+            "a monitor is trained on one descriptor"
+        )
+
+
+def descriptor_context(
+    pairs: Sequence[tuple[Traverse, Traverse, float]],
+    layout: str | None = None,
+    environments: Sequence[str | None] | None = None,
+) -> dict:
+    """What a monitor must be applied consistently with: descriptor name and dimension, layout, pairs, tolerances."""
     ref = pairs[0][0]
+    name = ref.metadata.get("descriptor") or pairs[0][1].metadata.get("descriptor")
     return {
-        "descriptor": ref.metadata.get("descriptor"),
+        "descriptor": name,
         "descriptor_dim": int(ref.descriptors.shape[1]),
+        "layout": layout,
         "tolerances_m": [float(t) for _, _, t in pairs],
         "pairs": [[r.source, q.source] for r, q, _ in pairs],
+        "environments": list(environments) if environments is not None else [None] * len(pairs),
         "samples": int(sum(len(q) for _, q, _ in pairs)),
     }
 
 
-def check_monitor_fits(monitor, traverse: Traverse, name: str = "monitor") -> None:
-    """Raise :class:`VprfuseError` when ``traverse``'s descriptors are not the kind ``monitor`` was trained on.
+def check_monitor_fits(monitor: Any, traverse: Traverse, name: str = "monitor", allow_unrecorded: bool = False) -> None:
+    """Raise :class:`MonitorFileError` when ``traverse``'s descriptors are not what ``monitor`` was trained on.
 
-    The 192 statistics have the same width for any descriptor, so a mismatch would otherwise pass silently and
-    give meaningless verdicts.
+    The 192 statistics have the same width for any descriptor, so a mismatch would otherwise pass silently and give
+    meaningless verdicts. A monitor without a record of its descriptor is refused where the traverse names its
+    descriptor, unless ``allow_unrecorded``.
     """
     ctx = getattr(monitor, "training_context", None) or {}
     want, dim = ctx.get("descriptor"), ctx.get("descriptor_dim")
     have = traverse.metadata.get("descriptor")
     have_dim = None if traverse.descriptors is None else int(traverse.descriptors.shape[1])
+    if want is None and dim is None:
+        if have is not None and not allow_unrecorded:
+            raise MonitorFileError(
+                f"{name}: no record of the descriptor it was trained on, and {traverse.source} has {have!r} "
+                "descriptors; train it with 'vprfuse train' (or vprfuse.train_monitor), or accept the risk with "
+                "--allow-unrecorded-monitor"
+            )
+        return
     if (want and have and want != have) or (dim and have_dim and dim != have_dim):
-        raise VprfuseError(
+        raise MonitorFileError(
             f"{name}: trained on {want!r} descriptors ({dim}-d) but {traverse.source} has {have!r} ({have_dim}-d); "
             f"extract the traverses with --descriptor {want} or train a monitor on {have!r} features"
         )
+    recorded = ctx.get("layout")
+    if recorded and recorded != monitor.layout:
+        raise MonitorFileError(f"{name}: reads layout {monitor.layout!r} but records training on {recorded!r}")
+
+
+def sequence_layouts_needed(monitors: Sequence[Any]) -> bool:
+    """Whether any of ``monitors`` reads an odometry-consistency layout."""
+    return any(m is not None and m.layout in SEQUENCE_LAYOUTS for m in monitors)

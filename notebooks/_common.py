@@ -17,8 +17,8 @@ from vprfuse.datasets import TraversePair, make_pair
 from vprfuse.integrity import MLPMonitor
 from vprfuse.integrity import Monitor
 from vprfuse.integrity import SVMMonitor
-from vprfuse.integrity import NaiveThresholds, calibrate_naive_thresholds
-from vprfuse.integrity import LabelledMatches, fused_training_set
+from vprfuse.integrity import NaiveThresholds
+from vprfuse.integrity import LabelledMatches, TrainingSet, acceptance_metrics, train_monitor, training_set
 
 #: World seed shared by every notebook (a seed draws one world per preset; train and test presets never share one).
 SEED = 0
@@ -26,9 +26,10 @@ SEED = 0
 DESCRIPTOR = "sad"
 #: Feature layouts computed for every pair: the MLP's 192, the distance-only 48, the SVM's factors, the distance.
 LAYOUTS = ("192", "48", "svm", "distance")
-#: Reduced MLP training for notebooks. The paper trains 50 epochs of batch 8 at lr 1e-5 (about 67k Adam steps on
-#: our ~10k training rows); 10 epochs of batch 32 at lr 1e-3 (about 3.4k steps) reach a similar training loss here
-#: in ~10 s. ``alpha`` (weight of out-of-tolerance rows, Eq. 1) is set from the label balance in
+#: Reduced MLP training for notebooks: the paper's network and loss with a fixed configuration (no model selection,
+#: no calibration: the notebooks show the paper's method). The paper trains 50 epochs of batch 8 at lr 1e-5 (about
+#: 67k Adam steps on our ~10k training rows); 10 epochs of batch 32 at lr 1e-3 (about 3.4k steps) reach a similar
+#: training loss here in ~10 s. ``alpha`` (weight of out-of-tolerance rows, Eq. 1) is set from the label balance in
 #: :func:`train_monitors` unless given.
 QUICK_MLP: dict[str, Any] = {"lr": 1e-3, "epochs": 10, "batch_size": 32, "batching": "shuffle", "progress": False}
 
@@ -85,6 +86,8 @@ class TrainedMonitors:
     groups : ndarray of str, shape (N_train,)
         Training set name of each row.
     per_pair : dict of str to LabelledMatches
+    training : TrainingSet
+        What :func:`vprfuse.integrity.train_monitor` was given (to fit further monitors on the same matches).
     """
 
     mlp: MLPMonitor
@@ -94,19 +97,46 @@ class TrainedMonitors:
     labels: np.ndarray
     groups: np.ndarray
     per_pair: dict[str, LabelledMatches] = field(default_factory=dict)
+    training: TrainingSet | None = None
+
+    def thresholds(self, strict: bool = False) -> dict[str, Monitor]:
+        """The N_P / N_R monitors, recording the training data as the monitors :func:`train_monitor` returns do."""
+        out = self.naive.monitors(strict=strict)
+        for mon in out.values():
+            mon.training_context = {**self.mlp.training_context, "layout": mon.layout}
+        return out
 
     def gates(self, env: str, strict: bool = False) -> dict[str, Monitor]:
         """Monitors under the conventional gate names of :class:`~vprfuse.fusion.core.observations.VPRObservations`.
 
         ``{"monitor": MLP, "svm": SVM of env, "np": N_P, "nr": N_R}``, for :func:`vprfuse.fusion.core.observe.observe`.
         """
-        th = self.naive.monitors(strict=strict)
+        th = self.thresholds(strict=strict)
         return {"monitor": self.mlp, "svm": self.svm[env], "np": th["n_p"], "nr": th["n_r"]}
 
     def methods(self, env: str, strict: bool = False) -> dict[str, Monitor]:
         """Monitors by gate name, for :mod:`vprfuse.fusion.evaluation.experiments`: ``np, nr, svm, monitor``."""
-        th = self.naive.monitors(strict=strict)
+        th = self.thresholds(strict=strict)
         return {"np": th["n_p"], "nr": th["n_r"], "svm": self.svm[env], "monitor": self.mlp}
+
+
+def quick_mlp(
+    training: TrainingSet, layout: str = "192", alpha: float | None = None, seed: int = SEED, **overrides: Any
+) -> MLPMonitor:
+    """The notebooks' MLP (:data:`QUICK_MLP`, ``overrides`` on top) fitted by :func:`vprfuse.integrity.train_monitor`.
+
+    ``alpha`` defaults to the label balance (in-tolerance share / out-of-tolerance share).
+    """
+    params = {**QUICK_MLP, **overrides}
+    epochs = params.pop("epochs")
+    params.pop("progress", None)
+    if alpha is None:
+        share_in = float(training.labels.mean())
+        alpha = share_in / max(1.0 - share_in, 1e-3)
+    mlp, _ = train_monitor(
+        training, "mlp", preset="paper", layout=layout, alpha=alpha, epochs=epochs, mlp_params=params, seed=seed
+    )
+    return mlp
 
 
 def train_monitors(
@@ -115,6 +145,8 @@ def train_monitors(
     seed: int = SEED,
 ) -> TrainedMonitors:
     """Match every training pair, fuse them, and fit the MLP, the per-environment SVMs and N_P / N_R.
+
+    Every monitor comes from :func:`vprfuse.integrity.train_monitor`, the library's one training entry point.
 
     Parameters
     ----------
@@ -131,33 +163,31 @@ def train_monitors(
     """
     names = list(train_sets)
     pairs = [(s.reference, s.query, s.tolerance_m) for s in train_sets.values()]
-    features, labels, per_pair = fused_training_set(pairs, layouts=LAYOUTS)
-    groups = np.concatenate([np.full(len(p.labels), n) for n, p in zip(names, per_pair, strict=True)])
-    share_in = float(labels.mean())
-    # Weight the out-of-tolerance rows by the label balance so that neither class dominates the loss.
-    kwargs = {**QUICK_MLP, "alpha": share_in / max(1.0 - share_in, 1e-3), "seed": seed, **(mlp_kwargs or {})}
-    mlp = MLPMonitor(layout="192", **kwargs).fit(features["192"], labels)
+    envs = [environment(n) for n in names]
+    ts = training_set(pairs, environments=envs, layouts=LAYOUTS)
+    kwargs = dict(mlp_kwargs or {})
+    alpha = kwargs.pop("alpha", None)
+    mlp = quick_mlp(ts, "192", alpha, seed=kwargs.pop("seed", seed), **kwargs)
     svm = {}
-    envs = np.array([environment(g) for g in groups])
     for env in dict.fromkeys(envs):
-        rows = envs == env
-        svm[env] = SVMMonitor().fit(features["svm"][rows], labels[rows])
-    naive = calibrate_naive_thresholds(features["distance"][:, 0], labels, mlp.predict(features["192"]))
-    return TrainedMonitors(mlp, svm, naive, features, labels, groups, dict(zip(names, per_pair, strict=True)))
+        rows = [i for i, e in enumerate(envs) if e == env]
+        svm[env], _ = train_monitor(ts.subset(rows), "svm", progress=False)
+    _, report = train_monitor(ts, "np", reference=mlp, progress=False)
+    groups = np.concatenate([np.full(len(p.labels), n) for n, p in zip(names, ts.per_pair, strict=True)])
+    features = {k: ts.features(k) for k in LAYOUTS}
+    per_pair = dict(zip(names, ts.per_pair, strict=True))
+    return TrainedMonitors(mlp, svm, report.naive, features, ts.labels, groups, per_pair, ts)
 
 
 def operating_point(accepted: np.ndarray, labels: np.ndarray) -> dict[str, float]:
-    """Precision, recall and accuracy of accepting ``accepted`` matches, shares in [0, 1].
+    """Accepted share, precision, recall (the usual TP / all in tolerance) and accuracy of accepting ``accepted``.
 
-    Precision = in-tolerance share of accepted matches; recall = accepted share of in-tolerance matches (the usual
-    TP / all positives, so accept-all has recall 1); accuracy = share of matches accepted or rejected correctly.
+    A view of :func:`vprfuse.integrity.acceptance_metrics` with the notebooks' column names.
     """
-    acc = np.asarray(accepted, dtype=bool)
-    y = np.asarray(labels).astype(bool)
-    tp = int(np.sum(acc & y))
+    m = acceptance_metrics(accepted, labels)
     return {
-        "accepted": float(acc.mean()),
-        "precision": tp / acc.sum() if acc.any() else float("nan"),
-        "recall": tp / y.sum() if y.any() else float("nan"),
-        "accuracy": float(np.mean(acc == y)),
+        "accepted": m["accepted_fraction"],
+        "precision": m["precision"],
+        "recall": m["recall"],
+        "accuracy": m["accuracy"],
     }

@@ -67,6 +67,8 @@ def monitor(extracted, tmp_path_factory) -> Path:
             str(extracted["train_qry"]),
             "--tolerance",
             "0.5",
+            "--preset",
+            "paper",
             "--epochs",
             "3",
             "--out",
@@ -303,3 +305,30 @@ def test_causal_compare_refuses_gnc_before_any_work(extracted, monitor, tmp_path
     )
     assert p.returncode == 2 and "runs in smooth mode only" in p.stderr
     assert "VPR matching" not in p.stderr
+
+
+def test_train_auto_selects_reports_candidates_and_baselines_are_checked(extracted, monitor, tmp_path, capsys):
+    out = tmp_path / "auto.npz"
+    pair_args = ["--pair", str(extracted["train_ref"]), str(extracted["train_qry"])]
+    pair_args += ["--pair", str(extracted["ref"]), str(extracted["qry"])]
+    args = ["train", *pair_args, "--tolerance", "0.5", "--layout", "48,odo", "--alpha", "1", "--epochs", "1,2"]
+    assert main([*args, "--target-precision", "0.9", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "leave one pair out (2 pairs)" in text and "layout    odo" in text and "target precision 0.9" in text
+    from vprfuse.integrity.monitor import load_monitor
+
+    mon = load_monitor(out)
+    assert len(mon.training_report["candidates"]) == 4 and mon.training_context["descriptor"] == "hog"
+    assert mon.threshold == pytest.approx(mon.training_report["calibration"]["threshold"])
+    # --baseline svm=<an MLP file> is not an SVM
+    p = _run(
+        ["smooth", *_pair(extracted["ref"], extracted["qry"], monitor), "--baseline", f"svm={out}"]
+        + ["--policy", "svm", "--out", str(tmp_path / "s")]
+    )
+    assert p.returncode == 2 and "needs a 'svm' monitor" in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "s").exists()
+    # one-class training data: every match "in tolerance" at 1 km
+    p = _run(["train", *pair_args[:3], "--tolerance", "1000", "--out", str(tmp_path / "one.npz")])
+    errors = [ln for ln in p.stderr.splitlines() if ln.startswith("vprfuse: error:")]
+    assert p.returncode == 2 and len(errors) == 1 and "0 out" in errors[0] and "Traceback" not in p.stderr
+    assert not (tmp_path / "one.npz").exists()

@@ -16,7 +16,6 @@ from vprfuse.integrity.thresholds import (
     NaiveThresholds,
     ThresholdMonitor,
     calibrate_naive_thresholds,
-    precision_recall_curve,
 )
 
 
@@ -176,12 +175,12 @@ def test_naive_threshold_calibration_hand_case():
     cal = calibrate_naive_thresholds(d, y, mlp, n_points=5)
     assert np.array_equal(cal.thresholds, [1.0, 2.0, 3.0, 4.0, 5.0])
     # target = MLP alone: accepts d in {3,5,2,4}: TP 2 (2,4), FP 2 -> P 1/2; FN = all rejected (1) -> R 2/3
-    assert cal.target_precision == 0.5 and cal.target_recall == pytest.approx(2 / 3)
+    assert cal.target_precision == 0.5 and cal.target_query_recall == pytest.approx(2 / 3)
     # distance-only, tau = 1..5: TP 1,2,2,3,3; accepted 1..5; rejected 4..0
     np.testing.assert_allclose(cal.precision, [1, 1, 2 / 3, 3 / 4, 3 / 5])
-    np.testing.assert_allclose(cal.recall, [1 / 5, 2 / 5, 2 / 4, 3 / 4, 3 / 3])
+    np.testing.assert_allclose(cal.query_recall, [1 / 5, 2 / 5, 2 / 4, 3 / 4, 3 / 3])
     assert cal.n_p == 5.0 and cal.precision_at_n_p == pytest.approx(0.6)  # |0.6-0.5| is the smallest
-    assert cal.n_r == 4.0 and cal.recall_at_n_r == pytest.approx(0.75)  # |0.75-0.667| < |0.5-0.667|
+    assert cal.n_r == 4.0 and cal.query_recall_at_n_r == pytest.approx(0.75)  # |0.75-0.667| < |0.5-0.667|
     np.testing.assert_allclose(cal.closed_precision, [np.nan, 1, 1 / 2, 2 / 3, 2 / 4], equal_nan=True)
 
 
@@ -192,16 +191,9 @@ def test_naive_threshold_ties_go_to_the_largest_index_and_undefined_targets_are_
     # MLP precision 1: distance-only precision is 1 at tau = 1 and 2 -> the larger, 2
     assert cal.target_precision == 1.0 and cal.n_p == 2.0 and cal.n_p_index == 1
     none = calibrate_naive_thresholds(d, y, np.zeros(4, dtype=bool), n_points=4)
-    assert np.isnan(none.n_p) and none.n_p_index == -1 and none.target_recall == 0.0
+    assert np.isnan(none.n_p) and none.n_p_index == -1 and none.target_query_recall == 0.0
     mon = ThresholdMonitor.from_calibration(none, "n_p")
     assert not mon.predict(d[:, None]).any() and np.all(mon.predict_proba(d[:, None]) == 0)
-
-
-def test_precision_recall_curve_counts_every_rejection_as_a_miss():
-    p, r = precision_recall_curve(np.array([0.1, 0.2, 0.3]), np.array([1, 0, 0]), np.array([0.0, 0.15, 0.3]))
-    assert np.isnan(p[0]) and r[0] == 0.0  # nothing accepted: precision undefined, recall 0
-    assert p[1] == 1.0 and r[1] == pytest.approx(1 / 3)  # 1 TP, 2 rejected (out-of-tolerance) count as FN
-    assert p[2] == pytest.approx(1 / 3) and r[2] == 1.0
 
 
 def test_threshold_monitor_strict_and_probabilities():
@@ -263,7 +255,7 @@ def test_layout_mismatch_and_bad_rows_give_clear_errors():
     bad[9, 0] = np.inf
     with pytest.raises(VprfuseError, match="row 7"):
         fitted.predict(bad)
-    with pytest.raises(VprfuseError, match="not fitted"):
+    with pytest.raises(ValueError, match="not fitted"):  # a programming error, not a user's
         SVMMonitor().predict(np.zeros((2, 2)))
     with pytest.raises(VprfuseError, match="layout"):
         MLPMonitor(layout="64")

@@ -6,22 +6,22 @@ with the paper's weighted loss, and GTSAM smoothing.
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from vprfuse.datasets.synthetic import make_pair
 from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.evaluation.compare import compare
 from vprfuse.integrity.mlp import MLPMonitor
-from vprfuse.integrity.training import fused_training_set
+from vprfuse.integrity.training import train_monitor
 
 
 @pytest.fixture(scope="module")
 def monitor() -> MLPMonitor:
     train = [make_pair("office-train", c, seed=1, length_m=40.0, descriptor="hog") for c in ("normal", "adverse")]
-    feats, labels, _ = fused_training_set([(p.reference, p.query, p.tolerance_m) for p in train], layouts=("192",))
-    groups = np.concatenate([np.full(len(p.query), i) for i, p in enumerate(train)])
-    return MLPMonitor(alpha=10.0, lr=1e-4, epochs=15, seed=0, progress=False).fit(feats["192"], labels, groups=groups)
+    pairs = [(p.reference, p.query, p.tolerance_m) for p in train]
+    # the paper's MLP on 192 features, with a larger learning rate for these short routes
+    mon, _ = train_monitor(pairs, preset="paper", alpha=10.0, epochs=15, mlp_params={"lr": 1e-4}, progress=False)
+    return mon
 
 
 @pytest.mark.parametrize("seed", [2, 3])

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from vprfuse import __version__
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, MonitorFileError, VprfuseError
 
 _BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 
@@ -115,6 +115,10 @@ def _tolerance(args: argparse.Namespace, *traverses) -> float:
     raise VprfuseError("--tolerance is required (the traverses do not record one), e.g. --tolerance 1.0")
 
 
+#: ``--baseline NAME=FILE``: the monitor kind each baseline gate needs.
+_BASELINE_KINDS = {"svm": "svm", "np": "threshold", "nr": "threshold"}
+
+
 def _monitors(args: argparse.Namespace) -> dict[str, Any]:
     from vprfuse.integrity.monitor import load_monitor
 
@@ -124,11 +128,17 @@ def _monitors(args: argparse.Namespace) -> dict[str, Any]:
     monitors = {"monitor": load_monitor(p)}
     for spec in getattr(args, "baseline", None) or []:
         name, sep, path = spec.partition("=")
-        if not sep or name not in ("svm", "np", "nr"):
-            raise VprfuseError(f"--baseline {spec!r}: expected NAME=PATH with NAME one of svm, np, nr")
+        if not sep or name not in _BASELINE_KINDS:
+            raise ConfigError(f"--baseline {spec!r}: expected NAME=PATH with NAME one of svm, np, nr")
         if not Path(path).exists():
             raise VprfuseError(f"{path}: baseline monitor file not found")
-        monitors[name] = load_monitor(path)
+        mon = load_monitor(path)
+        if mon.kind != _BASELINE_KINDS[name]:
+            raise MonitorFileError(
+                f"{path}: field 'kind' is {mon.kind!r}, but --baseline {name}= needs a {_BASELINE_KINDS[name]!r} "
+                f"monitor (vprfuse train --kind {_BASELINE_KINDS[name]})"
+            )
+        monitors[name] = mon
     return monitors
 
 
@@ -154,7 +164,9 @@ def _observe(args: argparse.Namespace):
     qry = _load_traverse(args.query, args, "query")
     if ref.gt_xyyaw is None:
         raise VprfuseError(f"{args.reference}: the reference has no ground-truth poses; extract it with --gt-topic")
-    return observe(ref, qry, _monitors(args), _tolerance(args, qry, ref), progress=True)
+    monitors = _monitors(args)
+    allow = getattr(args, "allow_unrecorded_monitor", False)
+    return observe(ref, qry, monitors, _tolerance(args, qry, ref), progress=True, allow_unrecorded=allow)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -186,27 +198,59 @@ def cmd_extract(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from vprfuse.integrity.training import train_monitor
+    from vprfuse.integrity.training import train_monitor, training_set
 
     out = Path(args.out)
     _check_out_file(out, args.force)
-    pairs = []
-    tols = args.tolerance or []
+    tols, envs = args.tolerance or [], args.env or []
     if tols and len(tols) not in (1, len(args.pair)):
-        raise VprfuseError(f"--tolerance: give one value, or one per --pair ({len(args.pair)}), got {len(tols)}")
+        raise ConfigError(f"--tolerance: give one value, or one per --pair ({len(args.pair)}), got {len(tols)}")
+    if envs and len(envs) != len(args.pair):
+        raise ConfigError(f"--env: give one environment per --pair ({len(args.pair)}), got {len(envs)}")
+    auto_only = (args.target_precision, args.min_inlier_share)
+    if args.kind != "mlp" and (args.preset != "auto" or any(v is not None for v in auto_only)):
+        raise ConfigError(f"--preset, --target-precision and --min-inlier-share apply to --kind mlp, not {args.kind}")
+    layouts = _split_list(args.layout, str, "--layout")
+    alphas = _split_list(args.alpha, float, "--alpha")
+    epochs = _split_list(args.epochs, int, "--epochs")
+    pairs = []
     for i, (ref, qry) in enumerate(args.pair):
         r = _load_traverse(ref, args, "reference")
         q = _load_traverse(qry, args, "query")
         tol = tols[i if len(tols) > 1 else 0] if tols else q.metadata.get("tolerance_m")
         if not tol:
-            raise VprfuseError(f"--tolerance is required for pair {ref} {qry} (the traverses do not record one)")
+            raise ConfigError(f"--tolerance is required for pair {ref} {qry} (the traverses do not record one)")
         pairs.append((r, q, float(tol)))
-    monitor, summary = train_monitor(
-        pairs, kind=args.kind, layout=args.layout, alpha=args.alpha, epochs=args.epochs, seed=args.seed
+    ts = training_set(pairs, envs or None, progress=True)
+    monitor, report = train_monitor(
+        ts,
+        kind=args.kind,
+        preset=args.preset,
+        layout=layouts,
+        alpha=alphas,
+        epochs=epochs,
+        target_precision=args.target_precision,
+        min_inlier_share=args.min_inlier_share,
+        calibration=args.calibration,
+        seed=args.seed,
     )
     monitor.save(out)
-    print(f"wrote {out}: {summary}")
+    print(report)
+    print(f"wrote {out}")
     return 0
+
+
+def _split_list(text: str | None, kind: type, flag: str) -> tuple | None:
+    """``"192,48"`` -> ``("192", "48")`` (values converted by ``kind``); None stays None."""
+    if text is None:
+        return None
+    try:
+        values = tuple(kind(v.strip()) for v in str(text).split(",") if v.strip())
+    except ValueError:
+        raise ConfigError(f"{flag}: expected a comma-separated list of {kind.__name__} values, got {text!r}") from None
+    if not values:
+        raise ConfigError(f"{flag}: empty list")
+    return values
 
 
 def cmd_smooth(args: argparse.Namespace) -> int:
@@ -326,6 +370,11 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=("smooth", "causal"), default="smooth", help="batch smoothing or causal")
     p.add_argument("--out", required=True, help="output directory (must not exist unless --force)")
     p.add_argument("--force", action="store_true", help="replace an existing output directory")
+    p.add_argument(
+        "--allow-unrecorded-monitor",
+        action="store_true",
+        help="accept a monitor file without a record of the descriptor it was trained on",
+    )
     _add_topic_flags(p)
 
 
@@ -364,10 +413,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--tolerance", type=float, action="append", help="tolerance in m: one for all pairs or one per --pair, in order"
     )
+    p.add_argument(
+        "--env",
+        action="append",
+        metavar="NAME",
+        help="environment of each --pair, in order: model selection then holds out one environment at a time",
+    )
     p.add_argument("--kind", choices=("mlp", "svm", "threshold"), default="mlp")
-    p.add_argument("--layout", choices=("192", "48"), default="192", help="MLP input: full 192 or distance-only 48")
-    p.add_argument("--alpha", type=float, default=3.0, help="weight of out-of-tolerance samples in the MLP loss")
-    p.add_argument("--epochs", type=int, default=50)
+    p.add_argument(
+        "--preset",
+        choices=("auto", "paper"),
+        default="auto",
+        help="auto (default): choose layout, alpha and epochs by held-out validation, calibrate, set the threshold "
+        "for --target-precision; paper: the paper's exact MLP (192 features, alpha 3, 50 epochs, threshold 0.5)",
+    )
+    p.add_argument(
+        "--layout",
+        help="MLP input layout(s) to consider, comma-separated: 192, 48, 48+odo, odo (default: all with auto)",
+    )
+    p.add_argument("--alpha", help="weight(s) of out-of-tolerance samples in the MLP loss, comma-separated")
+    p.add_argument("--epochs", help="training epochs to consider, comma-separated")
+    p.add_argument(
+        "--target-precision",
+        type=float,
+        help="auto: precision of accepted matches the threshold must reach on held-out data (default 0.95)",
+    )
+    p.add_argument(
+        "--min-inlier-share",
+        type=float,
+        help="auto: keep the target precision on worlds where as few as this share of VPR matches is in tolerance "
+        "(default 0.25)",
+    )
+    p.add_argument("--calibration", choices=("platt", "isotonic"), default="platt", help="auto: calibration map")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="monitor file to write (.npz)")
     p.add_argument("--force", action="store_true")

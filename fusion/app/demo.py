@@ -3,7 +3,9 @@
 1. Build the synthetic office and campus worlds (training routes and test routes, normal and adverse queries) and
    write them as bags: office as ROS1 with raw images, campus as ROS2 mcap with compressed images.
 2. Read every bag back into a traverse with HOG descriptors (``vprfuse extract``).
-3. Train the MLP monitor on the fused training pairs, plus the SVM and the N_P / N_R thresholds (``vprfuse train``).
+3. Train the MLP monitor on the fused training pairs (``vprfuse train``: layout, alpha and epochs chosen by
+   leave-one-environment-out validation, calibrated probabilities, threshold for 95 % held-out precision), plus the
+   SVM and the N_P / N_R thresholds.
 4. Compare every localization policy on each test pair (``vprfuse compare``) and run the paper's Experiments 1
    and 2; print the tables and write ``report.md``.
 """
@@ -16,14 +18,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from tqdm import tqdm
 
 from vprfuse.fusion.app.outputs import atomic_output_dir, estimate_xy, write_json
 from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, markdown_table
 
 DESCRIPTOR = "hog"
-ALPHA = 10.0
 HEADLINE_SET = "campus-adverse"
 HEADLINE_POLICIES = ("ungated", "gated", "gated+cauchy", "hoq-reference")
 TEST_SETS = (("office", "normal"), ("office", "adverse"), ("campus", "normal"), ("campus", "adverse"))
@@ -88,14 +88,11 @@ def run_demo(
         experiment_2,
         format_markdown,
     )
-    from vprfuse.integrity.mlp import MLPMonitor
-    from vprfuse.integrity.svm import SVMMonitor
-    from vprfuse.integrity.thresholds import calibrate_naive_thresholds
-    from vprfuse.integrity.training import fused_training_set
+    from vprfuse.integrity.training import train_monitor, training_set
 
     t_start = time.perf_counter()
     length_m = 40.0 if quick else None
-    epochs = 5 if quick else 40
+    epochs = 3 if quick else None
     iterations = 5 if quick else 25
     with atomic_output_dir(out_dir, force=force) as tmp:
         # 1. worlds -> bags
@@ -146,20 +143,19 @@ def run_demo(
             qry = extract(root / entry["query"], worlds[preset]["topics"], tol)
             pairs[(preset, entry["condition"])] = (ref, qry, tol)
 
-        # 3. monitors
-        _log(f"[3/4] training the MLP monitor ({epochs} epochs) on the fused training pairs, the SVM and thresholds")
+        # 3. monitors: one training entry point (what 'vprfuse train' runs); the MLP is chosen, calibrated and given
+        # its operating point by leave-one-environment-out validation, the baselines are fitted on the same matches
+        _log("[3/4] training the monitor (model selection over held-out environments), the SVM and thresholds")
         train = [pairs[k] for k in TRAIN_SETS]
-        feats, labels, _ = fused_training_set(train, layouts=("192", "svm", "distance"), progress=progress)
-        groups = np.concatenate([np.full(len(q), i) for i, (_, q, _) in enumerate(train)])
-        # alpha weights out-of-tolerance samples in the loss (the paper's Eq. 1). The paper tuned it per descriptor
-        # (3, 6, 35); for HOG on these worlds 10 trades recall for precision, which matters more when fixes are dense:
-        # on the test sets precision rose from 0.89 to 0.94 (office adverse) against alpha = 3.
-        mlp = MLPMonitor(layout="192", alpha=ALPHA, epochs=epochs, seed=seed, progress=progress)
-        mlp.fit(feats["192"], labels, groups=groups)
-        svm = SVMMonitor().fit(feats["svm"], labels)
-        cal = calibrate_naive_thresholds(feats["distance"][:, 0], labels, mlp.predict(feats["192"]))
-        thresholds = cal.monitors(strict=False)
-        n_p, n_r = thresholds["n_p"], thresholds["n_r"]
+        ts = training_set(train, environments=[preset.split("-")[0] for preset, _ in TRAIN_SETS], progress=progress)
+        quick_kw = {"epochs": epochs, "alpha": 1.0} if quick else {}
+        mlp, report = train_monitor(ts, "mlp", seed=seed, progress=progress, **quick_kw)
+        _log(str(report))
+        svm, _ = train_monitor(ts, "svm", progress=progress)
+        n_p, np_report = train_monitor(ts, "np", reference=mlp, progress=progress)
+        n_r, _ = train_monitor(ts, "nr", reference=mlp, progress=progress)
+        cal = np_report.naive
+        labels = ts.labels
         mon_dir = tmp / "monitors"
         mon_dir.mkdir()
         for name, m in (("mlp", mlp), ("svm", svm), ("np", n_p), ("nr", n_r)):
@@ -168,8 +164,11 @@ def run_demo(
         train_info = {
             "samples": int(len(labels)),
             "in_tolerance_share": float(labels.mean()),
-            "epochs": epochs,
-            "alpha": ALPHA,
+            "epochs": mlp.epochs,
+            "alpha": mlp.alpha,
+            "layout": mlp.layout,
+            "threshold": float(mlp.threshold),
+            "selection": report.to_dict(),
             "n_p": float(cal.n_p),
             "n_r": float(cal.n_r),
             "final_loss": float(mlp.history_["loss"][-1]) if mlp.history_.get("loss") else None,

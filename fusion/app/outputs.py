@@ -225,7 +225,13 @@ def write_comparison(
             plots.plot_error_cdf(figs / "error_cdf.png", errs, obs.tolerance_m)
             if obs.probability is not None and "oracle" in obs.verdicts:
                 others = {k: v for k, v in obs.verdicts.items() if k in ("svm", "np", "nr")}
-                plots.plot_precision_recall(figs / "monitor_pr.png", obs.probability, obs.verdicts["oracle"], others)
+                labels = obs.verdicts["oracle"]
+                plots.plot_precision_recall(
+                    figs / "monitor_pr.png", obs.probability, labels, others, accepted=obs.verdicts.get("monitor")
+                )
+                plots.plot_reliability(
+                    figs / "monitor_reliability.png", {"monitor on this query": (obs.probability, labels)}
+                )
     return Path(out_dir)
 
 

@@ -1,4 +1,5 @@
-"""Figures for a localization run: error along the path, trajectories, error CDFs, the monitor's PR curve.
+"""Figures for a localization run: error along the path, trajectories, error CDFs, the monitor's PR curve and
+reliability diagram.
 
 Every function draws on a fresh figure and writes a PNG (atomically); none needs a display (matplotlib falls back
 to Agg without one, and the Makefile sets ``MPLBACKEND=Agg``). Importing this module does not change the backend,
@@ -105,47 +106,67 @@ def plot_error_cdf(
     return _save(fig, path)
 
 
-def precision_recall_curve(probability: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Precision and recall of accepting matches with ``probability >= t`` over every distinct threshold t.
-
-    Returns ``(precision, recall, thresholds)``, ordered by decreasing threshold; recall is TP / (all in-tolerance).
-    """
-    p = np.asarray(probability, float)
-    y = np.asarray(labels).astype(bool)
-    order = np.argsort(-p, kind="stable")
-    tp = np.cumsum(y[order])
-    k = np.arange(1, len(p) + 1)
-    last = np.r_[p[order][1:] != p[order][:-1], True]
-    precision = tp[last] / k[last]
-    recall = tp[last] / max(int(y.sum()), 1)
-    return precision, recall, p[order][last]
-
-
 def plot_precision_recall(
     path: str | os.PathLike[str],
     probability: np.ndarray,
     labels: np.ndarray,
     operating_points: Mapping[str, np.ndarray] | None = None,
-    threshold: float = 0.5,
+    accepted: np.ndarray | None = None,
     title: str = "Integrity monitor: precision–recall of accepted matches",
 ) -> Path:
-    """The primary monitor's PR curve over its threshold, its operating point, and other gates as points."""
+    """The primary monitor's PR curve over its threshold, its operating point, and other gates as points.
+
+    ``accepted`` is the monitor's own verdicts (its operating point); default ``probability >= 0.5``.
+    """
+    from vprfuse.integrity.precision_recall import precision_recall_curve  # lazy: keeps this module light
+
     y = np.asarray(labels).astype(bool)
-    prec, rec, _ = precision_recall_curve(probability, y)
+    curve = precision_recall_curve(probability, y)
+    prec, rec = curve.precision, curve.recall
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
     ax.plot(rec, prec, color="C0", label="monitor (threshold sweep)")
-    acc = np.asarray(probability) >= threshold
-    ax.plot(*_point(acc, y), "o", color="C0", ms=8, label=f"monitor @ {threshold:g}")
+    acc = np.asarray(probability) >= 0.5 if accepted is None else np.asarray(accepted, bool)
+    ax.plot(*_point(acc, y), "o", color="C0", ms=8, label="monitor (its threshold)")
     ax.axhline(y.mean() if len(y) else 0, color="0.5", ls=":", label="accept all (VPR)")
-    for i, (name, accepted) in enumerate((operating_points or {}).items()):
-        ax.plot(*_point(np.asarray(accepted, bool), y), "s", color=f"C{i + 1}", ms=7, label=name)
+    for i, (name, gate) in enumerate((operating_points or {}).items()):
+        ax.plot(*_point(np.asarray(gate, bool), y), "s", color=f"C{i + 1}", ms=7, label=name)
     ax.set_xlabel("recall (accepted in-tolerance / all in-tolerance)")
     ax.set_ylabel("precision (in-tolerance / accepted)")
     ax.set_xlim(0, 1.02)
-    ax.set_ylim(max(0.0, min(prec.min(initial=1.0), y.mean() if len(y) else 1.0) - 0.05), 1.01)
+    low = np.nanmin(prec, initial=1.0) if prec.size else 1.0
+    ax.set_ylim(max(0.0, min(low, y.mean() if len(y) else 1.0) - 0.05), 1.01)
     ax.set_title(title, fontsize=10)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="lower left")
+    return _save(fig, path)
+
+
+def plot_reliability(
+    path: str | os.PathLike[str],
+    curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    n_bins: int = 10,
+    title: str = "Integrity monitor: reliability of P(in tolerance)",
+) -> Path:
+    """Reliability diagram: observed in-tolerance share per bin of predicted probability, one line per entry.
+
+    ``curves`` maps a label to ``(probability, labels)``; each label shows its expected calibration error.
+    """
+    from vprfuse.integrity.calibration import expected_calibration_error, reliability_curve
+
+    fig, ax = plt.subplots(figsize=(5.0, 5.0))
+    ax.plot([0, 1], [0, 1], color="0.5", ls=":", label="perfectly calibrated")
+    for color, (name, (p, y)) in zip(_colors(len(curves)), curves.items(), strict=True):
+        conf, freq, count = reliability_curve(p, y, n_bins)
+        full = count > 0
+        ece = expected_calibration_error(p, y, n_bins)
+        ax.plot(conf[full], freq[full], "o-", color=color, ms=4, label=f"{name} (ECE {ece:.3f})")
+    ax.set_xlabel("predicted P(in tolerance)")
+    ax.set_ylabel("observed in-tolerance share")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
     return _save(fig, path)
 
 
@@ -157,7 +178,7 @@ def _colors(n: int) -> list:
 
 def _point(accepted: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """(recall, precision) of accepting ``accepted`` against labels ``y``; NaN (not drawn) where undefined."""
-    from vprfuse.integrity.evaluation import acceptance_metrics  # lazy: that module loads torch
+    from vprfuse.integrity.precision_recall import acceptance_metrics
 
     m = acceptance_metrics(accepted, y)
     return m["recall"], m["precision"]

@@ -10,9 +10,9 @@ import numpy as np
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import VprfuseError
 from vprfuse.fusion.core.observations import VPRObservations
-from vprfuse.integrity.matching import ground_truth, match
+from vprfuse.integrity.matching import ground_truth
 from vprfuse.integrity.monitor import Monitor
-from vprfuse.integrity.training import check_monitor_fits, check_pair
+from vprfuse.integrity.training import check_monitor_fits, check_pair, pair_features
 
 #: The verdict key of the primary monitor (the one whose probability drives the soft policies).
 PRIMARY = "monitor"
@@ -60,6 +60,7 @@ def observe(
     metadata: Mapping[str, Any] | None = None,
     max_elements: int = 2**24,
     progress: bool = False,
+    allow_unrecorded: bool = False,
 ) -> VPRObservations:
     """Match every query frame against the reference and record what each monitor says of the match.
 
@@ -81,13 +82,16 @@ def observe(
         Merged into the observations' metadata.
     max_elements : int
         Bound on distance-matrix elements held at once during matching.
+    allow_unrecorded : bool
+        Accept monitors without a record of the descriptor they were trained on (refused by default where the
+        query names its descriptor, :func:`~vprfuse.integrity.training.check_monitor_fits`).
     """
     check_pair(reference, query, need_query_gt=False)
     for name, mon in monitors.items():
         if mon is not None:
-            check_monitor_fits(mon, query, name=f"{name} monitor")
+            check_monitor_fits(mon, query, name=f"{name} monitor", allow_unrecorded=allow_unrecorded)
     layouts = tuple(sorted({m.layout for m in monitors.values() if m is not None} | {"distance"}))
-    m = match(query.descriptors, reference.descriptors, layouts=layouts, max_elements=max_elements, progress=progress)
+    m = pair_features(reference, query, tolerance_m, layouts, max_elements=max_elements, progress=progress)
     verdicts = {"vpr": np.ones(len(query), dtype=bool)}
     for name, mon in monitors.items():
         verdicts[name] = accept(mon, m.features, m.match_distance, comparison)
