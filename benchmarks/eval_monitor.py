@@ -1,6 +1,7 @@
 """The integrity monitor on worlds it was and was not trained on: ranking, PR curve, operating point, calibration.
 
-``python -m benchmarks.eval_monitor [--quick] [--out DIR] [--no-nordland] [--paper] [--seed N]``
+``python -m benchmarks.eval_monitor [--quick] [--out DIR] [--no-nordland] [--paper] [--novelty] [--seed N]
+[--calibration isotonic] [--min-inlier-share S]``
 
 Monitors, all from :func:`vprfuse.train_monitor` (HOG descriptors, as the demo):
 
@@ -80,7 +81,8 @@ def score_set(monitor: Any, pair: tuple[Any, Any, float]) -> dict[str, Any]:
     # the curve ends at accept-all (recall 1, precision = the in-tolerance share): compare the points before it
     low = (curve.recall >= 0.05) & (curve.recall <= 0.95)
     base = float(y.mean())
-    op = acceptance_metrics(monitor.predict(X), y)
+    accepted = monitor.predict(X)
+    op = acceptance_metrics(accepted, y)
     paper = acceptance_metrics(raw >= 0.5, y)
     return {
         "n": int(y.size),
@@ -94,6 +96,7 @@ def score_set(monitor: Any, pair: tuple[Any, Any, float]) -> dict[str, Any]:
         "ece_cal": expected_calibration_error(prob, y),
         "prob": prob,
         "raw": raw,
+        "accepted": accepted,
         "labels": y,
     }
 
@@ -114,9 +117,14 @@ def print_tables(name: str, monitor: Any, report: Any, rows: dict[str, dict[str,
             f"| {s} | {r['n']} | {_f(r['in_tol'])} | {_f(r['ap'])} | {_f(r['ap_distance'])} | "
             f"{above} ({_f(r['min_precision'])}) |"
         )
+    rule = (
+        f"target precision {cal['target_precision']:g} down to in-tolerance share {cal['min_inlier_share']:g}"
+        if cal
+        else "the paper's rule"
+    )
     print(
-        f"\nOperating point (target precision {cal.get('target_precision', 0.5):g}, threshold "
-        f"{monitor.threshold:.3f}) beside the paper's rule (raw output >= 0.5); precision / recall / accepted share:\n"
+        f"\nOperating point ({rule}, threshold {monitor.threshold:.3f}) beside the paper's rule (raw output >= 0.5); "
+        "precision / recall / accepted share:\n"
     )
     print("| test set | default P | default R | default accepted | paper-0.5 P | paper-0.5 R | paper-0.5 accepted |")
     print("|---|---|---|---|---|---|---|")
@@ -136,17 +144,62 @@ def print_tables(name: str, monitor: Any, report: Any, rows: dict[str, dict[str,
 
 
 def write_figures(out: Path, name: str, rows: dict[str, dict[str, Any]]) -> None:
+    """PR curve per test set; one reliability diagram (raw vs calibrated) over the synthetic sets and Nordland."""
     from vprfuse.fusion.app import plots
 
     out.mkdir(parents=True, exist_ok=True)
     for s, r in rows.items():
-        plots.plot_precision_recall(out / f"{name}_{s}_pr.png", r["prob"], r["labels"], title=f"{name} on {s}")
-    plots.plot_reliability(
-        out / f"{name}_reliability.png",
-        {f"{s} raw": (r["raw"], r["labels"]) for s, r in rows.items()}
-        | {f"{s} calibrated": (r["prob"], r["labels"]) for s, r in rows.items()},
-        title=f"{name}: reliability on its test sets",
-    )
+        plots.plot_precision_recall(
+            out / f"{name}_{s}_pr.png", r["prob"], r["labels"], accepted=r["accepted"], title=f"{name} on {s}"
+        )
+    groups = {"synthetic test sets": [r for s, r in rows.items() if s != "nordland"]}
+    groups["nordland"] = [rows["nordland"]] if "nordland" in rows else []
+    curves = {}
+    for label, group in groups.items():
+        if group:
+            y = np.concatenate([r["labels"] for r in group])
+            curves[f"{label}, raw"] = (np.concatenate([r["raw"] for r in group]), y)
+            curves[f"{label}, calibrated"] = (np.concatenate([r["prob"] for r in group]), y)
+    plots.plot_reliability(out / f"{name}_reliability.png", curves, title=f"{name}: reliability on unseen routes")
+
+
+def novelty_weight(train_X: np.ndarray):
+    """A shift guard that was measured and not adopted (docs/monitor.md): ``w = exp(-max(0, m2 / q99 - 1))``.
+
+    ``m2`` is the squared Mahalanobis distance of a standardised row to the training rows (Ledoit-Wolf covariance),
+    ``q99`` its 99th percentile on the training rows; the monitor's probability would be multiplied by ``w``.
+    """
+    from sklearn.covariance import LedoitWolf
+
+    mu, sd = train_X.mean(0), train_X.std(0)
+    sd[sd < 1e-12] = 1.0
+    lw = LedoitWolf().fit((train_X - mu) / sd)
+
+    def m2(X: np.ndarray) -> np.ndarray:
+        z = (X - mu) / sd - lw.location_
+        return np.einsum("ij,jk,ik->i", z, lw.precision_, z)
+
+    q99 = np.quantile(m2(train_X), 0.99)
+    return lambda X: np.exp(-np.maximum(0.0, m2(X) / q99 - 1.0))
+
+
+def novelty_table(ts: Any, test_sets: dict[str, Any], seed: int, kw: dict[str, Any]) -> None:
+    """Operating point and ECE with and without the novelty shrink, for the odo and 48+odo layouts."""
+    print("\n## Shift guard (measured, not adopted): probability x novelty weight, same threshold\n")
+    print("| layout | test set | mean weight | P / R / ECE plain | P / R / ECE with the weight |")
+    print("|---|---|---|---|---|")
+    for layout in ("odo", "48+odo"):
+        monitor, _ = vprfuse.train_monitor(ts, layout=layout, seed=seed, progress=False, **kw)
+        weight = novelty_weight(ts.features(layout))
+        for name, pair in test_sets.items():
+            lm = label_pair(*pair, layouts=(layout,))
+            X, y = lm.matches.features[layout], lm.labels
+            p, w = monitor.predict_proba(X), weight(X)
+            cells = []
+            for q in (p, p * w):
+                m = acceptance_metrics(q >= monitor.threshold, y)
+                cells.append(f"{_f(m['precision'])} / {_f(m['recall'])} / {_f(expected_calibration_error(q, y))}")
+            print(f"| {layout} | {name} | {_f(float(w.mean()), 2)} | {cells[0]} | {cells[1]} |")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -155,10 +208,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-nordland", action="store_true")
     ap.add_argument("--paper", action="store_true", help="also the paper preset on the demo's training pairs")
+    ap.add_argument("--novelty", action="store_true", help="also measure the shift guard that was not adopted")
+    ap.add_argument("--calibration", choices=("platt", "isotonic"), default="platt", help="the auto monitors' map")
+    ap.add_argument(
+        "--min-inlier-share", type=float, help="the auto monitors' operating-point share (1 = no reweighting)"
+    )
     ap.add_argument("--out", type=Path, help="folder for PR curves and reliability diagrams")
     args = ap.parse_args(argv)
     length = 60.0 if args.quick else None
-    kw = {"epochs": 2, "alpha": 1.0} if args.quick else {}
+    kw: dict[str, Any] = {"epochs": 2, "alpha": 1.0} if args.quick else {}
+    kw |= {"calibration": args.calibration, "min_inlier_share": args.min_inlier_share}
     train = demo_pairs(TRAIN, args.seed, length)
     test = demo_pairs(TEST, args.seed, length)
     env = {k: k.split("-", 1)[0] for k in train}
@@ -180,12 +239,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\nNordland skipped: {exc}")
     unseen = {"nordland": nord["nordland"]} if nord else {}
     run("default", list(train), test | unseen)
+    if args.novelty:
+        ts_all = training_set(list(train.values()), [env[k] for k in train])
+        novelty_table(ts_all, test | unseen, args.seed, kw)
     office = {k: v for k, v in test.items() if k.startswith("office")}
     campus = {k: v for k, v in test.items() if k.startswith("campus")}
     run("office-only", [k for k in train if k.startswith("office")], campus | office)
     run("campus-only", [k for k in train if k.startswith("campus")], office | campus)
     if args.paper:
-        run("paper", list(train), test, preset="paper")
+        run("paper", list(train), test | unseen, preset="paper", calibration="platt", min_inlier_share=None)
     if nord:
         ts = training_set([nord["nordland-train"]])
         monitor, report = vprfuse.train_monitor(ts, seed=args.seed, progress=False, **kw)

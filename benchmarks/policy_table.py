@@ -19,6 +19,7 @@ from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.core.policies import available_policies
 from vprfuse.fusion.evaluation.compare import markdown_table, run_policy
 from vprfuse.integrity.monitor import load_monitor
+from vprfuse.integrity.precision_recall import acceptance_metrics
 
 COLUMNS = (
     "along_track_mean_m",
@@ -63,10 +64,10 @@ def main(argv: list[str] | None = None) -> int:
             if not p.startswith("ekf-") and p not in CAUSAL_SKIP:
                 rows[f"{p} (causal)"] = run_policy(obs, p, mode="causal").metrics
         oracle = obs.verdicts["oracle"]
-        acc = obs.verdicts["monitor"]
+        m = acceptance_metrics(obs.verdicts["monitor"], oracle)
         print(
             f"\n### {name}: {len(obs)} frames, VPR in tolerance {oracle.mean():.1%}, monitor accepts "
-            f"{acc.mean():.1%} with precision {oracle[acc].mean():.1%} and recall {acc[oracle].mean():.1%}\n"
+            f"{m['accepted_fraction']:.1%} with precision {m['precision']:.1%} and recall {m['recall']:.1%}\n"
         )
         print(markdown_table(rows, COLUMNS))
     return 0

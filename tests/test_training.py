@@ -118,7 +118,7 @@ def test_threshold_for_a_lower_inlier_share_keeps_the_precision_on_a_harder_worl
     assert acceptance_metrics(s_hard >= robust.threshold, y_hard)["precision"] > 0.94
 
 
-# --- the auto preset ---------------------------------------------------------------------------------------------------
+# --- the auto preset -------------------------------------------------------------------------------------------------
 def test_selection_records_every_candidate_and_the_choice_in_the_file(auto_monitor, tmp_path):
     mon, report = auto_monitor
     assert report.folds.startswith("leave one environment out")

@@ -124,14 +124,14 @@ def _monitors(args: argparse.Namespace) -> dict[str, Any]:
 
     p = Path(args.monitor)
     if not p.exists():
-        raise VprfuseError(f"{p}: monitor file not found; train one with 'vprfuse train'")
+        raise MonitorFileError(f"{p}: monitor file not found; train one with 'vprfuse train'")
     monitors = {"monitor": load_monitor(p)}
     for spec in getattr(args, "baseline", None) or []:
         name, sep, path = spec.partition("=")
         if not sep or name not in _BASELINE_KINDS:
             raise ConfigError(f"--baseline {spec!r}: expected NAME=PATH with NAME one of svm, np, nr")
         if not Path(path).exists():
-            raise VprfuseError(f"{path}: baseline monitor file not found")
+            raise MonitorFileError(f"{path}: baseline monitor file not found")
         mon = load_monitor(path)
         if mon.kind != _BASELINE_KINDS[name]:
             raise MonitorFileError(

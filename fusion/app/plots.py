@@ -146,10 +146,12 @@ def plot_reliability(
     curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
     n_bins: int = 10,
     title: str = "Integrity monitor: reliability of P(in tolerance)",
+    min_count: int = 20,
 ) -> Path:
     """Reliability diagram: observed in-tolerance share per bin of predicted probability, one line per entry.
 
-    ``curves`` maps a label to ``(probability, labels)``; each label shows its expected calibration error.
+    ``curves`` maps a label to ``(probability, labels)``; each label shows its expected calibration error (over
+    every bin). Bins with fewer than ``min_count`` matches are not drawn (their share is mostly noise).
     """
     from vprfuse.integrity.calibration import expected_calibration_error, reliability_curve
 
@@ -157,7 +159,7 @@ def plot_reliability(
     ax.plot([0, 1], [0, 1], color="0.5", ls=":", label="perfectly calibrated")
     for color, (name, (p, y)) in zip(_colors(len(curves)), curves.items(), strict=True):
         conf, freq, count = reliability_curve(p, y, n_bins)
-        full = count > 0
+        full = count >= min_count
         ece = expected_calibration_error(p, y, n_bins)
         ax.plot(conf[full], freq[full], "o-", color=color, ms=4, label=f"{name} (ECE {ece:.3f})")
     ax.set_xlabel("predicted P(in tolerance)")

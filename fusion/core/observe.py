@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from vprfuse.datasets.traverse import Traverse
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, DataError
 from vprfuse.fusion.core.observations import VPRObservations
 from vprfuse.integrity.matching import ground_truth
 from vprfuse.integrity.monitor import Monitor
@@ -41,12 +41,12 @@ def accept(
     if monitor is None:
         return np.ones(n, dtype=bool)
     if comparison not in ("strict", "inclusive", "monitor"):
-        raise VprfuseError(f"argument 'comparison' must be strict, inclusive or monitor, got {comparison!r}")
+        raise ConfigError(f"argument 'comparison' must be strict, inclusive or monitor, got {comparison!r}")
     if getattr(monitor, "kind", None) == "threshold" and comparison != "monitor":
         tau = float(monitor.threshold_distance)
         return match_distance < tau if comparison == "strict" else match_distance <= tau
     if monitor.layout not in features:
-        raise VprfuseError(f"features of layout {monitor.layout!r} were not computed for this set")
+        raise DataError(f"features of layout {monitor.layout!r} were not computed for this set")
     return np.asarray(monitor.predict(features[monitor.layout]), dtype=bool)
 
 
