@@ -28,7 +28,6 @@ _EXPORTS = {
     "training_set": "vprfuse.integrity.training",
     "Calibration": "vprfuse.integrity.calibration",
     "expected_calibration_error": "vprfuse.integrity.calibration",
-    "fused_training_set": "vprfuse.integrity.training",
     "label_pair": "vprfuse.integrity.training",
     "train_monitor": "vprfuse.integrity.training",
     "acceptance_metrics": "vprfuse.integrity.precision_recall",

@@ -27,7 +27,7 @@ import numpy as np
 
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import ConfigError, DataError, MonitorFileError
-from vprfuse.integrity.consistency import SEQUENCE_LAYOUTS, add_sequence_layouts, descriptor_layouts
+from vprfuse.integrity.consistency import add_sequence_layouts, descriptor_layouts
 from vprfuse.integrity.matching import VPRMatches, ground_truth, match
 from vprfuse.integrity.precision_recall import acceptance_metrics
 
@@ -42,7 +42,6 @@ __all__ = [
     "check_monitor_fits",
     "check_pair",
     "descriptor_context",
-    "fused_training_set",
     "label_pair",
     "train_monitor",
     "training_set",
@@ -206,17 +205,6 @@ def training_set(
         raise ConfigError(f"training: {len(environments)} environment tags for {len(pairs)} pairs; give one per pair")
     per_pair = [label_pair(r, q, tol, layouts, max_elements, progress) for r, q, tol in pairs]
     return TrainingSet(pairs, per_pair, [None if e is None else str(e) for e in environments])
-
-
-def fused_training_set(
-    pairs: Sequence[tuple[Traverse, Traverse, float]],
-    layouts: Sequence[str] = ("192",),
-    max_elements: int = 2**24,
-    progress: bool = False,
-) -> tuple[dict[str, np.ndarray], np.ndarray, list[LabelledMatches]]:
-    """The stacked features (one matrix per layout), labels and per-pair matches of several pairs."""
-    ts = training_set(pairs, layouts=layouts, max_elements=max_elements, progress=progress)
-    return {k: ts.features(k) for k in layouts}, ts.labels, ts.per_pair
 
 
 @dataclass
@@ -474,8 +462,3 @@ def check_monitor_fits(monitor: Any, traverse: Traverse, name: str = "monitor", 
     recorded = ctx.get("layout")
     if recorded and recorded != monitor.layout:
         raise MonitorFileError(f"{name}: reads layout {monitor.layout!r} but records training on {recorded!r}")
-
-
-def sequence_layouts_needed(monitors: Sequence[Any]) -> bool:
-    """Whether any of ``monitors`` reads an odometry-consistency layout."""
-    return any(m is not None and m.layout in SEQUENCE_LAYOUTS for m in monitors)
