@@ -327,6 +327,11 @@ def train_monitor(
         raise ConfigError(f"training: kind must be one of {', '.join(KINDS)}; got {kind!r}")
     if preset not in PRESETS:
         raise ConfigError(f"training: preset must be one of {', '.join(PRESETS)}; got {preset!r}")
+    mlp_only = {"layout": layout, "alpha": alpha, "epochs": epochs, "target_precision": target_precision}
+    mlp_only |= {"min_inlier_share": min_inlier_share, "mlp_params": mlp_params}
+    given = [k for k, v in mlp_only.items() if v is not None]
+    if kind != "mlp" and given:
+        raise ConfigError(f"training: {', '.join(given)} apply to kind 'mlp', not {kind!r}")
     ts = pairs if isinstance(pairs, TrainingSet) else training_set(pairs, environments, progress=progress)
     labels = ts.labels
     check_training_labels(labels)

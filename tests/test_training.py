@@ -161,6 +161,8 @@ def test_paper_preset_is_the_papers_configuration(small_set):
     assert mon.layout == "192" and mon.threshold == 0.5 and mon.calibration_ is None and not report.candidates
     with pytest.raises(ConfigError, match="auto"):
         train_monitor(small_set, preset="paper", target_precision=0.9, progress=False)
+    with pytest.raises(ConfigError, match="apply to kind 'mlp'"):
+        train_monitor(small_set, "svm", layout="48", progress=False)
 
 
 # --- refusals and provenance -----------------------------------------------------------------------------------------
