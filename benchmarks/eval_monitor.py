@@ -112,7 +112,8 @@ def print_tables(name: str, monitor: Any, report: Any, rows: dict[str, dict[str,
     print("| test set | frames | in tol | AP monitor | AP distance | PR above accept-all (min P at R 0.05-0.95) |")
     print("|---|---|---|---|---|---|")
     for s, r in rows.items():
-        above = "yes" if r["min_precision"] >= r["in_tol"] else "NO"
+        mp = r["min_precision"]
+        above = "n/a (no curve point there)" if not math.isfinite(mp) else "yes" if mp >= r["in_tol"] else "NO"
         print(
             f"| {s} | {r['n']} | {_f(r['in_tol'])} | {_f(r['ap'])} | {_f(r['ap_distance'])} | "
             f"{above} ({_f(r['min_precision'])}) |"
