@@ -62,6 +62,18 @@ def _number(kind: type, lo: float, hi: float, unit: str = "", lo_open: bool = Fa
     return parse
 
 
+def _list_of(item: Callable[[str], Any]) -> Callable[[str], tuple]:
+    """An argparse ``type`` for a comma-separated list, each value parsed by ``item``."""
+
+    def parse(text: str) -> tuple:
+        values = tuple(item(v.strip()) for v in text.split(",") if v.strip())
+        if not values:
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}")
+        return values
+
+    return parse
+
+
 _tolerance_type = _number(float, *TOLERANCE_RANGE_M, " m")
 _SEED = _number(int, 0, 2**32 - 1)
 
@@ -172,7 +184,7 @@ def _monitors(args: argparse.Namespace) -> dict[str, Any]:
     for spec in getattr(args, "baseline", None) or []:
         name, sep, path = spec.partition("=")
         if not sep or name not in ("svm", "np", "nr"):
-            raise VprfuseError(f"--baseline {spec!r}: expected NAME=PATH with NAME one of svm, np, nr")
+            raise ConfigError(f"--baseline {spec!r}: expected NAME=PATH with NAME one of svm, np, nr")
         baselines[name] = path
     return load_monitors(args.monitor, baselines)
 
@@ -205,7 +217,8 @@ def _observe(args: argparse.Namespace):
     reason = unscorable_reason(qry.odometer_m, qry.gt_xyyaw is not None)
     if reason and not args.allow_unscored:
         raise VprfuseError(f"{args.query}: {reason}; pass --allow-unscored to localize it anyway")
-    return observe(ref, qry, monitors, tol, progress=True)
+    allow = getattr(args, "allow_unrecorded_monitor", False)
+    return observe(ref, qry, monitors, tol, progress=True, allow_unrecorded=allow)
 
 
 def _report_unscored(args: argparse.Namespace, reasons: dict[str, str | None]) -> int:
@@ -255,26 +268,43 @@ def cmd_extract(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from vprfuse.fileio import atomic_file
-    from vprfuse.integrity.training import train_monitor
+    from vprfuse.integrity.training import train_monitor, training_set
 
     out = _check_out_file(args, "monitor")
-    pairs = []
-    tols = args.tolerance or []
+    tols, envs = args.tolerance or [], args.env or []
     if tols and len(tols) not in (1, len(args.pair)):
-        raise VprfuseError(f"--tolerance: give one value, or one per --pair ({len(args.pair)}), got {len(tols)}")
+        raise ConfigError(f"--tolerance: give one value, or one per --pair ({len(args.pair)}), got {len(tols)}")
+    if envs and len(envs) != len(args.pair):
+        raise ConfigError(f"--env: give one environment per --pair ({len(args.pair)}), got {len(envs)}")
+    auto_only = (args.target_precision, args.min_inlier_share)
+    if args.kind != "mlp" and (args.preset != "auto" or any(v is not None for v in auto_only)):
+        raise ConfigError(f"--preset, --target-precision and --min-inlier-share apply to --kind mlp, not {args.kind}")
+    layouts, alphas, epochs = args.layout, args.alpha, args.epochs
+    pairs = []
     for i, (ref, qry) in enumerate(args.pair):
         r = _load_traverse(ref, args, "reference")
         q = _load_traverse(qry, args, "query")
         tol = tols[i if len(tols) > 1 else 0] if tols else q.metadata.get("tolerance_m")
         if not tol:
-            raise VprfuseError(f"--tolerance is required for pair {ref} {qry} (the traverses do not record one)")
+            raise ConfigError(f"--tolerance is required for pair {ref} {qry} (the traverses do not record one)")
         pairs.append((r, q, _check_tolerance(tol, f"{qry}: metadata 'tolerance_m'")))
-    monitor, summary = train_monitor(
-        pairs, kind=args.kind, layout=args.layout, alpha=args.alpha, epochs=args.epochs, seed=args.seed
+    ts = training_set(pairs, envs or None, progress=True)
+    monitor, report = train_monitor(
+        ts,
+        kind=args.kind,
+        preset=args.preset,
+        layout=layouts,
+        alpha=alphas,
+        epochs=epochs,
+        target_precision=args.target_precision,
+        min_inlier_share=args.min_inlier_share,
+        calibration=args.calibration,
+        seed=args.seed,
     )
     with atomic_file(out) as tmp:  # a pid-named temporary that a later run can sweep
         monitor.save(tmp)
-    print(f"wrote {out}: {summary}")
+    print(report)
+    print(f"wrote {out}")
     return 0
 
 
@@ -441,6 +471,11 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="accept a query that cannot be scored (no ground truth, too short, nothing localized): exit 0",
     )
+    p.add_argument(
+        "--allow-unrecorded-monitor",
+        action="store_true",
+        help="accept a monitor file without a record of the descriptor it was trained on",
+    )
     _add_topic_flags(p)
 
 
@@ -483,15 +518,45 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         help="tolerance in m: one for all pairs or one per --pair, in order",
     )
+    p.add_argument(
+        "--env",
+        action="append",
+        metavar="NAME",
+        help="environment of each --pair, in order: model selection then holds out one environment at a time",
+    )
     p.add_argument("--kind", choices=("mlp", "svm", "threshold"), default="mlp")
-    p.add_argument("--layout", choices=("192", "48"), default="192", help="MLP input: full 192 or distance-only 48")
+    p.add_argument(
+        "--preset",
+        choices=("auto", "paper"),
+        default="auto",
+        help="auto (default): choose layout, alpha and epochs by held-out validation, calibrate, set the threshold "
+        "for --target-precision; paper: the paper's exact MLP (192 features, alpha 3, 50 epochs, threshold 0.5)",
+    )
+    p.add_argument(
+        "--layout",
+        type=_list_of(str),
+        help="MLP input layout(s) to consider, comma-separated: 192, 48, 48+odo, odo (default: all with auto)",
+    )
     p.add_argument(
         "--alpha",
-        type=_number(float, 0.0, 1000.0, lo_open=True),
-        default=3.0,
-        help="weight of out-of-tolerance samples in the MLP loss",
+        type=_list_of(_number(float, 0.0, 1000.0, lo_open=True)),
+        help="weight(s) of out-of-tolerance samples in the MLP loss, comma-separated",
     )
-    p.add_argument("--epochs", type=_number(int, 1, 100_000), default=50)
+    p.add_argument(
+        "--epochs", type=_list_of(_number(int, 1, 100_000)), help="training epochs to consider, comma-separated"
+    )
+    p.add_argument(
+        "--target-precision",
+        type=_number(float, 0.0, 1.0, lo_open=True),
+        help="auto: precision of accepted matches the threshold must reach on held-out data (default 0.95)",
+    )
+    p.add_argument(
+        "--min-inlier-share",
+        type=_number(float, 0.0, 1.0, lo_open=True),
+        help="auto: keep the target precision on worlds where as few as this share of VPR matches is in tolerance "
+        "(default 0.25)",
+    )
+    p.add_argument("--calibration", choices=("platt", "isotonic"), default="platt", help="auto: calibration map")
     p.add_argument("--seed", type=_SEED, default=0)
     p.add_argument("--out", required=True, help="monitor file to write (.npz)")
     p.add_argument("--force", action="store_true", help="replace an existing monitor file that vprfuse wrote")

@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from vprfuse.errors import DataError
+from vprfuse.errors import ConfigError, DataError, MonitorFileError
 
 __all__ = ["BAG_SUFFIXES", "bag_settings", "content_digest", "input_kind", "load_monitors", "read_bag"]
 
@@ -75,6 +75,10 @@ def read_bag(
     return read_traverse(path, **settings, keep_images=keep_images, progress=progress)
 
 
+#: The monitor kind each baseline gate needs.
+BASELINE_KINDS = {"svm": "svm", "np": "threshold", "nr": "threshold"}
+
+
 def load_monitors(
     monitor: str | os.PathLike[str], baselines: Mapping[str, str | os.PathLike[str]] | None = None
 ) -> dict[str, Any]:
@@ -83,12 +87,20 @@ def load_monitors(
 
     p = Path(monitor)
     if not p.exists():
-        raise DataError(f"{p}: monitor file not found; train one with 'vprfuse train'")
+        raise MonitorFileError(f"{p}: monitor file not found; train one with 'vprfuse train'")
     out = {"monitor": load_monitor(p)}
     for name, path in (baselines or {}).items():
+        if name not in BASELINE_KINDS:
+            raise ConfigError(f"baseline {name!r}: expected one of {', '.join(BASELINE_KINDS)}")
         if not Path(path).exists():
-            raise DataError(f"{path}: baseline monitor file not found")
-        out[name] = load_monitor(path)
+            raise MonitorFileError(f"{path}: baseline monitor file not found")
+        mon = load_monitor(path)
+        if mon.kind != BASELINE_KINDS[name]:
+            raise MonitorFileError(
+                f"{path}: field 'kind' is {mon.kind!r}, but baseline {name} needs a {BASELINE_KINDS[name]!r} "
+                f"monitor (vprfuse train --kind {BASELINE_KINDS[name]})"
+            )
+        out[name] = mon
     return out
 
 

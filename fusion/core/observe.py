@@ -8,11 +8,11 @@ from typing import Any
 import numpy as np
 
 from vprfuse.datasets.traverse import Traverse
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, DataError
 from vprfuse.fusion.core.observations import VPRObservations
-from vprfuse.integrity.matching import ground_truth, match
+from vprfuse.integrity.matching import ground_truth
 from vprfuse.integrity.monitor import Monitor
-from vprfuse.integrity.training import check_monitor_fits, check_pair
+from vprfuse.integrity.training import check_monitor_fits, check_pair, pair_features
 
 #: The verdict key of the primary monitor (the one whose probability drives the soft policies).
 PRIMARY = "monitor"
@@ -41,12 +41,12 @@ def accept(
     if monitor is None:
         return np.ones(n, dtype=bool)
     if comparison not in ("strict", "inclusive", "monitor"):
-        raise VprfuseError(f"argument 'comparison' must be strict, inclusive or monitor, got {comparison!r}")
+        raise ConfigError(f"argument 'comparison' must be strict, inclusive or monitor, got {comparison!r}")
     if getattr(monitor, "kind", None) == "threshold" and comparison != "monitor":
         tau = float(monitor.threshold_distance)
         return match_distance < tau if comparison == "strict" else match_distance <= tau
     if monitor.layout not in features:
-        raise VprfuseError(f"features of layout {monitor.layout!r} were not computed for this set")
+        raise DataError(f"features of layout {monitor.layout!r} were not computed for this set")
     return np.asarray(monitor.predict(features[monitor.layout]), dtype=bool)
 
 
@@ -61,6 +61,7 @@ def observe(
     max_elements: int = 2**24,
     progress: bool = False,
     workers: int | None = None,
+    allow_unrecorded: bool = False,
 ) -> VPRObservations:
     """Match every query frame against the reference and record what each monitor says of the match.
 
@@ -86,19 +87,17 @@ def observe(
         Bound on distance-matrix elements held at once during matching.
     workers : int, optional
         Matching threads (default: every CPU this process may use); the result does not depend on it.
+    allow_unrecorded : bool
+        Accept monitors without a record of the descriptor they were trained on (refused by default where the
+        query names its descriptor, :func:`~vprfuse.integrity.training.check_monitor_fits`).
     """
     check_pair(reference, query, need_query_gt=False)
     for name, mon in monitors.items():
         if mon is not None:
-            check_monitor_fits(mon, query, name=f"{name} monitor")
+            check_monitor_fits(mon, query, name=f"{name} monitor", allow_unrecorded=allow_unrecorded)
     layouts = tuple(sorted({m.layout for m in monitors.values() if m is not None} | {"distance"}))
-    m = match(
-        query.descriptors,
-        reference.descriptors,
-        layouts=layouts,
-        max_elements=max_elements,
-        progress=progress,
-        workers=workers,
+    m = pair_features(
+        reference, query, tolerance_m, layouts, max_elements=max_elements, progress=progress, workers=workers
     )
     verdicts = {"vpr": np.ones(len(query), dtype=bool)}
     for name, mon in monitors.items():
