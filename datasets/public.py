@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -116,6 +117,7 @@ def load_nordland_pair(
     start: int = 0,
     rate_hz: float = 10.0,
     seed: int = 0,
+    odometry: Mapping[str, float] | None = None,
 ) -> TraversePair:
     """The Nordland images of two seasons laid along a synthetic route: real appearance change, synthetic poses.
 
@@ -143,6 +145,10 @@ def load_nordland_pair(
         Frame rate of the synthetic time stamps.
     seed : int
         Seed of the odometry errors.
+    odometry : mapping, optional
+        Keyword arguments of :func:`~vprfuse.datasets.synthetic.simulate_wheel_odometry` for both traverses, e.g.
+        ``{"scale_error": 0.01, "heading_drift_rad_per_m": np.deg2rad(0.02)}`` for a better-calibrated odometry;
+        errors not given are drawn as by default.
 
     Returns
     -------
@@ -166,6 +172,10 @@ def load_nordland_pair(
         raise VprfuseError(f"argument 'start': expected a non-negative integer, got {start!r}")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise VprfuseError(f"argument 'seed': expected a non-negative integer, got {seed!r}")
+    odo_keys = {"scale_error", "yaw_scale_error", "heading_drift_rad_per_m", "step_noise", "yaw_noise_rad_per_sqrt_m"}
+    bad = sorted(set(odometry or {}) - odo_keys)
+    if bad:
+        raise VprfuseError(f"argument 'odometry': unknown field(s) {bad}; expected some of {sorted(odo_keys)}")
     folder = (root or shared_data_root()) / "nordland"
     names = nordland_places(root, reference, query)
     if start >= len(names):
@@ -189,7 +199,7 @@ def load_nordland_pair(
     traverses = []
     for k, (season, r) in enumerate(((reference, ref_rng), (query, qry_rng))):
         images = np.stack([_read_grey(folder / season / name) for name in names])
-        odom, odom_params = simulate_wheel_odometry(gt, r)
+        odom, odom_params = simulate_wheel_odometry(gt, r, **dict(odometry or {}))
         meta = {
             "source": str(folder / season),
             "preset": "nordland",

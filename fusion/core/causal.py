@@ -11,6 +11,13 @@ Gauss-Newton step per update, so the causal estimate approximates the full-infor
 
 ``soft`` policies compute each fix's inlier responsibility once, at arrival, from the innovation against the
 odometry prediction (no later revision: that would not be causal).
+
+A failed smoother update (GTSAM's ``IndeterminantLinearSystemException``: it strikes when the smoother has lost
+track, its marginal sigma grown to hundreds of metres against centimetre odometry steps) is recovered where it
+happens: the smoother is rebuilt from a prior on the last optimised keyframe (its marginal inflated where that is
+tight, else a weak default) and the pending factors are added again; if that fails too, the pending fixes are
+dropped (odometry kept). Each step goes to ``info["solver_events"]`` with a one-line warning;
+:class:`~vprfuse.errors.SolverError` when nothing works.
 """
 
 from __future__ import annotations
@@ -22,12 +29,93 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import X
 
+from vprfuse.errors import SolverError
 from vprfuse.fusion.core import se2
-from vprfuse.fusion.core.factors import anchor_factor, covariance_model, fix_factor, position_sigma
+from vprfuse.fusion.core.config import GraphConfig
+from vprfuse.fusion.core.factors import (
+    SOLVER_EXCEPTIONS,
+    anchor_factor,
+    covariance_model,
+    fix_factor,
+    position_sigma,
+    record_solver_event,
+)
 from vprfuse.fusion.core.noise import relative_covariance
 from vprfuse.fusion.core.problem import GraphProblem, responsibility
 
 __all__ = ["solve_causal"]
+
+
+class _Smoother:
+    """``IncrementalFixedLagSmoother`` plus the recovery of the module docstring."""
+
+    def __init__(self, cfg: GraphConfig, fallback_sigmas: tuple[float, float, float], events: list[dict[str, Any]]):
+        self.cfg = cfg
+        self.fallback = np.diag(np.square(fallback_sigmas))
+        self.events = events
+        self.dropped: list[int] = []
+        self.smoother = self._new()
+
+    def _new(self) -> gtsam.IncrementalFixedLagSmoother:
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(self.cfg.relinearize_threshold)
+        params.relinearizeSkip = self.cfg.relinearize_skip
+        params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(self.cfg.wildfire_threshold))
+        return gtsam.IncrementalFixedLagSmoother(self.cfg.causal_lag_s, params)
+
+    def update(
+        self,
+        factors: list[tuple[int | None, Any]],
+        v: gtsam.Values,
+        stamps: list[tuple[int, float]],
+        last: tuple[int, float, np.ndarray, np.ndarray | None] | None,
+    ) -> None:
+        """Add ``factors`` (frame of a fix or None, factor), new ``v`` and ``stamps``; ``last`` is the last optimised
+        keyframe (frame, time, pose, covariance or None), the seed of a rebuilt smoother."""
+
+        def attempt(smoother, keep_fixes: bool, seed: bool) -> None:
+            g = gtsam.NonlinearFactorGraph()
+            vals = gtsam.Values(v)
+            st = gtsam.FixedLagSmootherKeyTimestampMap()
+            for key, t in stamps:
+                st.insert((key, t))
+            if seed and last is not None:
+                frame, t_last, pose, cov = last
+                # A weak regularising prior: the last marginal inflated (2x sigma) where it is tighter than the
+                # default, else the default. A lost smoother's marginal (sigma of hundreds of metres against
+                # centimetre odometry steps) is what makes iSAM2's system indeterminate in the first place.
+                tight = cov is not None and np.all(np.linalg.eigvalsh(4.0 * cov) <= np.diag(self.fallback).min())
+                c = 4.0 * cov + 1e-9 * np.eye(3) if tight else self.fallback
+                g.add(gtsam.PriorFactorPose2(X(frame), gtsam.Pose2(*pose), gtsam.noiseModel.Gaussian.Covariance(c)))
+                vals.insert(X(frame), gtsam.Pose2(*pose))
+                st.insert((X(frame), t_last))
+            for fix_frame, f in factors:
+                if keep_fixes or fix_frame is None:
+                    g.add(f)
+            smoother.update(g, vals, st)
+
+        try:
+            attempt(self.smoother, True, False)
+            return
+        except SOLVER_EXCEPTIONS as exc:
+            what = "rebuilt the smoother from a prior on the last keyframe" if last else "retried"
+            record_solver_event(self.events, "fixed-lag smoother update", what, exc)
+        for keep in (True, False):
+            self.smoother = self._new()
+            try:
+                attempt(self.smoother, keep, True)
+                if not keep:
+                    self.dropped += [f for f, _ in factors if f is not None]
+                return
+            except SOLVER_EXCEPTIONS as exc:
+                if keep:
+                    action = "dropped this update's VPR fixes"
+                    record_solver_event(self.events, "rebuilt smoother update", action, exc)
+                else:
+                    record_solver_event(self.events, "rebuilt smoother update without fixes", "giving up", exc)
+        raise SolverError(
+            f"graph: the causal smoother failed even without this update's fixes ({self.events[-1]['error']})"
+        )
 
 
 def solve_causal(
@@ -43,11 +131,9 @@ def solve_causal(
     rel = se2.between(odom[kf[:-1]], odom[kf[1:]])
     rel_cov = relative_covariance(odom, pb.cum, kf[:-1], kf[1:])
 
-    params = gtsam.ISAM2Params()
-    params.setRelinearizeThreshold(cfg.relinearize_threshold)
-    params.relinearizeSkip = cfg.relinearize_skip
-    params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(cfg.wildfire_threshold))
-    smoother = gtsam.IncrementalFixedLagSmoother(cfg.causal_lag_s, params)
+    events: list[dict[str, Any]] = []
+    fallback = (3.0 * pb.sigma_m, 3.0 * pb.sigma_m, cfg.heading_prior_sigma_rad)
+    smoother = _Smoother(cfg, fallback, events)
 
     times = obs.times_s
     rel_pose = [gtsam.Pose2(*r) for r in rel]
@@ -58,7 +144,9 @@ def solve_causal(
     upd_cov: list[np.ndarray] = []
     weights = np.ones(len(kf))
     latency = np.zeros(len(kf))
-    g, v, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), gtsam.FixedLagSmootherKeyTimestampMap()
+    factors: list[tuple[int | None, Any]] = []
+    v, stamps = gtsam.Values(), []
+    seed_kf: tuple[int, float, np.ndarray, np.ndarray | None] | None = None
     last_run_s = -np.inf
     prev = gtsam.Pose2(*match[kf[0]])
     t0 = time.perf_counter()
@@ -67,27 +155,33 @@ def solve_causal(
         sig = float(pb.fix_sigma[c])
         if m == 0:
             pred = prev
-            g.add(anchor_factor(c, match[c], cfg))
+            factors.append((None, anchor_factor(c, match[c], cfg)))
         else:
             pred = prev.compose(rel_pose[m - 1])
-            g.add(gtsam.BetweenFactorPose2(X(int(kf[m - 1])), X(c), rel_pose[m - 1], covariance_model(rel_cov[m - 1])))
+            between = gtsam.BetweenFactorPose2(
+                X(int(kf[m - 1])), X(c), rel_pose[m - 1], covariance_model(rel_cov[m - 1])
+            )
+            factors.append((None, between))
             if mixture:
                 # E-step at arrival: innovation against the odometry prediction (the newest odometry only).
                 r2 = (match[c, 0] - pred.x()) ** 2 + (match[c, 1] - pred.y()) ** 2
                 w = float(responsibility(np.array(r2), prob[c], pb.sigma_m**2 + rel_var[m - 1], s_out2))
                 weights[m] = w
                 sig = pb.sigma_m / np.sqrt(max(w, 1e-8))
-        g.add(fix_factor(c, match[c], sig, kernel, cfg))
+        factors.append((c, fix_factor(c, match[c], sig, kernel, cfg)))
         v.insert(X(c), pred)
-        stamps.insert((X(c), float(times[c])))
+        stamps.append((X(c), float(times[c])))
         if times[c] - last_run_s >= cfg.causal_update_interval_s or m == len(kf) - 1:
-            smoother.update(g, v, stamps)
-            prev = smoother.calculateEstimatePose2(X(c))
+            smoother.update(factors, v, stamps, seed_kf)
+            prev = smoother.smoother.calculateEstimatePose2(X(c))
             upd_m.append(m)
             upd_est.append((prev.x(), prev.y(), prev.theta()))
+            cov = None
             if want_sigma:
-                upd_cov.append(smoother.marginalCovariance(X(c)))
-            g, v, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), gtsam.FixedLagSmootherKeyTimestampMap()
+                cov = smoother.smoother.marginalCovariance(X(c))
+                upd_cov.append(cov)
+            seed_kf = (c, float(times[c]), np.array(upd_est[-1]), cov)
+            factors, v, stamps = [], gtsam.Values(), []
             last_run_s = float(times[c])
         else:
             prev = pred  # buffered: optimised at the next run
@@ -119,6 +213,10 @@ def solve_causal(
         "causal_solve_s": solve_s,
         "frame_latency_s": frame_latency,
     }
+    if events:
+        info["solver_events"] = events
+    if smoother.dropped:
+        info["dropped_fixes"] = smoother.dropped
     if mixture:
         info["mean_inlier_weight"] = float(weights.mean())
     return xyyaw, sigma, info

@@ -18,7 +18,7 @@ from vprfuse.fusion.core.noise import OdometryNoise
 from vprfuse.fusion.core.observations import VPRObservations
 from vprfuse.fusion.core.policies import DEFAULT_KERNEL_PARAMS
 
-__all__ = ["EKFConfig", "GraphConfig", "HoQConfig", "LocalizerConfig", "OdometryNoise"]
+__all__ = ["EKFConfig", "GraphConfig", "HoQConfig", "LocalizerConfig", "OdometryNoise", "TopoConfig"]
 
 
 @dataclass(frozen=True)
@@ -43,11 +43,14 @@ class GraphConfig:
         GNC inlier threshold as a chi-square probability (0.99 matches GNC's default).
     max_iterations, relative_error_tol, ordering : int, float, str
         Levenberg-Marquardt settings. METIS, because COLAMD overflows the stack near 100k poses.
-    init : {"auto", "dead_reckoning", "forward"}
-        Smooth-mode initial guess; ``auto`` is ``forward`` above ``warm_start_min_frames`` frames.
+    init : {"auto", "causal", "forward", "dead_reckoning"}
+        Smooth-mode start. ``causal``: the policy's own causal solution (a smooth-only policy: its gate's fixes in a
+        causal pass under a Cauchy kernel); ``forward``: that Cauchy pass with one fix per
+        ``warm_start_fix_spacing_m``; ``dead_reckoning``: odometry from the anchor; ``auto``: solve from ``causal``
+        and from ``dead_reckoning`` and keep the lower final objective (twice the cost). The solve never ends above
+        its start. Default ``causal``.
     warm_start_fix_spacing_m : float
-        That forward pass keeps one used fix per this much odometry (metres): an initial guess need not be the
-        exact causal MAP, and at 10 Hz this makes it several times cheaper.
+        The ``forward`` start keeps one used fix per this much odometry (metres).
     causal_lag_s : float
         Fixed lag of the causal smoother, seconds of keyframes kept un-marginalised.
     causal_update_interval_s : float
@@ -79,8 +82,7 @@ class GraphConfig:
     max_iterations: int = 100
     relative_error_tol: float = 1e-5
     ordering: str = "METIS"
-    init: Literal["auto", "dead_reckoning", "forward"] = "auto"
-    warm_start_min_frames: int = 5000
+    init: Literal["auto", "causal", "forward", "dead_reckoning"] = "causal"
     warm_start_fix_spacing_m: float = 2.0
     causal_lag_s: float = 5.0
     causal_update_interval_s: float = 0.2
@@ -96,8 +98,10 @@ class GraphConfig:
         """Raise :class:`~vprfuse.errors.ConfigError` naming the first bad field."""
         if self.fix_factor not in ("position", "pose"):
             raise ConfigError(f"config: graph field 'fix_factor' must be position or pose, got {self.fix_factor!r}")
-        if self.init not in ("auto", "dead_reckoning", "forward"):
-            raise ConfigError(f"config: graph field 'init' must be auto, dead_reckoning or forward, got {self.init!r}")
+        if self.init not in ("auto", "causal", "forward", "dead_reckoning"):
+            raise ConfigError(
+                f"config: graph field 'init' must be auto, causal, forward or dead_reckoning, got {self.init!r}"
+            )
         if self.position_sigma not in ("sampled", "full", "none"):
             raise ConfigError(
                 f"config: graph field 'position_sigma' must be sampled, full or none, got {self.position_sigma!r}"
@@ -177,6 +181,85 @@ class HoQConfig:
 
 
 @dataclass(frozen=True)
+class TopoConfig:
+    """Settings of the topometric filter and smoother (:mod:`vprfuse.fusion.core.topo`).
+
+    Parameters
+    ----------
+    cell_m : float or None
+        Grid cell along the route, metres; None: the median reference spacing within [tolerance/10, tolerance/2].
+    temperature_scale : float
+        Tilt of the distance likelihood ``exp(-(d - d_min) / tau)``, as a share of the log's median spread of
+        distances (row median minus best).
+    weight : float
+        Probability that a frame's distance vector points at the place at all (else it says nothing).
+    weight_min, weight_max : float
+        The range the monitor's probability is clipped to before it replaces the best match's share of the
+        distance likelihood: no best match is ever fully trusted or fully ruled out (a monitor is rarely calibrated
+        off its training data).
+    decorrelation_m : float or None
+        Odometry over which the images count as one independent look at the scene: a frame's log-likelihood is scaled
+        by ``min(1, step / decorrelation_m)``, so the evidence per metre does not depend on the frame rate; None: two
+        tolerances (chosen on Nordland places 0-1787 and the synthetic worlds: one tolerance let single aliased
+        frames flip the belief, four made the causal filter lag).
+    motion_sigma0_m, motion_sigma_per_sqrt_m, motion_scale_sigma : float
+        Odometry step noise along the route: ``sigma^2 = sigma0^2 + q^2 |dx| + (k dx)^2`` (m, m/sqrt(m), relative
+        scale uncertainty).
+    kidnap_length_m : float
+        Mean distance between "the robot was moved" events: each metre driven spreads ``1 / kidnap_length_m`` of the
+        mass uniformly, so the filter can recover from a wrong belief.
+    localized_confidence : float
+        A frame is reported localized from the first one whose belief holds this much mass within one tolerance.
+    fix_confidence : float
+        ``topo+graph``: frames whose confidence reaches this give a fix to the graph.
+    fix_spacing_m : float or None
+        ``topo+graph``: at most one fix per this much odometry (metres; the filter's estimates are correlated along
+        the route); None: the tolerance.
+    """
+
+    cell_m: float | None = None
+    temperature_scale: float = 0.2
+    weight: float = 0.5
+    weight_min: float = 0.05
+    weight_max: float = 0.95
+    decorrelation_m: float | None = None
+    motion_sigma0_m: float = 0.02
+    motion_sigma_per_sqrt_m: float = 0.05
+    motion_scale_sigma: float = 0.05
+    kidnap_length_m: float = 1000.0
+    localized_confidence: float = 0.5
+    fix_confidence: float = 0.9
+    fix_spacing_m: float | None = None
+
+    def validate(self) -> None:
+        """Raise :class:`~vprfuse.errors.ConfigError` naming the first bad field."""
+
+        def positive(name: str, allow_none: bool = False) -> None:
+            v = getattr(self, name)
+            if v is None and allow_none:
+                return
+            if v is None or not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"config: topo field '{name}' must be a positive number, got {v}")
+
+        for name in ("cell_m", "decorrelation_m", "fix_spacing_m"):
+            positive(name, allow_none=True)
+        for name in ("temperature_scale", "kidnap_length_m"):
+            positive(name)
+        for name in ("motion_sigma0_m", "motion_sigma_per_sqrt_m", "motion_scale_sigma"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"config: topo field '{name}' must be >= 0, got {v}")
+        for name in ("weight", "weight_min", "weight_max", "localized_confidence", "fix_confidence"):
+            v = getattr(self, name)
+            if not (0.0 < v < 1.0) and not (name.endswith("confidence") and v == 1.0):
+                raise ConfigError(f"config: topo field '{name}' must lie in (0, 1), got {v}")
+        if self.weight_min > self.weight_max:
+            raise ConfigError(
+                f"config: topo field 'weight_min' {self.weight_min} exceeds 'weight_max' {self.weight_max}"
+            )
+
+
+@dataclass(frozen=True)
 class LocalizerConfig:
     """Every setting of :func:`vprfuse.fusion.core.localize.localize`.
 
@@ -189,7 +272,7 @@ class LocalizerConfig:
         within tolerance is a position good to about the tolerance).
     fix_sigma_scale : float
         Multiplier of ``obs.tolerance_m`` when ``fix_sigma_m`` is None.
-    graph, ekf, hoq : GraphConfig, EKFConfig, HoQConfig
+    graph, ekf, hoq, topo : GraphConfig, EKFConfig, HoQConfig, TopoConfig
         Each back end's own settings.
     """
 
@@ -199,6 +282,7 @@ class LocalizerConfig:
     graph: GraphConfig = GraphConfig()
     ekf: EKFConfig = EKFConfig()
     hoq: HoQConfig = HoQConfig()
+    topo: TopoConfig = TopoConfig()
 
     def fix_sigma(self, obs: VPRObservations) -> float:
         """The VPR fix sigma for ``obs``, metres."""
@@ -218,3 +302,4 @@ class LocalizerConfig:
             raise ConfigError(f"config: field 'fix_sigma_scale' must be positive, got {self.fix_sigma_scale}")
         self.graph.validate()
         self.ekf.validate()
+        self.topo.validate()

@@ -13,6 +13,8 @@ One ``Pose2`` ``X(i)`` per query frame:
 
 from __future__ import annotations
 
+import logging
+import re
 import threading
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -26,6 +28,7 @@ from vprfuse.fusion.core.config import GraphConfig
 from vprfuse.fusion.core.policies import DEFAULT_KERNEL_PARAMS
 
 __all__ = [
+    "SOLVER_EXCEPTIONS",
     "anchor_factor",
     "covariance_model",
     "extract_poses",
@@ -34,11 +37,48 @@ __all__ = [
     "lm_params",
     "odometry_graph",
     "position_sigma",
+    "record_solver_event",
+    "regularising_prior",
     "run_with_stack",
+    "solver_message",
     "values_from",
 ]
 
 T = TypeVar("T")
+
+#: What GTSAM's Python bindings raise when a solve fails: ``IndeterminantLinearSystemException`` and the other C++
+#: exceptions arrive as RuntimeError, bad arguments (e.g. a non-positive-definite covariance) as ValueError.
+SOLVER_EXCEPTIONS: tuple[type[BaseException], ...] = (RuntimeError, ValueError)
+
+log = logging.getLogger("vprfuse.fusion")
+
+
+def solver_message(exc: BaseException) -> str:
+    """GTSAM's exception text on one line: ``indeterminate linear system near x671``, or its first sentence."""
+    text = " ".join(str(exc).split())
+    if "Indeterminate linear system" in text or "Indeterminant linear system" in text:
+        sym = re.search(r"\(Symbol: ([^)]+)\)", text)
+        return "indeterminate linear system" + (f" near {sym.group(1)}" if sym else "")
+    first = text.split(". ")[0]
+    return (first[:160] + "...") if len(first) > 160 else first or type(exc).__name__
+
+
+def record_solver_event(events: list[dict[str, Any]], stage: str, action: str, exc: BaseException, **extra: Any):
+    """Record a recovered solver failure in ``events`` (it goes to ``Estimate.info["solver_events"]``) and log one
+    warning line."""
+    msg = solver_message(exc)
+    events.append({"stage": stage, "error": msg, "action": action, **extra})
+    log.warning("vprfuse: %s failed (%s); %s", stage, msg, action)
+
+
+def regularising_prior(values: gtsam.Values, sigmas: tuple[float, float, float]) -> gtsam.NonlinearFactorGraph:
+    """A weak ``PriorFactorPose2`` on every pose of ``values`` at its current value: it makes any linear system
+    strictly positive definite while moving a well-posed solution by a negligible amount (sigmas m, m, rad)."""
+    g = gtsam.NonlinearFactorGraph()
+    model = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, dtype=np.float64))
+    for k in values.keys():
+        g.add(gtsam.PriorFactorPose2(k, values.atPose2(k), model))
+    return g
 
 _ESTIMATORS = {
     "huber": gtsam.noiseModel.mEstimator.Huber,

@@ -4,11 +4,15 @@ The graph (:mod:`vprfuse.fusion.core.factors`) holds one ``Pose2`` per query fra
 trusted fix) on: odometry between-factors, one fix factor per used frame, a weak heading prior on the anchor.
 Frames before the anchor are not localized (``localized`` False, NaN pose).
 
-* ``smooth`` (:mod:`~vprfuse.fusion.core.batch`): Levenberg-Marquardt (or GNC) over the whole log. Logs longer
-  than ``warm_start_min_frames`` start from a causal pass instead of dead reckoning, which on long logs lies outside
-  the basin of the right minimum; that pass uses a Cauchy kernel on the fixes whatever the policy, so false accepts
-  do not spoil the start.
+* ``smooth`` (:mod:`~vprfuse.fusion.core.batch`): Levenberg-Marquardt (or GNC) over the whole log, started from the
+  policy's own causal solution: from dead reckoning LM can converge to a wrong minimum hundreds of metres off on a
+  long drifting log, even with perfect fixes (and a start with a lower initial cost is no guide: on the Nordland
+  route dead reckoning often starts lower than the causal pass and ends in a far worse minimum). The solve keeps the
+  better of its start and its solution, so smoothing is never worse, by the policy's own objective, than the causal
+  pass it started from. ``init="auto"`` also solves from dead reckoning and keeps the lower final cost.
 * ``causal`` (:mod:`~vprfuse.fusion.core.causal`): the estimate at frame k uses data up to k only.
+
+Solver failures are recovered where they happen (see both modules) and listed in ``info["solver_events"]``.
 """
 
 from __future__ import annotations
@@ -19,15 +23,17 @@ from typing import Any
 
 import numpy as np
 
+from vprfuse.errors import SolverError
 from vprfuse.fusion.core import se2
 from vprfuse.fusion.core.batch import batch_sigma, solve_batch
 from vprfuse.fusion.core.causal import solve_causal
 from vprfuse.fusion.core.config import LocalizerConfig
+from vprfuse.fusion.core.factors import log
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.policies import Policy
 from vprfuse.fusion.core.problem import GraphProblem, build_problem, dead_reckoning, not_localized
 
-__all__ = ["localize_graph"]
+__all__ = ["localize_graph", "solve_problem"]
 
 
 def localize_graph(
@@ -49,37 +55,55 @@ def localize_graph(
     Estimate
         ``xyyaw`` (N, 3) in the map frame, NaN and ``localized`` False before the anchor or everywhere when no fix
         is accepted; ``position_sigma_m`` (N,) metres (NaN where not computed); ``info`` with ``n_fixes``,
-        ``anchor_frame``, timings (s) and solver diagnostics.
+        ``anchor_frame``, timings (s), solver diagnostics (smooth: ``init``, ``start_costs``, ``iterations``,
+        ``converged``, ``objective``, ``start_cost``, ``final_cost``, ``kept``) and ``solver_events``.
+
+    Raises
+    ------
+    SolverError
+        The solve failed after every recovery step.
     """
     t_start = time.perf_counter()
     pb = build_problem(obs, policy, config)
     if pb is None:
         return not_localized(obs, policy.name, mode, {"total_s": time.perf_counter() - t_start})
+    return solve_problem(pb, mode, t_start)
+
+
+def solve_problem(pb: GraphProblem, mode: str, t_start: float | None = None) -> Estimate:
+    """Solve a built :class:`~vprfuse.fusion.core.problem.GraphProblem` in ``mode`` (see :func:`localize_graph`)."""
+    t_start = time.perf_counter() if t_start is None else t_start
+    obs, policy, config = pb.obs, pb.policy, pb.config
     n = len(obs)
     want_sigma = config.graph.position_sigma != "none"
+    events: list[dict[str, Any]] = []
     info: dict[str, Any] = {"n_fixes": int(len(pb.fix_frames)), "anchor_frame": pb.f0, "odom_noise": pb.odom_noise}
     xyyaw = np.full((n, 3), np.nan)
     sigma = np.full(n, np.nan)
     if mode == "causal":
         est, sig, cinfo = solve_causal(pb, policy.kernel, want_sigma)
+        events += cinfo.pop("solver_events", [])
         xyyaw[pb.f0 :], sigma[pb.f0 :] = est[pb.f0 :], sig[pb.f0 :]
         info.update(cinfo)
     else:
         n_var = n - pb.f0
-        init = config.graph.init
-        if init == "auto":
-            init = "forward" if n_var > config.graph.warm_start_min_frames else "dead_reckoning"
         t0 = time.perf_counter()
-        init_poses = _forward_start(pb) if init == "forward" else dead_reckoning(pb)
-        info["init"] = init
+        starts = _smooth_starts(pb, events)
         info["init_s"] = time.perf_counter() - t0
-        est, graph, result, sinfo = solve_batch(pb, init_poses)
+        solved = {k: solve_batch(pb, v, events, warm=k != "dead_reckoning") for k, v in starts.items()}
+        if len(solved) > 1:
+            info["final_costs"] = {k: r[3]["final_cost"] for k, r in solved.items()}
+        init = min(solved, key=lambda k: _finite(solved[k][3]["final_cost"]))
+        est, graph, result, sinfo = solved[init]
+        info["init"] = init
         info.update(sinfo)
         xyyaw[pb.f0 :] = est
         if want_sigma:
             t0 = time.perf_counter()
-            sigma[pb.f0 :] = batch_sigma(pb, graph, result, n_var)
+            sigma[pb.f0 :] = batch_sigma(pb, graph, result, n_var, events)
             info["sigma_s"] = time.perf_counter() - t0
+    if events:
+        info["solver_events"] = events
     xyyaw[:, 2] = se2.wrap_angle(xyyaw[:, 2])
     localized = np.zeros(n, dtype=bool)
     localized[pb.f0 :] = True
@@ -94,6 +118,40 @@ def localize_graph(
         mode=mode,
         info=info,
     )
+
+
+def _finite(x: float) -> float:
+    return x if np.isfinite(x) else np.inf
+
+
+def _smooth_starts(pb: GraphProblem, events: list[dict[str, Any]]) -> dict[str, np.ndarray]:
+    """The batch solver's start(s), frames f0.. (M, 3) each, by name (see ``GraphConfig.init``)."""
+    init = pb.config.graph.init
+    starts: dict[str, np.ndarray] = {}
+    if init in ("auto", "causal"):
+        try:
+            starts["causal"] = _causal_start(pb, events)
+        except SolverError as exc:
+            events.append({"stage": "causal start", "error": str(exc), "action": "started from dead reckoning"})
+            log.warning("vprfuse: causal start failed (%s); started from dead reckoning", exc)
+    if init == "forward":
+        starts["forward"] = _forward_start(pb)
+    if init in ("auto", "dead_reckoning") or not starts:
+        starts["dead_reckoning"] = dead_reckoning(pb)
+    return starts
+
+
+def _causal_start(pb: GraphProblem, events: list[dict[str, Any]]) -> np.ndarray:
+    """The policy's own causal solution, frames f0.. (M, 3). A smooth-only policy (GNC) has none: its gate's fixes
+    then go through a causal pass under a Cauchy kernel (a Gaussian pass is yanked by every false accept)."""
+    pol = pb.policy
+    if "causal" in pol.modes:
+        cpb, kernel = pb, pol.kernel
+    else:
+        cpb, kernel = replace(pb, policy=replace(pol, solver="lm", kernel="cauchy")), "cauchy"
+    est, _, cinfo = solve_causal(cpb, kernel, False)
+    events += cinfo.get("solver_events", [])
+    return est[pb.f0 :]
 
 
 def _forward_start(pb: GraphProblem) -> np.ndarray:

@@ -38,12 +38,26 @@ def _hoq_reference(obs: VPRObservations, policy: Policy, mode: str, config: Loca
     return est
 
 
+def _topo(obs: VPRObservations, policy: Policy, mode: str, config: LocalizerConfig) -> Estimate:
+    from vprfuse.fusion.core.topo import localize_topo
+
+    return localize_topo(obs, policy, mode, config)
+
+
+def _topo_graph(obs: VPRObservations, policy: Policy, mode: str, config: LocalizerConfig) -> Estimate:
+    from vprfuse.fusion.core.topo_graph import localize_topo_graph
+
+    return localize_topo_graph(obs, policy, mode, config)
+
+
 #: Back end name -> runner. A new back end is one function here and its module.
 BACKENDS: dict[str, Callable[[VPRObservations, Policy, str, LocalizerConfig], Estimate]] = {
     "graph": _graph,
     "ekf": _ekf,
     "hoq": _hoq,
     "hoq-reference": _hoq_reference,
+    "topo": _topo,
+    "topo-graph": _topo_graph,
 }
 
 

@@ -16,6 +16,51 @@ from vprfuse.errors import VprfuseError
 
 
 @dataclass
+class MatchCandidates:
+    """The ``K`` nearest references of every query frame: a bounded, banded view of the whole distance vector.
+
+    Parameters
+    ----------
+    index : ndarray of int, shape (N, K)
+        Reference indices by ascending descriptor distance (column 0 is the best match).
+    distance : ndarray, shape (N, K)
+        Their distances (float32 is enough: only differences of about 1e-3 matter).
+    row_median : ndarray, shape (N,)
+        Median distance of each frame's whole distance vector (the background level of a row).
+    """
+
+    index: np.ndarray
+    distance: np.ndarray
+    row_median: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.index = np.asarray(self.index, dtype=np.int32)
+        self.distance = np.asarray(self.distance, dtype=np.float32)
+        self.row_median = np.asarray(self.row_median, dtype=np.float32)
+
+    @property
+    def k(self) -> int:
+        """Candidates per frame."""
+        return int(self.index.shape[1])
+
+    def validate(self, n: int, n_ref: int) -> None:
+        """Raise :class:`~vprfuse.errors.VprfuseError` unless the shapes fit ``n`` frames and ``n_ref`` references."""
+        if self.index.ndim != 2 or self.index.shape[0] != n or self.index.shape[1] < 1:
+            raise VprfuseError(
+                f"observations: field 'candidates.index' has shape {self.index.shape}, expected ({n}, K)"
+            )
+        if self.distance.shape != self.index.shape or self.row_median.shape != (n,):
+            raise VprfuseError(
+                f"observations: fields 'candidates.distance' {self.distance.shape} and 'candidates.row_median' "
+                f"{self.row_median.shape} must have shapes {self.index.shape} and ({n},)"
+            )
+        if np.any(self.index < 0) or np.any(self.index >= n_ref):
+            raise VprfuseError(f"observations: field 'candidates.index' must lie in [0, {n_ref})")
+        if not (np.all(np.isfinite(self.distance)) and np.all(np.isfinite(self.row_median))):
+            raise VprfuseError("observations: field 'candidates' has NaN or infinite distances")
+
+
+@dataclass
 class VPRObservations:
     """Per-query VPR output against a reference traverse.
 
@@ -44,6 +89,8 @@ class VPRObservations:
         Per-frame odometry pose covariance, if the bag carried it.
     metadata : dict
         Free-form provenance (reference/query sources, monitor kind, descriptor).
+    candidates : MatchCandidates, optional
+        The nearest references of every frame with their distances (what the topometric filter reads).
     """
 
     times_s: np.ndarray
@@ -57,6 +104,7 @@ class VPRObservations:
     gt_xyyaw: np.ndarray | None = None
     odom_covariance: np.ndarray | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
+    candidates: MatchCandidates | None = None
 
     def __post_init__(self) -> None:
         self.times_s = np.asarray(self.times_s, dtype=np.float64)
@@ -108,6 +156,8 @@ class VPRObservations:
             raise VprfuseError(f"observations: field 'match_index' must lie in [0, {len(self.ref_xyyaw)})")
         if not np.isfinite(self.tolerance_m) or self.tolerance_m <= 0:
             raise VprfuseError(f"observations: tolerance_m must be a positive number of metres, got {self.tolerance_m}")
+        if self.candidates is not None:
+            self.candidates.validate(n, len(self.ref_xyyaw))
 
     @property
     def odometer_m(self) -> np.ndarray:

@@ -2,7 +2,8 @@
 
 A policy answers, for :func:`vprfuse.fusion.core.localize.localize`:
 
-* which back end solves it (``backend``): the factor graph, the EKF, HoQ as a graph, or the paper's exact HoQ;
+* which back end solves it (``backend``): the factor graph, the EKF, HoQ as a graph, the paper's exact HoQ, or the
+  topometric Bayes filter on the route (alone, or feeding the graph);
 * which frames' VPR fixes it uses (``gate``: a verdict key of :attr:`VPRObservations.verdicts`, or every frame);
 * how much each used fix is trusted (``weighting``: the monitor's probability for ``soft``; ``kernel``: an
   M-estimator; ``solver``: Levenberg-Marquardt or GNC; ``chi2``/``rts`` for the EKF);
@@ -40,7 +41,7 @@ __all__ = [
     "policy_set",
 ]
 
-Backend = Literal["graph", "ekf", "hoq", "hoq-reference"]
+Backend = Literal["graph", "ekf", "hoq", "hoq-reference", "topo", "topo-graph"]
 Kernel = Literal["huber", "cauchy", "dcs", "gm", "tukey"]
 Solver = Literal["lm", "gnc"]
 Weighting = Literal["none", "inflate", "mixture"]
@@ -75,14 +76,15 @@ class Policy:
     ----------
     name : str
         Registry name, e.g. ``"gated+cauchy"``.
-    backend : {"graph", "ekf", "hoq", "hoq-reference"}
+    backend : {"graph", "ekf", "hoq", "hoq-reference", "topo", "topo-graph"}
         The localizer that runs it.
     gate : str or None
         Verdict key whose accepted frames give fixes (one of :data:`GATES`); ``None`` uses every frame's fix.
     kernel : str or None
         Graph back end: M-estimator on the fix factors (never on odometry); ``None`` is Gaussian.
     weighting : {"none", "inflate", "mixture"}
-        How the monitor's probability p shapes a fix (``soft`` policies).
+        How the monitor's probability p shapes a fix (``soft`` policies), or, for ``topo``, a frame's likelihood
+        (``mixture``: the frame is informative with probability p).
     solver : {"lm", "gnc"}
         Graph back end: Levenberg-Marquardt or graduated non-convexity (TLS).
     chi2 : bool
@@ -257,9 +259,29 @@ def _registry() -> list[Policy]:
                 description=f"{text}, RTS-smoothed",
             )
         )
-    reg.append(
-        Policy("oracle", gate="oracle", sets=both, description="only the truly in-tolerance fixes (ground truth)")
-    )
+    reg += [
+        Policy(
+            "topo",
+            backend="topo",
+            weighting="mixture",
+            sets=both,
+            description="Bayes filter / forward-backward over the route's arc length; monitor's p weights each frame",
+        ),
+        Policy(
+            "topo:vpr",
+            backend="topo",
+            description="the topometric filter with every frame weighted alike (no monitor)",
+        ),
+        Policy(
+            "topo+graph",
+            backend="topo-graph",
+            weighting="mixture",
+            kernel="cauchy",
+            sets=both,
+            description="the topometric filter's confident positions as Cauchy fixes in the graph (2-D pose)",
+        ),
+        Policy("oracle", gate="oracle", sets=both, description="only the truly in-tolerance fixes (ground truth)"),
+    ]
     return reg
 
 

@@ -13,7 +13,7 @@ from vprfuse.fusion.core.noise import cumulative_covariance, step_covariance
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.policies import Policy
 
-__all__ = ["GraphProblem", "build_problem", "dead_reckoning", "not_localized", "responsibility"]
+__all__ = ["GraphProblem", "build_problem", "dead_reckoning", "not_localized", "problem_from_fixes", "responsibility"]
 
 
 @dataclass
@@ -58,17 +58,33 @@ def build_problem(obs: VPRObservations, policy: Policy, config: LocalizerConfig)
     f0 = int(anchor[0])
     fixes = np.flatnonzero(mask)
     fixes = fixes[fixes >= f0]
+    sigma = policy.fix_sigma_m(obs, sigma_m, config.graph.soft_min_probability)
+    return problem_from_fixes(obs, policy, config, fixes, sigma, f0)
+
+
+def problem_from_fixes(
+    obs: VPRObservations,
+    policy: Policy,
+    config: LocalizerConfig,
+    fix_frames: np.ndarray,
+    fix_sigma: np.ndarray,
+    f0: int | None = None,
+) -> GraphProblem:
+    """The problem with the fixes given (frames ascending, at ``obs.match_xyyaw``; ``fix_sigma`` (N,) metres),
+    anchored at ``f0`` (default the first fix)."""
+    fixes = np.asarray(fix_frames, dtype=np.int64)
+    f0 = int(fixes[0]) if f0 is None else int(f0)
     q, source = step_covariance(obs.odom_xyyaw, obs.odom_covariance, config.odometry)
     return GraphProblem(
         obs=obs,
         policy=policy,
         config=config,
-        fix_frames=fixes,
-        fix_sigma=policy.fix_sigma_m(obs, sigma_m, config.graph.soft_min_probability),
+        fix_frames=fixes[fixes >= f0],
+        fix_sigma=np.asarray(fix_sigma, dtype=np.float64),
         f0=f0,
         q=q,
         cum=cumulative_covariance(obs.odom_xyyaw, q),
-        sigma_m=sigma_m,
+        sigma_m=config.fix_sigma(obs),
         odom_noise=source,
     )
 

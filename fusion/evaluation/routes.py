@@ -1,0 +1,134 @@
+"""The long-route test cases: a Nordland segment (real images) and a long synthetic route with drifting odometry.
+
+Both come as :class:`~vprfuse.fusion.core.observations.VPRObservations` with the MLP monitor's verdicts and
+probability, the ground-truth ``oracle`` gate and the nearest-reference candidates the topometric policies read.
+
+Nordland (``docs/topometric.md``): the MLP is trained on places 0-1787 (odometry seed 1) and the localizers are
+tested on places 1788-3575 (seed 2), HOG descriptors, tolerance 1.5 m; ``odometry="better"`` draws the test route's
+odometry with 1 % scale error and 0.02 deg/m heading drift instead of the loader's 1-2 % and 0.1-0.4 deg/m.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from vprfuse.datasets.descriptors import get_descriptor
+from vprfuse.datasets.synthetic import TraversePair
+from vprfuse.errors import ConfigError
+from vprfuse.fusion.core.observations import VPRObservations
+from vprfuse.fusion.core.observe import DEFAULT_CANDIDATES, observe
+
+__all__ = [
+    "NORDLAND_ODOMETRY",
+    "nordland_pair",
+    "nordland_route",
+    "synthetic_route",
+    "train_route_monitor",
+]
+
+#: Odometry error settings of the Nordland test route: ``None`` draws the loader's defaults.
+NORDLAND_ODOMETRY: dict[str, dict[str, float] | None] = {
+    "default": None,
+    "better": {"scale_error": 0.01, "heading_drift_rad_per_m": float(np.deg2rad(0.02))},
+}
+
+
+def _describe(pair: TraversePair, descriptor: str) -> TraversePair:
+    desc = get_descriptor(descriptor)
+    for tr in (pair.reference, pair.query):
+        if tr.descriptors is None:
+            tr.descriptors = desc.compute(tr.images)
+            tr.metadata["descriptor"] = desc.name
+    return pair
+
+
+def nordland_pair(
+    start: int, seed: int, n_places: int = 1788, odometry: str = "default", descriptor: str = "hog"
+) -> TraversePair:
+    """Places ``start .. start + n_places - 1`` of Nordland (summer reference, winter query) with descriptors."""
+    from vprfuse.datasets.public import load_nordland_pair
+
+    if odometry not in NORDLAND_ODOMETRY:
+        raise ConfigError(f"argument 'odometry': expected one of {sorted(NORDLAND_ODOMETRY)}, got {odometry!r}")
+    pair = load_nordland_pair(n_places=n_places, start=start, seed=seed, odometry=NORDLAND_ODOMETRY[odometry])
+    return _describe(pair, descriptor)
+
+
+def train_route_monitor(
+    pairs: list[TraversePair], epochs: int = 50, alpha: float = 1.0, seed: int = 0, progress: bool = False
+):
+    """The MLP monitor (192 features) trained on ``pairs``; ``alpha = 1`` weighs both classes alike, the setting
+    under which it accepts at 0.65 precision on the Nordland test route (the regime of issue 13)."""
+    from vprfuse.integrity.mlp import MLPMonitor
+    from vprfuse.integrity.training import descriptor_context, fused_training_set
+
+    triples = [(p.reference, p.query, p.tolerance_m) for p in pairs]
+    feats, labels, _ = fused_training_set(triples, layouts=("192",))
+    groups = np.concatenate([np.full(len(q), i) for i, (_, q, _) in enumerate(triples)])
+    mlp = MLPMonitor(layout="192", alpha=alpha, epochs=epochs, seed=seed, progress=progress)
+    mlp.fit(feats["192"], labels, groups=groups)
+    mlp.training_context = descriptor_context(triples)
+    return mlp
+
+
+def _observe(pair: TraversePair, monitor: Any, candidates: int, metadata: Mapping[str, Any]) -> VPRObservations:
+    return observe(
+        pair.reference,
+        pair.query,
+        {"monitor": monitor},
+        pair.tolerance_m,
+        metadata={"route": pair.name, **metadata},
+        candidates=candidates,
+    )
+
+
+def nordland_route(
+    odometry: str = "default",
+    monitor: Any = None,
+    n_places: int = 1788,
+    start: int = 1788,
+    seed: int = 2,
+    candidates: int = DEFAULT_CANDIDATES,
+    epochs: int = 50,
+) -> VPRObservations:
+    """The Nordland test route as observations (see the module docstring).
+
+    Parameters
+    ----------
+    odometry : {"default", "better"}
+    monitor : Monitor, optional
+        Default: the MLP trained on places ``0 .. n_places - 1`` (seed 1) with :func:`train_route_monitor`.
+    n_places, start, seed : int
+        The test segment and its odometry seed.
+    candidates : int
+        Nearest references kept per frame.
+    epochs : int
+        Training epochs of the default monitor.
+    """
+    if monitor is None:
+        monitor = train_route_monitor([nordland_pair(0, 1, n_places)], epochs=epochs)
+    pair = nordland_pair(start, seed, n_places, odometry)
+    return _observe(pair, monitor, candidates, {"odometry": odometry, "start_place": start})
+
+
+def synthetic_route(
+    length_m: float = 500.0,
+    monitor: Any = None,
+    preset: str = "campus",
+    condition: str = "adverse",
+    seed: int = 3,
+    candidates: int = DEFAULT_CANDIDATES,
+    epochs: int = 20,
+) -> VPRObservations:
+    """A long synthetic route (``length_m``, 10 Hz, wheel odometry with scale error and heading drift) as
+    observations; the default monitor is trained on the ``{preset}-train`` world (normal and adverse queries)."""
+    from vprfuse.datasets.synthetic import make_pair
+
+    if monitor is None:
+        train = [_describe(make_pair(f"{preset}-train", c, seed=seed + 100), "hog") for c in ("normal", "adverse")]
+        monitor = train_route_monitor(train, epochs=epochs)
+    pair = _describe(make_pair(preset, condition, seed=seed, length_m=length_m), "hog")
+    return _observe(pair, monitor, candidates, {"length_m": float(length_m)})
