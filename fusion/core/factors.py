@@ -80,6 +80,7 @@ def regularising_prior(values: gtsam.Values, sigmas: tuple[float, float, float])
         g.add(gtsam.PriorFactorPose2(k, values.atPose2(k), model))
     return g
 
+
 _ESTIMATORS = {
     "huber": gtsam.noiseModel.mEstimator.Huber,
     "cauchy": gtsam.noiseModel.mEstimator.Cauchy,

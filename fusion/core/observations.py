@@ -43,6 +43,10 @@ class MatchCandidates:
         """Candidates per frame."""
         return int(self.index.shape[1])
 
+    def subset(self, index: np.ndarray | slice) -> MatchCandidates:
+        """Rows ``index`` (frames)."""
+        return MatchCandidates(self.index[index], self.distance[index], self.row_median[index])
+
     def validate(self, n: int, n_ref: int) -> None:
         """Raise :class:`~vprfuse.errors.VprfuseError` unless the shapes fit ``n`` frames and ``n_ref`` references."""
         if self.index.ndim != 2 or self.index.shape[0] != n or self.index.shape[1] < 1:
@@ -173,6 +177,27 @@ class VPRObservations:
     def match_xyyaw(self) -> np.ndarray:
         """Pose of the matched reference frame per query, shape (N, 3): where each VPR fix says the robot is."""
         return self.ref_xyyaw[self.match_index]
+
+    def subset(self, index: np.ndarray | slice, odom_xyyaw: np.ndarray | None = None) -> VPRObservations:
+        """Frames ``index`` of this log against the same reference, optionally with other odometry (M, 3)."""
+
+        def take(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else a[index]
+
+        return VPRObservations(
+            times_s=self.times_s[index],
+            odom_xyyaw=self.odom_xyyaw[index] if odom_xyyaw is None else odom_xyyaw,
+            match_index=self.match_index[index],
+            match_distance=self.match_distance[index],
+            ref_xyyaw=self.ref_xyyaw,
+            tolerance_m=self.tolerance_m,
+            probability=take(self.probability),
+            verdicts={k: v[index] for k, v in self.verdicts.items()},
+            gt_xyyaw=take(self.gt_xyyaw),
+            odom_covariance=take(self.odom_covariance),
+            metadata=dict(self.metadata),
+            candidates=None if self.candidates is None else self.candidates.subset(index),
+        )
 
     def gate(self, name: str) -> np.ndarray:
         """Accept flags of gate ``name``, shape (N,); a clear error when that gate was not computed."""

@@ -27,6 +27,7 @@ is the belief's root-mean-square spread about that estimate (large while several
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -56,7 +57,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class RouteGrid:
-    """A uniform grid over the reference's arc length and which cells each reference's likelihood covers.
+    """A uniform grid over the reference's arc length and how references and cells map onto each other.
 
     Attributes
     ----------
@@ -66,28 +67,25 @@ class RouteGrid:
         Arc length of each cell centre, metres.
     ref_s : ndarray, shape (n_ref,)
         Arc length of each reference frame, metres.
-    ptr, cells : ndarray of int
-        CSR map reference -> cells: reference ``j`` covers ``cells[ptr[j]:ptr[j + 1]]`` (the cells whose nearest
-        reference it is, and the cell it lies in).
+    cell_ref : ndarray of int, shape (n_cells,)
+        The reference nearest each cell: a cell's likelihood is its nearest reference's.
+    ref_cell : ndarray of int, shape (n_ref,)
+        The cell each reference lies in (which also takes that reference's likelihood where it is higher: several
+        references can share a cell).
+    shared : bool
+        Some reference is nobody's nearest (references denser than cells), so ``ref_cell`` matters.
     """
 
     cell_m: float
     cell_s: np.ndarray
     ref_s: np.ndarray
-    ptr: np.ndarray
-    cells: np.ndarray
+    cell_ref: np.ndarray
+    ref_cell: np.ndarray
+    shared: bool
 
     @property
     def n(self) -> int:
         return int(self.cell_s.shape[0])
-
-    def cells_of(self, refs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Cells covered by references ``refs`` (M,), and for each cell the position in ``refs`` it came from."""
-        start, stop = self.ptr[refs], self.ptr[refs + 1]
-        counts = stop - start
-        src = np.repeat(np.arange(len(refs)), counts)
-        offs = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
-        return self.cells[np.repeat(start, counts) + offs], src
 
 
 def route_grid(ref_xyyaw: np.ndarray, tolerance_m: float, cell_m: float | None = None) -> RouteGrid:
@@ -100,20 +98,15 @@ def route_grid(ref_xyyaw: np.ndarray, tolerance_m: float, cell_m: float | None =
         steps = steps[steps > 1e-9]
         med = float(np.median(steps)) if len(steps) else tolerance_m / 2
         cell_m = float(np.clip(med, tolerance_m / 10, tolerance_m / 2))
-    n = max(1, int(math.floor(length / cell_m)) + 1)
+    n = max(1, int(math.ceil(length / cell_m - 1e-9)) + 1)  # the last cell reaches the end of the route
     cell_s = np.arange(n) * cell_m
-    # every cell takes its nearest reference; every reference also covers the cell it lies in
-    order = np.argsort(ref_s, kind="stable")
-    pos = np.searchsorted(ref_s[order], cell_s)
-    lo = order[np.clip(pos - 1, 0, len(order) - 1)]
-    hi = order[np.clip(pos, 0, len(order) - 1)]
+    pos = np.searchsorted(ref_s, cell_s)  # ref_s is non-decreasing
+    lo = np.clip(pos - 1, 0, len(ref_s) - 1)
+    hi = np.clip(pos, 0, len(ref_s) - 1)
     nearest = np.where(np.abs(ref_s[lo] - cell_s) <= np.abs(ref_s[hi] - cell_s), lo, hi)
     own = np.clip(np.rint(ref_s / cell_m).astype(np.int64), 0, n - 1)
-    ref_of = np.concatenate([nearest, np.arange(len(ref_s))])
-    cell_of = np.concatenate([np.arange(n), own])
-    pairs = np.unique(np.column_stack([ref_of, cell_of]), axis=0)  # sorted by reference
-    ptr = np.searchsorted(pairs[:, 0], np.arange(len(ref_s) + 1))
-    return RouteGrid(float(cell_m), cell_s, ref_s, ptr.astype(np.int64), pairs[:, 1].astype(np.int64))
+    shared = bool(len(np.unique(nearest)) < len(ref_s))
+    return RouteGrid(float(cell_m), cell_s, ref_s, nearest.astype(np.int64), own, shared)
 
 
 def measurement_ratios(
@@ -147,32 +140,36 @@ def measurement_ratios(
 
     Returns
     -------
-    ratios : ndarray, shape (N, K)
+    ratios : ndarray, shape (N, K), float32
     tau : float
         The temperature used (distance units).
     """
-    d = candidates.distance.astype(np.float64)
+    d = candidates.distance  # float32 (N, K): the N x K work runs in float32
     n_ref = len(ref_s)
     d_min = d[:, :1]
-    spread = float(np.median(candidates.row_median.astype(np.float64) - d_min[:, 0]))
+    spread = float(np.median(candidates.row_median - d_min[:, 0]))
     if not spread > 0:
         spread = float(np.median(d[:, -1] - d_min[:, 0])) or 1.0
     tau = temperature_scale * spread
-    ell = np.exp(-(d - d_min) / tau)
+    pi = np.exp((d_min - d) * np.float32(1.0 / tau))
     k = d.shape[1]
-    z = ell.sum(axis=1, keepdims=True) + (n_ref - k) * ell[:, -1:]
-    pi = ell / z
-    pi_out = pi[:, -1:].copy()
+    z = pi.sum(axis=1, keepdims=True, dtype=np.float64) + (n_ref - k) * pi[:, -1:]
+    pi /= z.astype(np.float32)
+    pi_out = pi[:, -1:].astype(np.float64)
     if probability is not None:
-        s_c = ref_s[candidates.index]
+        s_c = ref_s[candidates.index].astype(np.float32)
         near = np.abs(s_c - s_c[:, :1]) <= tolerance_m
-        mass = np.clip(np.where(near, pi, 0.0).sum(axis=1, keepdims=True), 1e-12, 1 - 1e-12)
+        mass = np.clip(np.where(near, pi, 0.0).sum(axis=1, keepdims=True, dtype=np.float64), 1e-12, 1 - 1e-12)
         p = np.clip(np.asarray(probability, dtype=np.float64), *p_range)[:, None]
         inside, outside = p / mass, (1.0 - p) / (1.0 - mass)
-        pi = pi * np.where(near, inside, outside)
+        pi *= np.where(near, inside, outside).astype(np.float32)
         pi_out = pi_out * outside
     bg = (1.0 - weight) / n_ref
-    return (weight * pi + bg) / (weight * pi_out + bg), tau
+    out = pi
+    out *= np.float32(weight)
+    out += np.float32(bg)
+    out /= (weight * pi_out + bg).astype(np.float32)
+    return out, tau
 
 
 @dataclass
@@ -185,6 +182,19 @@ class TopoResult:
     info: dict[str, Any]
 
 
+@functools.lru_cache(maxsize=4096)
+def _kernel(var_q: float) -> np.ndarray:
+    """Normalised discrete Gaussian of variance ``var_q`` (cells^2) on offsets -r..r, r = ceil(4 sigma)."""
+    if var_q <= 1e-3:
+        return np.ones(1)
+    r = int(math.ceil(4.0 * math.sqrt(var_q)))
+    o = np.arange(-r, r + 1, dtype=np.float64)
+    w = np.exp(-0.5 * o * o / var_q)
+    w /= w.sum()
+    w.flags.writeable = False
+    return w
+
+
 class _Motion:
     """The motion operator of one frame: integer shift, Gaussian kernel and the uniform share it mixes in."""
 
@@ -193,24 +203,22 @@ class _Motion:
     def __init__(self, shift: int, var: float, lam: float) -> None:
         self.shift = shift
         self.lam = lam
-        if var > 1e-3:
-            r = int(math.ceil(4.0 * math.sqrt(var)))
-            o = np.arange(-r, r + 1, dtype=np.float64)
-            w = np.exp(-0.5 * o * o / var)
-            self.kernel = w / w.sum()
-        else:
-            self.kernel = np.ones(1)
+        self.kernel = _kernel(float(f"{var:.2g}"))  # 2 significant digits: kernels are shared across frames
 
     def forward(self, b: np.ndarray) -> np.ndarray:
         out = _shift_conv(b, self.kernel, self.shift)
         if self.lam > 0:
-            out = (1.0 - self.lam) * out + self.lam * out.sum() / len(out)
+            total = out.sum()
+            out *= 1.0 - self.lam
+            out += self.lam * total / len(out)
         return out
 
     def backward(self, beta: np.ndarray) -> np.ndarray:
         """The transpose of :meth:`forward` (the mixing is symmetric; the kernel runs the other way)."""
         if self.lam > 0:
-            beta = (1.0 - self.lam) * beta + self.lam * beta.sum() / len(beta)
+            total = beta.sum()
+            beta = beta * (1.0 - self.lam)
+            beta += self.lam * total / len(beta)
         return _shift_conv(beta, self.kernel[::-1], -self.shift)
 
 
@@ -251,15 +259,69 @@ def _plan_motion(obs: VPRObservations, grid: RouteGrid, cfg: TopoConfig) -> list
     return ops
 
 
-def _frame_stats(b: np.ndarray, grid: RouteGrid, half: int) -> tuple[float, float, float]:
-    """(estimate m, spread m, confidence) of a normalised belief."""
-    c = int(np.argmax(b))
-    lo, hi = max(0, c - half), min(len(b), c + half + 1)
-    win = b[lo:hi]
+class _Likelihood:
+    """Multiplies a vector over the cells by one frame's likelihood ratios (1 outside the candidates' cells).
+
+    Each reference's cells are a contiguous run (nearest-reference mapping on a monotone arc length), so a frame
+    touches only its candidates' runs: they are laid out flat for a chunk of frames at a time (bounded memory) and
+    applied with one gather-scatter. Where several references share a cell (references denser than the grid), a
+    cell takes the largest ratio of its references, per frame.
+    """
+
+    def __init__(self, index: np.ndarray, ratios: np.ndarray, grid: RouteGrid, chunk: int = 1024) -> None:
+        self.index, self.ratios, self.grid, self.chunk = index, ratios, grid, chunk
+        ar = np.arange(len(grid.ref_s))
+        self.start = np.searchsorted(grid.cell_ref, ar, side="left")
+        self.count = np.searchsorted(grid.cell_ref, ar, side="right") - self.start
+        self._cached: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._r_ref = np.ones(len(grid.ref_s))
+
+    def _layout(self, c: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self._cached is not None and self._cached[0] == c:
+            return self._cached[1:]
+        rows = slice(c * self.chunk, (c + 1) * self.chunk)
+        idx, r = self.index[rows], self.ratios[rows]
+        cnt = self.count[idx]
+        flat_cnt = cnt.ravel()
+        offs = np.cumsum(flat_cnt) - flat_cnt
+        total = int(flat_cnt.sum())
+        cells = np.repeat(self.start[idx].ravel(), flat_cnt) + (np.arange(total) - np.repeat(offs, flat_cnt))
+        vals = np.repeat(r.ravel().astype(np.float64), flat_cnt)
+        ptr = np.concatenate([[0], np.cumsum(cnt.sum(axis=1))])
+        self._cached = (c, ptr, cells, vals)
+        return ptr, cells, vals
+
+    def apply(self, i: int, v: np.ndarray) -> np.ndarray:
+        """``v`` times frame ``i``'s likelihood ratio per cell, in place; returns ``v``."""
+        if self.grid.shared:
+            idx = self.index[i]
+            r = self.ratios[i].astype(np.float64)
+            self._r_ref[idx] = r
+            lik = self._r_ref[self.grid.cell_ref]
+            np.maximum.at(lik, self.grid.ref_cell[idx], r)
+            self._r_ref[idx] = 1.0
+            v *= lik
+            return v
+        ptr, cells, vals = self._layout(i // self.chunk)
+        j = i % self.chunk
+        c = cells[ptr[j] : ptr[j + 1]]
+        v[c] *= vals[ptr[j] : ptr[j + 1]]
+        return v
+
+
+def _frame_stats(g: np.ndarray, grid: RouteGrid, moments: np.ndarray, half: int) -> tuple[float, float, float, float]:
+    """(estimate m, spread m, confidence, total) of an unnormalised belief ``g``; ``moments`` (3, n_cells) holds
+    1, s and s^2 per cell, so one product gives the total and both moments."""
+    total, m1, m2 = moments @ g
+    if not (total > 0 and math.isfinite(total)):
+        return float("nan"), float("nan"), 0.0, float(total)
+    c = int(np.argmax(g))
+    lo, hi = max(0, c - half), min(len(g), c + half + 1)
+    win = g[lo:hi]
     mass = float(win.sum())
     s = float(np.dot(win, grid.cell_s[lo:hi]) / mass) if mass > 0 else float(grid.cell_s[c])
-    d = grid.cell_s - s
-    return s, math.sqrt(max(float(np.dot(b, d * d)), 0.0)), mass
+    var = (m2 - 2.0 * s * m1) / total + s * s
+    return s, math.sqrt(max(var, 0.0)), mass / total, float(total)
 
 
 def run_topo(
@@ -300,42 +362,44 @@ def run_topo(
     steps = np.concatenate([[np.inf], np.hypot(*np.diff(obs.odom_xyyaw[:, :2], axis=0).T)])
     decor = config.decorrelation_m if config.decorrelation_m is not None else 2.0 * obs.tolerance_m
     alpha = np.minimum(1.0, steps / decor) if decor > 0 else np.ones(len(obs))
-    log_r = np.log(ratios) * alpha[:, None]
+    if np.any(alpha < 1.0):
+        np.power(ratios, alpha[:, None].astype(np.float32), out=ratios)
     ops = _plan_motion(obs, grid, config)
     half = max(1, int(math.ceil(obs.tolerance_m / grid.cell_m)))
     n_frames, n_cells = len(obs), grid.n
+    every = max(1, int(math.ceil(math.sqrt(n_frames))))  # smoothing checkpoints: O(sqrt(N)) beliefs in memory
+    lik = _Likelihood(cand.index, ratios, grid, chunk=every * max(1, 1024 // every))  # a segment never spans two
+    moments = np.stack([np.ones(grid.n), grid.cell_s, grid.cell_s**2])
     setup_s = time.perf_counter() - t0
-
-    def measure(i: int, b: np.ndarray) -> np.ndarray:
-        cells, src = grid.cells_of(cand.index[i].astype(np.int64))
-        r = np.ones(n_cells)
-        np.maximum.at(r, cells, np.exp(log_r[i, src]))
-        return r
 
     def predict(i: int, b: np.ndarray) -> np.ndarray:
         op = ops[i]
         return b if op is None else op.forward(b)
 
-    def normalise(b: np.ndarray) -> np.ndarray:
-        total = b.sum()
+    def rescale(b: np.ndarray, total: float) -> np.ndarray:
+        """Keep an unnormalised belief in floating range; a lost one (no mass left) starts again uniform."""
         if not (total > 0 and math.isfinite(total)):
-            return np.full(n_cells, 1.0 / n_cells)  # every hypothesis lost: start again (global localization)
-        return b / total
+            return np.full(n_cells, 1.0 / n_cells)
+        if not (1e-100 < total < 1e100):
+            b *= 1.0 / total
+        return b
 
     s = np.empty(n_frames)
     sig = np.empty(n_frames)
     conf = np.empty(n_frames)
-    every = max(1, int(math.ceil(math.sqrt(n_frames))))
     checkpoints: dict[int, np.ndarray] = {}
     b = np.full(n_cells, 1.0 / n_cells)
     t0 = time.perf_counter()
     for i in tqdm(range(n_frames), desc="topo forward", unit="frame", disable=not progress, leave=False):
-        b = normalise(predict(i, b) * measure(i, b)) if i else normalise(b * measure(0, b))
-        if mode == "smooth":
-            if i % every == 0:
-                checkpoints[i] = b
-        else:
-            s[i], sig[i], conf[i] = _frame_stats(b, grid, half)
+        b = lik.apply(i, predict(i, b))
+        if mode == "causal":
+            s[i], sig[i], conf[i], total = _frame_stats(b, grid, moments, half)
+            b = rescale(b, total)
+        elif i % every == 0:
+            b = rescale(b, float(b.sum()))
+            checkpoints[i] = b / b.sum()
+        elif i % 16 == 0:
+            b = rescale(b, float(b.sum()))
     forward_s = time.perf_counter() - t0
     info: dict[str, Any] = {
         "cell_m": grid.cell_m,
@@ -348,22 +412,22 @@ def run_topo(
     if mode == "smooth":
         t0 = time.perf_counter()
         beta = np.ones(n_cells)
-        starts = sorted(checkpoints, reverse=True)
         bar = tqdm(total=n_frames, desc="topo backward", unit="frame", disable=not progress, leave=False)
-        for a in starts:
+        for a in sorted(checkpoints, reverse=True):
             z = min(n_frames, a + every)
             seg = [checkpoints.pop(a)]
             for i in range(a + 1, z):
-                seg.append(normalise(predict(i, seg[-1]) * measure(i, seg[-1])))
+                nxt = lik.apply(i, predict(i, seg[-1].copy()))
+                seg.append(rescale(nxt, float(nxt.sum())) if (i - a) % 16 == 0 else nxt)
             for i in range(z - 1, a - 1, -1):
-                g = seg[i - a] * beta
-                s[i], sig[i], conf[i] = _frame_stats(normalise(g), grid, half)
+                s[i], sig[i], conf[i], _ = _frame_stats(seg[i - a] * beta, grid, moments, half)
                 if i > 0:
-                    lb = measure(i, beta) * beta
                     op = ops[i]
-                    beta = lb if op is None else op.backward(lb)
-                    m = beta.max()
-                    beta = beta / m if m > 0 and math.isfinite(m) else np.ones(n_cells)
+                    beta = lik.apply(i, beta)
+                    beta = beta if op is None else op.backward(beta)
+                    if i % 16 == 0:
+                        m = beta.max()
+                        beta = beta * (1.0 / m) if m > 0 and math.isfinite(m) else np.ones(n_cells)
             bar.update(z - a)
         bar.close()
         info["backward_s"] = time.perf_counter() - t0

@@ -7,6 +7,12 @@ tolerance of the estimate become fixes at the reference pose of the estimated ar
 ``fix_spacing_m`` of odometry (the filter's estimates are correlated along the route, so one fix per tolerance is
 about one independent look), with the usual fix sigma and the policy's kernel. The graph then solves exactly as
 for any other policy (:func:`vprfuse.fusion.core.graph.solve_problem`), including the causal start of smoothing.
+
+A graph trusts its odometry: after a kidnap (or a long gap) the filter's fixes jump where the odometry did not, and a
+robust kernel rejects every later fix. So the fixes are cut into segments wherever a fix lies more than
+``max(5 tolerance, 10 % of the odometry)`` from the previous fix composed with the odometry between them, and each
+segment is its own graph (anchored at its first fix). The cut uses the two fixes only, so it is causal in causal
+mode.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from vprfuse.fusion.core.policies import Policy
 from vprfuse.fusion.core.problem import not_localized, problem_from_fixes
 from vprfuse.fusion.core.topo import pose_at, run_topo, topo_probability
 
-__all__ = ["localize_topo_graph", "topo_fix_frames"]
+__all__ = ["localize_topo_graph", "segment_starts", "topo_fix_frames"]
 
 
 def topo_fix_frames(confidence: np.ndarray, odometer_m: np.ndarray, min_confidence: float, spacing_m: float):
@@ -34,6 +40,20 @@ def topo_fix_frames(confidence: np.ndarray, odometer_m: np.ndarray, min_confiden
         return ok
     _, first = np.unique(np.floor(odometer_m[ok] / spacing_m), return_index=True)
     return ok[np.sort(first)]
+
+
+def segment_starts(fixes: np.ndarray, poses: np.ndarray, odom_xyyaw: np.ndarray, tolerance_m: float) -> np.ndarray:
+    """Positions in ``fixes`` where a new graph segment starts (0 first): where a fix's pose (``poses``, (N, 3)) lies
+    more than ``max(5 tolerance, 10 % of the odometry since)`` from the previous fix's pose composed with the
+    odometry between them."""
+    from vprfuse.fusion.core import se2
+
+    a, b = fixes[:-1], fixes[1:]
+    step = se2.between(odom_xyyaw[a], odom_xyyaw[b])
+    pred = se2.compose(poses[a], step)
+    miss = np.hypot(*(pred[:, :2] - poses[b, :2]).T)
+    odo = np.hypot(step[:, 0], step[:, 1])
+    return np.concatenate([[0], np.flatnonzero(miss > np.maximum(5.0 * tolerance_m, 0.1 * odo)) + 1])
 
 
 def localize_topo_graph(obs: VPRObservations, policy: Policy, mode: str, config: LocalizerConfig) -> Estimate:
@@ -53,17 +73,42 @@ def localize_topo_graph(obs: VPRObservations, policy: Policy, mode: str, config:
     fixes = topo_fix_frames(res.confidence, obs.odometer_m, cfg.fix_confidence, spacing)
     topo_info = {k: v for k, v in res.info.items() if k.endswith("_s") or k in ("cell_m", "n_cells")}
     if len(fixes) == 0:
-        est = not_localized(obs, policy.name, mode, {"topo": topo_info, "total_s": time.perf_counter() - t0})
-        return est
+        return not_localized(obs, policy.name, mode, {"topo": topo_info, "total_s": time.perf_counter() - t0})
     # The graph reads a fix of frame i at obs.match_xyyaw[i]: here the filter's own pose of frame i.
     fix_obs = replace(
         obs, ref_xyyaw=poses, match_index=np.arange(len(obs)), verdicts={}, candidates=None, probability=None
     )
     graph_policy = replace(policy, backend="graph", gate=None, weighting="none")
     sigma = np.full(len(obs), config.fix_sigma(obs))
-    pb = problem_from_fixes(fix_obs, graph_policy, config, fixes, sigma)
-    est = solve_problem(pb, mode, t0)
-    est.info["topo"] = topo_info
-    est.info["topo_fixes"] = fixes
-    est.policy = policy.name
+    cuts = segment_starts(fixes, poses, obs.odom_xyyaw, obs.tolerance_m)
+    bounds = [int(fixes[c]) for c in cuts] + [len(obs)]
+    parts = []
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        seg = fix_obs.subset(slice(a, b))
+        seg_fixes = fixes[(fixes >= a) & (fixes < b)] - a
+        pb = problem_from_fixes(seg, graph_policy, config, seg_fixes, sigma[a:b])
+        parts.append(solve_problem(pb, mode))
+    est = _stitch(obs, parts, bounds, policy.name, mode)
+    est.info.update(topo=topo_info, topo_fixes=fixes, segments=len(parts), total_s=time.perf_counter() - t0)
     return est
+
+
+def _stitch(obs: VPRObservations, parts: list[Estimate], bounds: list[int], name: str, mode: str) -> Estimate:
+    """One estimate from per-segment estimates of frames ``bounds[k]:bounds[k + 1]``."""
+    n = len(obs)
+    xyyaw = np.full((n, 3), np.nan)
+    localized = np.zeros(n, dtype=bool)
+    sigma = np.full(n, np.nan)
+    info: dict = {"n_fixes": 0, "anchor_frame": bounds[0], "segment_info": []}
+    for est, a, b in zip(parts, bounds[:-1], bounds[1:], strict=True):
+        xyyaw[a:b], localized[a:b] = est.xyyaw, est.localized
+        if est.position_sigma_m is not None:
+            sigma[a:b] = est.position_sigma_m
+        info["n_fixes"] += int(est.info.get("n_fixes", 0))
+        events = est.info.pop("solver_events", [])
+        if events:
+            info.setdefault("solver_events", []).extend(events)
+        info["segment_info"].append({k: v for k, v in est.info.items() if not isinstance(v, np.ndarray)})
+    if len(parts) == 1:
+        info.update(info["segment_info"][0])
+    return Estimate(obs.times_s.copy(), xyyaw, localized, sigma, None, name, mode, info)

@@ -132,3 +132,55 @@ def synthetic_route(
         monitor = train_route_monitor(train, epochs=epochs)
     pair = _describe(make_pair(preset, condition, seed=seed, length_m=length_m), "hog")
     return _observe(pair, monitor, candidates, {"length_m": float(length_m)})
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# kidnapped-robot cases
+# ---------------------------------------------------------------------------------------------------------------------
+def start_midway(obs: VPRObservations, frame: int) -> VPRObservations:
+    """The log from ``frame`` on: the robot starts somewhere along the route, with no hint of where."""
+    return obs.subset(slice(int(frame), None))
+
+
+def image_gap(obs: VPRObservations, start_m: float, gap_m: float) -> tuple[VPRObservations, int]:
+    """The log without its frames over ``[start_m, start_m + gap_m)`` of odometry (the camera was off; odometry
+    still integrates across the gap); and the index, in the new log, of the first frame after the gap."""
+    odo = obs.odometer_m
+    keep = (odo < start_m) | (odo >= start_m + gap_m)
+    frames = np.flatnonzero(keep)
+    return obs.subset(frames), int(np.searchsorted(frames, np.flatnonzero(odo >= start_m + gap_m)[0]))
+
+
+def kidnap(obs: VPRObservations, start_m: float, jump_m: float) -> tuple[VPRObservations, int]:
+    """The robot is carried ``jump_m`` along the route from ``start_m`` of odometry: the frames in between are gone
+    and the odometry carries on as if it had not moved (its step across the jump is the step before it); and the
+    index of the first frame after the jump."""
+    from vprfuse.fusion.core import se2
+
+    odo = obs.odometer_m
+    after = np.flatnonzero(odo >= start_m + jump_m)[0]
+    before = np.flatnonzero(odo < start_m)
+    frames = np.concatenate([before, np.arange(after, len(obs))])
+    steps = se2.increments(obs.odom_xyyaw[frames])
+    cut = len(before) - 1  # the step from the last frame before to the first after
+    steps[cut] = se2.between(obs.odom_xyyaw[before[-1] - 1], obs.odom_xyyaw[before[-1]])
+    odom = np.vstack([obs.odom_xyyaw[frames[0]][None], np.zeros((len(steps), 3))])
+    for i, st in enumerate(steps):
+        odom[i + 1] = se2.compose(odom[i], st)
+    return obs.subset(frames, odom_xyyaw=odom), len(before)
+
+
+def relocalization_distance_m(
+    along_track_m: np.ndarray, odometer_m: np.ndarray, event: int, tolerance_m: float, hold_m: float = 20.0
+) -> float:
+    """Odometry travelled from frame ``event`` to the first frame from which the along-track error stays within
+    ``tolerance_m`` for ``hold_m`` metres (or to the end of the log); NaN errors count as outside; inf: never."""
+    ok = np.nan_to_num(np.asarray(along_track_m, dtype=np.float64), nan=np.inf) <= tolerance_m
+    odo = np.asarray(odometer_m, dtype=np.float64)
+    # bad[i]: frames before i that are outside; a run [f, end) is clean when no bad frame lies in it
+    bad = np.concatenate([[0], np.cumsum(~ok)])
+    for f in np.flatnonzero(ok[event:]) + event:
+        end = int(np.searchsorted(odo, odo[f] + hold_m, side="left"))
+        if bad[min(end, len(ok))] - bad[f] == 0:
+            return float(odo[f] - odo[event])
+    return float("inf")
