@@ -22,7 +22,7 @@ from vprfuse.errors import ConfigError, DataError
 from vprfuse.fileio import atomic_dir, atomic_file
 from vprfuse.fusion.app import plots
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
-from vprfuse.fusion.evaluation.compare import EXTRA_COLUMNS, METRIC_COLUMNS, Comparison, PolicyResult
+from vprfuse.fusion.evaluation.compare import EXTRA_COLUMNS, METRIC_COLUMNS, Comparison, PolicyResult, solver_info
 
 
 def check_new_output(path: str | os.PathLike[str], force: bool = False, what: str = "directory") -> Path:
@@ -175,6 +175,7 @@ def write_smooth(
                 "policy": result.estimate.policy,
                 "mode": result.estimate.mode,
                 "metrics": result.metrics,
+                "solver": solver_info(result.estimate),
                 "metadata": obs.metadata,
             },
         )
@@ -202,7 +203,8 @@ def write_comparison(
     with atomic_output_dir(out_dir, force=force) as tmp:
         columns = METRIC_COLUMNS + EXTRA_COLUMNS
         table = {p: {k: m.get(k) for k in columns} for p, m in comparison.table().items()}
-        write_json(tmp / "metrics.json", table)
+        solver = {p: {"solver": solver_info(r.estimate)} for p, r in comparison.results.items()}
+        write_json(tmp / "metrics.json", {p: t | solver[p] for p, t in table.items()})
         write_table_csv(tmp / "comparison.csv", table)
         (tmp / "comparison.md").write_text(comparison.markdown() + "\n")
         traj = tmp / "trajectories"

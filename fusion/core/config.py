@@ -189,8 +189,8 @@ class TopoConfig:
     cell_m : float or None
         Grid cell along the route, metres; None: the median reference spacing within [tolerance/10, tolerance/2].
     temperature_scale : float
-        Tilt of the distance likelihood ``exp(-(d - d_min) / tau)``, as a share of the log's median spread of
-        distances (row median minus best).
+        Tilt of the distance likelihood ``exp(-(d - d_min) / tau)``, as a share of the frame's spread of distances
+        (row median minus best).
     weight : float
         Probability that a frame's distance vector points at the place at all (else it says nothing).
     weight_min, weight_max : float

@@ -135,23 +135,22 @@ def measurement_ratios(
     to a non-candidate reference is returned. A distinctive frame (small ``Z``) moves the belief far more than a
     flat one.
 
-    ``tau = temperature_scale * median_i(row_median_i - d_min_i)``: the tilt in units of the log's own spread of
-    distances, so the model does not depend on the descriptor's scale.
+    ``tau_i = temperature_scale * (row_median_i - d_min_i)``: the tilt in units of the frame's own spread of
+    distances, so the model does not depend on the descriptor's scale (and uses no other frame: it is causal).
 
     Returns
     -------
     ratios : ndarray, shape (N, K), float32
     tau : float
-        The temperature used (distance units).
+        The median temperature (distance units).
     """
     d = candidates.distance  # float32 (N, K): the N x K work runs in float32
     n_ref = len(ref_s)
     d_min = d[:, :1]
-    spread = float(np.median(candidates.row_median - d_min[:, 0]))
-    if not spread > 0:
-        spread = float(np.median(d[:, -1] - d_min[:, 0])) or 1.0
+    spread = candidates.row_median[:, None] - d_min
+    spread = np.where(spread > 0, spread, np.maximum(d[:, -1:] - d_min, np.float32(1e-6)))
     tau = temperature_scale * spread
-    pi = np.exp((d_min - d) * np.float32(1.0 / tau))
+    pi = np.exp((d_min - d) / tau)
     k = d.shape[1]
     z = pi.sum(axis=1, keepdims=True, dtype=np.float64) + (n_ref - k) * pi[:, -1:]
     pi /= z.astype(np.float32)
@@ -169,7 +168,7 @@ def measurement_ratios(
     out *= np.float32(weight)
     out += np.float32(bg)
     out /= (weight * pi_out + bg).astype(np.float32)
-    return out, tau
+    return out, float(np.median(tau))
 
 
 @dataclass

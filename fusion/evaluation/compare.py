@@ -17,7 +17,17 @@ from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.policies import policy_set
 from vprfuse.fusion.evaluation import metrics as fm
 
-__all__ = ["EXTRA_COLUMNS", "METRIC_COLUMNS", "Comparison", "PolicyResult", "compare", "markdown_table", "run_policy"]
+__all__ = [
+    "EXTRA_COLUMNS",
+    "METRIC_COLUMNS",
+    "SOLVER_KEYS",
+    "Comparison",
+    "PolicyResult",
+    "compare",
+    "markdown_table",
+    "run_policy",
+    "solver_info",
+]
 
 #: The main columns of a comparison, in table order.
 METRIC_COLUMNS = (
@@ -31,6 +41,18 @@ METRIC_COLUMNS = (
 )
 #: Further columns of ``comparison.csv`` / ``metrics.json``.
 EXTRA_COLUMNS = ("strict_precision", "cross_track_mean_m", "fix_precision", "fix_recall", "wall_s")
+
+
+#: Solver diagnostics of :attr:`Estimate.info` that ``metrics.json`` carries per policy (where the back end has them).
+SOLVER_KEYS = ("init", "iterations", "converged", "objective", "start_cost", "final_cost", "kept", "segments")
+
+
+def solver_info(est: Estimate) -> dict[str, Any]:
+    """The solver diagnostics of an estimate: :data:`SOLVER_KEYS` present in its info, and ``solver_events`` (the
+    failures recovered from, each ``{stage, error, action}``)."""
+    out = {k: est.info[k] for k in SOLVER_KEYS if k in est.info}
+    out["solver_events"] = list(est.info.get("solver_events", []))
+    return out
 
 
 @dataclass

@@ -18,13 +18,19 @@ import numpy as np
 from vprfuse.datasets.descriptors import get_descriptor
 from vprfuse.datasets.synthetic import TraversePair
 from vprfuse.errors import ConfigError
-from vprfuse.fusion.core.observations import VPRObservations
+from vprfuse.fusion.core import se2
+from vprfuse.fusion.core.observations import MatchCandidates, VPRObservations
 from vprfuse.fusion.core.observe import DEFAULT_CANDIDATES, observe
 
 __all__ = [
     "NORDLAND_ODOMETRY",
     "nordland_pair",
+    "image_gap",
+    "kidnap",
     "nordland_route",
+    "relocalization_distance_m",
+    "simulated_route_log",
+    "start_midway",
     "synthetic_route",
     "train_route_monitor",
 ]
@@ -134,6 +140,66 @@ def synthetic_route(
     return _observe(pair, monitor, candidates, {"length_m": float(length_m)})
 
 
+def simulated_route_log(
+    n_frames: int = 36_000, n_ref: int = 4_000, k: int = 256, inlier: float = 0.3, seed: int = 0
+) -> VPRObservations:
+    """A long route log without images, vectorised: ``n_frames`` at 10 Hz and 1 m/s along a curvy route taught by
+    ``n_ref`` reference frames; wheel odometry with 1.5 % scale error and heading drift; per frame ``k`` candidate
+    references of a simulated VPR front end in which a share ``inlier`` of best matches is in tolerance (1 m) and
+    the rest point at random places, with the true place still among the first 48 candidates (or k - 4); a
+    simulated monitor whose probability is mostly high for in-tolerance matches (Beta(4, 2)) and low for the rest
+    (Beta(2, 4))."""
+    rng = np.random.default_rng(seed)
+    length = 0.1 * n_frames
+    s_ref = np.linspace(0.0, length, n_ref)
+    fine = np.linspace(0.0, length, 20 * n_ref)
+    yaw_f = 0.9 * np.sin(fine / 60.0) + 0.5 * np.sin(fine / 23.0)
+    xy_f = np.concatenate(
+        [[[0.0, 0.0]], np.cumsum(np.diff(fine)[:, None] * np.c_[np.cos(yaw_f), np.sin(yaw_f)][1:], 0)]
+    )
+
+    def at(s: np.ndarray) -> np.ndarray:
+        return np.column_stack(
+            [np.interp(s, fine, xy_f[:, 0]), np.interp(s, fine, xy_f[:, 1]), np.interp(s, fine, yaw_f)]
+        )
+
+    ref = at(s_ref)
+    s_q = np.clip(0.1 * np.arange(n_frames) + 0.05, 0, length)
+    gt = at(s_q)
+    inc = se2.between(gt[:-1], gt[1:])
+    d = np.hypot(inc[:, 0], inc[:, 1])
+    dx = inc[:, 0] * 1.015 + rng.normal(0, 0.02 * d)
+    dth = inc[:, 2] + 0.002 * d + rng.normal(0, 0.002 * np.sqrt(d))
+    th = np.concatenate([[0.0], np.cumsum(dth)])
+    ox = np.concatenate([[0.0], np.cumsum(np.cos(th[:-1]) * dx - np.sin(th[:-1]) * inc[:, 1])])
+    oy = np.concatenate([[0.0], np.cumsum(np.sin(th[:-1]) * dx + np.cos(th[:-1]) * inc[:, 1])])
+    odom = np.column_stack([ox, oy, np.angle(np.exp(1j * th))])
+    true = np.clip(np.rint(s_q / (length / (n_ref - 1))).astype(np.int64), 0, n_ref - 1)  # nearest reference
+    # candidates: random places, with the true place and its neighbours at rank r (0 where the best match is right)
+    rows = np.arange(n_frames)
+    good = rng.random(n_frames) < inlier
+    cand = rng.integers(0, n_ref, (n_frames, k))
+    rank = np.where(good, 0, rng.integers(1, max(2, min(48, k - 4)), n_frames))
+    for o, off in enumerate((0, 1, -1, 2, -2)):
+        cand[rows, rank + o] = np.clip(true + off, 0, n_ref - 1)
+    dist = np.sort(rng.uniform(0.45, 0.60, (n_frames, k)), axis=1).astype(np.float32)
+    match = cand[:, 0]
+    label = np.abs(s_ref[match] - s_ref[true]) <= 1.0
+    prob = np.clip(np.where(label, rng.beta(4, 2, n_frames), rng.beta(2, 4, n_frames)), 0, 1)
+    return VPRObservations(
+        times_s=0.1 * np.arange(n_frames),
+        odom_xyyaw=odom,
+        match_index=match,
+        match_distance=dist[:, 0].astype(np.float64),
+        ref_xyyaw=ref,
+        tolerance_m=1.0,
+        probability=prob,
+        verdicts={"monitor": prob >= 0.5, "oracle": label},
+        gt_xyyaw=gt,
+        candidates=MatchCandidates(cand, dist, np.full(n_frames, 0.65, dtype=np.float32)),
+    )
+
+
 # ---------------------------------------------------------------------------------------------------------------------
 # kidnapped-robot cases
 # ---------------------------------------------------------------------------------------------------------------------
@@ -155,8 +221,6 @@ def kidnap(obs: VPRObservations, start_m: float, jump_m: float) -> tuple[VPRObse
     """The robot is carried ``jump_m`` along the route from ``start_m`` of odometry: the frames in between are gone
     and the odometry carries on as if it had not moved (its step across the jump is the step before it); and the
     index of the first frame after the jump."""
-    from vprfuse.fusion.core import se2
-
     odo = obs.odometer_m
     after = np.flatnonzero(odo >= start_m + jump_m)[0]
     before = np.flatnonzero(odo < start_m)

@@ -1,0 +1,133 @@
+"""The Nordland route table of issue 13: ``python -m benchmarks.nordland_route [--quick] [--kidnap]``.
+
+The MLP monitor is trained on Nordland places 0-1787 (summer reference, winter query, HOG, odometry seed 1) and
+every policy runs on places 1788-3575 (seed 2) with the loader's default odometry and with a better one (1 % scale
+error, 0.02 deg/m heading drift), causal and smoothed. Cells: along-track error mean / max, metres; a cell marked
+``*`` recovered from a solver failure (listed below the table). ``--kidnap`` adds the re-localization cases: the
+query starts halfway, loses its images for 200 m, or is carried 200 m with no odometry; the table gives the distance
+driven after the event until the error stays within tolerance for 20 m. Needs ``../shared/data``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import time
+
+import numpy as np
+
+from vprfuse.fusion.evaluation.compare import run_policy
+from vprfuse.fusion.evaluation.metrics import project_to_path
+from vprfuse.fusion.evaluation.routes import (
+    image_gap,
+    kidnap,
+    nordland_pair,
+    nordland_route,
+    relocalization_distance_m,
+    start_midway,
+    train_route_monitor,
+)
+
+#: The issue's columns, then the topometric policies and two more baselines.
+POLICIES = (
+    "ungated",
+    "gated",
+    "soft",
+    "robust:cauchy",
+    "gated+cauchy",
+    "oracle",
+    "ekf-gated+chi2",
+    "hoq",
+    "topo:vpr",
+    "topo",
+    "topo+graph",
+)
+KIDNAP_POLICIES = ("topo", "topo+graph", "gated+cauchy", "ekf-gated+chi2")
+
+
+def _cell(m: dict[str, float], recovered: bool) -> str:
+    mean, mx = m["along_track_mean_m"], m["along_track_max_m"]
+    if not math.isfinite(mean):
+        return "not localized"
+    return f"{mean:.1f} / {mx:.0f}" + (" *" if recovered else "")
+
+
+def along_track_all_frames(result, obs) -> np.ndarray:
+    """Per-frame along-track error (m); for the topometric filter also before it reports itself localized."""
+    s = result.estimate.info.get("arclength_m")
+    if s is None:
+        return result.along_track_m
+    truth = project_to_path(obs.gt_xyyaw[:, :2], obs.ref_xyyaw[:, :2]).arclength_m
+    return np.abs(np.asarray(s) - truth)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="600 places, 10 training epochs (a smoke run)")
+    ap.add_argument("--kidnap", action="store_true", help="also the re-localization cases")
+    ap.add_argument("--policies", default=",".join(POLICIES))
+    args = ap.parse_args(argv)
+    logging.getLogger("vprfuse").setLevel(logging.ERROR)  # recoveries are listed below the table instead
+    n_places = 600 if args.quick else 1788
+    policies = args.policies.split(",")
+    t0 = time.perf_counter()
+    monitor = train_route_monitor([nordland_pair(0, 1, n_places)], epochs=10 if args.quick else 50)
+    print(f"monitor trained in {time.perf_counter() - t0:.0f} s")
+    header = "| odometry | mode | " + " | ".join(policies) + " |"
+    lines = [header, "|" + "---|" * (len(policies) + 2)]
+    events: list[str] = []
+    worse: list[str] = []
+    logs = {}
+    for odometry in ("default", "better"):
+        obs = nordland_route(odometry, monitor=monitor, n_places=n_places, start=n_places)
+        logs[odometry] = obs
+        if odometry == "default":
+            acc = obs.verdicts["monitor"]
+            good = obs.verdicts["oracle"]
+            print(
+                f"test route: {len(obs)} frames, {good.mean():.1%} of best matches in tolerance; monitor accepts "
+                f"{acc.mean():.1%} at precision {(good & acc).sum() / max(acc.sum(), 1):.2f}"
+            )
+        means: dict[str, dict[str, float]] = {}
+        for mode in ("causal", "smooth"):
+            cells = []
+            for p in policies:
+                r = run_policy(obs, p, mode)
+                ev = r.estimate.info.get("solver_events", [])
+                events += [f"{odometry} {mode} {p}: {e['stage']}: {e['error']} -> {e['action']}" for e in ev]
+                cells.append(_cell(r.metrics, bool(ev)))
+                means.setdefault(p, {})[r.estimate.mode] = r.metrics["along_track_mean_m"]
+            lines.append(f"| {odometry} | {mode} | " + " | ".join(cells) + " |")
+        for p, m in means.items():
+            if "causal" in m and "smooth" in m and m["smooth"] > m["causal"]:
+                worse.append(f"{odometry} {p}: smooth {m['smooth']:.1f} m > causal {m['causal']:.1f} m")
+    print("\nAlong-track error, mean / max (m):\n")
+    print("\n".join(lines))
+    print(f"\nsolver recoveries ({len(events)}):" + "".join(f"\n  {e}" for e in events))
+    print("smooth worse than causal (along-track mean): " + ("; ".join(worse) if worse else "none"))
+    if args.kidnap:
+        obs = logs["default"]
+        half = len(obs) // 2
+        cases = {
+            "starts halfway": (start_midway(obs, half), 0),
+            "200 m without images": image_gap(obs, n_places / 3, 200.0),
+            "carried 200 m (kidnap)": kidnap(obs, n_places / 3, 200.0),
+        }
+        print("\nRe-localization (default odometry): metres driven after the event until within tolerance for 20 m\n")
+        print("| case | mode | " + " | ".join(KIDNAP_POLICIES) + " |")
+        print("|" + "---|" * (len(KIDNAP_POLICIES) + 2))
+        for name, (o, event) in cases.items():
+            for mode in ("causal", "smooth"):
+                cells = []
+                for p in KIDNAP_POLICIES:
+                    r = run_policy(o, p, mode)
+                    d = relocalization_distance_m(along_track_all_frames(r, o), o.odometer_m, event, o.tolerance_m)
+                    cells.append("never" if not math.isfinite(d) else f"{d:.0f}")
+                print(f"| {name} | {mode} | " + " | ".join(cells) + " |")
+    print(f"\ntotal {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
