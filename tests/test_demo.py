@@ -31,5 +31,10 @@ def test_quick_demo_writes_the_report_and_every_comparison(tmp_path, capsys):
         t = result["tables"][name]
         assert t["oracle"]["along_track_mean_m"] <= t["ungated"]["along_track_mean_m"] + 1e-9
         assert t["oracle"]["localized_fraction"] > 0.9
+    # the long-route step: its own comparisons, causal and smoothed, with the topometric policies
+    for key in ("campus-long-causal", "campus-long-smooth"):
+        assert {"topo", "topo+graph", "gated"} <= set(result["long_route"][key])
+        assert (out / "long_route" / key / "metrics.json").exists()
+    assert (out / "long_route" / "report.md").exists()
     with pytest.raises(VprfuseError, match="already exists"):
         run_demo(out, quick=True, progress=False)

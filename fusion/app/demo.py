@@ -48,6 +48,8 @@ DEMO_POLICIES = (
     "hoq",
     "hoq-reference",
     "ekf-gated+chi2+rts",
+    "topo",
+    "topo+graph",
     "oracle",
 )
 # the comparison columns, with the stricter "estimate within tolerance" precision before the localized fraction
@@ -206,8 +208,13 @@ def run_demo(
         _log("\n### Experiment 1 (goal-zone missions, all sets and lengths)\n\n" + e1_md)
         _log("\n### Experiment 2 (History-of-Queries, 1.5 m)\n\n" + e2_md)
 
+        from vprfuse.fusion.app.demo_long_route import run_long_route
+
+        _log("\n[long routes] most matches wrong: the synthetic long route and, if present, Nordland")
+        long_route = run_long_route(tmp / "long_route", mlp, quick=quick, seed=seed, progress=progress)
         result = {
             "tables": tables,
+            "long_route": long_route,
             "training": train_info,
             "experiment_1": exp1_table(e1, by="aggregate"),
             "experiment_2": exp2_table(e2, which="both", by="aggregate"),

@@ -141,14 +141,25 @@ def synthetic_route(
 
 
 def simulated_route_log(
-    n_frames: int = 36_000, n_ref: int = 4_000, k: int = 256, inlier: float = 0.3, seed: int = 0
+    n_frames: int = 36_000,
+    n_ref: int = 4_000,
+    k: int = 256,
+    inlier: float = 0.3,
+    seed: int = 0,
+    lateral_m: float = 0.0,
+    detour: tuple[float, float] | None = None,
 ) -> VPRObservations:
     """A long route log without images, vectorised: ``n_frames`` at 10 Hz and 1 m/s along a curvy route taught by
     ``n_ref`` reference frames; wheel odometry with 1.5 % scale error and heading drift; per frame ``k`` candidate
     references of a simulated VPR front end in which a share ``inlier`` of best matches is in tolerance (1 m) and
     the rest point at random places, with the true place still among the first 48 candidates (or k - 4); a
     simulated monitor whose probability is mostly high for in-tolerance matches (Beta(4, 2)) and low for the rest
-    (Beta(2, 4))."""
+    (Beta(2, 4)).
+
+    ``lateral_m`` drives the query that far left of the reference line (the images still recognise the place);
+    ``detour = (start_m, length_m)`` inserts a loop of that length off the reference at that arc length (a circle to
+    the left, back to where it left), during which no reference matches.
+    """
     rng = np.random.default_rng(seed)
     length = 0.1 * n_frames
     s_ref = np.linspace(0.0, length, n_ref)
@@ -158,14 +169,27 @@ def simulated_route_log(
         [[[0.0, 0.0]], np.cumsum(np.diff(fine)[:, None] * np.c_[np.cos(yaw_f), np.sin(yaw_f)][1:], 0)]
     )
 
-    def at(s: np.ndarray) -> np.ndarray:
-        return np.column_stack(
-            [np.interp(s, fine, xy_f[:, 0]), np.interp(s, fine, xy_f[:, 1]), np.interp(s, fine, yaw_f)]
-        )
+    def at(s: np.ndarray, lateral: float = 0.0) -> np.ndarray:
+        yaw = np.interp(s, fine, yaw_f)
+        x = np.interp(s, fine, xy_f[:, 0]) - lateral * np.sin(yaw)
+        y = np.interp(s, fine, xy_f[:, 1]) + lateral * np.cos(yaw)
+        return np.column_stack([x, y, yaw])
 
     ref = at(s_ref)
     s_q = np.clip(0.1 * np.arange(n_frames) + 0.05, 0, length)
-    gt = at(s_q)
+    gt = at(s_q, lateral_m)
+    on_route = np.ones(n_frames, dtype=bool)
+    if detour is not None:
+        s0, loop_m = detour
+        i0 = int(np.searchsorted(s_q, s0))
+        phi = np.arange(1, int(loop_m / 0.1)) * 0.1 / (loop_m / (2 * np.pi))
+        radius = loop_m / (2 * np.pi)
+        circle = np.column_stack([radius * np.sin(phi), radius * (1 - np.cos(phi)), phi])
+        loop = se2.compose(gt[i0 - 1], circle)
+        gt = np.concatenate([gt[:i0], loop, gt[i0:]])
+        s_q = np.concatenate([s_q[:i0], np.full(len(loop), s_q[i0 - 1]), s_q[i0:]])
+        on_route = np.concatenate([on_route[:i0], np.zeros(len(loop), dtype=bool), on_route[i0:]])
+        n_frames = len(gt)
     inc = se2.between(gt[:-1], gt[1:])
     d = np.hypot(inc[:, 0], inc[:, 1])
     dx = inc[:, 0] * 1.015 + rng.normal(0, 0.02 * d)
@@ -181,10 +205,10 @@ def simulated_route_log(
     cand = rng.integers(0, n_ref, (n_frames, k))
     rank = np.where(good, 0, rng.integers(1, max(2, min(48, k - 4)), n_frames))
     for o, off in enumerate((0, 1, -1, 2, -2)):
-        cand[rows, rank + o] = np.clip(true + off, 0, n_ref - 1)
+        cand[rows[on_route], (rank + o)[on_route]] = np.clip(true + off, 0, n_ref - 1)[on_route]
     dist = np.sort(rng.uniform(0.45, 0.60, (n_frames, k)), axis=1).astype(np.float32)
     match = cand[:, 0]
-    label = np.abs(s_ref[match] - s_ref[true]) <= 1.0
+    label = (np.abs(s_ref[match] - s_ref[true]) <= 1.0) & on_route
     prob = np.clip(np.where(label, rng.beta(4, 2, n_frames), rng.beta(2, 4, n_frames)), 0, 1)
     return VPRObservations(
         times_s=0.1 * np.arange(n_frames),
@@ -197,6 +221,7 @@ def simulated_route_log(
         verdicts={"monitor": prob >= 0.5, "oracle": label},
         gt_xyyaw=gt,
         candidates=MatchCandidates(cand, dist, np.full(n_frames, 0.65, dtype=np.float32)),
+        metadata={"simulated": True, "on_route": on_route},
     )
 
 
