@@ -3,9 +3,10 @@
 The MLP monitor is trained on Nordland places 0-1787 (summer reference, winter query, HOG, odometry seed 1) and
 every policy runs on places 1788-3575 (seed 2) with the loader's default odometry and with a better one (1 % scale
 error, 0.02 deg/m heading drift), causal and smoothed. Cells: along-track error mean / max, metres; a cell marked
-``*`` recovered from a solver failure (listed below the table). ``--kidnap`` adds the re-localization cases: the
-query starts halfway, loses its images for 200 m, or is carried 200 m with no odometry; the table gives the distance
-driven after the event until the error stays within tolerance for 20 m. Needs ``../shared/data``.
+``*`` recovered from a solver failure (listed below the table). ``--kidnap`` adds the re-localization cases, each at
+five places along the route: the query starts there, loses its images for 200 m, or is carried 200 m with no
+odometry; the table gives the distance driven after the event until the error stays within tolerance for 20 m
+(median / max of the five). Needs ``../shared/data``.
 """
 
 from __future__ import annotations
@@ -108,23 +109,31 @@ def main(argv: list[str] | None = None) -> int:
     print("smooth worse than causal (along-track mean): " + ("; ".join(worse) if worse else "none"))
     if args.kidnap:
         obs = logs["default"]
-        half = len(obs) // 2
+        route_m = float(obs.odometer_m[-1])
+        starts = np.linspace(0.1, 0.7, 5)  # five places along the route for each case
         cases = {
-            "starts halfway": (start_midway(obs, half), 0),
-            "200 m without images": image_gap(obs, n_places / 3, 200.0),
-            "carried 200 m (kidnap)": kidnap(obs, n_places / 3, 200.0),
+            "starts midway": [(start_midway(obs, int(f * len(obs))), 0) for f in starts],
+            "200 m without images": [image_gap(obs, f * route_m, 200.0) for f in starts],
+            "carried 200 m (kidnap)": [kidnap(obs, f * route_m, 200.0) for f in starts],
         }
-        print("\nRe-localization (default odometry): metres driven after the event until within tolerance for 20 m\n")
+        print(
+            "\nRe-localization (default odometry), five places along the route per case: metres driven after the "
+            "event until the along-track error stays within tolerance for 20 m, median / max\n"
+        )
         print("| case | mode | " + " | ".join(KIDNAP_POLICIES) + " |")
         print("|" + "---|" * (len(KIDNAP_POLICIES) + 2))
-        for name, (o, event) in cases.items():
+        for name, runs in cases.items():
             for mode in ("causal", "smooth"):
                 cells = []
                 for p in KIDNAP_POLICIES:
-                    r = run_policy(o, p, mode)
-                    d = relocalization_distance_m(along_track_all_frames(r, o), o.odometer_m, event, o.tolerance_m)
-                    cells.append("never" if not math.isfinite(d) else f"{d:.0f}")
-                print(f"| {name} | {mode} | " + " | ".join(cells) + " |")
+                    dist = []
+                    for o, event in runs:
+                        r = run_policy(o, p, mode)
+                        err = along_track_all_frames(r, o)
+                        dist.append(relocalization_distance_m(err, o.odometer_m, event, o.tolerance_m))
+                    med, worst = float(np.median(dist)), float(np.max(dist))
+                    cells.append(" / ".join("never" if not math.isfinite(v) else f"{v:.0f}" for v in (med, worst)))
+                print(f"| {name} | {mode} | " + " | ".join(cells) + " |", flush=True)
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
     return 0
 

@@ -156,12 +156,14 @@ def measurement_ratios(
     pi /= z.astype(np.float32)
     pi_out = pi[:, -1:].astype(np.float64)
     if probability is not None:
-        s_c = ref_s[candidates.index].astype(np.float32)
-        near = np.abs(s_c - s_c[:, :1]) <= tolerance_m
-        mass = np.clip(np.where(near, pi, 0.0).sum(axis=1, keepdims=True, dtype=np.float64), 1e-12, 1 - 1e-12)
+        s_c = ref_s.astype(np.float32)[candidates.index]
+        near = np.abs(s_c - s_c[:, :1]) <= np.float32(tolerance_m)
+        mass = np.clip(np.einsum("ij,ij->i", pi, near, dtype=np.float64)[:, None], 1e-12, 1 - 1e-12)
         p = np.clip(np.asarray(probability, dtype=np.float64), *p_range)[:, None]
         inside, outside = p / mass, (1.0 - p) / (1.0 - mass)
-        pi *= np.where(near, inside, outside).astype(np.float32)
+        factor = near * (inside - outside).astype(np.float32)
+        factor += outside.astype(np.float32)
+        pi *= factor
         pi_out = pi_out * outside
     bg = (1.0 - weight) / n_ref
     out = pi
@@ -285,7 +287,7 @@ class _Likelihood:
         offs = np.cumsum(flat_cnt) - flat_cnt
         total = int(flat_cnt.sum())
         cells = np.repeat(self.start[idx].ravel(), flat_cnt) + (np.arange(total) - np.repeat(offs, flat_cnt))
-        vals = np.repeat(r.ravel().astype(np.float64), flat_cnt)
+        vals = np.repeat(r.ravel(), flat_cnt)
         ptr = np.concatenate([[0], np.cumsum(cnt.sum(axis=1))])
         self._cached = (c, ptr, cells, vals)
         return ptr, cells, vals

@@ -1,7 +1,8 @@
-"""The long-route test cases: a Nordland segment (real images) and a long synthetic route with drifting odometry.
+"""The long-route test cases: a Nordland segment (real images), a long synthetic route with drifting odometry, a
+simulated route log without images (for speed and for controlled cases), and kidnapped-robot variants of any log.
 
-Both come as :class:`~vprfuse.fusion.core.observations.VPRObservations` with the MLP monitor's verdicts and
-probability, the ground-truth ``oracle`` gate and the nearest-reference candidates the topometric policies read.
+All come as :class:`~vprfuse.fusion.core.observations.VPRObservations` with the monitor's verdicts and probability,
+the ground-truth ``oracle`` gate and the nearest-reference candidates the topometric policies read.
 
 Nordland (``docs/topometric.md``): the MLP is trained on places 0-1787 (odometry seed 1) and the localizers are
 tested on places 1788-3575 (seed 2), HOG descriptors, tolerance 1.5 m; ``odometry="better"`` draws the test route's
