@@ -1,6 +1,6 @@
 """Topometric filter speed beside the graph policies on the same log: ``python -m benchmarks.bench_topo [--quick]``.
 
-The log (:func:`vprfuse.fusion.evaluation.routes.simulated_route_log`): one hour at 10 Hz (36,000 frames) along a
+The log (:func:`vprfuse.fusion.evaluation.simulation.simulate_route_log`): one hour at 10 Hz (36,000 frames) along a
 3.6 km curvy route taught by 4,000 reference frames, drifting wheel odometry, 256 nearest references per frame of
 which 30 % of best matches are in tolerance, a simulated monitor. Every policy runs on the same observations; the
 table gives wall time, the multiple of real time (3,600 s / wall) and the along-track error.
@@ -17,7 +17,7 @@ from benchmarks.timing import best_of
 from vprfuse.fusion.core.localize import localize
 from vprfuse.fusion.evaluation.compare import markdown_table
 from vprfuse.fusion.evaluation.metrics import evaluate
-from vprfuse.fusion.evaluation.routes import simulated_route_log
+from vprfuse.fusion.evaluation.simulation import simulate_route_log
 
 #: (policy, mode) rows: the topometric policies and the graph and filter baselines on the same log.
 ROWS = (
@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     n = 3_000 if args.quick else 36_000
     n_ref = 400 if args.quick else 4_000
     repeats = 1 if args.quick else args.repeats
-    obs = simulated_route_log(n, n_ref)
+    obs = simulate_route_log(n, n_ref)
     duration = float(obs.times_s[-1] - obs.times_s[0])
     print(
         f"log: {n} frames ({duration:.0f} s at 10 Hz), {n_ref} references, {obs.candidates.k} candidates/frame, "

@@ -1,6 +1,6 @@
 """Where the topometric filter loses to the factor graph: ``python -m benchmarks.topo_limits [--quick]``.
 
-Simulated logs (:func:`vprfuse.fusion.evaluation.routes.simulated_route_log`: 10 Hz, 1 m/s, drifting odometry, a
+Simulated logs (:func:`vprfuse.fusion.evaluation.simulation.simulate_route_log`: 10 Hz, 1 m/s, drifting odometry, a
 simulated VPR front end and monitor) in three cases, every policy on the same observations:
 
 1. dense inliers: 95 % of best matches in tolerance (against the 30 % the filter was built for);
@@ -19,7 +19,8 @@ import math
 import numpy as np
 
 from vprfuse.fusion.evaluation.compare import markdown_table, run_policy
-from vprfuse.fusion.evaluation.routes import relocalization_distance_m, simulated_route_log
+from vprfuse.fusion.evaluation.routes import relocalization_distance_m
+from vprfuse.fusion.evaluation.simulation import simulate_route_log
 
 POLICIES = ("topo", "topo+graph", "gated+cauchy", "ekf-gated+chi2", "gated")
 
@@ -39,21 +40,21 @@ def main(argv: list[str] | None = None) -> int:
 
     print("## 1. Share of best matches in tolerance\n")
     for inlier in (0.3, 0.95):
-        obs = simulated_route_log(n, n_ref, k=64, inlier=inlier, seed=11)
+        obs = simulate_route_log(n, n_ref, k=64, inlier=inlier, seed=11)
         for mode in ("causal", "smooth"):
             rows = {p: _row(obs, p, mode) for p in POLICIES}
             print(f"\n### {inlier:.0%} in tolerance, {mode}\n\n{markdown_table(rows, cols)}")
 
     print("\n## 2. Lateral offset from the reference line\n")
     for lateral in (2.0, 5.0):
-        obs = simulated_route_log(n, n_ref, k=64, inlier=0.3, seed=12, lateral_m=lateral)
+        obs = simulate_route_log(n, n_ref, k=64, inlier=0.3, seed=12, lateral_m=lateral)
         for mode in ("causal", "smooth"):
             rows = {p: _row(obs, p, mode) for p in POLICIES}
             print(f"\n### {lateral:g} m left of the reference, {mode}\n\n{markdown_table(rows, cols)}")
 
     print("\n## 3. A 60 m loop off the reference\n")
     start = 0.4 * n * 0.1
-    obs = simulated_route_log(n, n_ref, k=64, inlier=0.3, seed=13, detour=(start, 60.0))
+    obs = simulate_route_log(n, n_ref, k=64, inlier=0.3, seed=13, detour=(start, 60.0))
     off = ~np.asarray(obs.metadata["on_route"])
     rejoin = int(np.flatnonzero(off)[-1]) + 1
     rows = {}

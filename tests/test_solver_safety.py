@@ -16,13 +16,13 @@ from vprfuse.fusion.core.factors import solver_message, values_from
 from vprfuse.fusion.core.localize import localize
 from vprfuse.fusion.core.policies import get_policy
 from vprfuse.fusion.core.problem import build_problem
-from vprfuse.fusion.evaluation.routes import simulated_route_log
+from vprfuse.fusion.evaluation.simulation import simulate_route_log
 
 
 @pytest.fixture(scope="module")
 def log():
     """600 frames, 60 references, 30 % of best matches right: the gated and robust graphs struggle."""
-    return simulated_route_log(600, 60, k=16, seed=7)
+    return simulate_route_log(600, 60, k=16, seed=7)
 
 
 def test_solver_message_is_one_line() -> None:

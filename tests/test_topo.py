@@ -18,16 +18,16 @@ from vprfuse.fusion.evaluation.routes import (
     image_gap,
     kidnap,
     relocalization_distance_m,
-    simulated_route_log,
     start_midway,
 )
+from vprfuse.fusion.evaluation.simulation import simulate_route_log
 from vprfuse.integrity.matching import distance_matrix
 
 
 @pytest.fixture(scope="module")
 def route() -> VPRObservations:
     """3,000 frames (300 m) over 300 references; 30 % of best matches in tolerance, drifting odometry."""
-    return simulated_route_log(3000, 300, k=64, seed=4)
+    return simulate_route_log(3000, 300, k=64, seed=4)
 
 
 def _along(est, obs: VPRObservations) -> float:

@@ -13,10 +13,10 @@ Gauss-Newton step per update, so the causal estimate approximates the full-infor
 odometry prediction (no later revision: that would not be causal).
 
 A failed smoother update (GTSAM's ``IndeterminantLinearSystemException``: it strikes when the smoother has lost
-track, its marginal sigma grown to hundreds of metres against centimetre odometry steps) is recovered where it
-happens: the smoother is rebuilt from a prior on the last optimised keyframe (its marginal inflated where that is
-tight, else a weak default) and the pending factors are added again; if that fails too, the pending fixes are
-dropped (odometry kept). Each step goes to ``info["solver_events"]`` with a one-line warning;
+track, its marginal sigma grown to hundreds of metres against centimetre odometry steps; docs/libraries.md §7) is
+recovered where it happens: the smoother is rebuilt from a prior on the last optimised keyframe (its marginal
+inflated where that is tight, else a weak default) and the pending factors are added again; if that fails too, the
+pending fixes are dropped (odometry kept). Each step goes to ``info["solver_events"]`` with a one-line warning;
 :class:`~vprfuse.errors.SolverError` when nothing works.
 """
 

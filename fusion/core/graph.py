@@ -6,10 +6,11 @@ Frames before the anchor are not localized (``localized`` False, NaN pose).
 
 * ``smooth`` (:mod:`~vprfuse.fusion.core.batch`): Levenberg-Marquardt (or GNC) over the whole log, started from the
   policy's own causal solution: from dead reckoning LM can converge to a wrong minimum hundreds of metres off on a
-  long drifting log, even with perfect fixes (and a start with a lower initial cost is no guide: on the Nordland
-  route dead reckoning often starts lower than the causal pass and ends in a far worse minimum). The solve keeps the
-  better of its start and its solution, so smoothing is never worse, by the policy's own objective, than the causal
-  pass it started from. ``init="auto"`` also solves from dead reckoning and keeps the lower final cost.
+  long drifting log, even with perfect fixes (docs/libraries.md §2.4). A start with a lower initial cost is no
+  guide: on the Nordland route dead reckoning often starts lower than the causal pass and ends in a far worse
+  minimum. The solve keeps the better of its start and its solution, so smoothing is never worse, by the policy's
+  own objective, than the causal pass it started from. ``init="auto"`` also solves from dead reckoning and keeps
+  the lower final cost.
 * ``causal`` (:mod:`~vprfuse.fusion.core.causal`): the estimate at frame k uses data up to k only.
 
 Solver failures are recovered where they happen (see both modules) and listed in ``info["solver_events"]``.

@@ -1,5 +1,6 @@
-"""The long-route test cases: a Nordland segment (real images), a long synthetic route with drifting odometry, a
-simulated route log without images (for speed and for controlled cases), and kidnapped-robot variants of any log.
+"""The long-route test cases: a Nordland segment (real images), a long synthetic route with drifting odometry, and
+kidnapped-robot variants of any log (the simulated route logs without images are
+:func:`vprfuse.fusion.evaluation.simulation.simulate_route_log`).
 
 All come as :class:`~vprfuse.fusion.core.observations.VPRObservations` with the monitor's verdicts and probability,
 the ground-truth ``oracle`` gate and the nearest-reference candidates the topometric policies read.
@@ -20,7 +21,7 @@ from vprfuse.datasets.descriptors import get_descriptor
 from vprfuse.datasets.synthetic import TraversePair
 from vprfuse.errors import ConfigError
 from vprfuse.fusion.core import se2
-from vprfuse.fusion.core.observations import MatchCandidates, VPRObservations
+from vprfuse.fusion.core.observations import VPRObservations
 from vprfuse.fusion.core.observe import DEFAULT_CANDIDATES, observe
 
 __all__ = [
@@ -30,7 +31,6 @@ __all__ = [
     "kidnap",
     "nordland_route",
     "relocalization_distance_m",
-    "simulated_route_log",
     "start_midway",
     "synthetic_route",
     "train_route_monitor",
@@ -139,91 +139,6 @@ def synthetic_route(
         monitor = train_route_monitor(train, epochs=epochs)
     pair = _describe(make_pair(preset, condition, seed=seed, length_m=length_m), "hog")
     return _observe(pair, monitor, candidates, {"length_m": float(length_m)})
-
-
-def simulated_route_log(
-    n_frames: int = 36_000,
-    n_ref: int = 4_000,
-    k: int = 256,
-    inlier: float = 0.3,
-    seed: int = 0,
-    lateral_m: float = 0.0,
-    detour: tuple[float, float] | None = None,
-) -> VPRObservations:
-    """A long route log without images, vectorised: ``n_frames`` at 10 Hz and 1 m/s along a curvy route taught by
-    ``n_ref`` reference frames; wheel odometry with 1.5 % scale error and heading drift; per frame ``k`` candidate
-    references of a simulated VPR front end in which a share ``inlier`` of best matches is in tolerance (1 m) and
-    the rest point at random places, with the true place still among the first 48 candidates (or k - 4); a
-    simulated monitor whose probability is mostly high for in-tolerance matches (Beta(4, 2)) and low for the rest
-    (Beta(2, 4)).
-
-    ``lateral_m`` drives the query that far left of the reference line (the images still recognise the place);
-    ``detour = (start_m, length_m)`` inserts a loop of that length off the reference at that arc length (a circle to
-    the left, back to where it left), during which no reference matches.
-    """
-    rng = np.random.default_rng(seed)
-    length = 0.1 * n_frames
-    s_ref = np.linspace(0.0, length, n_ref)
-    fine = np.linspace(0.0, length, 20 * n_ref)
-    yaw_f = 0.9 * np.sin(fine / 60.0) + 0.5 * np.sin(fine / 23.0)
-    xy_f = np.concatenate(
-        [[[0.0, 0.0]], np.cumsum(np.diff(fine)[:, None] * np.c_[np.cos(yaw_f), np.sin(yaw_f)][1:], 0)]
-    )
-
-    def at(s: np.ndarray, lateral: float = 0.0) -> np.ndarray:
-        yaw = np.interp(s, fine, yaw_f)
-        x = np.interp(s, fine, xy_f[:, 0]) - lateral * np.sin(yaw)
-        y = np.interp(s, fine, xy_f[:, 1]) + lateral * np.cos(yaw)
-        return np.column_stack([x, y, yaw])
-
-    ref = at(s_ref)
-    s_q = np.clip(0.1 * np.arange(n_frames) + 0.05, 0, length)
-    gt = at(s_q, lateral_m)
-    on_route = np.ones(n_frames, dtype=bool)
-    if detour is not None:
-        s0, loop_m = detour
-        i0 = int(np.searchsorted(s_q, s0))
-        phi = np.arange(1, int(loop_m / 0.1)) * 0.1 / (loop_m / (2 * np.pi))
-        radius = loop_m / (2 * np.pi)
-        circle = np.column_stack([radius * np.sin(phi), radius * (1 - np.cos(phi)), phi])
-        loop = se2.compose(gt[i0 - 1], circle)
-        gt = np.concatenate([gt[:i0], loop, gt[i0:]])
-        s_q = np.concatenate([s_q[:i0], np.full(len(loop), s_q[i0 - 1]), s_q[i0:]])
-        on_route = np.concatenate([on_route[:i0], np.zeros(len(loop), dtype=bool), on_route[i0:]])
-        n_frames = len(gt)
-    inc = se2.between(gt[:-1], gt[1:])
-    d = np.hypot(inc[:, 0], inc[:, 1])
-    dx = inc[:, 0] * 1.015 + rng.normal(0, 0.02 * d)
-    dth = inc[:, 2] + 0.002 * d + rng.normal(0, 0.002 * np.sqrt(d))
-    th = np.concatenate([[0.0], np.cumsum(dth)])
-    ox = np.concatenate([[0.0], np.cumsum(np.cos(th[:-1]) * dx - np.sin(th[:-1]) * inc[:, 1])])
-    oy = np.concatenate([[0.0], np.cumsum(np.sin(th[:-1]) * dx + np.cos(th[:-1]) * inc[:, 1])])
-    odom = np.column_stack([ox, oy, np.angle(np.exp(1j * th))])
-    true = np.clip(np.rint(s_q / (length / (n_ref - 1))).astype(np.int64), 0, n_ref - 1)  # nearest reference
-    # candidates: random places, with the true place and its neighbours at rank r (0 where the best match is right)
-    rows = np.arange(n_frames)
-    good = rng.random(n_frames) < inlier
-    cand = rng.integers(0, n_ref, (n_frames, k))
-    rank = np.where(good, 0, rng.integers(1, max(2, min(48, k - 4)), n_frames))
-    for o, off in enumerate((0, 1, -1, 2, -2)):
-        cand[rows[on_route], (rank + o)[on_route]] = np.clip(true + off, 0, n_ref - 1)[on_route]
-    dist = np.sort(rng.uniform(0.45, 0.60, (n_frames, k)), axis=1).astype(np.float32)
-    match = cand[:, 0]
-    label = (np.abs(s_ref[match] - s_ref[true]) <= 1.0) & on_route
-    prob = np.clip(np.where(label, rng.beta(4, 2, n_frames), rng.beta(2, 4, n_frames)), 0, 1)
-    return VPRObservations(
-        times_s=0.1 * np.arange(n_frames),
-        odom_xyyaw=odom,
-        match_index=match,
-        match_distance=dist[:, 0].astype(np.float64),
-        ref_xyyaw=ref,
-        tolerance_m=1.0,
-        probability=prob,
-        verdicts={"monitor": prob >= 0.5, "oracle": label},
-        gt_xyyaw=gt,
-        candidates=MatchCandidates(cand, dist, np.full(n_frames, 0.65, dtype=np.float32)),
-        metadata={"simulated": True, "on_route": on_route},
-    )
 
 
 # ---------------------------------------------------------------------------------------------------------------------

@@ -1,4 +1,5 @@
-"""Seeded synthetic VPR logs for tests and benchmarks: :func:`simulate_log`.
+"""Seeded synthetic VPR logs for tests and benchmarks: :func:`simulate_log`, and :func:`simulate_route_log` with
+each frame's nearest-reference candidates (what the topometric policies read).
 
 A log is a query drive along a reference route: drifting wheel odometry, one VPR match per frame (some of them
 gross aliasing outliers) and the verdicts of simulated monitors, packed as :class:`VPRObservations`. It imitates
@@ -18,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from vprfuse.fusion.core import se2
-from vprfuse.fusion.core.observations import VPRObservations
+from vprfuse.fusion.core.observations import MatchCandidates, VPRObservations
 
-__all__ = ["ODOMETRY_PRESETS", "SimulatedOdometry", "simulate_log"]
+__all__ = ["ODOMETRY_PRESETS", "SimulatedOdometry", "simulate_log", "simulate_route_log"]
 
 #: Outliers match a reference place this far along the route (metres, either direction, wrapping round the
 #: reference): 20-400 places at 0.5 m steps, the same in metres at any step ...
@@ -159,6 +160,80 @@ def simulate_log(
         verdicts=verdicts,
         gt_xyyaw=gt,
         metadata={"synthetic": True, "generator": "simulate_log", "seed": seed, "outlier": outlier},
+    )
+
+
+def simulate_route_log(
+    n_frames: int = 36_000,
+    n_ref: int = 4_000,
+    k: int = 256,
+    inlier: float = 0.3,
+    seed: int = 0,
+    lateral_m: float = 0.0,
+    detour: tuple[float, float] | None = None,
+    odometry: str | SimulatedOdometry = "drifting",
+) -> VPRObservations:
+    """A long route log for the topometric policies: ``n_frames`` at 10 Hz and 1 m/s along the route of
+    :func:`simulate_log`, taught by ``n_ref`` evenly spaced reference frames (so frames and references need not
+    coincide), and per frame the ``k`` candidate references of a simulated VPR front end
+    (:class:`~vprfuse.fusion.core.observations.MatchCandidates`).
+
+    A share ``inlier`` of best matches is the true place (the reference nearest the frame); the others point at a
+    random place, with the true place and its neighbours still among the first 48 candidates (or ``k - 4``).
+    Tolerance 1 m. The monitor's probability is Beta(4, 2) for in-tolerance best matches and Beta(2, 4) for the
+    rest; ``"monitor"`` accepts p >= 0.5.
+
+    ``lateral_m`` drives the query that far left of the reference line (the images still recognise the place);
+    ``detour = (start_m, length_m)`` inserts a loop of that length off the reference at that arc length (a circle to
+    the left, back to where it left), during which no reference matches (``metadata["on_route"]`` marks the frames
+    on the route).
+    """
+    odo = _check(n_frames, 0.1, 0.0, odometry, (1.0, 1.0), 1.0, 10.0)
+    if not (int(n_ref) == n_ref >= 2 and int(k) == k >= 1 and 0.0 <= inlier <= 1.0):
+        raise ValueError(f"simulate_route_log: need n_ref >= 2, k >= 1, inlier in [0, 1]; got {n_ref}, {k}, {inlier}")
+    rng = np.random.default_rng(seed)
+    length = 0.1 * n_frames
+    s_ref = np.linspace(0.0, length, n_ref)
+    s_q = np.clip(0.1 * np.arange(n_frames) + 0.05, 0, length)
+    poses = _route_pose(np.concatenate([s_ref, s_q]))
+    ref, gt = poses[:n_ref], poses[n_ref:]
+    gt[:, :2] += lateral_m * np.column_stack([-np.sin(gt[:, 2]), np.cos(gt[:, 2])])
+    on_route = np.ones(n_frames, dtype=bool)
+    if detour is not None:
+        s0, loop_m = detour
+        i0 = max(1, int(np.searchsorted(s_q, s0)))
+        radius = loop_m / (2 * np.pi)
+        phi = np.arange(1, int(loop_m / 0.1)) * 0.1 / radius
+        loop = se2.compose(gt[i0 - 1], np.column_stack([radius * np.sin(phi), radius * (1 - np.cos(phi)), phi]))
+        gt = np.concatenate([gt[:i0], loop, gt[i0:]])
+        s_q = np.concatenate([s_q[:i0], np.full(len(loop), s_q[i0 - 1]), s_q[i0:]])
+        on_route = np.concatenate([on_route[:i0], np.zeros(len(loop), dtype=bool), on_route[i0:]])
+        n_frames = len(gt)
+    odom = _odometry(gt, odo, rng)
+    true = np.clip(np.rint(s_q / (length / (n_ref - 1))).astype(np.int64), 0, n_ref - 1)  # nearest reference
+    # candidates: random places, with the true place and its neighbours at rank r (0 where the best match is right)
+    rows = np.flatnonzero(on_route)
+    cand = rng.integers(0, n_ref, (n_frames, k))
+    rank = np.where(rng.random(n_frames) < inlier, 0, rng.integers(1, max(2, min(48, k - 4)), n_frames))
+    for o, off in enumerate((0, 1, -1, 2, -2)):
+        if o < k:
+            cand[rows, np.minimum(rank + o, k - 1)[rows]] = np.clip(true + off, 0, n_ref - 1)[rows]
+    dist = np.sort(rng.uniform(*DISTANCE_IN, (n_frames, k)), axis=1).astype(np.float32)
+    match = cand[:, 0]
+    label = (np.abs(s_ref[match] - s_ref[true]) <= 1.0) & on_route
+    prob = np.clip(np.where(label, rng.beta(4, 2, n_frames), rng.beta(2, 4, n_frames)), 0, 1)
+    return VPRObservations(
+        times_s=0.1 * np.arange(n_frames),
+        odom_xyyaw=odom,
+        match_index=match,
+        match_distance=dist[:, 0].astype(np.float64),
+        ref_xyyaw=ref,
+        tolerance_m=1.0,
+        probability=prob,
+        verdicts={"monitor": prob >= 0.5, "oracle": label},
+        gt_xyyaw=gt,
+        candidates=MatchCandidates(cand, dist, np.full(n_frames, DISTANCE_OUT[1], dtype=np.float32)),
+        metadata={"synthetic": True, "generator": "simulate_route_log", "seed": seed, "on_route": on_route},
     )
 
 
