@@ -10,9 +10,10 @@ arc length ``s`` on a uniform grid of cells (:class:`RouteGrid`); the belief is 
   ``1 - exp(-|dx| / kidnap_length_m)``, is spread uniformly: the prior that the robot was moved (or the belief is
   wrong), which lets the filter recover from a kidnap;
 * **measurement**: the frame's whole distance vector, through its ``K`` nearest references
-  (:class:`~vprfuse.fusion.core.observations.MatchCandidates`). See :func:`measurement_ratios` for the model and
-  its derivation: a mixture of "the image points at the place" (weight ``w``, the monitor's calibrated probability)
-  and "the image says nothing" (``1 - w``);
+  (:class:`~vprfuse.fusion.core.observations.MatchCandidates`), turned into a pointing distribution over the
+  references whose share near the best match is the monitor's calibrated probability, mixed with "the image says
+  nothing"; see :func:`measurement_ratios` for the model and its derivation. Frames closer than the decorrelation
+  length count as one look (their log-likelihoods are scaled down);
 * **start**: uniform over the route (global localization: no initial guess).
 
 ``causal`` is the forward filter; ``smooth`` the forward-backward marginals, with the forward beliefs kept at
