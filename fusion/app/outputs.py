@@ -24,7 +24,7 @@ from vprfuse.errors import ConfigError, DataError
 from vprfuse.fileio import atomic_file
 from vprfuse.fusion.app import plots
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
-from vprfuse.fusion.evaluation.compare import EXTRA_COLUMNS, METRIC_COLUMNS, Comparison, PolicyResult
+from vprfuse.fusion.evaluation.compare import EXTRA_COLUMNS, METRIC_COLUMNS, Comparison, PolicyResult, solver_info
 
 
 def check_new_output(
@@ -249,7 +249,8 @@ def write_smooth(
 ) -> Path:
     """Write ``trajectory.tum``, ``frames.csv``, ``metrics.json`` and ``figures/*.png`` for one policy.
 
-    ``metrics.json`` holds ``not_scored``: null, or why the run could not be scored (``result.not_scored``).
+    ``metrics.json`` holds ``not_scored``: null, or why the run could not be scored (``result.not_scored``); and
+    ``solver``: the solver's diagnostics (:func:`~vprfuse.fusion.evaluation.compare.solver_info`).
     """
     with atomic_output_dir(out_dir, force=force, inputs=_obs_inputs(obs)) as tmp:
         write_tum(tmp / "trajectory.tum", result.estimate)
@@ -260,6 +261,7 @@ def write_smooth(
                 "policy": result.estimate.policy,
                 "mode": result.estimate.mode,
                 "metrics": result.metrics,
+                "solver": solver_info(result.estimate),
                 "not_scored": getattr(result, "not_scored", None),
                 "metadata": obs.metadata,
             },
@@ -285,14 +287,19 @@ def write_comparison(
 ) -> Path:
     """Write ``metrics.json``, ``comparison.csv``, ``comparison.md``, per-policy TUM files and the figures.
 
-    Each policy's row of ``metrics.json`` holds ``not_scored``: null, or why that policy could not be scored.
+    Each policy's row of ``metrics.json`` holds ``not_scored``: null, or why that policy could not be scored; and
+    ``solver``: the solver's diagnostics (:func:`~vprfuse.fusion.evaluation.compare.solver_info`).
     """
     obs = comparison.obs
     with atomic_output_dir(out_dir, force=force, inputs=_obs_inputs(obs)) as tmp:
         columns = METRIC_COLUMNS + EXTRA_COLUMNS
         table = {p: {k: m.get(k) for k in columns} for p, m in comparison.table().items()}
         reasons = {p: getattr(r, "not_scored", None) for p, r in comparison.results.items()}
-        write_json(tmp / "metrics.json", {p: row | {"not_scored": reasons.get(p)} for p, row in table.items()})
+        solver = {p: solver_info(r.estimate) for p, r in comparison.results.items()}
+        write_json(
+            tmp / "metrics.json",
+            {p: row | {"not_scored": reasons.get(p), "solver": solver.get(p)} for p, row in table.items()},
+        )
         write_table_csv(tmp / "comparison.csv", table)
         (tmp / "comparison.md").write_text(comparison.markdown() + "\n")
         traj = tmp / "trajectories"

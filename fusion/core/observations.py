@@ -16,6 +16,55 @@ from vprfuse.errors import VprfuseError
 
 
 @dataclass
+class MatchCandidates:
+    """The ``K`` nearest references of every query frame: a bounded, banded view of the whole distance vector.
+
+    Parameters
+    ----------
+    index : ndarray of int, shape (N, K)
+        Reference indices by ascending descriptor distance (column 0 is the best match).
+    distance : ndarray, shape (N, K)
+        Their distances (float32 is enough: only differences of about 1e-3 matter).
+    row_median : ndarray, shape (N,)
+        Median distance of each frame's whole distance vector (the background level of a row).
+    """
+
+    index: np.ndarray
+    distance: np.ndarray
+    row_median: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.index = np.asarray(self.index, dtype=np.int32)
+        self.distance = np.asarray(self.distance, dtype=np.float32)
+        self.row_median = np.asarray(self.row_median, dtype=np.float32)
+
+    @property
+    def k(self) -> int:
+        """Candidates per frame."""
+        return int(self.index.shape[1])
+
+    def subset(self, index: np.ndarray | slice) -> MatchCandidates:
+        """Rows ``index`` (frames)."""
+        return MatchCandidates(self.index[index], self.distance[index], self.row_median[index])
+
+    def validate(self, n: int, n_ref: int) -> None:
+        """Raise :class:`~vprfuse.errors.VprfuseError` unless the shapes fit ``n`` frames and ``n_ref`` references."""
+        if self.index.ndim != 2 or self.index.shape[0] != n or self.index.shape[1] < 1:
+            raise VprfuseError(
+                f"observations: field 'candidates.index' has shape {self.index.shape}, expected ({n}, K)"
+            )
+        if self.distance.shape != self.index.shape or self.row_median.shape != (n,):
+            raise VprfuseError(
+                f"observations: fields 'candidates.distance' {self.distance.shape} and 'candidates.row_median' "
+                f"{self.row_median.shape} must have shapes {self.index.shape} and ({n},)"
+            )
+        if np.any(self.index < 0) or np.any(self.index >= n_ref):
+            raise VprfuseError(f"observations: field 'candidates.index' must lie in [0, {n_ref})")
+        if not (np.all(np.isfinite(self.distance)) and np.all(np.isfinite(self.row_median))):
+            raise VprfuseError("observations: field 'candidates' has NaN or infinite distances")
+
+
+@dataclass
 class VPRObservations:
     """Per-query VPR output against a reference traverse.
 
@@ -44,6 +93,8 @@ class VPRObservations:
         Per-frame odometry pose covariance, if the bag carried it.
     metadata : dict
         Free-form provenance (reference/query sources, monitor kind, descriptor).
+    candidates : MatchCandidates, optional
+        The nearest references of every frame with their distances (what the topometric filter reads).
     """
 
     times_s: np.ndarray
@@ -57,6 +108,7 @@ class VPRObservations:
     gt_xyyaw: np.ndarray | None = None
     odom_covariance: np.ndarray | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
+    candidates: MatchCandidates | None = None
 
     def __post_init__(self) -> None:
         self.times_s = np.asarray(self.times_s, dtype=np.float64)
@@ -108,6 +160,8 @@ class VPRObservations:
             raise VprfuseError(f"observations: field 'match_index' must lie in [0, {len(self.ref_xyyaw)})")
         if not np.isfinite(self.tolerance_m) or self.tolerance_m <= 0:
             raise VprfuseError(f"observations: tolerance_m must be a positive number of metres, got {self.tolerance_m}")
+        if self.candidates is not None:
+            self.candidates.validate(n, len(self.ref_xyyaw))
 
     @property
     def odometer_m(self) -> np.ndarray:
@@ -123,6 +177,27 @@ class VPRObservations:
     def match_xyyaw(self) -> np.ndarray:
         """Pose of the matched reference frame per query, shape (N, 3): where each VPR fix says the robot is."""
         return self.ref_xyyaw[self.match_index]
+
+    def subset(self, index: np.ndarray | slice, odom_xyyaw: np.ndarray | None = None) -> VPRObservations:
+        """Frames ``index`` of this log against the same reference, optionally with other odometry (M, 3)."""
+
+        def take(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else a[index]
+
+        return VPRObservations(
+            times_s=self.times_s[index],
+            odom_xyyaw=self.odom_xyyaw[index] if odom_xyyaw is None else odom_xyyaw,
+            match_index=self.match_index[index],
+            match_distance=self.match_distance[index],
+            ref_xyyaw=self.ref_xyyaw,
+            tolerance_m=self.tolerance_m,
+            probability=take(self.probability),
+            verdicts={k: v[index] for k, v in self.verdicts.items()},
+            gt_xyyaw=take(self.gt_xyyaw),
+            odom_covariance=take(self.odom_covariance),
+            metadata=dict(self.metadata),
+            candidates=None if self.candidates is None else self.candidates.subset(index),
+        )
 
     def gate(self, name: str) -> np.ndarray:
         """Accept flags of gate ``name``, shape (N,); a clear error when that gate was not computed."""

@@ -23,12 +23,14 @@ from vprfuse.integrity.monitor import Monitor
 __all__ = [
     "EXTRA_COLUMNS",
     "METRIC_COLUMNS",
+    "SOLVER_KEYS",
     "Comparison",
     "PolicyResult",
     "compare",
     "compare_pair",
     "markdown_table",
     "run_policy",
+    "solver_info",
 ]
 
 #: The main columns of a comparison, in table order.
@@ -50,6 +52,18 @@ EXTRA_COLUMNS = (
     "fix_query_recall",
     "wall_s",
 )
+
+
+#: Solver diagnostics of :attr:`Estimate.info` that ``metrics.json`` carries per policy (where the back end has them).
+SOLVER_KEYS = ("init", "iterations", "converged", "objective", "start_cost", "final_cost", "kept", "segments")
+
+
+def solver_info(est: Estimate) -> dict[str, Any]:
+    """The solver diagnostics of an estimate: :data:`SOLVER_KEYS` present in its info, and ``solver_events`` (the
+    failures recovered from, each ``{stage, error, action}``)."""
+    out = {k: est.info[k] for k in SOLVER_KEYS if k in est.info}
+    out["solver_events"] = list(est.info.get("solver_events", []))
+    return out
 
 
 @dataclass
