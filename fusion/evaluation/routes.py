@@ -67,18 +67,13 @@ def nordland_pair(
 def train_route_monitor(
     pairs: list[TraversePair], epochs: int = 50, alpha: float = 1.0, seed: int = 0, progress: bool = False
 ):
-    """The MLP monitor (192 features) trained on ``pairs``; ``alpha = 1`` weighs both classes alike, the setting
-    under which it accepts at 0.65 precision on the Nordland test route (the regime of issue 13)."""
-    from vprfuse.integrity.mlp import MLPMonitor
-    from vprfuse.integrity.training import descriptor_context, fused_training_set
+    """The paper's MLP monitor (192 features, threshold 0.5) trained on ``pairs``; ``alpha = 1`` weighs both classes
+    alike, the setting under which it accepts at 0.65 precision on the Nordland test route (the regime of issue 13)."""
+    from vprfuse.integrity.training import train_monitor
 
     triples = [(p.reference, p.query, p.tolerance_m) for p in pairs]
-    feats, labels, _ = fused_training_set(triples, layouts=("192",))
-    groups = np.concatenate([np.full(len(q), i) for i, (_, q, _) in enumerate(triples)])
-    mlp = MLPMonitor(layout="192", alpha=alpha, epochs=epochs, seed=seed, progress=progress)
-    mlp.fit(feats["192"], labels, groups=groups)
-    mlp.training_context = descriptor_context(triples)
-    return mlp
+    monitor, _ = train_monitor(triples, preset="paper", alpha=alpha, epochs=epochs, seed=seed, progress=progress)
+    return monitor
 
 
 def _observe(pair: TraversePair, monitor: Any, candidates: int, metadata: Mapping[str, Any]) -> VPRObservations:
