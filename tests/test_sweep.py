@@ -41,8 +41,10 @@ def world(tmp_path_factory) -> Path:
     (root / "damaged_query.bag").write_bytes(data[: len(data) // 2])
     flags = ["--image-topic", TOPICS["image"], "--odom-topic", TOPICS["odom"], "--gt-topic", TOPICS["gt"]]
     assert main(["extract", str(root / "office_adverse_query.bag"), *flags, "--out", str(root / "adverse.npz")]) == 0
-    train = make_pair("office-train", "normal", seed=3, length_m=20.0, descriptor="hog")
-    monitor, _ = train_monitor([(train.reference, train.query, TOLERANCE)], kind="threshold", progress=False)
+    # both conditions: training needs wrong matches too (the normal query alone is all in tolerance)
+    train = [make_pair("office-train", c, seed=3, length_m=20.0, descriptor="hog") for c in ("normal", "adverse")]
+    triples = [(p.reference, p.query, TOLERANCE) for p in train]
+    monitor, _ = train_monitor(triples, kind="threshold", progress=False)
     (root / "monitors").mkdir()
     monitor.save(root / "monitors" / "thr.npz")
     return root
