@@ -55,7 +55,7 @@ __all__ = [
     "write_world",
 ]
 
-PRESETS: tuple[str, ...] = ("office", "office-train", "campus", "campus-train")
+PRESETS: tuple[str, ...] = ("office", "office-train", "campus", "campus-train", "corridor", "corridor-train")
 CONDITIONS: tuple[str, ...] = ("normal", "adverse")
 
 #: Rendered image size (rows, columns): grey, 32 x 64 like the Nordland thumbnails.
@@ -106,6 +106,7 @@ class PresetSpec:
     alias_min_separation_m: float
     speed_mps: float = 0.5
     rate_hz: float = 10.0
+    alias_at_start: bool = False
 
 
 _SPECS: dict[str, PresetSpec] = {
@@ -113,6 +114,12 @@ _SPECS: dict[str, PresetSpec] = {
     "office-train": PresetSpec("office-train", "office", 60.0, 0.5, 24.0, 1.83, (0.03, 0.08), 0.25, 5.0, 10.0),
     "campus": PresetSpec("campus", "campus", 160.0, 1.0, 12.0, 3.67, (0.06, 0.15), 0.25, 10.0, 20.0),
     "campus-train": PresetSpec("campus-train", "campus", 210.0, 1.0, 12.0, 3.67, (0.06, 0.15), 0.25, 10.0, 20.0),
+    "corridor": PresetSpec(
+        "corridor", "office", 120.0, 0.5, 24.0, 1.83, (0.03, 0.08), 0.67, 20.0, 30.0, alias_at_start=True
+    ),
+    "corridor-train": PresetSpec(
+        "corridor-train", "office", 110.0, 0.5, 24.0, 1.83, (0.03, 0.08), 0.67, 20.0, 30.0, alias_at_start=True
+    ),
 }
 
 # Condition parameters for the query traverse. Rates are events per minute; durations in seconds.
@@ -403,7 +410,7 @@ def _campus_panorama(rng: np.random.Generator, n_cols: int, ppm: float) -> np.nd
 
 def _alias_segments(rng: np.random.Generator, spec: PresetSpec, length_m: float) -> list[tuple[float, float, float]]:
     """Non-overlapping (source_m, dest_m, length_m) segment pairs to be painted identically."""
-    seg = spec.alias_length_m
+    seg = min(spec.alias_length_m, 0.4 * length_m)  # short routes (length_m override) get shorter copies
     n_pairs = int(round(spec.alias_fraction * length_m / (2 * seg)))
     min_sep = min(spec.alias_min_separation_m, 0.3 * length_m)
     taken: list[tuple[float, float]] = []
@@ -416,10 +423,12 @@ def _alias_segments(rng: np.random.Generator, spec: PresetSpec, length_m: float)
                 return False
         return True
 
-    for _ in range(200 * max(n_pairs, 1)):
+    for k in range(200 * max(n_pairs, 1)):
         if len(pairs) >= n_pairs:
             break
         a = rng.uniform(0, length_m)
+        if spec.alias_at_start and k == 0:
+            a = length_m - rng.uniform(0.1, 0.3) * seg  # the route starts 70-90 % of the way into a copied stretch
         b = a + rng.uniform(min_sep, length_m - min_sep - seg)
         b %= length_m
         if free(a) and free(b) and (min((a - b) % length_m, (b - a) % length_m) >= min_sep):

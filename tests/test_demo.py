@@ -7,7 +7,8 @@ import json
 import pytest
 
 from vprfuse.errors import VprfuseError
-from vprfuse.fusion.app.demo import DEMO_POLICIES, TEST_SETS, run_demo
+from vprfuse.fusion.app.demo import DEMO_POLICIES, HEADLINE_SET, TEST_SETS, run_demo
+from vprfuse.fusion.core.policies import policy_set
 
 
 def test_quick_demo_writes_the_report_and_every_comparison(tmp_path, capsys):
@@ -24,8 +25,11 @@ def test_quick_demo_writes_the_report_and_every_comparison(tmp_path, capsys):
     report = (out / "report.md").read_text()
     assert all(f"## {n}" in report for n in names)
     assert (out / "headline.png").stat().st_size > 10_000
-    # bags in both ROS generations were written and read back
+    assert DEMO_POLICIES == policy_set("demo") and HEADLINE_SET in names
+    assert "corridor-adverse" in names and "## corridor-adverse" in report
+    # bags in both ROS generations (ROS1, ROS2 mcap and sqlite3) were written and read back
     assert list((out / "bags" / "office").glob("*.bag")) and (out / "bags" / "campus" / "campus_reference").is_dir()
+    assert list((out / "bags" / "corridor" / "corridor_reference").glob("*.db3"))
     # ground-truth gating bounds accept-everything fusion on every set (the quick monitor itself is barely trained)
     for name in names:
         t = result["tables"][name]

@@ -49,13 +49,14 @@ def _arrays(pair: TraversePair) -> list[np.ndarray]:
     return [a for t in (pair.reference, pair.query) for a in (t.times_s, t.odom_xyyaw, t.gt_xyyaw, t.images)]
 
 
-def test_deterministic_for_a_seed() -> None:
-    a = make_pair("campus", "adverse", seed=5, length_m=20.0)
-    b = make_pair("campus", "adverse", seed=5, length_m=20.0)
+@pytest.mark.parametrize("preset", ["campus", "corridor"])
+def test_deterministic_for_a_seed(preset: str) -> None:
+    a = make_pair(preset, "adverse", seed=5, length_m=20.0)
+    b = make_pair(preset, "adverse", seed=5, length_m=20.0)
     for x, y in zip(_arrays(a), _arrays(b), strict=True):
         np.testing.assert_array_equal(x, y)
     assert a.query.metadata == b.query.metadata
-    c = make_pair("campus", "adverse", seed=6, length_m=20.0)
+    c = make_pair(preset, "adverse", seed=6, length_m=20.0)
     assert not np.array_equal(a.reference.gt_xyyaw[:50], c.reference.gt_xyyaw[:50])
     assert not np.array_equal(a.query.images[:50], c.query.images[:50])
 
@@ -74,7 +75,8 @@ def test_route_lengths_speeds_and_rate(full_pairs, preset: str) -> None:
     route = make_route(preset, seed=0)
     loop = np.vstack([route.xy, route.xy[:1]])
     assert path_length_m(loop)[-1] == pytest.approx(spec.length_m, rel=0.01)
-    assert {"office": 70, "office-train": 60, "campus": 160, "campus-train": 210}[preset] == spec.length_m
+    lengths = {"office": 70, "office-train": 60, "campus": 160, "campus-train": 210, "corridor": 120}
+    assert {**lengths, "corridor-train": 110}[preset] == spec.length_m
     assert pair.tolerance_m == (0.5 if spec.kind == "office" else 1.0)
     for tr in (pair.reference, pair.query):
         assert isinstance(tr, Traverse) and tr.gt_xyyaw is not None and tr.images is not None
@@ -165,6 +167,58 @@ def test_aliased_segments_cause_gross_normal_failures(full_pairs) -> None:
     assert 0.8 < ok.mean() < 0.99
     assert np.mean(err[~ok] > 5.0) > 0.8  # failures land on the far copy (>= 10 m away)
     assert pair.reference.metadata["alias_segments_m"]
+
+
+@pytest.fixture(scope="module")
+def corridor() -> dict[str, TraversePair]:
+    """The hard world at full length, both conditions of seed 0 (the demo's seed)."""
+    return {c: make_pair("corridor", c, seed=0) for c in CONDITIONS}
+
+
+def _route_arc(preset: str, seed: int, xy: np.ndarray) -> np.ndarray:
+    """Arc length (m) of the route sample nearest to each position."""
+    route = make_route(preset, seed)
+    near = np.argmin(((xy[:, None] - route.xy[None, ::5]) ** 2).sum(-1), axis=1) * 5
+    return route.s_m[near]
+
+
+def test_corridor_is_a_hard_world_with_consistent_aliasing(corridor) -> None:
+    spec = preset_spec("corridor")
+    ok_adverse, _ = _in_tolerance(corridor["adverse"], "hog")
+    assert 0.30 <= ok_adverse.mean() <= 0.45  # the demo's descriptor; other seeds spread wider (docs/hard_world.md)
+    pair = corridor["normal"]
+    ok, _ = _in_tolerance(pair, "hog")
+    # Copied stretches: the route starts inside one, and together they cover about two thirds of the loop.
+    length = spec.length_m
+    segments = pair.reference.metadata["alias_segments_m"]
+    covered = sum(2 * seg for _, _, seg in segments) / length
+    assert 0.5 < covered <= 0.7 and min(seg for *_, seg in segments) >= 15.0
+    assert any(
+        (0.0 - a) % length < seg for pair_ in segments for a, seg in ((pair_[0], pair_[2]), (pair_[1], pair_[2]))
+    )
+    # Under the normal condition every wrong match lies on the copy of the true place, and consecutive wrong
+    # matches agree: the matched place advances with the query, as a right match would.
+    d = get_descriptor("hog")
+    q, r = d.compute(pair.query.images), d.compute(pair.reference.images)
+    m = np.argmin(2.0 - 2.0 * q.astype(np.float64) @ r.T.astype(np.float64), axis=1)
+    s_true = _route_arc("corridor", 0, pair.query.gt_xyyaw[:, :2])
+    s_match = _route_arc("corridor", 0, pair.reference.gt_xyyaw[m, :2])
+    copy = np.full(len(m), np.nan)
+    for a, b, seg in segments:
+        for src, dst in ((a, b), (b, a)):
+            inside = (s_true - src) % length < seg
+            copy[inside] = (s_true[inside] - src + dst) % length
+
+    def circ(x: np.ndarray) -> np.ndarray:
+        return np.abs((x + length / 2) % length - length / 2)
+
+    wrong = ~ok
+    assert 0.3 < wrong[np.isfinite(copy)].mean() < 0.7 and wrong[~np.isfinite(copy)].mean() < 0.02
+    on_copy = wrong & (circ(s_match - copy) < 2.0)
+    assert on_copy.sum() > 0.95 * wrong.sum()
+    both = on_copy[1:] & on_copy[:-1]
+    advance = circ(np.diff(s_match)) - circ(np.diff(s_true))
+    assert both.sum() > 200 and np.mean(np.abs(advance[both]) < 0.5) > 0.95
 
 
 def test_bad_arguments() -> None:

@@ -1,11 +1,17 @@
 """``vprfuse demo``: the whole job on embedded synthetic worlds, as a user would do it with real bags.
 
-1. Build the synthetic office and campus worlds (training routes and test routes, normal and adverse queries) and
-   write them as bags: office as ROS1 with raw images, campus as ROS2 mcap with compressed images.
-2. Read every bag back into a traverse with HOG descriptors (``vprfuse extract``).
+1. Build the synthetic worlds (training routes and test routes, normal and adverse queries) and write them as bags
+   (:func:`build_worlds`): office as ROS1 with raw images, campus as ROS2 mcap with compressed images, the hard
+   corridor world as ROS2 sqlite3 with raw images.
+2. Read every bag back into a traverse with HOG descriptors (:func:`read_pairs`, ``vprfuse extract``).
 3. Train the MLP monitor on the fused training pairs, plus the SVM and the N_P / N_R thresholds (``vprfuse train``).
-4. Compare every localization policy on each test pair (``vprfuse compare``) and run the paper's Experiments 1
-   and 2; print the tables and write ``report.md``.
+4. Compare the ``"demo"`` policies of the registry on each test pair (:func:`compare_sets`, ``vprfuse compare``).
+5. Run the paper's Experiments 1 and 2 (:func:`run_experiments`).
+6. Print the tables and write ``report.md`` (:func:`_report`).
+
+The worlds: ``office`` and ``campus`` (the paper's kinds of route), where a monitor-free robust back end already
+reaches the oracle, and ``corridor`` (adverse query only), a loop with copied 20 m stretches that starts in one,
+about a third of VPR matches in tolerance: the world where verification pays.
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,13 +27,21 @@ import numpy as np
 from tqdm import tqdm
 
 from vprfuse.fusion.app.outputs import atomic_output_dir, estimate_xy, write_json
+from vprfuse.fusion.core.policies import policy_set
 from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, markdown_table
 
 DESCRIPTOR = "hog"
 ALPHA = 10.0
-HEADLINE_SET = "campus-adverse"
-HEADLINE_POLICIES = ("ungated", "gated", "gated+cauchy", "hoq-reference")
-TEST_SETS = (("office", "normal"), ("office", "adverse"), ("campus", "normal"), ("campus", "adverse"))
+#: The headline figure: the hard world, the monitor-free back ends against the monitor-aware ones and the oracle.
+HEADLINE_SET = "corridor-adverse"
+HEADLINE_POLICIES = ("ungated", "robust:cauchy", "gnc", "soft", "gated+cauchy", "oracle")
+TEST_SETS = (
+    ("office", "normal"),
+    ("office", "adverse"),
+    ("campus", "normal"),
+    ("campus", "adverse"),
+    ("corridor", "adverse"),
+)
 # Both conditions of each training route: normal-only training sets are ~95 % in tolerance, too few failures for
 # the monitor to learn what a wrong match looks like (the paper's training sets were 13-47 % out of tolerance).
 TRAIN_SETS = (
@@ -34,28 +49,162 @@ TRAIN_SETS = (
     ("office-train", "adverse"),
     ("campus-train", "normal"),
     ("campus-train", "adverse"),
+    ("corridor-train", "normal"),
+    ("corridor-train", "adverse"),
 )
-DEMO_POLICIES = (
-    "ungated",
-    "gated",
-    "soft",
-    "robust:cauchy",
-    "gnc",
-    "gated+cauchy",
-    "svm",
-    "np",
-    "nr",
-    "hoq",
-    "hoq-reference",
-    "ekf-gated+chi2+rts",
-    "oracle",
-)
+#: The policies every test set is compared on: the registry's "demo" set.
+DEMO_POLICIES = policy_set("demo")
 # the comparison columns, with the stricter "estimate within tolerance" precision before the localized fraction
 SUMMARY_COLUMNS = (*METRIC_COLUMNS[:-1], "strict_precision", "localized_fraction")
 
 
+@dataclass(frozen=True)
+class World:
+    """One synthetic preset of the demo, its query conditions and how its bags are written."""
+
+    preset: str
+    conditions: tuple[str, ...]
+    bag_format: str
+    image_format: str
+
+
+def _worlds() -> tuple[World, ...]:
+    """Every preset of :data:`TRAIN_SETS` and :data:`TEST_SETS`, with the conditions those use."""
+    formats = {"office": ("ros1", "raw"), "campus": ("ros2-mcap", "compressed"), "corridor": ("ros2-sqlite", "raw")}
+    out: dict[str, list[str]] = {}
+    for preset, cond in (*TRAIN_SETS, *TEST_SETS):
+        out.setdefault(preset, []).append(cond)
+    return tuple(World(p, tuple(c), *formats[p.split("-")[0]]) for p, c in out.items())
+
+
+WORLDS = _worlds()
+
+
 def _log(msg: str) -> None:
     print(msg, flush=True)
+
+
+def build_worlds(bags: Path, seed: int, length_m: float | None, progress: bool = True) -> dict[str, dict[str, Any]]:
+    """Step 1, worlds -> bags: write every world of :data:`WORLDS` under ``bags/<preset>/``; their manifests."""
+    from vprfuse.datasets.synthetic import write_world
+
+    manifests = {}
+    for w in WORLDS:
+        write_world(
+            bags / w.preset,
+            format=w.bag_format,
+            seed=seed,
+            presets=(w.preset,),
+            conditions=w.conditions,
+            image_format=w.image_format,
+            length_m=length_m,
+            progress=progress,
+        )
+        manifests[w.preset] = json.loads((bags / w.preset / "manifest.json").read_text())
+    return manifests
+
+
+def read_pairs(
+    bags: Path, manifests: dict[str, dict[str, Any]], trav_dir: Path, progress: bool = True
+) -> dict[tuple[str, str], tuple[Any, Any, float]]:
+    """Step 2, bags -> traverses: read every bag back with HOG descriptors, save it under ``trav_dir``.
+
+    Returns ``{(preset, condition): (reference, query, tolerance_m)}``; a reference shared by two conditions is read
+    once.
+    """
+    from vprfuse.datasets.bags import read_traverse
+
+    trav_dir.mkdir(parents=True, exist_ok=True)
+    pairs: dict[tuple[str, str], tuple[Any, Any, float]] = {}
+    cache: dict[Path, Any] = {}
+
+    def extract(bag: Path, topics: dict[str, str], tolerance_m: float) -> Any:
+        if bag not in cache:
+            tr = read_traverse(
+                bag,
+                image_topic=topics["image"],
+                odom_topic=topics["odom"],
+                gt_topic=topics["gt"],
+                descriptor=DESCRIPTOR,
+            )
+            tr.metadata["tolerance_m"] = tolerance_m
+            tr.save(trav_dir / f"{bag.name.split('.')[0]}.npz")
+            cache[bag] = tr
+        return cache[bag]
+
+    jobs = [(p, e) for p, m in manifests.items() for e in m["pairs"]]
+    for preset, entry in tqdm(jobs, desc="extract", unit="pair", disable=not progress):
+        root = bags / preset
+        tol = float(entry["tolerance_m"])
+        ref = extract(root / entry["reference"], manifests[preset]["topics"], tol)
+        qry = extract(root / entry["query"], manifests[preset]["topics"], tol)
+        pairs[(preset, entry["condition"])] = (ref, qry, tol)
+    return pairs
+
+
+def compare_sets(
+    pairs: dict[tuple[str, str], tuple[Any, Any, float]],
+    monitors: dict[str, Any],
+    out: Path,
+    progress: bool = True,
+) -> dict[str, dict[str, dict[str, float]]]:
+    """Step 4, comparisons: every :data:`DEMO_POLICIES` policy on each test pair, written under ``out/compare/``.
+
+    Prints each set's table and draws the headline figure (``out/headline.png``); returns ``{set: {policy: metrics}}``.
+    """
+    from vprfuse.fusion.app.outputs import write_comparison
+    from vprfuse.fusion.core.observe import observe
+    from vprfuse.fusion.evaluation.compare import compare
+
+    tables: dict[str, dict[str, dict[str, float]]] = {}
+    for preset, cond in TEST_SETS:
+        ref, qry, tol = pairs[(preset, cond)]
+        obs = observe(ref, qry, monitors, tol)
+        comp = compare(obs, DEMO_POLICIES, progress=progress)
+        name = f"{preset}-{cond}"
+        write_comparison(out / "compare" / name, comp, extra={"set": name, "policies": list(DEMO_POLICIES)})
+        tables[name] = comp.table()
+        if name == HEADLINE_SET:
+            _headline_figure(out / "headline.png", comp, name)
+        _log(
+            f"\n### {name}  (tolerance {tol:g} m, {len(qry)} query frames, "
+            f"VPR in tolerance {obs.verdicts['oracle'].mean():.1%})\n"
+        )
+        _log(markdown_table(tables[name], SUMMARY_COLUMNS))
+    return tables
+
+
+def run_experiments(
+    pairs: dict[tuple[str, str], tuple[Any, Any, float]],
+    monitors: dict[str, Any],
+    quick: bool,
+    seed: int,
+    iterations: int,
+) -> tuple[dict[str, Any], str, str]:
+    """Step 5, the paper's Experiments 1 and 2 on the test sets; returns ``(results, exp1 markdown, exp2 markdown)``."""
+    from vprfuse.fusion.evaluation.experiments import (
+        ExperimentSet,
+        exp1_table,
+        exp2_table,
+        experiment_1,
+        experiment_2,
+        format_markdown,
+    )
+
+    methods = {k: monitors[k] for k in ("np", "nr", "svm", "monitor")}
+    esets = {f"{p}-{c}": ExperimentSet(*pairs[(p, c)]) for p, c in TEST_SETS}
+    lengths = (5.0, 10.0, 25.0) if quick else (5.0, 10.0, 25.0, 50.0)
+    e1 = experiment_1(esets, methods, slice_lengths_m=lengths, iterations=iterations, seed=seed)
+    e2 = experiment_2(esets, methods)
+    e1_md = format_markdown(exp1_table(e1, by="aggregate"))
+    e2_md = format_markdown(exp2_table(e2, which="both", by="aggregate"))
+    _log("\n### Experiment 1 (goal-zone missions, all sets and lengths)\n\n" + e1_md)
+    _log("\n### Experiment 2 (History-of-Queries, 1.5 m)\n\n" + e2_md)
+    results = {
+        "experiment_1": exp1_table(e1, by="aggregate"),
+        "experiment_2": exp2_table(e2, which="both", by="aggregate"),
+    }
+    return results, e1_md, e2_md
 
 
 def run_demo(
@@ -76,18 +225,6 @@ def run_demo(
     seed : int
         Seeds the worlds, the training and the missions; the same seed gives the same numbers.
     """
-    from vprfuse.datasets.bags import read_traverse
-    from vprfuse.datasets.synthetic import write_world
-    from vprfuse.fusion.app.outputs import write_comparison
-    from vprfuse.fusion.core.observe import observe
-    from vprfuse.fusion.evaluation.compare import compare
-    from vprfuse.fusion.evaluation.experiments import (
-        exp1_table,
-        exp2_table,
-        experiment_1,
-        experiment_2,
-        format_markdown,
-    )
     from vprfuse.integrity.mlp import MLPMonitor
     from vprfuse.integrity.svm import SVMMonitor
     from vprfuse.integrity.thresholds import calibrate_naive_thresholds
@@ -98,56 +235,13 @@ def run_demo(
     epochs = 5 if quick else 40
     iterations = 5 if quick else 25
     with atomic_output_dir(out_dir, force=force) as tmp:
-        # 1. worlds -> bags
-        _log("[1/4] building synthetic worlds and writing them as bags")
-        bags = tmp / "bags"
-        worlds = {}
-        for env, fmt, image_format in (("office", "ros1", "raw"), ("campus", "ros2-mcap", "compressed")):
-            for preset in (f"{env}-train", env):
-                conds = ("normal", "adverse")
-                write_world(
-                    bags / preset,
-                    format=fmt,
-                    seed=seed,
-                    presets=(preset,),
-                    conditions=conds,
-                    image_format=image_format,
-                    length_m=length_m,
-                    progress=progress,
-                )
-                worlds[preset] = json.loads((bags / preset / "manifest.json").read_text())
-
-        # 2. bags -> traverses with descriptors
-        _log(f"[2/4] reading the bags back with rosbags and computing {DESCRIPTOR.upper()} descriptors")
-        trav_dir = tmp / "traverses"
-        trav_dir.mkdir()
-        pairs: dict[tuple[str, str], tuple[Any, Any, float]] = {}
-        cache: dict[Path, Any] = {}
-
-        def extract(bag: Path, topics: dict[str, str], tolerance_m: float) -> Any:
-            if bag not in cache:
-                tr = read_traverse(
-                    bag,
-                    image_topic=topics["image"],
-                    odom_topic=topics["odom"],
-                    gt_topic=topics["gt"],
-                    descriptor=DESCRIPTOR,
-                )
-                tr.metadata["tolerance_m"] = tolerance_m
-                tr.save(trav_dir / f"{bag.name.split('.')[0]}.npz")
-                cache[bag] = tr
-            return cache[bag]
-
-        jobs = [(p, e) for p, m in worlds.items() for e in m["pairs"]]
-        for preset, entry in tqdm(jobs, desc="extract", unit="pair", disable=not progress):
-            root = bags / preset
-            tol = float(entry["tolerance_m"])
-            ref = extract(root / entry["reference"], worlds[preset]["topics"], tol)
-            qry = extract(root / entry["query"], worlds[preset]["topics"], tol)
-            pairs[(preset, entry["condition"])] = (ref, qry, tol)
+        _log("[1/5] building synthetic worlds and writing them as bags")
+        manifests = build_worlds(tmp / "bags", seed, length_m, progress)
+        _log(f"[2/5] reading the bags back with rosbags and computing {DESCRIPTOR.upper()} descriptors")
+        pairs = read_pairs(tmp / "bags", manifests, tmp / "traverses", progress)
 
         # 3. monitors
-        _log(f"[3/4] training the MLP monitor ({epochs} epochs) on the fused training pairs, the SVM and thresholds")
+        _log(f"[3/5] training the MLP monitor ({epochs} epochs) on the fused training pairs, the SVM and thresholds")
         train = [pairs[k] for k in TRAIN_SETS]
         feats, labels, _ = fused_training_set(train, layouts=("192", "svm", "distance"), progress=progress)
         groups = np.concatenate([np.full(len(q), i) for i, (_, q, _) in enumerate(train)])
@@ -175,42 +269,14 @@ def run_demo(
             "final_loss": float(mlp.history_["loss"][-1]) if mlp.history_.get("loss") else None,
         }
 
-        # 4. compare policies on each test pair, then the paper's experiments
-        _log("[4/4] comparing localization policies on every test pair")
-        tables: dict[str, dict[str, dict[str, float]]] = {}
-        for preset, cond in TEST_SETS:
-            ref, qry, tol = pairs[(preset, cond)]
-            obs = observe(ref, qry, monitors, tol)
-            comp = compare(obs, DEMO_POLICIES, progress=progress)
-            name = f"{preset}-{cond}"
-            write_comparison(tmp / "compare" / name, comp, extra={"set": name, "policies": list(DEMO_POLICIES)})
-            tables[name] = comp.table()
-            if name == HEADLINE_SET:
-                _headline_figure(tmp / "headline.png", comp, name)
-            _log(
-                f"\n### {name}  (tolerance {tol:g} m, {len(qry)} query frames, "
-                f"VPR in tolerance {obs.verdicts['oracle'].mean():.1%})\n"
-            )
-            _log(markdown_table(tables[name], SUMMARY_COLUMNS))
-
-        exp_monitors = {"np": n_p, "nr": n_r, "svm": svm, "monitor": mlp}
-        sets = {f"{p}-{c}": pairs[(p, c)] for p, c in TEST_SETS}
-        from vprfuse.fusion.evaluation.experiments import ExperimentSet
-
-        esets = {k: ExperimentSet(r, q, t) for k, (r, q, t) in sets.items()}
-        lengths = (5.0, 10.0, 25.0) if quick else (5.0, 10.0, 25.0, 50.0)
-        e1 = experiment_1(esets, exp_monitors, slice_lengths_m=lengths, iterations=iterations, seed=seed)
-        e2 = experiment_2(esets, exp_monitors)
-        e1_md = format_markdown(exp1_table(e1, by="aggregate"))
-        e2_md = format_markdown(exp2_table(e2, which="both", by="aggregate"))
-        _log("\n### Experiment 1 (goal-zone missions, all sets and lengths)\n\n" + e1_md)
-        _log("\n### Experiment 2 (History-of-Queries, 1.5 m)\n\n" + e2_md)
-
+        _log("[4/5] comparing localization policies on every test pair")
+        tables = compare_sets(pairs, monitors, tmp, progress)
+        _log("[5/5] the paper's Experiments 1 and 2")
+        experiments, e1_md, e2_md = run_experiments(pairs, monitors, quick, seed, iterations)
         result = {
             "tables": tables,
             "training": train_info,
-            "experiment_1": exp1_table(e1, by="aggregate"),
-            "experiment_2": exp2_table(e2, which="both", by="aggregate"),
+            **experiments,
             "seed": seed,
             "quick": quick,
             "wall_s": time.perf_counter() - t_start,
@@ -225,7 +291,7 @@ def run_demo(
 
 
 def _headline_figure(path: Path, comp: Any, name: str) -> None:
-    """Four policies' trajectories over the reference: what gating does, in one picture (the README figure)."""
+    """The headline policies' trajectories over the reference: what verification does, in one picture (README)."""
     from vprfuse.fusion.app import plots
 
     est = {}
@@ -255,13 +321,19 @@ def _report(
     lines = [
         "# vprfuse demo report",
         "",
-        f"Synthetic office and campus worlds{' (quick mode: 40 m routes)' if quick else ''}; HOG descriptors; "
+        f"Synthetic office, campus and corridor worlds{' (quick mode: 40 m routes)' if quick else ''}; "
+        "HOG descriptors; "
         f"MLP monitor trained on {train['samples']} fused training samples "
         f"({train['in_tolerance_share']:.1%} in tolerance, alpha {train['alpha']:g}, {train['epochs']} epochs); "
         f"N_P = {train['n_p']:.4f}, N_R = {train['n_r']:.4f}. Run time {wall_s:.0f} s.",
         "",
         "Columns: along-track error over localized frames (m), unaligned APE RMSE (m), the paper's Experiment-2 "
         "precision/recall, the stricter share of localized frames within tolerance, and the localized fraction.",
+        "",
+        "`corridor-adverse` is the hard world: a loop with copied 20 m stretches (the route starts in one), adverse "
+        "query, about a third of VPR matches in tolerance. A wrong match there agrees with its neighbours, so a "
+        "robust kernel without a monitor can lock onto the copy; compare `robust:cauchy` and `gnc` with `soft`, "
+        "`gated+cauchy` and `oracle`.",
         "",
     ]
     for name, t in tables.items():

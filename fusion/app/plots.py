@@ -1,4 +1,4 @@
-"""Figures for a localization run: error along the path, trajectories, error CDFs, the monitor's PR curve.
+"""Figures: error along the path, trajectories, error CDFs, the monitor's PR curve, the stress-matrix heat map.
 
 Every function draws on a fresh figure and writes a PNG (atomically); none needs a display (matplotlib falls back
 to Agg without one, and the Makefile sets ``MPLBACKEND=Agg``). Importing this module does not change the backend,
@@ -8,13 +8,17 @@ so notebooks keep inline plotting.
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib.pyplot as plt
 import numpy as np
 
 from vprfuse.fileio import atomic_file
+
+if TYPE_CHECKING:
+    from vprfuse.fusion.evaluation.stress import StressCell
 
 
 def _save(fig: plt.Figure, path: str | os.PathLike[str]) -> Path:
@@ -161,3 +165,44 @@ def _point(accepted: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
     m = acceptance_metrics(accepted, y)
     return m["recall"], m["precision"]
+
+
+def plot_stress_matrix(
+    path: str | os.PathLike[str],
+    cells: Sequence[StressCell],
+    title: str = "Where the integrity monitor pays: best monitor-free vs best monitor-aware policy",
+) -> Path:
+    """Heat map of :func:`vprfuse.fusion.evaluation.stress.stress_matrix` cells, one panel per mode.
+
+    Rows are the worlds (by falling inlier share), columns fix rate x odometry quality. The colour is
+    log10(best monitor-free error / best monitor-aware error) of the mean along-track error: red where the monitor
+    pays, blue where a monitor-free policy is better, white where they tie. Each cell is annotated with the two
+    errors (m), the winning policies and the oracle's error.
+    """
+    modes = list(dict.fromkeys(c.mode for c in cells))
+    rows = sorted(dict.fromkeys(c.row for c in cells), key=lambda r: -next(c.inlier_share for c in cells if c.row == r))
+    cols = list(dict.fromkeys(c.column for c in cells))
+    share = {c.row: c.inlier_share for c in cells}
+    fig, axes = plt.subplots(
+        len(modes), 1, figsize=(2.0 * len(cols) + 2.5, 1.0 * len(rows) * len(modes) + 1.6), squeeze=False
+    )
+    limit = 2.0  # colour saturates at a factor of 100
+    image = None
+    for ax, mode in zip(axes[:, 0], modes, strict=True):
+        grid = np.full((len(rows), len(cols)), np.nan)
+        for c in cells:
+            if c.mode != mode:
+                continue
+            i, j = rows.index(c.row), cols.index(c.column)
+            ratio = np.log10(max(c.free_m, 1e-3) / max(c.aware_m, 1e-3))
+            grid[i, j] = np.clip(ratio, -limit, limit)
+            text = f"{c.best_free} {c.free_m:.2f}\n{c.best_aware} {c.aware_m:.2f}\noracle {c.oracle_m:.2f}"
+            ax.text(j, i, text, ha="center", va="center", fontsize=6.5)
+        image = ax.imshow(grid, cmap="RdBu_r", vmin=-limit, vmax=limit, aspect="auto")
+        ax.set_xticks(range(len(cols)), cols, fontsize=7)
+        ax.set_yticks(range(len(rows)), [f"{r}\n({share[r]:.0%} in tol.)" for r in rows], fontsize=7)
+        ax.set_title(f"{mode} mode (mean along-track error, m)", fontsize=9)
+    bar = fig.colorbar(image, ax=axes[:, 0].tolist(), shrink=0.8)
+    bar.set_label("log10(monitor-free / monitor-aware error)", fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    return _save(fig, path)

@@ -92,7 +92,8 @@ class Policy:
     modes : frozenset of str
         Modes the back end implements for this policy.
     sets : frozenset of str
-        Named lists the policy belongs to: ``"compare"`` (``vprfuse compare``'s default), ``"demo"``.
+        Named lists the policy belongs to: ``"compare"`` (``vprfuse compare``'s default), ``"demo"`` (``vprfuse
+        demo``), ``"stress"`` (the graph policies the stress matrix ranks, :mod:`vprfuse.fusion.evaluation.stress`).
     description : str
         One line for listings.
     """
@@ -119,6 +120,11 @@ class Policy:
     def needs_probability(self) -> bool:
         """True where the policy reads the monitor's probability (``soft``)."""
         return self.weighting != "none"
+
+    @property
+    def uses_monitor(self) -> bool:
+        """True where a monitor decides which fixes are used or how much they are trusted (not the oracle)."""
+        return self.needs_probability or self.gate in ("monitor", "svm", "np", "nr")
 
     @property
     def verdict_key(self) -> str:
@@ -191,29 +197,53 @@ class Policy:
 
 
 def _registry() -> list[Policy]:
-    cmp, demo = frozenset({"compare"}), frozenset({"demo"})
+    cmp, demo, stress = frozenset({"compare"}), frozenset({"demo"}), frozenset({"stress"})
     both = cmp | demo
     reg = [
-        Policy("ungated", sets=both, description="every VPR fix, Gaussian"),
-        Policy("gated", gate="monitor", sets=both, description="fixes the integrity monitor accepts, Gaussian"),
+        Policy("ungated", sets=both | stress, description="every VPR fix, Gaussian"),
+        Policy(
+            "gated", gate="monitor", sets=both | stress, description="fixes the integrity monitor accepts, Gaussian"
+        ),
         Policy(
             "soft",
             weighting="mixture",
-            sets=both,
+            sets=both | stress,
             description="every fix; inlier/outlier mixture weighted by the monitor's p",
         ),
         Policy("soft:mixture", weighting="mixture", description="alias of soft (EM over an inlier/outlier mixture)"),
         Policy("soft:inflate", weighting="inflate", description="every fix with sigma inflated by 1/p"),
-        Policy("robust:huber", kernel="huber", description="every fix with a huber kernel, no monitor"),
-        Policy("robust:cauchy", kernel="cauchy", sets=both, description="every fix with a cauchy kernel, no monitor"),
-        Policy("robust:dcs", kernel="dcs", description="every fix with a dcs kernel, no monitor"),
-        Policy("robust:gm", kernel="gm", description="every fix with a gm kernel, no monitor"),
-        Policy("robust:tukey", kernel="tukey", description="every fix with a tukey kernel, no monitor"),
-        Policy("gnc", solver="gnc", modes=_SMOOTH, sets=both, description="every fix, GNC-TLS, odometry as inliers"),
+        Policy("robust:huber", kernel="huber", sets=stress, description="every fix with a huber kernel, no monitor"),
         Policy(
-            "gated+cauchy", gate="monitor", kernel="cauchy", sets=demo, description="monitor gate, then a Cauchy kernel"
+            "robust:cauchy",
+            kernel="cauchy",
+            sets=both | stress,
+            description="every fix with a cauchy kernel, no monitor",
         ),
-        Policy("gated+gnc", gate="monitor", solver="gnc", modes=_SMOOTH, description="monitor gate, then GNC-TLS"),
+        Policy("robust:dcs", kernel="dcs", sets=stress, description="every fix with a dcs kernel, no monitor"),
+        Policy("robust:gm", kernel="gm", sets=stress, description="every fix with a gm kernel, no monitor"),
+        Policy("robust:tukey", kernel="tukey", sets=stress, description="every fix with a tukey kernel, no monitor"),
+        Policy(
+            "gnc",
+            solver="gnc",
+            modes=_SMOOTH,
+            sets=both | stress,
+            description="every fix, GNC-TLS, odometry as inliers",
+        ),
+        Policy(
+            "gated+cauchy",
+            gate="monitor",
+            kernel="cauchy",
+            sets=demo | stress,
+            description="monitor gate, then a Cauchy kernel",
+        ),
+        Policy(
+            "gated+gnc",
+            gate="monitor",
+            solver="gnc",
+            modes=_SMOOTH,
+            sets=stress,
+            description="monitor gate, then GNC-TLS",
+        ),
         Policy("svm", gate="svm", sets=demo, description="fixes the SVM baseline accepts, Gaussian"),
         Policy("np", gate="np", sets=demo, description="fixes under the naive precision-matched threshold N_P"),
         Policy("nr", gate="nr", sets=demo, description="fixes under the naive recall-matched threshold N_R"),
@@ -258,7 +288,9 @@ def _registry() -> list[Policy]:
             )
         )
     reg.append(
-        Policy("oracle", gate="oracle", sets=both, description="only the truly in-tolerance fixes (ground truth)")
+        Policy(
+            "oracle", gate="oracle", sets=both | stress, description="only the truly in-tolerance fixes (ground truth)"
+        )
     )
     return reg
 
@@ -273,7 +305,7 @@ def available_policies() -> list[str]:
 
 
 def policy_set(name: str, mode: str | None = None) -> tuple[str, ...]:
-    """The policies of a named list (``"compare"``, ``"demo"``) in display order, those that can run in ``mode``."""
+    """The policies of a named list (``"compare"``, ``"demo"``, ``"stress"``) in display order that run in ``mode``."""
     return tuple(
         p.name for p in POLICIES.values() if name in p.sets and (mode is None or mode == "smooth" or mode in p.modes)
     )

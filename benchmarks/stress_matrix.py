@@ -1,0 +1,148 @@
+"""Where the integrity monitor pays: the stress matrix on synthetic worlds with a trained monitor.
+
+``python -m benchmarks.stress_matrix [--out stress_out] [--rows corridor-adverse,...] [--quick] [--monitor mlp.npz]``
+
+Rows are synthetic test worlds whose inlier share (VPR matches in tolerance, HOG) differs: the easy campus and
+office worlds and the hard ``corridor`` world (a loop with copied 20 m stretches, the route starting in one). The
+monitor is real: an MLP (layout 192, alpha 10, 40 epochs, as ``vprfuse demo`` trains it) on the training worlds
+``office-train``, ``campus-train`` and ``corridor-train`` under both conditions, or the monitor file given with
+``--monitor``. Columns: VPR fix rate (10, 1, 0.2 Hz) x odometry (the world's own, or 5 % scale error and
+0.01 rad/m heading bias), in smooth and causal mode. Each cell ranks the registry's ``"stress"`` policies by mean
+along-track error (:mod:`vprfuse.fusion.evaluation.stress`).
+
+Writes ``stress_matrix.png`` (the heat map), ``stress_matrix.md`` (the table), ``stress_matrix.csv`` and
+``stress_matrix.json`` (every candidate's metrics per cell) under ``--out``, each atomically.
+
+A new row is one entry in :data:`ROWS`: a name and a function ``seed -> (reference, query, tolerance_m)`` giving
+traverses with descriptors and ground truth (a long route, real data...).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from vprfuse.datasets.synthetic import make_pair
+from vprfuse.datasets.traverse import Traverse
+from vprfuse.fileio import atomic_file
+from vprfuse.fusion.app import plots
+from vprfuse.fusion.app.outputs import write_json, write_table_csv
+from vprfuse.fusion.core.observe import observe
+from vprfuse.fusion.evaluation.stress import ODOMETRY, RATES_HZ, stress_matrix, stress_table
+from vprfuse.integrity.mlp import MLPMonitor
+from vprfuse.integrity.monitor import Monitor, load_monitor
+from vprfuse.integrity.training import fused_training_set
+
+DESCRIPTOR = "hog"
+TRAIN_PRESETS = ("office-train", "campus-train", "corridor-train")
+RowSource = Callable[[int], tuple[Traverse, Traverse, float]]
+
+
+def synthetic_row(preset: str, condition: str, length_m: float | None = None) -> RowSource:
+    """A row from a synthetic preset and query condition (HOG descriptors)."""
+
+    def build(seed: int) -> tuple[Traverse, Traverse, float]:
+        pair = make_pair(preset, condition, seed=seed, descriptor=DESCRIPTOR, length_m=length_m)
+        return pair.reference, pair.query, pair.tolerance_m
+
+    return build
+
+
+#: Row name -> traverse source. Add a row here (e.g. a long route) and select it with ``--rows``.
+ROWS: dict[str, RowSource] = {
+    "campus-normal": synthetic_row("campus", "normal"),
+    "office-adverse": synthetic_row("office", "adverse"),
+    "campus-adverse": synthetic_row("campus", "adverse"),
+    "corridor-normal": synthetic_row("corridor", "normal"),
+    "corridor-adverse": synthetic_row("corridor", "adverse"),
+}
+DEFAULT_ROWS = ("campus-normal", "campus-adverse", "corridor-normal", "corridor-adverse")
+
+
+def train_monitor(seed: int, epochs: int, length_m: float | None) -> Monitor:
+    """The demo's MLP recipe on the fused training worlds (both conditions of each training preset)."""
+    pairs = [
+        make_pair(p, c, seed=seed, descriptor=DESCRIPTOR, length_m=length_m)
+        for p in TRAIN_PRESETS
+        for c in ("normal", "adverse")
+    ]
+    train = [(p.reference, p.query, p.tolerance_m) for p in pairs]
+    feats, labels, _ = fused_training_set(train, layouts=("192",))
+    groups = np.concatenate([np.full(len(q), i) for i, (_, q, _) in enumerate(train)])
+    mlp = MLPMonitor(layout="192", alpha=10.0, epochs=epochs, seed=seed, progress=False)
+    return mlp.fit(feats["192"], labels, groups=groups)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="stress_out", help="output folder (files inside are replaced)")
+    ap.add_argument("--rows", default=",".join(DEFAULT_ROWS), help=f"comma-separated, from: {', '.join(ROWS)}")
+    ap.add_argument("--rates", default=",".join(f"{r:g}" for r in RATES_HZ), help="VPR fix rates, Hz")
+    ap.add_argument("--odometry", default=",".join(ODOMETRY), help="odometry qualities")
+    ap.add_argument("--modes", default="smooth,causal")
+    ap.add_argument("--monitor", help="use this monitor file instead of training one")
+    ap.add_argument("--seed", type=int, default=0, help="seeds the worlds, the training and the odometry")
+    ap.add_argument("--quick", action="store_true", help="smoke run: one short row, 1 and 0.2 Hz, a 5-epoch monitor")
+    args = ap.parse_args(argv)
+    rows = args.rows.split(",")
+    unknown = [r for r in rows if r not in ROWS]
+    if unknown:
+        print(f"stress_matrix: error: unknown rows {unknown}; choose from {', '.join(ROWS)}", file=sys.stderr)
+        return 2
+    rates = tuple(float(r) for r in args.rates.split(","))
+    length_m, epochs = None, 40
+    sources = {r: ROWS[r] for r in rows}
+    if args.quick:
+        length_m, epochs, rates = 40.0, 5, (1.0, 0.2)
+        sources = {"corridor-adverse (40 m)": synthetic_row("corridor", "adverse", length_m)}
+    t0 = time.perf_counter()
+    monitor = load_monitor(args.monitor) if args.monitor else train_monitor(args.seed, epochs, length_m)
+    t_train = time.perf_counter() - t0
+    obs = {}
+    for name, source in sources.items():
+        ref, qry, tol = source(args.seed)
+        obs[name] = observe(ref, qry, {"monitor": monitor}, tol)
+    t_obs = time.perf_counter() - t0 - t_train
+    cells = stress_matrix(
+        obs, rates_hz=rates, odometry=args.odometry.split(","), modes=args.modes.split(","), seed=args.seed
+    )
+    wall = time.perf_counter() - t0
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    plots.plot_stress_matrix(out / "stress_matrix.png", cells)
+    summaries = [c.summary() for c in cells]
+    write_table_csv(out / "stress_matrix.csv", {f"cell{i}": s for i, s in enumerate(summaries)}, key="cell")
+    write_json(
+        out / "stress_matrix.json",
+        {
+            "seed": args.seed,
+            "monitor": args.monitor or f"trained: MLP 192, alpha 10, {epochs} epochs on {', '.join(TRAIN_PRESETS)}",
+            "rows": {n: {"inlier_share": float(o.verdicts["oracle"].mean()), "frames": len(o)} for n, o in obs.items()},
+            "cells": [{**s, "metrics": c.metrics} for s, c in zip(summaries, cells, strict=True)],
+        },
+    )
+    lines = [f"# Stress matrix (seed {args.seed})", ""]
+    for name, o in obs.items():
+        acc, ok = o.verdicts["monitor"], o.verdicts["oracle"]
+        lines.append(
+            f"- {name}: {len(o)} frames at 10 Hz, {ok.mean():.1%} of VPR matches in tolerance; the monitor accepts "
+            f"{acc.mean():.1%} at precision {ok[acc].mean() if acc.any() else float('nan'):.3f}"
+        )
+    lines += ["", stress_table(cells), ""]
+    with atomic_file(out / "stress_matrix.md") as tmp:
+        tmp.write_text("\n".join(lines))
+    print("\n".join(lines))
+    print(
+        f"\n{len(cells)} cells in {wall:.0f} s (monitor {t_train:.0f} s, worlds and matching {t_obs:.0f} s); "
+        f"wrote {out}/stress_matrix.png, .md, .csv, .json"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
