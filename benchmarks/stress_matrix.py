@@ -1,14 +1,14 @@
 """Where the integrity monitor pays: the stress matrix on synthetic worlds with a trained monitor.
 
-``python -m benchmarks.stress_matrix [--out stress_out] [--rows corridor-adverse,...] [--quick] [--monitor mlp.npz]``
+``python -m benchmarks.stress_matrix [--out stress_out] [--rows a,b,...] [--monitor mlp.npz | --layout 48] [--replot]``
 
 Rows are synthetic test worlds whose inlier share (VPR matches in tolerance, HOG) differs: the easy campus and
 office worlds and the hard ``corridor`` world (a loop with copied 20 m stretches, the route starting in one). The
-monitor is real: an MLP (layout 192, alpha 10, 40 epochs, as ``vprfuse demo`` trains it) on the training worlds
-``office-train``, ``campus-train`` and ``corridor-train`` under both conditions, or the monitor file given with
-``--monitor``. Columns: VPR fix rate (10, 1, 0.2 Hz) x odometry (the world's own, or 5 % scale error and
-0.01 rad/m heading bias), in smooth and causal mode. Each cell ranks the registry's ``"stress"`` policies by mean
-along-track error (:mod:`vprfuse.fusion.evaluation.stress`).
+monitor is real: an MLP (layout 192 unless ``--layout``, alpha 10, 40 epochs, as ``vprfuse demo`` trains it) on the
+training worlds ``office-train``, ``campus-train`` and ``corridor-train`` under both conditions, or the monitor file
+given with ``--monitor`` (e.g. ``demo_out/monitors/mlp.npz``). Columns: VPR fix rate (10, 1, 0.2 Hz) x odometry
+(the world's own, or 5 % scale error and 0.01 rad/m heading bias), in smooth and causal mode. Each cell ranks the
+registry's ``"stress"`` policies by mean along-track error (:mod:`vprfuse.fusion.evaluation.stress`).
 
 Writes ``stress_matrix.png`` (the heat map), ``stress_matrix.md`` (the table), ``stress_matrix.csv`` and
 ``stress_matrix.json`` (every candidate's metrics per cell) under ``--out``, each atomically.
@@ -20,6 +20,7 @@ traverses with descriptors and ground truth (a long route, real data...).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from collections.abc import Callable
@@ -33,7 +34,7 @@ from vprfuse.fileio import atomic_file
 from vprfuse.fusion.app import plots
 from vprfuse.fusion.app.outputs import write_json, write_table_csv
 from vprfuse.fusion.core.observe import observe
-from vprfuse.fusion.evaluation.stress import ODOMETRY, RATES_HZ, stress_matrix, stress_table
+from vprfuse.fusion.evaluation.stress import ODOMETRY, RATES_HZ, cell_from_dict, stress_matrix, stress_table
 from vprfuse.integrity.mlp import MLPMonitor
 from vprfuse.integrity.monitor import Monitor, load_monitor
 from vprfuse.integrity.training import fused_training_set
@@ -64,7 +65,7 @@ ROWS: dict[str, RowSource] = {
 DEFAULT_ROWS = ("campus-normal", "campus-adverse", "corridor-normal", "corridor-adverse")
 
 
-def train_monitor(seed: int, epochs: int, length_m: float | None) -> Monitor:
+def train_monitor(seed: int, epochs: int, length_m: float | None, layout: str = "192") -> Monitor:
     """The demo's MLP recipe on the fused training worlds (both conditions of each training preset)."""
     pairs = [
         make_pair(p, c, seed=seed, descriptor=DESCRIPTOR, length_m=length_m)
@@ -72,10 +73,10 @@ def train_monitor(seed: int, epochs: int, length_m: float | None) -> Monitor:
         for c in ("normal", "adverse")
     ]
     train = [(p.reference, p.query, p.tolerance_m) for p in pairs]
-    feats, labels, _ = fused_training_set(train, layouts=("192",))
+    feats, labels, _ = fused_training_set(train, layouts=(layout,))
     groups = np.concatenate([np.full(len(q), i) for i, (_, q, _) in enumerate(train)])
-    mlp = MLPMonitor(layout="192", alpha=10.0, epochs=epochs, seed=seed, progress=False)
-    return mlp.fit(feats["192"], labels, groups=groups)
+    mlp = MLPMonitor(layout=layout, alpha=10.0, epochs=epochs, seed=seed, progress=False)
+    return mlp.fit(feats[layout], labels, groups=groups)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -87,8 +88,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--modes", default="smooth,causal")
     ap.add_argument("--monitor", help="use this monitor file instead of training one")
     ap.add_argument("--seed", type=int, default=0, help="seeds the worlds, the training and the odometry")
+    ap.add_argument("--layout", default="192", help="feature layout of the trained monitor (192 or 48)")
     ap.add_argument("--quick", action="store_true", help="smoke run: one short row, 1 and 0.2 Hz, a 5-epoch monitor")
+    ap.add_argument("--replot", action="store_true", help="redraw the heat map from --out/stress_matrix.json")
     args = ap.parse_args(argv)
+    out = Path(args.out)
+    if args.replot:
+        data = json.loads((out / "stress_matrix.json").read_text())
+        plots.plot_stress_matrix(out / "stress_matrix.png", [cell_from_dict(c) for c in data["cells"]])
+        print(f"wrote {out}/stress_matrix.png")
+        return 0
     rows = args.rows.split(",")
     unknown = [r for r in rows if r not in ROWS]
     if unknown:
@@ -101,7 +110,10 @@ def main(argv: list[str] | None = None) -> int:
         length_m, epochs, rates = 40.0, 5, (1.0, 0.2)
         sources = {"corridor-adverse (40 m)": synthetic_row("corridor", "adverse", length_m)}
     t0 = time.perf_counter()
-    monitor = load_monitor(args.monitor) if args.monitor else train_monitor(args.seed, epochs, length_m)
+    if args.monitor:
+        monitor = load_monitor(args.monitor)
+    else:
+        monitor = train_monitor(args.seed, epochs, length_m, args.layout)
     t_train = time.perf_counter() - t0
     obs = {}
     for name, source in sources.items():
@@ -112,7 +124,6 @@ def main(argv: list[str] | None = None) -> int:
         obs, rates_hz=rates, odometry=args.odometry.split(","), modes=args.modes.split(","), seed=args.seed
     )
     wall = time.perf_counter() - t0
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     plots.plot_stress_matrix(out / "stress_matrix.png", cells)
     summaries = [c.summary() for c in cells]
@@ -121,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
         out / "stress_matrix.json",
         {
             "seed": args.seed,
-            "monitor": args.monitor or f"trained: MLP 192, alpha 10, {epochs} epochs on {', '.join(TRAIN_PRESETS)}",
+            "monitor": args.monitor
+            or f"trained: MLP {args.layout}, alpha 10, {epochs} epochs on {', '.join(TRAIN_PRESETS)}",
             "rows": {n: {"inlier_share": float(o.verdicts["oracle"].mean()), "frames": len(o)} for n, o in obs.items()},
             "cells": [{**s, "metrics": c.metrics} for s, c in zip(summaries, cells, strict=True)],
         },

@@ -22,7 +22,10 @@ streams spawned from ``SeedSequence(seed, spawn_key=(preset, stream))``. A seed 
 the same for both conditions, so ``normal`` and ``adverse`` differ only in the query.
 
 Presets (route lengths from the paper): ``office`` ≈70 m and ``office-train`` ≈60 m indoor loops (tolerance
-0.5 m), ``campus`` ≈160 m and ``campus-train`` ≈210 m outdoor loops (tolerance 1.0 m).
+0.5 m), ``campus`` ≈160 m and ``campus-train`` ≈210 m outdoor loops (tolerance 1.0 m). ``corridor`` (120 m) and
+``corridor-train`` (110 m) are the hard indoor world: two pairs of copied 20 m stretches cover two thirds of the
+loop and the route starts inside one, so a wrong match lands on the copy and agrees with its neighbours; under the
+adverse query about a third of HOG matches are in tolerance (docs/hard_world.md).
 """
 
 from __future__ import annotations
@@ -92,6 +95,8 @@ class PresetSpec:
         Length of one aliased segment.
     alias_min_separation_m : float
         Least distance along the route between the two members of a pair.
+    alias_at_start : bool
+        Place the first pair so that the route starts 70-90 % of the way into one of its members.
     """
 
     name: str

@@ -177,8 +177,11 @@ def plot_stress_matrix(
     Rows are the worlds (by falling inlier share), columns fix rate x odometry quality. The colour is
     log10(best monitor-free error / best monitor-aware error) of the mean along-track error: red where the monitor
     pays, blue where a monitor-free policy is better, white where they tie. Each cell is annotated with the two
-    errors (m), the winning policies and the oracle's error.
+    errors (m), the winning policies and the oracle's error (with the share of frames localized where it is below
+    99 %); hatched cells are those where both winners miss the oracle by more than the tolerance.
     """
+    from matplotlib.patches import Rectangle
+
     modes = list(dict.fromkeys(c.mode for c in cells))
     rows = sorted(dict.fromkeys(c.row for c in cells), key=lambda r: -next(c.inlier_share for c in cells if c.row == r))
     cols = list(dict.fromkeys(c.column for c in cells))
@@ -194,14 +197,21 @@ def plot_stress_matrix(
             if c.mode != mode:
                 continue
             i, j = rows.index(c.row), cols.index(c.column)
-            ratio = np.log10(max(c.free_m, 1e-3) / max(c.aware_m, 1e-3))
-            grid[i, j] = np.clip(ratio, -limit, limit)
-            text = f"{c.best_free} {c.free_m:.2f}\n{c.best_aware} {c.aware_m:.2f}\noracle {c.oracle_m:.2f}"
-            ax.text(j, i, text, ha="center", va="center", fontsize=6.5)
+            ratio = float(np.clip(np.log10(max(c.free_m, 1e-3) / max(c.aware_m, 1e-3)), -limit, limit))
+            grid[i, j] = ratio
+            lines = []
+            for p, err in ((c.best_free, c.free_m), (c.best_aware, c.aware_m), ("oracle", c.oracle_m)):
+                loc = c.error_m(p, "localized_fraction") if p in c.metrics else 1.0
+                lines.append(f"{p} {err:.2f}" + (f" ({loc:.0%} loc.)" if loc < 0.99 else ""))
+            text = "\n".join(lines)
+            ax.text(j, i, text, ha="center", va="center", fontsize=6.5, color="w" if abs(ratio) > 1.2 else "k")
+            if c.misses(c.best_free) and c.misses(c.best_aware):
+                ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="///", edgecolor="0.45", lw=0))
         image = ax.imshow(grid, cmap="RdBu_r", vmin=-limit, vmax=limit, aspect="auto")
         ax.set_xticks(range(len(cols)), cols, fontsize=7)
         ax.set_yticks(range(len(rows)), [f"{r}\n({share[r]:.0%} in tol.)" for r in rows], fontsize=7)
-        ax.set_title(f"{mode} mode (mean along-track error, m)", fontsize=9)
+        note = "hatched: both miss the oracle by more than the tolerance"
+        ax.set_title(f"{mode} mode (mean along-track error, m; {note})", fontsize=9)
     bar = fig.colorbar(image, ax=axes[:, 0].tolist(), shrink=0.8)
     bar.set_label("log10(monitor-free / monitor-aware error)", fontsize=8)
     fig.suptitle(title, fontsize=10)

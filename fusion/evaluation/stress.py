@@ -7,7 +7,7 @@ what varies between rows is the inlier share, the share of VPR matches in tolera
 odometry re-simulated from ground truth with a scale error and a heading bias), once per mode. The candidates are the
 policy registry's ``"stress"`` set, split by :attr:`Policy.uses_monitor`: monitor-free (``ungated``, ``robust:*``,
 ``gnc``), monitor-aware (``gated``, ``soft``, ``gated+cauchy``, ...) and ``oracle``. Each cell ranks them by mean
-along-track error over localized frames.
+along-track error over localized frames, among those that localize at least half of the frames.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ __all__ = [
     "OdometryQuality",
     "StressCell",
     "at_rate",
+    "cell_from_dict",
     "stress_matrix",
     "stress_table",
     "with_odometry",
@@ -42,6 +43,8 @@ RATES_HZ: tuple[float, ...] = (10.0, 1.0, 0.2)
 
 #: The metric cells are ranked by.
 RANK_BY = "along_track_mean_m"
+#: A candidate must localize at least this share of frames to be ranked (mean errors over a few frames would win).
+MIN_LOCALIZED = 0.5
 
 
 @dataclass(frozen=True)
@@ -125,6 +128,7 @@ class StressCell:
 
     row: str
     inlier_share: float
+    tolerance_m: float
     rate_hz: float
     odometry: str
     mode: str
@@ -147,6 +151,10 @@ class StressCell:
     def oracle_m(self) -> float:
         return self.error_m("oracle") if "oracle" in self.metrics else float("nan")
 
+    def misses(self, policy: str) -> bool:
+        """True where ``policy``'s mean error exceeds the oracle's by more than the tolerance (a gross failure)."""
+        return not self.error_m(policy) <= self.oracle_m + self.tolerance_m
+
     @property
     def gap_m(self) -> float:
         """How much the best monitor-free policy is worse than the best monitor-aware one, metres (> 0: it pays)."""
@@ -161,26 +169,38 @@ class StressCell:
         return {
             "row": self.row,
             "inlier_share": self.inlier_share,
+            "tolerance_m": self.tolerance_m,
             "rate_hz": self.rate_hz,
             "odometry": self.odometry,
             "mode": self.mode,
             "best_free": self.best_free,
             "free_mean_m": self.free_m,
             "free_max_m": self.error_m(self.best_free, "along_track_max_m"),
+            "free_localized": self.error_m(self.best_free, "localized_fraction"),
             "best_aware": self.best_aware,
             "aware_mean_m": self.aware_m,
             "aware_max_m": self.error_m(self.best_aware, "along_track_max_m"),
+            "aware_localized": self.error_m(self.best_aware, "localized_fraction"),
             "oracle_mean_m": self.oracle_m,
             "gap_m": self.gap_m,
         }
 
 
+def cell_from_dict(d: Mapping[str, object]) -> StressCell:
+    """A cell back from its :meth:`StressCell.summary` plus ``"metrics"`` (what the benchmark's JSON holds)."""
+    names = ("row", "inlier_share", "tolerance_m", "rate_hz", "odometry", "mode", "best_free", "best_aware")
+    return StressCell(**{k: d[k] for k in names}, metrics=dict(d["metrics"]))  # type: ignore[arg-type]
+
+
 def _best(metrics: Mapping[str, Mapping[str, float]], names: Sequence[str]) -> str:
+    """The candidate with the least mean error among those localizing at least :data:`MIN_LOCALIZED` (else all)."""
+
     def key(p: str) -> float:
         v = float(metrics[p][RANK_BY])
         return v if math.isfinite(v) else math.inf
 
-    return min(names, key=key)
+    enough = [p for p in names if metrics[p].get("localized_fraction", 0.0) >= MIN_LOCALIZED]
+    return min(enough or names, key=key)
 
 
 def stress_matrix(
@@ -246,6 +266,7 @@ def stress_matrix(
                     cell = StressCell(
                         row=row,
                         inlier_share=share,
+                        tolerance_m=float(obs.tolerance_m),
                         rate_hz=float(hz),
                         odometry=q,
                         mode=mode,
@@ -266,14 +287,17 @@ def stress_table(cells: Sequence[StressCell]) -> str:
     for c in cells:
         s = c.summary()
         label = f"{c.row} ({c.inlier_share:.0%}) | {c.rate_hz:g} Hz | {c.odometry} | {c.mode}"
-        rows[label] = {k: v for k, v in s.items() if k not in ("row", "inlier_share", "rate_hz", "odometry", "mode")}
+        skip = ("row", "inlier_share", "tolerance_m", "rate_hz", "odometry", "mode")
+        rows[label] = {k: v for k, v in s.items() if k not in skip}
     cols = (
         "best_free",
         "free_mean_m",
         "free_max_m",
+        "free_localized",
         "best_aware",
         "aware_mean_m",
         "aware_max_m",
+        "aware_localized",
         "oracle_mean_m",
         "gap_m",
     )
