@@ -137,18 +137,22 @@ class StressCell:
     metrics: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def error_m(self, policy: str, metric: str = RANK_BY) -> float:
+        """``metric`` of ``policy`` in this cell (default the mean along-track error, m)."""
         return float(self.metrics[policy][metric])
 
     @property
     def free_m(self) -> float:
+        """Mean error of the best monitor-free policy, m."""
         return self.error_m(self.best_free)
 
     @property
     def aware_m(self) -> float:
+        """Mean error of the best monitor-aware policy, m."""
         return self.error_m(self.best_aware)
 
     @property
     def oracle_m(self) -> float:
+        """Mean error of the oracle (NaN when it was not a candidate), m."""
         return self.error_m("oracle") if "oracle" in self.metrics else float("nan")
 
     def misses(self, policy: str) -> bool:
@@ -162,6 +166,7 @@ class StressCell:
 
     @property
     def column(self) -> str:
+        """The heat map's column label: rate and odometry."""
         return f"{self.rate_hz:g} Hz, {self.odometry} odometry"
 
     def summary(self) -> dict[str, float | str]:
