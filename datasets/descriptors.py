@@ -20,6 +20,10 @@ Built-ins
     ``cv2.HOGDescriptor`` over a small window (default 64x32 px, 16 px blocks, 8 px stride and cells,
     9 bins: 756 values), the image resized to the window, then L2-normalised as a whole.
 
+``"cnn"``
+    An ImageNet-trained EfficientNet-Lite0 cut at an intermediate layer, GeM-pooled over a grid of cells
+    (:mod:`vprfuse.datasets.cnn`); needs the optional ``vprfuse[cnn]`` packages, which ship the weights.
+
 Learned descriptors
 -------------------
 Wrap any torch module with :class:`TorchDescriptor` and, optionally, make it available by name::
@@ -27,7 +31,7 @@ Wrap any torch module with :class:`TorchDescriptor` and, optionally, make it ava
     register_descriptor("mynet", lambda **kw: TorchDescriptor(MyNet().load_state_dict(...), name="mynet", **kw))
     desc = get_descriptor("mynet")
 
-No weights are shipped or downloaded by vprfuse.
+vprfuse downloads no weights; ``"cnn"``'s come from an installed package.
 """
 
 from __future__ import annotations
@@ -415,8 +419,14 @@ class TorchDescriptor(ImageDescriptor):
         return out
 
 
+def _cnn(**kwargs: Any) -> ImageDescriptor:
+    from vprfuse.datasets.cnn import CNNDescriptor  # lazy: torch and the optional [cnn] packages
+
+    return CNNDescriptor(**kwargs)
+
+
 # ---- registry ----
-_REGISTRY: dict[str, Callable[..., ImageDescriptor]] = {"sad": SADDescriptor, "hog": HOGDescriptor}
+_REGISTRY: dict[str, Callable[..., ImageDescriptor]] = {"sad": SADDescriptor, "hog": HOGDescriptor, "cnn": _cnn}
 
 
 def register_descriptor(name: str, factory: Callable[..., ImageDescriptor], overwrite: bool = False) -> None:

@@ -7,12 +7,15 @@ import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from vprfuse.errors import DataError
 from vprfuse.fileio import atomic_file
+
+if TYPE_CHECKING:
+    from vprfuse.datasets.whitening import PCAWhitening
 
 _FORMAT = "vprfuse-traverse/1"
 #: Fields a traverse file may leave out (files written before ``odom_covariance`` existed still load).
@@ -89,6 +92,9 @@ class Traverse:
         Covariance of the odometry *pose* at each row, as ``nav_msgs/Odometry`` publishes it: the (x, y, yaw)
         rows/columns of its 6x6 ``pose.covariance`` (m², m·rad, rad²), symmetric positive semi-definite. For a
         drifting odometry it grows along the log; the localizers turn it into per-step noise.
+    whitening : PCAWhitening, optional
+        The whitening the descriptors went through (:mod:`vprfuse.datasets.whitening`); kept so that a query can be
+        whitened the same way. Its output length must equal the descriptors'.
     """
 
     times_s: np.ndarray
@@ -98,6 +104,7 @@ class Traverse:
     images: np.ndarray | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
     odom_covariance: np.ndarray | None = None
+    whitening: PCAWhitening | None = None
 
     def __post_init__(self) -> None:
         self.times_s = np.asarray(self.times_s, dtype=np.float64)
@@ -148,6 +155,12 @@ class Traverse:
                 raise DataError(f"{src}: field 'descriptors' must have shape ({n}, d), got {d.shape}")
             if not np.all(np.isfinite(d)):
                 raise DataError(f"{src}: field 'descriptors' has NaN or infinite values at rows {_bad_rows(d)}")
+        if self.whitening is not None:
+            if self.descriptors is None or self.whitening.dim != self.descriptors.shape[1]:
+                have = None if self.descriptors is None else self.descriptors.shape
+                raise DataError(
+                    f"{src}: field 'whitening' maps to {self.whitening.dim}-d descriptors, but 'descriptors' is {have}"
+                )
         if self.images is not None:
             im = self.images
             if im.ndim not in (3, 4) or im.shape[0] != n or im.dtype != np.uint8:
@@ -194,6 +207,7 @@ class Traverse:
             images=take(self.images),
             metadata=dict(self.metadata),
             odom_covariance=take(self.odom_covariance),
+            whitening=self.whitening,
         )
 
     # ---- persistence ----
@@ -210,6 +224,9 @@ class Traverse:
             a = getattr(self, name)
             if a is not None:
                 arrays[name] = a
+        if self.whitening is not None:
+            arrays["whitening_mean"] = self.whitening.mean
+            arrays["whitening_projection"] = self.whitening.projection
         with atomic_file(path) as tmp, open(tmp, "wb") as fh:  # a handle: savez would append ".npz" to a name
             np.savez_compressed(fh, **arrays)
         return path
@@ -231,7 +248,16 @@ class Traverse:
                 meta = json.loads(str(z["metadata_json"]))
                 meta["source"] = str(path)
                 opt = {k: (z[k] if k in files else None) for k in _OPTIONAL}
-                return cls(times_s=z["times_s"], odom_xyyaw=z["odom_xyyaw"], metadata=meta, **opt)
+                whitening = None
+                if "whitening_mean" in files or "whitening_projection" in files:
+                    from vprfuse.datasets.whitening import PCAWhitening
+
+                    if not {"whitening_mean", "whitening_projection"} <= files:
+                        raise DataError(f"{path}: fields 'whitening_mean' and 'whitening_projection' come together")
+                    whitening = PCAWhitening(z["whitening_mean"], z["whitening_projection"])
+                return cls(
+                    times_s=z["times_s"], odom_xyyaw=z["odom_xyyaw"], metadata=meta, whitening=whitening, **opt
+                )
         except DataError:
             raise
         except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:

@@ -15,6 +15,7 @@ Topic names and other defaults may come from a TOML file given with ``--config``
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import tomllib
 from collections.abc import Sequence
@@ -70,9 +71,16 @@ def _load_traverse(path: str, args: argparse.Namespace, role: str):
     raise VprfuseError(f"{p}: {role} must be a .npz traverse file or a bag (.bag, .mcap, .db3 or a ROS2 bag folder)")
 
 
-def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", keep_images: bool | None = None):
+def _read_bag(
+    path: str | Path,
+    args: argparse.Namespace,
+    role: str = "bag",
+    keep_images: bool | None = None,
+    compute_descriptors: bool = True,
+):
     """Read a bag into a traverse with the topic flags / config; images become descriptors (HOG by default)."""
     from vprfuse.datasets.bags import read_traverse
+    from vprfuse.datasets.descriptors import get_descriptor
 
     cfg = _topics(args)
     t, e = cfg["topics"], cfg["extract"]
@@ -84,17 +92,24 @@ def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", kee
             f"{path}: {what}give --image-topic or --descriptor-topic (VPR needs images or descriptors); "
             "see 'vprfuse inspect'"
         )
-    return read_traverse(
+    name = e.get("descriptor", "hog") if compute_descriptors and t.get("image") and not t.get("descriptor") else None
+    model = get_descriptor(name) if name else None  # an unknown name or a missing optional package: before reading
+    tr = read_traverse(
         path,
         image_topic=t.get("image"),
         odom_topic=t["odom"],
         gt_topic=t.get("gt"),
         descriptor_topic=t.get("descriptor"),
         rate_hz=e.get("rate_hz", 10.0),
-        descriptor=e.get("descriptor", "hog") if t.get("image") and not t.get("descriptor") else None,
-        keep_images=keep_images,
+        descriptor=name,
+        keep_images=bool(keep_images) if name is None and t.get("image") else keep_images,
         progress=True,
     )
+    if model is not None:
+        tr.metadata["descriptor_params"] = model.params
+    if tr.descriptors is not None:
+        tr.metadata["descriptor_dim"] = int(tr.descriptors.shape[1])
+    return tr
 
 
 def _check_out_file(out: Path, force: bool) -> None:
@@ -173,10 +188,68 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _whitening_source(args: argparse.Namespace):
+    """The reference traverse whose whitening ``--whiten-from`` names, checked before any work (or None)."""
+    from vprfuse.datasets.traverse import Traverse
+
+    if args.whiten is not None and args.whiten_from:
+        raise VprfuseError("--whiten and --whiten-from: fit a whitening on this log or apply a reference's, not both")
+    if args.whiten is not None and args.whiten < 0:
+        raise VprfuseError(
+            f"--whiten: expected a positive dimension (or 0 for the most the log allows), got {args.whiten}"
+        )
+    if not args.whiten_from:
+        return None
+    ref = Traverse.load(args.whiten_from)
+    if ref.whitening is None:
+        raise VprfuseError(f"{args.whiten_from}: has no whitening (extract the reference with --whiten)")
+    return ref
+
+
 def cmd_extract(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    _check_out_file(out, args.force)
-    tr = _read_bag(args.bag, args, keep_images=args.keep_images)
+    from vprfuse.fusion.app.outputs import check_new_output
+
+    if not args.out and not args.images_out:
+        raise VprfuseError("extract: give --out (a traverse file), --images-out (a folder of frames) or both")
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        _check_out_file(out, args.force)
+    if args.images_out:
+        check_new_output(args.images_out, args.force, what="folder")
+        if not _topics(args)["topics"].get("image"):
+            raise VprfuseError("--images-out: needs --image-topic (or [topics] image in --config)")
+    external = None
+    if args.descriptors_from:
+        from vprfuse.datasets.external import read_descriptors
+
+        if args.descriptor or args.descriptor_topic:
+            raise VprfuseError("--descriptors-from: give one source of descriptors, not also --descriptor/-topic")
+        external = read_descriptors(args.descriptors_from)
+    elif args.descriptor_name:
+        raise VprfuseError("--descriptor-name: only with --descriptors-from")
+    whiten_ref = _whitening_source(args)
+    if (args.whiten is not None or whiten_ref is not None) and out is None:
+        raise VprfuseError("--whiten/--whiten-from: whitened descriptors go to a traverse file; give --out")
+    compute = out is not None and external is None
+    keep = bool(args.keep_images or args.images_out)
+    tr = _read_bag(args.bag, args, keep_images=keep, compute_descriptors=compute)
+    if args.images_out:
+        from vprfuse.datasets.external import write_frames
+
+        write_frames(tr, args.images_out, replace_existing=args.force)
+        print(f"wrote {args.images_out}: {len(tr)} frames (PNG) and frames.csv (index, stamp_ns, file)")
+        if out is None:
+            return 0
+        if not args.keep_images:
+            tr = dataclasses.replace(tr, images=None)
+    if external is not None:
+        from vprfuse.datasets.external import attach_descriptors
+
+        tr = attach_descriptors(tr, external, name=args.descriptor_name)
+    if args.whiten is not None or whiten_ref is not None:
+        from vprfuse.datasets.whitening import whiten
+
+        tr = whiten(tr, like=whiten_ref, dim=args.whiten or None)
     if args.tolerance:
         tr.metadata["tolerance_m"] = float(args.tolerance)
     tr.save(out)
@@ -295,8 +368,7 @@ def cmd_policies(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from vprfuse.fusion.app.demo import run_demo
-
-    run_demo(args.out, quick=args.quick, seed=args.seed, force=args.force)
+    run_demo(args.out, quick=args.quick, seed=args.seed, force=args.force, descriptor=args.descriptor)
     return 0
 
 
@@ -307,7 +379,7 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--odom-topic", help="nav_msgs/Odometry wheel-odometry topic")
     g.add_argument("--gt-topic", help="ground truth: Odometry, PoseStamped, PoseWithCovarianceStamped or NavSatFix")
     g.add_argument("--descriptor-topic", help="precomputed descriptors (std_msgs/Float32MultiArray)")
-    g.add_argument("--descriptor", help="image descriptor for image topics: hog (default) or sad")
+    g.add_argument("--descriptor", help="image descriptor for image topics: hog (default), sad or cnn (vprfuse[cnn])")
     g.add_argument("--rate", type=float, help="sampling rate in Hz (default 10)")
     g.add_argument("--config", help="TOML file with [topics] image/odom/gt/descriptor and [extract] defaults")
 
@@ -345,8 +417,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("extract", help="read a bag into a traverse file (descriptors, odometry, ground truth)")
     p.add_argument("bag")
-    p.add_argument("--out", required=True, help="traverse file to write (.npz)")
+    p.add_argument("--out", help="traverse file to write (.npz)")
     p.add_argument("--keep-images", action="store_true", help="also store the images in the traverse file")
+    p.add_argument("--images-out", metavar="DIR", help="write the sampled frames as PNG with frames.csv (stamps, ns)")
+    p.add_argument(
+        "--descriptors-from",
+        metavar="FILE",
+        help="descriptors computed elsewhere: .npz/.h5 with stamps_ns and descriptors, or rows in frame order",
+    )
+    p.add_argument("--descriptor-name", help="name recorded for --descriptors-from (default: the file's, or external)")
+    p.add_argument(
+        "--whiten",
+        type=int,
+        nargs="?",
+        const=0,
+        metavar="DIM",
+        help="PCA-whiten the descriptors, fitted on this log (a reference); DIM output length (default: all)",
+    )
+    p.add_argument("--whiten-from", metavar="REF", help="apply the whitening saved in reference traverse REF (.npz)")
     p.add_argument("--tolerance", type=float, help="record a localization tolerance (m) in the traverse")
     p.add_argument("--force", action="store_true", help="replace an existing output file")
     _add_topic_flags(p)
@@ -413,6 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="demo_out", help="output directory (default demo_out)")
     p.add_argument("--quick", action="store_true", help="smaller worlds and fewer epochs (a smoke run)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--descriptor", default="hog", help="image descriptor: hog (default), sad or cnn (vprfuse[cnn])")
     p.add_argument("--force", action="store_true", help="replace an existing output directory")
     p.set_defaults(func=cmd_demo)
     return parser

@@ -2,7 +2,7 @@
 
 1. Build the synthetic office and campus worlds (training routes and test routes, normal and adverse queries) and
    write them as bags: office as ROS1 with raw images, campus as ROS2 mcap with compressed images.
-2. Read every bag back into a traverse with HOG descriptors (``vprfuse extract``).
+2. Read every bag back into a traverse with HOG descriptors, or another registered one (``vprfuse extract``).
 3. Train the MLP monitor on the fused training pairs, plus the SVM and the N_P / N_R thresholds (``vprfuse train``).
 4. Compare every localization policy on each test pair (``vprfuse compare``) and run the paper's Experiments 1
    and 2; print the tables and write ``report.md``.
@@ -64,6 +64,7 @@ def run_demo(
     seed: int = 0,
     force: bool = False,
     progress: bool = True,
+    descriptor: str = DESCRIPTOR,
 ) -> dict[str, Any]:
     """Run the demo; returns ``{"tables": {set: {policy: metrics}}, "experiment_1": ..., "experiment_2": ...}``.
 
@@ -75,8 +76,11 @@ def run_demo(
         Short routes (40 m) and few epochs: a smoke run of the same steps in well under a minute.
     seed : int
         Seeds the worlds, the training and the missions; the same seed gives the same numbers.
+    descriptor : str
+        Image descriptor registry name (default ``"hog"``; ``"cnn"`` needs ``vprfuse[cnn]``).
     """
     from vprfuse.datasets.bags import read_traverse
+    from vprfuse.datasets.descriptors import get_descriptor
     from vprfuse.datasets.synthetic import write_world
     from vprfuse.fusion.app.outputs import write_comparison
     from vprfuse.fusion.core.observe import observe
@@ -93,6 +97,7 @@ def run_demo(
     from vprfuse.integrity.thresholds import calibrate_naive_thresholds
     from vprfuse.integrity.training import fused_training_set
 
+    get_descriptor(descriptor)  # an unknown name or a missing optional package fails before any work
     t_start = time.perf_counter()
     length_m = 40.0 if quick else None
     epochs = 5 if quick else 40
@@ -118,7 +123,7 @@ def run_demo(
                 worlds[preset] = json.loads((bags / preset / "manifest.json").read_text())
 
         # 2. bags -> traverses with descriptors
-        _log(f"[2/4] reading the bags back with rosbags and computing {DESCRIPTOR.upper()} descriptors")
+        _log(f"[2/4] reading the bags back with rosbags and computing {descriptor.upper()} descriptors")
         trav_dir = tmp / "traverses"
         trav_dir.mkdir()
         pairs: dict[tuple[str, str], tuple[Any, Any, float]] = {}
@@ -131,7 +136,7 @@ def run_demo(
                     image_topic=topics["image"],
                     odom_topic=topics["odom"],
                     gt_topic=topics["gt"],
-                    descriptor=DESCRIPTOR,
+                    descriptor=descriptor,
                 )
                 tr.metadata["tolerance_m"] = tolerance_m
                 tr.save(trav_dir / f"{bag.name.split('.')[0]}.npz")
@@ -213,10 +218,11 @@ def run_demo(
             "experiment_2": exp2_table(e2, which="both", by="aggregate"),
             "seed": seed,
             "quick": quick,
+            "descriptor": descriptor,
             "wall_s": time.perf_counter() - t_start,
         }
         write_json(tmp / "results.json", result)
-        (tmp / "report.md").write_text(_report(tables, train_info, e1_md, e2_md, result["wall_s"], quick))
+        (tmp / "report.md").write_text(_report(tables, train_info, e1_md, e2_md, result["wall_s"], quick, descriptor))
     _log(
         f"\nwrote {out_dir}/report.md, compare/<set>/ (metrics, CSV, TUM, figures), monitors/, traverses/, bags/ "
         f"in {result['wall_s']:.0f} s"
@@ -251,11 +257,13 @@ def _report(
     e2_md: str,
     wall_s: float,
     quick: bool,
+    descriptor: str = DESCRIPTOR,
 ) -> str:
     lines = [
         "# vprfuse demo report",
         "",
-        f"Synthetic office and campus worlds{' (quick mode: 40 m routes)' if quick else ''}; HOG descriptors; "
+        f"Synthetic office and campus worlds{' (quick mode: 40 m routes)' if quick else ''}; {descriptor.upper()} "
+        "descriptors; "
         f"MLP monitor trained on {train['samples']} fused training samples "
         f"({train['in_tolerance_share']:.1%} in tolerance, alpha {train['alpha']:g}, {train['epochs']} epochs); "
         f"N_P = {train['n_p']:.4f}, N_R = {train['n_r']:.4f}. Run time {wall_s:.0f} s.",
