@@ -255,9 +255,7 @@ class Traverse:
                     if not {"whitening_mean", "whitening_projection"} <= files:
                         raise DataError(f"{path}: fields 'whitening_mean' and 'whitening_projection' come together")
                     whitening = PCAWhitening(z["whitening_mean"], z["whitening_projection"])
-                return cls(
-                    times_s=z["times_s"], odom_xyyaw=z["odom_xyyaw"], metadata=meta, whitening=whitening, **opt
-                )
+                return cls(times_s=z["times_s"], odom_xyyaw=z["odom_xyyaw"], metadata=meta, whitening=whitening, **opt)
         except DataError:
             raise
         except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:

@@ -282,15 +282,32 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_out_bag(args: argparse.Namespace) -> None:
+    if args.out_bag:
+        from vprfuse.fusion.app.result_bag import check_result_bag_path
+
+        check_result_bag_path(args.out_bag, args.force)
+
+
+def _write_out_bag(args: argparse.Namespace, obs, estimates) -> None:
+    if args.out_bag:
+        from vprfuse.fusion.app.result_bag import write_result_bag
+
+        write_result_bag(args.out_bag, obs, estimates, force=args.force)
+        print(f"wrote {args.out_bag}: /vprfuse/<policy>/odometry, vpr_fix, path; monitor probability; reference path")
+
+
 def cmd_smooth(args: argparse.Namespace) -> int:
     from vprfuse.fusion.app.outputs import write_smooth
     from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, run_policy
 
     _check_out_dir(args)
+    _check_out_bag(args)
     _check_policies([args.policy], args.mode)
     obs = _observe(args)
     result = run_policy(obs, args.policy, mode=args.mode)
     write_smooth(args.out, obs, result, force=args.force)
+    _write_out_bag(args, obs, {args.policy: result.estimate})
     print(f"{args.policy} ({result.estimate.mode or args.mode}):")
     for k in METRIC_COLUMNS:
         if k in result.metrics:
@@ -309,12 +326,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
     else:  # the default set, less what cannot run in this mode
         policies = list(policy_set("compare", args.mode))
     _check_out_dir(args)
+    _check_out_bag(args)
     _check_policies(policies, args.mode)
     obs = _observe(args)
     if "oracle" in policies and "oracle" not in obs.verdicts:
         raise VprfuseError(f"{args.query}: policy 'oracle' needs the query's ground truth; extract it with --gt-topic")
     comp = compare(obs, policies, mode=args.mode)
     write_comparison(args.out, comp, force=args.force, extra={"policies": policies, "mode": args.mode})
+    _write_out_bag(args, obs, {p: r.estimate for p, r in comp.results.items()})
     print(comp.markdown())
     print(f"\nwrote {args.out}/metrics.json, comparison.csv, trajectories/, figures/")
     return 0
@@ -368,6 +387,7 @@ def cmd_policies(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from vprfuse.fusion.app.demo import run_demo
+
     run_demo(args.out, quick=args.quick, seed=args.seed, force=args.force, descriptor=args.descriptor)
     return 0
 
@@ -397,7 +417,8 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tolerance", type=float, help="localization tolerance in m (default: recorded in the traverse)")
     p.add_argument("--mode", choices=("smooth", "causal"), default="smooth", help="batch smoothing or causal")
     p.add_argument("--out", required=True, help="output directory (must not exist unless --force)")
-    p.add_argument("--force", action="store_true", help="replace an existing output directory")
+    p.add_argument("--force", action="store_true", help="replace an existing output directory (and --out-bag)")
+    p.add_argument("--out-bag", metavar="FILE", help="also write the results as a bag: .bag (ROS1) or .mcap (ROS2)")
     _add_topic_flags(p)
 
 

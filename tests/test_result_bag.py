@@ -1,0 +1,114 @@
+"""Results as a bag: read back with rosbags and with evo, stamped like the query log."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vprfuse.errors import ConfigError
+from vprfuse.fusion.app.result_bag import UNKNOWN_VARIANCE, ros_name, write_result_bag
+from vprfuse.fusion.core.localize import localize
+from vprfuse.fusion.evaluation.simulation import simulate_log
+
+POLICIES = ("gated+cauchy", "ekf-gated+chi2+rts", "hoq")
+
+
+@pytest.fixture(scope="module")
+def run():
+    obs = simulate_log(120, step_m=0.5, outlier_fraction=0.2, seed=3)
+    obs = dataclasses.replace(obs, times_s=obs.times_s + 1_700_000_000.123456789)  # epoch-scale stamps
+    return obs, {p: localize(obs, p) for p in POLICIES}
+
+
+def _messages(path: Path) -> dict[str, list]:
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC if path.suffix == ".bag" else Stores.ROS2_HUMBLE)
+    out: dict[str, list] = {}
+    with AnyReader([path], default_typestore=store) as reader:
+        for conn, t, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((t, reader.deserialize(raw, conn.msgtype)))
+    return out
+
+
+def test_ros_names():
+    assert ros_name("gated+cauchy") == "gated_cauchy"
+    assert ros_name("ekf-gated+chi2+rts") == "ekf_gated_chi2_rts"
+    assert ros_name("robust:cauchy") == "robust_cauchy"
+    assert ros_name("2d") == "p_2d"
+
+
+@pytest.mark.parametrize("suffix", [".bag", ".mcap"])
+def test_bag_reads_back_with_query_stamps_and_marginals(run, tmp_path, suffix):
+    from vprfuse.datasets.bags import seconds_to_ns
+
+    obs, estimates = run
+    path = write_result_bag(tmp_path / f"result{suffix}", obs, estimates)
+    assert path.is_file()
+    msgs = _messages(path)
+    stamps = seconds_to_ns(obs.times_s)
+    for policy, est in estimates.items():
+        odom = msgs[f"/vprfuse/{ros_name(policy)}/odometry"]
+        loc = np.flatnonzero(est.localized)
+        assert len(odom) == len(loc) > 0
+        recv = np.array([t for t, _ in odom])
+        head = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in odom])
+        np.testing.assert_array_equal(recv, stamps[loc])
+        np.testing.assert_array_equal(head, stamps[loc])
+        xy = np.array([[m.pose.pose.position.x, m.pose.pose.position.y] for _, m in odom])
+        np.testing.assert_allclose(xy, est.xyyaw[loc, :2])
+        cov = np.array([m.pose.covariance.reshape(6, 6) for _, m in odom])
+        if "covariance" in est.info:  # EKF: its full planar covariance
+            np.testing.assert_allclose(cov[:, 0, 0], est.info["covariance"][loc, 0, 0])
+            np.testing.assert_allclose(cov[:, 0, 5], est.info["covariance"][loc, 0, 2])
+        elif est.position_sigma_m is not None:
+            np.testing.assert_allclose(cov[:, 0, 0], est.position_sigma_m[loc] ** 2)
+            assert np.all(cov[:, 5, 5] == UNKNOWN_VARIANCE)
+        else:
+            assert np.all(cov[:, 0, 0] == -1.0)
+        fixes = msgs[f"/vprfuse/{ros_name(policy)}/vpr_fix"]
+        accepted = est.info.get("used_fix", obs.gate(est.info["gate"]))
+        assert len(fixes) == int(np.sum(accepted))
+        (path_msg,) = msgs[f"/vprfuse/{ros_name(policy)}/path"]
+        assert len(path_msg[1].poses) == len(loc)
+    probs = msgs["/vprfuse/monitor/probability"]
+    assert [t for t, _ in probs] == stamps.tolist()
+    np.testing.assert_allclose([m.data for _, m in probs], obs.probability, rtol=1e-6)
+    (ref,) = msgs["/vprfuse/reference/path"]
+    assert len(ref[1].poses) == len(obs.ref_xyyaw)
+
+
+@pytest.mark.parametrize("suffix", [".bag", ".mcap"])
+def test_evo_reads_the_odometry(run, tmp_path, suffix):
+    pytest.importorskip("evo", reason="evo is a dev dependency")
+    from evo.tools import file_interface
+    from rosbags.rosbag1 import Reader as Reader1
+    from rosbags.rosbag2 import Reader as Reader2
+
+    obs, estimates = run
+    path = write_result_bag(tmp_path / f"evo{suffix}", obs, estimates)
+    policy = "gated+cauchy"
+    est = estimates[policy]
+    with (Reader1 if suffix == ".bag" else Reader2)(path) as reader:
+        traj = file_interface.read_bag_trajectory(reader, f"/vprfuse/{ros_name(policy)}/odometry")
+    loc = est.localized
+    np.testing.assert_allclose(traj.timestamps, obs.times_s[loc], atol=1e-6)
+    np.testing.assert_allclose(traj.positions_xyz[:, :2], est.xyyaw[loc, :2], atol=1e-9)
+
+
+def test_outputs_are_refused_before_the_work(run, tmp_path):
+    obs, estimates = run
+    taken = tmp_path / "taken.bag"
+    taken.write_bytes(b"user data")
+    with pytest.raises(ConfigError, match="already exists"):
+        write_result_bag(taken, obs, estimates)
+    assert taken.read_bytes() == b"user data"
+    with pytest.raises(ConfigError, match="'.bag' \\(ROS1\\) or '.mcap'"):
+        write_result_bag(tmp_path / "x.db3", obs, estimates)
+    write_result_bag(taken, obs, estimates, force=True)
+    assert taken.read_bytes()[:13] == b"#ROSBAG V2.0\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken.bag"]  # no temporaries left
