@@ -20,6 +20,7 @@ the k nearest is within the world's tolerance by docs/paper.md §2 labels (refer
 from __future__ import annotations
 
 import argparse
+import hashlib
 import time
 from dataclasses import dataclass
 
@@ -55,16 +56,16 @@ def recall_at(correct: np.ndarray, ks=KS) -> list[float]:
     return [float(correct[:, :k].any(axis=1).mean()) for k in ks]
 
 
-def nordland_set(start: int, n: int | None, name: str) -> RecallSet:
+def nordland_set(start: int, n: int | None, name: str, query_step: int = 1) -> RecallSet:
     from vprfuse.datasets.public import load_nordland_pair
 
     pair = load_nordland_pair(n_places=n, start=start)
-    n_q = len(pair.query)
+    places = np.arange(0, len(pair.query), query_step)
     return RecallSet(
         name,
         pair.reference.images,
-        pair.query.images,
-        lambda topk: np.abs(topk - np.arange(n_q)[:, None]) <= 1,
+        pair.query.images[places],
+        lambda topk: np.abs(topk - places[:, None]) <= 1,
     )
 
 
@@ -90,10 +91,18 @@ def evaluate(sets: list[RecallSet], descriptors: dict[str, object], whiten_dim: 
     names = list(descriptors) + (["cnn+pcaw"] if "cnn" in descriptors and whiten_dim else [])
     head = "| set | refs | queries | " + " | ".join(f"{n} R@1 | {n} R@5" for n in names) + " |"
     lines = [head, "|" + "---|" * (3 + 2 * len(names))]
+    cache: dict[tuple[str, bytes], np.ndarray] = {}  # normal and adverse share their reference
+
+    def described(name: str, images: np.ndarray) -> np.ndarray:
+        key = (name, hashlib.sha1(images.tobytes()).digest())
+        if key not in cache:
+            cache[key] = descriptors[name].compute(images)
+        return cache[key]
+
     for s in sets:
         cells = []
-        for name, desc in descriptors.items():
-            r, q = desc.compute(s.ref_images), desc.compute(s.qry_images)
+        for name in descriptors:
+            r, q = described(name, s.ref_images), described(name, s.qry_images)
             cells += recall_at(s.correct(top_k(q, r, max(KS))))
             if name == "cnn" and whiten_dim:
                 w = PCAWhitening.fit(r, min(whiten_dim, len(r) - 1))
@@ -108,34 +117,47 @@ def evaluate(sets: list[RecallSet], descriptors: dict[str, object], whiten_dim: 
 
 # ---- the selection sweep ----
 SIZES = ((96, 48), (128, 64))
-LAYER_CHOICES = (4, 7, 10, 14, "head")
+# the head (1280 channels, stride 32) is left out: global-pooled it was the weakest in a first look, and costly
+LAYER_CHOICES = (4, 7, 10, 14)
 GRIDS = ((1, 1), (2, 4), (4, 8))
 POWERS = (1.0, 3.0)
 
 
+def _pooled_all(net, size: tuple[int, int], images: np.ndarray, cache: dict) -> dict[tuple, np.ndarray]:
+    """Every (size, layer, p, grid) pooling of ``images`` from one pass of ``net``; memoised on the pixels."""
+    from vprfuse.datasets.cnn import gem_grid
+
+    key = hashlib.sha1(images.tobytes()).digest()
+    if key not in cache:
+        out: dict[tuple, list[np.ndarray]] = {}
+        for b in range(0, len(images), 64):
+            maps = net.feature_maps(images[b : b + 64], list(LAYER_CHOICES))
+            for layer, fmap in maps.items():
+                for grid in GRIDS:
+                    if grid[0] > fmap.shape[2] or grid[1] > fmap.shape[3]:
+                        continue  # finer than the map: cells would repeat pixels
+                    for p in POWERS:
+                        v = gem_grid(fmap, grid, p).numpy().astype(np.float16)  # float16: memory only
+                        out.setdefault((size, layer, p, grid), []).append(v)
+        cache[key] = {k: l2_normalise(np.concatenate(v)) for k, v in out.items()}
+    return cache[key]
+
+
 def select(sets: list[RecallSet], sizes=SIZES, whiten_dims=(128, 256, 512)) -> list[str]:
     """R@1 / R@5 of every (input size, layer, GeM p, grid) on the selection sets; best mean R@1 first."""
-    from vprfuse.datasets.cnn import LAYERS, CNNDescriptor, gem_grid
+    from vprfuse.datasets.cnn import LAYERS, CNNDescriptor
     from vprfuse.datasets.whitening import PCAWhitening
 
     results: dict[tuple, list[list[float]]] = {}
     for w, h in sizes:
-        net = CNNDescriptor(layer="head", width=w, height=h)
+        net = CNNDescriptor(layer=LAYER_CHOICES[-1], width=w, height=h)
+        cache: dict[bytes, dict[tuple, np.ndarray]] = {}  # normal and adverse share their reference
+
         for s in sets:
             t0 = time.perf_counter()
-            pooled: dict[tuple, list[list[np.ndarray]]] = {}
-            for role, images in enumerate((s.ref_images, s.qry_images)):
-                for b in range(0, len(images), 64):
-                    maps = net.feature_maps(images[b : b + 64], list(LAYER_CHOICES))
-                    for layer, fmap in maps.items():
-                        for grid in GRIDS:
-                            if grid[0] > fmap.shape[2] or grid[1] > fmap.shape[3]:
-                                continue  # finer than the map: cells would repeat pixels
-                            for p in POWERS:
-                                v = gem_grid(fmap, grid, p).numpy().astype(np.float16)  # float16: memory only
-                                pooled.setdefault(((w, h), layer, p, grid), [[], []])[role].append(v)
-            for key, (rs, qs) in pooled.items():
-                r, q = l2_normalise(np.concatenate(rs)), l2_normalise(np.concatenate(qs))
+            refs, qrys = (_pooled_all(net, (w, h), im, cache) for im in (s.ref_images, s.qry_images))
+            for key in refs:
+                r, q = refs[key], qrys[key]
                 results.setdefault(key, []).append(recall_at(s.correct(top_k(q, r, max(KS)))))
             print(f"  size {w}x{h} {s.name}: {time.perf_counter() - t0:.0f} s", flush=True)
     set_names = [s.name for s in sets]
@@ -174,6 +196,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true", help="small sets (a smoke run; figures not comparable)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     ap.add_argument("--whiten", type=int, default=256, help="PCA-whitening dimension of the cnn+pcaw column (0: off)")
+    ap.add_argument("--query-step", type=int, default=1, help="report: every k-th query frame (all references)")
+    ap.add_argument("--nordland-all", action="store_true", help="report: also all 3576 places (incl. selection)")
     args = ap.parse_args(argv)
     import torch
 
@@ -184,10 +208,10 @@ def main(argv: list[str] | None = None) -> None:
         if args.select:
             sets = [nordland_set(0, 60 if quick else SELECT_PLACES, f"nordland[0:{60 if quick else SELECT_PLACES}]")]
         else:
-            n_test = 60 if quick else None
-            sets = [nordland_set(SELECT_PLACES, n_test, f"nordland[{SELECT_PLACES}:{'+60' if quick else 'end'}]")]
-            if not quick:
-                sets.append(nordland_set(0, None, "nordland[all] (incl. selection)"))
+            n_test, k = (60 if quick else None), args.query_step
+            sets = [nordland_set(SELECT_PLACES, n_test, f"nordland[{SELECT_PLACES}:{'+60' if quick else 'end'}]", k)]
+            if args.nordland_all and not quick:
+                sets.append(nordland_set(0, None, "nordland[all] (incl. selection)", k))
     except VprfuseError as exc:
         print(f"Nordland skipped: {exc}")
         sets = []
@@ -195,7 +219,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.select:  # training worlds; campus-train shortened to 80 m and every 4th query: the sweep is long
         worlds = [("office-train", length, 4), ("campus-train", length or 80.0, 4)]
     else:
-        worlds = [("office", length, 1), ("campus", length, 1)]
+        worlds = [("office", length, args.query_step), ("campus", length, args.query_step)]
     sets += [world_set(p, c, 0, step, n) for p, n, step in worlds for c in ("normal", "adverse")]
     if args.select:
         sizes = SIZES[:1] if quick else SIZES

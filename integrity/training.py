@@ -44,10 +44,11 @@ def check_pair(reference: Traverse, query: Traverse, need_query_gt: bool = True)
     for role, tr in (("reference", reference), ("query", query)):
         if tr.descriptors is None:
             raise VprfuseError(f"{tr.source}: {role} traverse has no field 'descriptors'; extract it with --descriptor")
-    if reference.descriptors.shape[1] != query.descriptors.shape[1]:
+    ref_w, qry_w = (getattr(t, "whitening", None) for t in (reference, query))
+    if (ref_w is None) != (qry_w is None) or (ref_w is not None and ref_w.fingerprint != qry_w.fingerprint):
         raise VprfuseError(
-            f"{query.source}: query descriptors have dimension {query.descriptors.shape[1]}, "
-            f"the reference {reference.source} has {reference.descriptors.shape[1]}; use the same descriptor for both"
+            f"{query.source}: the query must be whitened with the reference's own whitening "
+            f"(extract it with --whiten-from {reference.source})"
         )
     ref_name, qry_name = reference.metadata.get("descriptor"), query.metadata.get("descriptor")
     if ref_name and qry_name and ref_name != qry_name:
@@ -55,11 +56,10 @@ def check_pair(reference: Traverse, query: Traverse, need_query_gt: bool = True)
             f"{query.source}: query descriptors are {qry_name!r}, the reference {reference.source} has {ref_name!r}; "
             "use the same descriptor for both"
         )
-    ref_w, qry_w = (getattr(t, "whitening", None) for t in (reference, query))
-    if (ref_w is None) != (qry_w is None) or (ref_w is not None and ref_w.fingerprint != qry_w.fingerprint):
+    if reference.descriptors.shape[1] != query.descriptors.shape[1]:
         raise VprfuseError(
-            f"{query.source}: the query must be whitened with the reference's own whitening "
-            f"(extract it with --whiten-from {reference.source})"
+            f"{query.source}: query descriptors have dimension {query.descriptors.shape[1]}, "
+            f"the reference {reference.source} has {reference.descriptors.shape[1]}; use the same descriptor for both"
         )
     if reference.gt_xyyaw is None:
         raise VprfuseError(f"{reference.source}: reference traverse has no ground-truth poses (field 'gt_xyyaw')")

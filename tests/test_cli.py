@@ -303,3 +303,29 @@ def test_causal_compare_refuses_gnc_before_any_work(extracted, monitor, tmp_path
     )
     assert p.returncode == 2 and "runs in smooth mode only" in p.stderr
     assert "VPR matching" not in p.stderr
+
+
+def test_smooth_and_compare_write_a_result_bag(extracted, monitor, tmp_path):
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from vprfuse.datasets.bags import seconds_to_ns
+
+    bag = tmp_path / "result.mcap"
+    run = [*_pair(extracted["ref"], extracted["qry"], monitor), "--tolerance", "0.5"]
+    rc = main(["compare", *run, "--policies", "gated+cauchy,hoq", "--out", str(tmp_path / "c"), "--out-bag", str(bag)])
+    assert rc == 0
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        topics = {c.topic: c.msgcount for c in reader.connections}
+        stamps = [t for c, t, _ in reader.messages() if c.topic == "/vprfuse/gated_cauchy/odometry"]
+    qry = Traverse.load(extracted["qry"])
+    assert stamps == seconds_to_ns(qry.times_s).tolist()  # batch smoothing localizes every frame
+    assert {"/vprfuse/hoq/odometry", "/vprfuse/monitor/probability", "/vprfuse/reference/path"} <= set(topics)
+    # an existing bag is refused before any work, and left as it was
+    taken = tmp_path / "taken.bag"
+    taken.write_bytes(b"mine")
+    rc = main(["smooth", *run, "--out", str(tmp_path / "s"), "--out-bag", str(taken)])
+    assert rc == 2 and taken.read_bytes() == b"mine" and not (tmp_path / "s").exists()
+    assert main(["smooth", *run, "--out", str(tmp_path / "s"), "--out-bag", str(tmp_path / "x.txt")]) == 2
+    assert main(["smooth", *run, "--out", str(tmp_path / "s"), "--out-bag", str(taken), "--force"]) == 0
+    assert taken.read_bytes()[:13] == b"#ROSBAG V2.0\n"
