@@ -37,6 +37,7 @@ _EXPORTS = {
     "write_comparison": "vprfuse.fusion.app.outputs",
     "write_smooth": "vprfuse.fusion.app.outputs",
     "write_tum": "vprfuse.fusion.app.outputs",
+    "write_result_bag": "vprfuse.fusion.app.result_bag",
 }
 
 __all__ = list(_EXPORTS)
