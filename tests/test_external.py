@@ -137,3 +137,21 @@ def test_monitors_refuse_a_descriptor_of_another_name_or_dimension(in_process, t
     with pytest.raises(VprfuseError, match="trained on 'hog'"):
         check_monitor_fits(Trained(), ext)
     check_monitor_fits(Trained(), in_process)
+
+
+def test_whitening_from_the_command_line(bag, in_process, tmp_path):
+    ref, qry = tmp_path / "ref.npz", tmp_path / "qry.npz"
+    assert main(["extract", str(bag), *FLAGS, "--whiten", "16", "--out", str(ref)]) == 0
+    assert main(["extract", str(bag), *FLAGS, "--whiten-from", str(ref), "--out", str(qry)]) == 0
+    r, q = Traverse.load(ref), Traverse.load(qry)
+    assert r.metadata["descriptor"] == q.metadata["descriptor"] == "hog+pcaw" and r.descriptors.shape[1] == 16
+    assert r.whitening.fingerprint == q.whitening.fingerprint
+    np.testing.assert_array_equal(q.descriptors, r.descriptors)  # the same log, whitened alike
+    plain = tmp_path / "plain.npz"
+    in_process.save(plain)
+    assert main(["extract", str(bag), *FLAGS, "--whiten-from", str(plain), "--out", str(tmp_path / "x.npz")]) == 2
+    assert (
+        main(["extract", str(bag), *FLAGS, "--whiten", "--whiten-from", str(ref), "--out", str(tmp_path / "y.npz")])
+        == 2
+    )
+    assert not (tmp_path / "x.npz").exists() and not (tmp_path / "y.npz").exists()
