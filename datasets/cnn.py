@@ -10,7 +10,8 @@ Pipeline per image: grey -> three equal channels (BGR -> RGB), resize to ``width
 generalised-mean pooling ``(mean_cell x^p)^(1/p)`` of the non-negative part over a ``grid`` of cells and
 L2-normalise the concatenation. A grid rather than one global pool keeps the layout of the scene, which matters
 on routes driven with the same viewpoint (rail, road, corridors); the layer, the grid and the input size were chosen
-by recall on held-out data (``benchmarks/eval_descriptors.py --select``; figures in ``docs/descriptors.md``).
+by recall on held-out data (``benchmarks/eval_descriptors.py --select``; figures in ``docs/descriptors.md``). At the
+default 128 x 64 input the 4 x 8 grid is block 7's map itself, so ``p`` only matters for larger inputs.
 """
 
 from __future__ import annotations
