@@ -62,7 +62,7 @@ def write_frames(traverse: Traverse, out_dir: str | os.PathLike[str], replace_ex
     DataError
         The traverse has no images (read the bag with its image topic and ``keep_images``).
     FileExistsError
-        ``out_dir`` exists and not ``replace_existing``.
+        ``out_dir`` exists and not ``replace_existing`` (only a folder vprfuse wrote is ever replaced).
     """
     import cv2
 
@@ -72,7 +72,7 @@ def write_frames(traverse: Traverse, out_dir: str | os.PathLike[str], replace_ex
     if out.exists() and not replace_existing:
         raise FileExistsError(f"{out}: already exists; pass --force to replace it")
     stamps = frame_stamps_ns(traverse)
-    with atomic_dir(out, replace=replace_existing) as tmp:
+    with atomic_dir(out, replace=replace_existing, marker=True) as tmp:
         with open(tmp / FRAMES_CSV, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["index", "stamp_ns", "file"])

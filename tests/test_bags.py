@@ -33,9 +33,12 @@ def _traverse(n: int = 30, colour: bool = False, seed: int = 0) -> Traverse:
     rng = np.random.default_rng(seed)
     times = T0_S + np.arange(n) * 0.1 + rng.uniform(-2e-4, 2e-4, n)  # a 10 Hz camera with a little jitter
     shape = (n, 24, 32, 3) if colour else (n, 24, 32)
+    # odometry a plausible random walk (read_traverse refuses implausible steps); ground truth anything at all
+    walk = rng.normal(0, 50, 2) + np.cumsum(rng.normal(0, 0.05, (n, 2)), axis=0)
+    heading = _wrap(rng.uniform(-math.pi, math.pi) + np.cumsum(rng.normal(0, 0.05, n)))
     return Traverse(
         times_s=times,
-        odom_xyyaw=np.c_[rng.normal(0, 50, (n, 2)), rng.uniform(-math.pi, math.pi, n)],
+        odom_xyyaw=np.c_[walk, heading],
         gt_xyyaw=np.c_[rng.normal(0, 50, (n, 2)), rng.uniform(-math.pi, math.pi, n)],
         descriptors=rng.normal(size=(n, 16)).astype(np.float32),
         images=rng.integers(0, 256, shape, dtype=np.uint8),
@@ -296,6 +299,32 @@ def test_errors_say_which_kind_of_mistake(tmp_path, small_bag):
     assert not isinstance(err.value, BagError)
 
 
+def test_the_generic_writer_and_its_builders(tmp_path):
+    """open_writer + MessageBuilder write PoseStamped, Path and Odometry (with covariance) that read back."""
+    poses = np.c_[np.linspace(0, 2, 6), np.linspace(0, 1, 6), np.linspace(0, 0.5, 6)]
+    stamps = [3 * NS + i * 100_000_000 for i in range(6)]
+    cov = np.diag([0.1, 0.2, 0.03])
+    for fmt in bags.FORMATS:
+        with bags.open_writer(_bag_path(tmp_path, f"w_{fmt}", fmt), fmt) as w:
+            ps, path, od = (
+                w.add_topic(t, m) for t, m in (("/p", bags.POSE_STAMPED), ("/path", bags.PATH), ("/o", ODOM_T))
+            )
+            for i, ns in enumerate(stamps):
+                w.write(ps, ns, w.build.pose_stamped(i, ns, "map", poses[i]))
+                w.write(od, ns, w.build.odometry(i, ns, "map", poses[i], cov))
+            w.write(path, stamps[-1], w.build.path(0, stamps[-1], "map", stamps, poses))
+        p = _bag_path(tmp_path, f"w_{fmt}", fmt)
+        got = bags.read_poses(p, "/p")
+        np.testing.assert_allclose(got.xyyaw, poses, atol=1e-12)
+        np.testing.assert_array_equal(got.stamps_ns, stamps)
+        np.testing.assert_array_equal(bags.read_poses(p, "/o").covariance, np.broadcast_to(cov, (6, 3, 3)))
+        (msg,) = [m.msg for m in bags.iter_messages(p, ["/path"])]
+        assert [q.pose.position.x for q in msg.poses] == poses[:, 0].tolist()
+        assert [q.header.stamp.nanosec for q in msg.poses] == [s % NS for s in stamps]
+        with pytest.raises(ConfigError, match="already exists"), bags.open_writer(p, fmt):
+            pass
+
+
 def test_streams_left_out_when_topic_is_none(tmp_path):
     tr = _traverse(n=8)
     p = bags.write_bag(tr, tmp_path / "o.bag", topics=bags.BagTopics(image=None, gt=None))
@@ -357,7 +386,7 @@ def test_rows_take_latest_message_at_or_before_the_image(tmp_path, fmt):
     for k, s in enumerate(image_ns):
         entries.append(("/cam", IMAGE_T, s + 40_000_000, kit.mono(s, img + k)))
     for k, s in enumerate(odom_ns):  # received 30 ms after stamping: association must use stamps
-        entries.append(("/odom", ODOM_T, s + 30_000_000, kit.odom(s, float(k), 0.0, 0.0)))
+        entries.append(("/odom", ODOM_T, s + 30_000_000, kit.odom(s, 0.01 * k, 0.0, 0.0)))  # 1 cm per message
     for k, s in enumerate(gt_ns):
         entries.append(("/gt", "geometry_msgs/msg/PoseStamped", s, kit.pose_stamped(s, 0.0, float(k), 0.0)))
     entries.sort(key=lambda e: e[2])
@@ -368,7 +397,7 @@ def test_rows_take_latest_message_at_or_before_the_image(tmp_path, fmt):
     want_rows = [s for s in sampled if s >= odom_ns[0] and s >= gt_ns[0]]
     np.testing.assert_array_equal(bags.seconds_to_ns(tr.times_s), want_rows)
     for s, o, g, im in zip(want_rows, tr.odom_xyyaw[:, 0], tr.gt_xyyaw[:, 1], tr.images[:, 0, 0], strict=True):
-        assert o == max(k for k, os_ in enumerate(odom_ns) if os_ <= s)
+        assert o == 0.01 * max(k for k, os_ in enumerate(odom_ns) if os_ <= s)
         assert g == max(k for k, gs in enumerate(gt_ns) if gs <= s)
         assert im == image_ns.index(s)
     assert tr.metadata["n_sampled"] == len(sampled)
@@ -381,7 +410,7 @@ def test_zero_header_stamp_falls_back_to_receive_time(tmp_path):
     for i in range(10):
         recv = 50 * NS + i * 100_000_000
         entries.append(("/cam", IMAGE_T, recv, kit.mono(0, np.full((2, 3), i, np.uint8))))
-        entries.append(("/odom", ODOM_T, recv, kit.odom(recv - 1, float(i), 0.0, 0.0)))
+        entries.append(("/odom", ODOM_T, recv, kit.odom(recv - 1, 0.1 * i, 0.0, 0.0)))
     p = write_messages(tmp_path / "z.bag", "ros1", entries)
     tr = bags.read_traverse(p, "/cam", "/odom")
     np.testing.assert_array_equal(bags.seconds_to_ns(tr.times_s), [50 * NS + i * 100_000_000 for i in range(10)])
@@ -391,11 +420,12 @@ def test_zero_header_stamp_falls_back_to_receive_time(tmp_path):
 def test_sampling_on_odometry_when_there_are_no_images(tmp_path):
     kit = Kit(False)
     entries = [
-        ("/odom", ODOM_T, 7 * NS + i * 20_000_000, kit.odom(7 * NS + i * 20_000_000, i, -i, 0.1)) for i in range(100)
+        ("/odom", ODOM_T, 7 * NS + i * 20_000_000, kit.odom(7 * NS + i * 20_000_000, 0.01 * i, -0.01 * i, 0.1))
+        for i in range(100)
     ]
     p = write_messages(tmp_path / "od", "ros2-sqlite", entries)
     tr = bags.read_traverse(p, None, "/odom", rate_hz=10.0)
-    np.testing.assert_array_equal(tr.odom_xyyaw[:, 0], np.arange(0, 100, 5))
+    np.testing.assert_array_equal(tr.odom_xyyaw[:, 0], 0.01 * np.arange(0, 100, 5))
     np.testing.assert_allclose(tr.odom_xyyaw[:, 2], 0.1, atol=1e-15)
     assert tr.images is None and tr.metadata["sampled_on"] == "odom"
 
@@ -504,11 +534,11 @@ def test_navsatfix_becomes_local_metres_with_heading_of_travel(tmp_path):
     north = np.r_[np.zeros(11), [0.0, 0.0], np.arange(2, 21, 2.0)]
     entries = []
     for i, (e, n) in enumerate(zip(east, north, strict=True)):
-        s = 1 * NS + i * 100_000_000
+        s = 1 * NS + i * NS  # 1 Hz: a 2 m/s walk
         lat, lon = math.degrees(lat0 + n / m_rad), math.degrees(lon0 + e / n_rad)
         entries.append(("/gps/fix", "sensor_msgs/msg/NavSatFix", s, kit.navsat(s, lat, lon, 40.0)))
         entries.append(("/odom", ODOM_T, s, kit.odom(s, e, n, 0.0)))
-    s = 1 * NS + len(east) * 100_000_000
+    s = 1 * NS + len(east) * NS
     entries.append(("/gps/fix", "sensor_msgs/msg/NavSatFix", s, kit.navsat(s, 0.0, 0.0, 0.0, status=-1)))  # NO_FIX
     p = write_messages(tmp_path / "gps.bag", "ros1", entries)
     fix = bags.read_poses(p, "/gps/fix")
@@ -546,6 +576,7 @@ def test_inspect_table_and_topic_suggestions(tmp_path):
     assert info.topics["/imu/data"].rate_hz == pytest.approx(20.0)
     assert info.topics["/imu/data"].duration_s == pytest.approx(1.0)
     assert info.topics["/odom/true"].count == 11 and info.topics["/odom/true"].rate_hz == pytest.approx(10.0)
+    assert all(t.expected == t.count for t in info.topics.values()) and info.partial is None
     assert info.suggest_topics() == {
         "image_topic": "/camera/color/image_raw",
         "odom_topic": "/jackal_velocity_controller/odom",

@@ -109,6 +109,11 @@ def test_outputs_are_refused_before_the_work(run, tmp_path):
     assert taken.read_bytes() == b"user data"
     with pytest.raises(ConfigError, match="'.bag' \\(ROS1\\) or '.mcap'"):
         write_result_bag(tmp_path / "x.db3", obs, estimates)
-    write_result_bag(taken, obs, estimates, force=True)
-    assert taken.read_bytes()[:13] == b"#ROSBAG V2.0\n"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken.bag"]  # no temporaries left
+    with pytest.raises(ConfigError, match="not a bag"):
+        write_result_bag(taken, obs, estimates, force=True)  # --force replaces only a bag
+    assert taken.read_bytes() == b"user data"
+    ours = write_result_bag(tmp_path / "ours.mcap", obs, estimates)
+    first = ours.read_bytes()
+    write_result_bag(ours, obs, {"hoq": estimates["hoq"]}, force=True)
+    assert ours.read_bytes() != first and ours.read_bytes()[:8] == b"\x89MCAP0\r\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ours.mcap", "taken.bag"]  # no temporaries left

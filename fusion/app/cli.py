@@ -1,7 +1,11 @@
 """The ``vprfuse`` command line: a thin layer over the library (:mod:`vprfuse`, :mod:`vprfuse.fusion.app.demo`).
 
-Exit codes: 0 success, 2 a user error (one line on stderr saying what and how to fix it), 1 an internal error.
-Topic names and other defaults may come from a TOML file given with ``--config``::
+Exit codes: 0 success; 2 a user error (one line on stderr saying what and how to fix it; checked before any heavy
+work where it can be); 3 ``smooth``/``compare`` ran and wrote their outputs but nothing could be scored
+(``metrics.json`` field ``not_scored`` and stderr say why; ``--allow-unscored`` makes that 0); 128+n interrupted by
+signal n (SIGINT, SIGTERM, SIGHUP: temporaries removed, one line saying what is on disk); 1 an internal error.
+Topic names and other defaults may come from a TOML file given with ``--config`` (checked against
+:data:`vprfuse.fusion.app.configfile.SCHEMA`)::
 
     [topics]
     image = "/camera/image_raw/compressed"
@@ -10,40 +14,82 @@ Topic names and other defaults may come from a TOML file given with ``--config``
     [extract]
     descriptor = "hog"
     rate_hz = 10.0
+    max_speed = 5.0          # m/s, odometry steps faster than this are refused
+    max_yaw_rate = 6.283     # rad/s
+    allow_partial = false    # keep what a damaged bag still holds
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
+import os
+import signal
 import sys
-import tomllib
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from vprfuse import __version__
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import ConfigError, VprfuseError
 
-_BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+#: Accepted localization tolerances, metres: from ground-truth accuracy (1 cm) to coarse outdoor VPR (100 m);
+#: far larger ones make the VPR fixes uninformative and the factor graph indeterminate.
+TOLERANCE_RANGE_M = (0.01, 100.0)
+#: Exit code of a run that wrote its outputs but could not be scored.
+EXIT_UNSCORED = 3
+#: Signals handled like Ctrl-C: temporaries removed, exit code 128 + n.
+_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 
 
 # ---------------------------------------------------------------------------------------------------------------
 # helpers shared by the subcommands
-def _load_config(path: str | None) -> dict[str, Any]:
-    if not path:
-        return {}
-    p = Path(path)
-    if not p.exists():
-        raise VprfuseError(f"{p}: config file not found")
-    try:
-        return tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise VprfuseError(f"{p}: not valid TOML ({exc})") from None
+def _number(kind: type, lo: float, hi: float, unit: str = "", lo_open: bool = False) -> Callable[[str], Any]:
+    """An argparse ``type`` accepting a finite ``kind`` in [lo, hi] (or (lo, hi] with ``lo_open``)."""
+
+    def parse(text: str) -> Any:
+        try:
+            v = kind(text)
+        except ValueError:
+            what = "an integer" if kind is int else "a number"
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not math.isfinite(v) or v > hi or v < lo or (lo_open and v == lo):
+            low = f"greater than {lo:g}" if lo_open else f"at least {lo:g}"
+            raise argparse.ArgumentTypeError(f"expected a number {low} and at most {hi:g}{unit}, got {text}")
+        return v
+
+    return parse
+
+
+def _list_of(item: Callable[[str], Any]) -> Callable[[str], tuple]:
+    """An argparse ``type`` for a comma-separated list, each value parsed by ``item``."""
+
+    def parse(text: str) -> tuple:
+        values = tuple(item(v.strip()) for v in text.split(",") if v.strip())
+        if not values:
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}")
+        return values
+
+    return parse
+
+
+_tolerance_type = _number(float, *TOLERANCE_RANGE_M, " m")
+_SEED = _number(int, 0, 2**32 - 1)
+
+
+def _check_tolerance(tol: float, where: str) -> float:
+    lo, hi = TOLERANCE_RANGE_M
+    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and lo <= tol <= hi):
+        raise ConfigError(f"{where}: tolerance {tol!r} m is outside {lo:g}..{hi:g} m; give --tolerance")
+    return float(tol)
 
 
 def _topics(args: argparse.Namespace) -> dict[str, Any]:
-    cfg = _load_config(getattr(args, "config", None))
+    from vprfuse.fusion.app.configfile import load_config
+
+    cfg = load_config(getattr(args, "config", None))
     topics = dict(cfg.get("topics", {}))
     ext = dict(cfg.get("extract", {}))
     for key in ("image", "odom", "gt", "descriptor"):
@@ -54,21 +100,39 @@ def _topics(args: argparse.Namespace) -> dict[str, Any]:
         ext["descriptor"] = args.descriptor
     if getattr(args, "rate", None) is not None:
         ext["rate_hz"] = args.rate
+    for key in ("max_speed", "max_yaw_rate"):
+        if getattr(args, key, None) is not None:
+            ext[key] = getattr(args, key)
+    if getattr(args, "allow_partial", False):
+        ext["allow_partial"] = True
     return {"topics": topics, "extract": ext}
+
+
+def _warnings_to_stderr(fn, *args, **kwargs):
+    """Run ``fn``; a partial read's warning becomes one ``vprfuse: warning:`` line on stderr."""
+    import warnings
+
+    from vprfuse.datasets.bags import PartialReadWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PartialReadWarning)
+        out = fn(*args, **kwargs)
+    for w in caught:
+        if issubclass(w.category, PartialReadWarning):
+            print(f"vprfuse: warning: {' '.join(str(w.message).split())}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return out
 
 
 def _load_traverse(path: str, args: argparse.Namespace, role: str):
     """A traverse file (.npz) or a bag read with the topic flags/config."""
     from vprfuse.datasets.traverse import Traverse
+    from vprfuse.fusion.app.inputs import input_kind
 
-    p = Path(path)
-    if not p.exists():
-        raise VprfuseError(f"{p}: {role} not found (expected a traverse .npz from 'vprfuse extract' or a bag)")
-    if p.suffix == ".npz":
-        return Traverse.load(p)
-    if p.is_dir() or p.suffix in _BAG_SUFFIXES:
-        return _read_bag(p, args, role)
-    raise VprfuseError(f"{p}: {role} must be a .npz traverse file or a bag (.bag, .mcap, .db3 or a ROS2 bag folder)")
+    if input_kind(path, role) == "traverse":
+        return Traverse.load(path)
+    return _read_bag(path, args, role)
 
 
 def _read_bag(
@@ -79,8 +143,8 @@ def _read_bag(
     compute_descriptors: bool = True,
 ):
     """Read a bag into a traverse with the topic flags / config; images become descriptors (HOG by default)."""
-    from vprfuse.datasets.bags import read_traverse
     from vprfuse.datasets.descriptors import get_descriptor
+    from vprfuse.fusion.app.inputs import bag_settings, read_bag
 
     cfg = _topics(args)
     t, e = cfg["topics"], cfg["extract"]
@@ -92,19 +156,13 @@ def _read_bag(
             f"{path}: {what}give --image-topic or --descriptor-topic (VPR needs images or descriptors); "
             "see 'vprfuse inspect'"
         )
-    name = e.get("descriptor", "hog") if compute_descriptors and t.get("image") and not t.get("descriptor") else None
-    model = get_descriptor(name) if name else None  # an unknown name or a missing optional package: before reading
-    tr = read_traverse(
-        path,
-        image_topic=t.get("image"),
-        odom_topic=t["odom"],
-        gt_topic=t.get("gt"),
-        descriptor_topic=t.get("descriptor"),
-        rate_hz=e.get("rate_hz", 10.0),
-        descriptor=name,
-        keep_images=bool(keep_images) if name is None and t.get("image") else keep_images,
-        progress=True,
-    )
+    settings = bag_settings(t, e)
+    if not compute_descriptors:
+        settings["descriptor"] = None
+        keep_images = bool(keep_images) if t.get("image") else keep_images
+    # an unknown name or a missing optional package (cnn) fails here, before the bag is read
+    model = get_descriptor(settings["descriptor"]) if settings["descriptor"] else None
+    tr = _warnings_to_stderr(read_bag, path, settings, keep_images=keep_images, progress=True)
     if model is not None:
         tr.metadata["descriptor_params"] = model.params
     if tr.descriptors is not None:
@@ -112,46 +170,50 @@ def _read_bag(
     return tr
 
 
-def _check_out_file(out: Path, force: bool) -> None:
+def _inputs(args: argparse.Namespace) -> list[str]:
+    """Every input path of the command (never replaced by ``--force``)."""
+    keys = ("bag", "reference", "query", "monitor", "config", "descriptors_from", "whiten_from")
+    paths = [getattr(args, k, None) for k in keys]
+    paths += [spec.partition("=")[2] for spec in getattr(args, "baseline", None) or []]
+    for group in (getattr(args, "pair", None) or []) + (getattr(args, "set", None) or []):
+        paths += list(group[:2])
+    return [str(p) for p in paths if p]
+
+
+def _check_out_file(args: argparse.Namespace, file_format: str) -> Path:
+    """Fail before any work when the output file cannot be written (or replaced, with --force)."""
     from vprfuse.fusion.app.outputs import check_new_output
 
-    check_new_output(out, force, what="file")
+    return check_new_output(args.out, args.force, what="file", inputs=_inputs(args), file_format=file_format)
 
 
 def _tolerance(args: argparse.Namespace, *traverses) -> float:
     if getattr(args, "tolerance", None) is not None:
-        if args.tolerance <= 0:
-            raise VprfuseError(f"--tolerance must be a positive number of metres, got {args.tolerance}")
         return float(args.tolerance)
     for tr in traverses:
         tol = tr.metadata.get("tolerance_m")
         if tol:
-            return float(tol)
+            return _check_tolerance(tol, f"{tr.source}: metadata 'tolerance_m'")
     raise VprfuseError("--tolerance is required (the traverses do not record one), e.g. --tolerance 1.0")
 
 
 def _monitors(args: argparse.Namespace) -> dict[str, Any]:
-    from vprfuse.integrity.monitor import load_monitor
+    from vprfuse.fusion.app.inputs import load_monitors
 
-    p = Path(args.monitor)
-    if not p.exists():
-        raise VprfuseError(f"{p}: monitor file not found; train one with 'vprfuse train'")
-    monitors = {"monitor": load_monitor(p)}
+    baselines = {}
     for spec in getattr(args, "baseline", None) or []:
         name, sep, path = spec.partition("=")
         if not sep or name not in ("svm", "np", "nr"):
-            raise VprfuseError(f"--baseline {spec!r}: expected NAME=PATH with NAME one of svm, np, nr")
-        if not Path(path).exists():
-            raise VprfuseError(f"{path}: baseline monitor file not found")
-        monitors[name] = load_monitor(path)
-    return monitors
+            raise ConfigError(f"--baseline {spec!r}: expected NAME=PATH with NAME one of svm, np, nr")
+        baselines[name] = path
+    return load_monitors(args.monitor, baselines)
 
 
 def _check_out_dir(args: argparse.Namespace) -> None:
-    """Fail before any expensive work when the output directory is taken."""
+    """Fail before any expensive work when the output directory cannot be written (or replaced, with --force)."""
     from vprfuse.fusion.app.outputs import check_new_output
 
-    check_new_output(args.out, args.force)
+    check_new_output(args.out, args.force, inputs=_inputs(args))
 
 
 def _check_policies(policies: Sequence[str], mode: str) -> None:
@@ -164,12 +226,34 @@ def _check_policies(policies: Sequence[str], mode: str) -> None:
 
 def _observe(args: argparse.Namespace):
     from vprfuse.fusion.core.observe import observe
+    from vprfuse.fusion.evaluation.metrics import unscorable_reason
 
     ref = _load_traverse(args.reference, args, "reference")
     qry = _load_traverse(args.query, args, "query")
     if ref.gt_xyyaw is None:
         raise VprfuseError(f"{args.reference}: the reference has no ground-truth poses; extract it with --gt-topic")
-    return observe(ref, qry, _monitors(args), _tolerance(args, qry, ref), progress=True)
+    tol = _tolerance(args, qry, ref)
+    monitors = _monitors(args)
+    reason = unscorable_reason(qry.odometer_m, qry.gt_xyyaw is not None)
+    if reason and not args.allow_unscored:
+        raise VprfuseError(f"{args.query}: {reason}; pass --allow-unscored to localize it anyway")
+    allow = getattr(args, "allow_unrecorded_monitor", False)
+    return observe(ref, qry, monitors, tol, progress=True, allow_unrecorded=allow)
+
+
+def _report_unscored(args: argparse.Namespace, reasons: dict[str, str | None]) -> int:
+    """One stderr line per unscored policy; the exit code (3 when none was scored, unless --allow-unscored)."""
+    for policy, why in reasons.items():
+        if why:
+            print(f"vprfuse: warning: {policy}: not scored: {why}", file=sys.stderr)
+    if all(reasons.values()) and not args.allow_unscored:
+        print(
+            f"vprfuse: nothing could be scored (see 'not_scored' in {args.out}/metrics.json); "
+            "pass --allow-unscored to accept such runs (exit 0)",
+            file=sys.stderr,
+        )
+        return EXIT_UNSCORED
+    return 0
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -177,7 +261,7 @@ def _observe(args: argparse.Namespace):
 def cmd_inspect(args: argparse.Namespace) -> int:
     from vprfuse.datasets.bags import inspect
 
-    info = inspect(args.bag)
+    info = _warnings_to_stderr(inspect, args.bag, allow_partial=args.allow_partial)
     print(info)
     print("\nsuggested topics:")
     suggestion = {k: v for k, v in info.suggest_topics().items() if v}
@@ -207,15 +291,14 @@ def _whitening_source(args: argparse.Namespace):
 
 
 def cmd_extract(args: argparse.Namespace) -> int:
+    from vprfuse.fileio import atomic_file
     from vprfuse.fusion.app.outputs import check_new_output
 
     if not args.out and not args.images_out:
         raise VprfuseError("extract: give --out (a traverse file), --images-out (a folder of frames) or both")
-    out = Path(args.out) if args.out else None
-    if out is not None:
-        _check_out_file(out, args.force)
+    out = _check_out_file(args, "traverse") if args.out else None
     if args.images_out:
-        check_new_output(args.images_out, args.force, what="folder")
+        check_new_output(args.images_out, args.force, inputs=_inputs(args))
         if not _topics(args)["topics"].get("image"):
             raise VprfuseError("--images-out: needs --image-topic (or [topics] image in --config)")
     external = None
@@ -252,33 +335,52 @@ def cmd_extract(args: argparse.Namespace) -> int:
         tr = whiten(tr, like=whiten_ref, dim=args.whiten or None)
     if args.tolerance:
         tr.metadata["tolerance_m"] = float(args.tolerance)
-    tr.save(out)
+    with atomic_file(out) as tmp:  # a pid-named temporary that a later run can sweep
+        tr.save(tmp)
     d = "none" if tr.descriptors is None else f"{tr.descriptors.shape[1]}-d {tr.metadata.get('descriptor', '')}"
     print(f"wrote {out}: {len(tr)} frames, descriptors {d}, ground truth {'yes' if tr.gt_xyyaw is not None else 'no'}")
     return 0
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from vprfuse.integrity.training import train_monitor
+    from vprfuse.fileio import atomic_file
+    from vprfuse.integrity.training import train_monitor, training_set
 
-    out = Path(args.out)
-    _check_out_file(out, args.force)
-    pairs = []
-    tols = args.tolerance or []
+    out = _check_out_file(args, "monitor")
+    tols, envs = args.tolerance or [], args.env or []
     if tols and len(tols) not in (1, len(args.pair)):
-        raise VprfuseError(f"--tolerance: give one value, or one per --pair ({len(args.pair)}), got {len(tols)}")
+        raise ConfigError(f"--tolerance: give one value, or one per --pair ({len(args.pair)}), got {len(tols)}")
+    if envs and len(envs) != len(args.pair):
+        raise ConfigError(f"--env: give one environment per --pair ({len(args.pair)}), got {len(envs)}")
+    auto_only = (args.target_precision, args.min_inlier_share)
+    if args.kind != "mlp" and (args.preset != "auto" or any(v is not None for v in auto_only)):
+        raise ConfigError(f"--preset, --target-precision and --min-inlier-share apply to --kind mlp, not {args.kind}")
+    layouts, alphas, epochs = args.layout, args.alpha, args.epochs
+    pairs = []
     for i, (ref, qry) in enumerate(args.pair):
         r = _load_traverse(ref, args, "reference")
         q = _load_traverse(qry, args, "query")
         tol = tols[i if len(tols) > 1 else 0] if tols else q.metadata.get("tolerance_m")
         if not tol:
-            raise VprfuseError(f"--tolerance is required for pair {ref} {qry} (the traverses do not record one)")
-        pairs.append((r, q, float(tol)))
-    monitor, summary = train_monitor(
-        pairs, kind=args.kind, layout=args.layout, alpha=args.alpha, epochs=args.epochs, seed=args.seed
+            raise ConfigError(f"--tolerance is required for pair {ref} {qry} (the traverses do not record one)")
+        pairs.append((r, q, _check_tolerance(tol, f"{qry}: metadata 'tolerance_m'")))
+    ts = training_set(pairs, envs or None, progress=True)
+    monitor, report = train_monitor(
+        ts,
+        kind=args.kind,
+        preset=args.preset,
+        layout=layouts,
+        alpha=alphas,
+        epochs=epochs,
+        target_precision=args.target_precision,
+        min_inlier_share=args.min_inlier_share,
+        calibration=args.calibration,
+        seed=args.seed,
     )
-    monitor.save(out)
-    print(f"wrote {out}: {summary}")
+    with atomic_file(out) as tmp:  # a pid-named temporary that a later run can sweep
+        monitor.save(tmp)
+    print(report)
+    print(f"wrote {out}")
     return 0
 
 
@@ -286,7 +388,7 @@ def _check_out_bag(args: argparse.Namespace) -> None:
     if args.out_bag:
         from vprfuse.fusion.app.result_bag import check_result_bag_path
 
-        check_result_bag_path(args.out_bag, args.force)
+        check_result_bag_path(args.out_bag, args.force, inputs=_inputs(args))
 
 
 def _write_out_bag(args: argparse.Namespace, obs, estimates) -> None:
@@ -313,13 +415,13 @@ def cmd_smooth(args: argparse.Namespace) -> int:
         if k in result.metrics:
             print(f"  {k:22s} {result.metrics[k]:.3f}")
     print(f"wrote {args.out}/trajectory.tum, frames.csv, metrics.json, figures/")
-    return 0
+    return _report_unscored(args, {args.policy: result.not_scored})
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from vprfuse.fusion.app.outputs import write_comparison
     from vprfuse.fusion.core.policies import policy_set
-    from vprfuse.fusion.evaluation.compare import compare
+    from vprfuse.fusion.evaluation.compare import compare_pair
 
     if args.policies:
         policies = [p.strip() for p in args.policies.split(",") if p.strip()]
@@ -328,15 +430,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
     _check_out_dir(args)
     _check_out_bag(args)
     _check_policies(policies, args.mode)
-    obs = _observe(args)
-    if "oracle" in policies and "oracle" not in obs.verdicts:
-        raise VprfuseError(f"{args.query}: policy 'oracle' needs the query's ground truth; extract it with --gt-topic")
-    comp = compare(obs, policies, mode=args.mode)
+    ref = _load_traverse(args.reference, args, "reference")
+    qry = _load_traverse(args.query, args, "query")
+    tolerance = _tolerance(args, qry, ref)
+    comp = compare_pair(ref, qry, _monitors(args), tolerance, policies, modes=(args.mode,), progress=True)[args.mode]
     write_comparison(args.out, comp, force=args.force, extra={"policies": policies, "mode": args.mode})
-    _write_out_bag(args, obs, {p: r.estimate for p, r in comp.results.items()})
+    _write_out_bag(args, comp.obs, {p: r.estimate for p, r in comp.results.items()})
     print(comp.markdown())
     print(f"\nwrote {args.out}/metrics.json, comparison.csv, trajectories/, figures/")
-    return 0
+    return _report_unscored(args, {p: r.not_scored for p, r in comp.results.items()})
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -348,9 +450,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     sets = {}
     for i, (ref, qry, tol) in enumerate(args.set):
         try:
-            tol_m = float(tol)
-        except ValueError:
-            raise VprfuseError(f"--set {ref} {qry} {tol}: TOL must be a tolerance in metres") from None
+            tol_m = _tolerance_type(tol)
+        except argparse.ArgumentTypeError as exc:
+            raise VprfuseError(f"--set {ref} {qry} {tol}: TOL must be a tolerance in metres ({exc})") from None
         name = f"set{i + 1}:{Path(qry).stem}"
         sets[name] = ex.ExperimentSet(_load_traverse(ref, args, "reference"), _load_traverse(qry, args, "query"), tol_m)
     gates = _monitors(args)
@@ -365,13 +467,34 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             "by_set": ex.exp2_table(result, which="both", by="set"),
         }
     text = "\n\n".join(f"### {k}\n\n{ex.format_markdown(v)}" for k, v in tables.items())
-    print(text)
-    if args.out:
-        with atomic_output_dir(args.out, force=args.force) as tmp:
+    if args.out:  # written before printing, so that a closed stdout cannot cost the tables
+        with atomic_output_dir(args.out, force=args.force, inputs=_inputs(args)) as tmp:
             write_json(tmp / "tables.json", tables)
             (tmp / "tables.md").write_text(text + "\n")
+    print(text)
+    if args.out:
         print(f"\nwrote {args.out}/tables.json, tables.md")
     return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from vprfuse.fusion.app.manifest import load_manifest
+    from vprfuse.fusion.app.sweep import sweep
+
+    manifest = load_manifest(args.manifest)  # every problem before any work
+    try:
+        rows = sweep(manifest, args.out, args.scheduler, args.workers, resume=args.resume, force=args.force)
+    except KeyboardInterrupt:
+        print(
+            f"vprfuse: interrupted; finished pairs are kept in {args.out}/pairs; rerun with --resume", file=sys.stderr
+        )
+        return 130
+    failed = sorted({r["pair"] for r in rows if r["status"] == "error"})
+    n = len({r["pair"] for r in rows})
+    print(f"{n - len(failed)} of {n} pairs ok; wrote {args.out}/results.csv, summary.md, heatmap.png, pairs/")
+    for name in failed:
+        print(f"  failed: {name}: {next(r['error'] for r in rows if r['pair'] == name)}", file=sys.stderr)
+    return 4 if failed else 0
 
 
 def cmd_policies(args: argparse.Namespace) -> int:
@@ -400,8 +523,26 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--gt-topic", help="ground truth: Odometry, PoseStamped, PoseWithCovarianceStamped or NavSatFix")
     g.add_argument("--descriptor-topic", help="precomputed descriptors (std_msgs/Float32MultiArray)")
     g.add_argument("--descriptor", help="image descriptor for image topics: hog (default), sad or cnn (vprfuse[cnn])")
-    g.add_argument("--rate", type=float, help="sampling rate in Hz (default 10)")
+    rate = _number(float, 0.0, 1000.0, " Hz", lo_open=True)
+    g.add_argument("--rate", type=rate, help="sampling rate in Hz (default 10)")
     g.add_argument("--config", help="TOML file with [topics] image/odom/gt/descriptor and [extract] defaults")
+    g.add_argument(
+        "--allow-partial",
+        action="store_true",
+        help="read what a damaged bag still holds (says so on stderr and in the traverse) instead of refusing it",
+    )
+    g.add_argument(
+        "--max-speed",
+        type=float,
+        metavar="M/S",
+        help="refuse odometry steps faster than this (default 5; inf: no limit)",
+    )
+    g.add_argument(
+        "--max-yaw-rate",
+        type=float,
+        metavar="RAD/S",
+        help="refuse odometry turning faster than this (default 6.28, one turn a second; inf: no limit)",
+    )
 
 
 def _add_run_flags(p: argparse.ArgumentParser) -> None:
@@ -414,18 +555,30 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
         metavar="NAME=PATH",
         help="extra gate for the svm/np/nr policies, e.g. svm=svm.npz (repeatable)",
     )
-    p.add_argument("--tolerance", type=float, help="localization tolerance in m (default: recorded in the traverse)")
+    p.add_argument(
+        "--tolerance", type=_tolerance_type, help="localization tolerance in m (default: recorded in the traverse)"
+    )
     p.add_argument("--mode", choices=("smooth", "causal"), default="smooth", help="batch smoothing or causal")
     p.add_argument("--out", required=True, help="output directory (must not exist unless --force)")
-    p.add_argument("--force", action="store_true", help="replace an existing output directory (and --out-bag)")
+    p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
     p.add_argument("--out-bag", metavar="FILE", help="also write the results as a bag: .bag (ROS1) or .mcap (ROS2)")
+    p.add_argument(
+        "--allow-unscored",
+        action="store_true",
+        help="accept a query that cannot be scored (no ground truth, too short, nothing localized): exit 0",
+    )
+    p.add_argument(
+        "--allow-unrecorded-monitor",
+        action="store_true",
+        help="accept a monitor file without a record of the descriptor it was trained on",
+    )
     _add_topic_flags(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
     from vprfuse.fusion.core.policies import policy_set
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="vprfuse",
         description="Robot localization that trusts VPR only where a learned integrity monitor verifies it.",
     )
@@ -434,6 +587,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("inspect", help="topics, types, counts, rates and duration of a bag")
     p.add_argument("bag", help="ROS1 .bag, ROS2 folder, .db3 or .mcap")
+    p.add_argument("--allow-partial", action="store_true", help="summarise what a damaged bag still holds")
     p.set_defaults(func=cmd_inspect)
 
     p = sub.add_parser("extract", help="read a bag into a traverse file (descriptors, odometry, ground truth)")
@@ -456,8 +610,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="PCA-whiten the descriptors, fitted on this log (a reference); DIM output length (default: all)",
     )
     p.add_argument("--whiten-from", metavar="REF", help="apply the whitening saved in reference traverse REF (.npz)")
-    p.add_argument("--tolerance", type=float, help="record a localization tolerance (m) in the traverse")
-    p.add_argument("--force", action="store_true", help="replace an existing output file")
+    p.add_argument("--tolerance", type=_tolerance_type, help="record a localization tolerance (m) in the traverse")
+    p.add_argument("--force", action="store_true", help="replace an existing traverse file that vprfuse wrote")
     _add_topic_flags(p)
     p.set_defaults(func=cmd_extract)
 
@@ -471,15 +625,53 @@ def build_parser() -> argparse.ArgumentParser:
         help="reference and query traverse (.npz) or bags; repeat to fuse several pairs",
     )
     p.add_argument(
-        "--tolerance", type=float, action="append", help="tolerance in m: one for all pairs or one per --pair, in order"
+        "--tolerance",
+        type=_tolerance_type,
+        action="append",
+        help="tolerance in m: one for all pairs or one per --pair, in order",
+    )
+    p.add_argument(
+        "--env",
+        action="append",
+        metavar="NAME",
+        help="environment of each --pair, in order: model selection then holds out one environment at a time",
     )
     p.add_argument("--kind", choices=("mlp", "svm", "threshold"), default="mlp")
-    p.add_argument("--layout", choices=("192", "48"), default="192", help="MLP input: full 192 or distance-only 48")
-    p.add_argument("--alpha", type=float, default=3.0, help="weight of out-of-tolerance samples in the MLP loss")
-    p.add_argument("--epochs", type=int, default=50)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--preset",
+        choices=("auto", "paper"),
+        default="auto",
+        help="auto (default): choose layout, alpha and epochs by held-out validation, calibrate, set the threshold "
+        "for --target-precision; paper: the paper's exact MLP (192 features, alpha 3, 50 epochs, threshold 0.5)",
+    )
+    p.add_argument(
+        "--layout",
+        type=_list_of(str),
+        help="MLP input layout(s) to consider, comma-separated: 192, 48, 48+odo, odo (default: all with auto)",
+    )
+    p.add_argument(
+        "--alpha",
+        type=_list_of(_number(float, 0.0, 1000.0, lo_open=True)),
+        help="weight(s) of out-of-tolerance samples in the MLP loss, comma-separated",
+    )
+    p.add_argument(
+        "--epochs", type=_list_of(_number(int, 1, 100_000)), help="training epochs to consider, comma-separated"
+    )
+    p.add_argument(
+        "--target-precision",
+        type=_number(float, 0.0, 1.0, lo_open=True),
+        help="auto: precision of accepted matches the threshold must reach on held-out data (default 0.95)",
+    )
+    p.add_argument(
+        "--min-inlier-share",
+        type=_number(float, 0.0, 1.0, lo_open=True),
+        help="auto: keep the target precision on worlds where as few as this share of VPR matches is in tolerance "
+        "(default 0.25)",
+    )
+    p.add_argument("--calibration", choices=("platt", "isotonic"), default="platt", help="auto: calibration map")
+    p.add_argument("--seed", type=_SEED, default=0)
     p.add_argument("--out", required=True, help="monitor file to write (.npz)")
-    p.add_argument("--force", action="store_true")
+    p.add_argument("--force", action="store_true", help="replace an existing monitor file that vprfuse wrote")
     _add_topic_flags(p)
     p.set_defaults(func=cmd_train)
 
@@ -508,12 +700,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--monitor", required=True)
     p.add_argument("--baseline", action="append", metavar="NAME=PATH")
-    p.add_argument("--iterations", type=int, default=50, help="Experiment 1: missions per slice length")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--iterations", type=_number(int, 1, 100_000), default=50, help="Experiment 1: missions per slice length"
+    )
+    p.add_argument("--seed", type=_SEED, default=0)
     p.add_argument("--out", help="directory for the tables (JSON, CSV, markdown)")
-    p.add_argument("--force", action="store_true")
+    p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
     _add_topic_flags(p)
     p.set_defaults(func=cmd_experiment)
+
+    p = sub.add_parser(
+        "sweep",
+        help="many (reference, query) pairs x policies x modes on Dask; one results table (exit 4: some pairs failed)",
+    )
+    p.add_argument("manifest", help="TOML manifest: policies, modes, monitor, [topics], [[pairs]] (docs/scaling.md)")
+    p.add_argument("--out", required=True, metavar="DIR", help="sweep folder: results.csv, summary.md, pairs/, ...")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler (default: an embedded cluster)")
+    p.add_argument("--workers", type=int, metavar="N", help="processes of the embedded cluster (default: one per core)")
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true", help="keep the pairs already done with the same inputs")
+    again.add_argument("--force", action="store_true", help="recompute every pair of an earlier sweep in DIR")
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("policies", help="list the localization policies: back end, modes, what each does")
     p.set_defaults(func=cmd_policies)
@@ -521,28 +728,132 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the whole job on embedded synthetic worlds: bags, training, comparison, report")
     p.add_argument("--out", default="demo_out", help="output directory (default demo_out)")
     p.add_argument("--quick", action="store_true", help="smaller worlds and fewer epochs (a smoke run)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_SEED, default=0)
     p.add_argument("--descriptor", default="hog", help="image descriptor: hog (default), sad or cnn (vprfuse[cnn])")
-    p.add_argument("--force", action="store_true", help="replace an existing output directory")
+    p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
     p.set_defaults(func=cmd_demo)
     return parser
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``vprfuse: error: ...`` then a hint, exit 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"vprfuse: error: {' '.join(message.split())}\ntry '{self.prog} --help'\n")
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT, SIGTERM or SIGHUP arrived: unwinds like Ctrl-C so that every temporary is removed."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _on_signal(signum: int, frame: Any) -> None:
+    raise Interrupted(signum)
+
+
+class _PipeGuard:
+    """A stdout/stderr that treats a closed reader (``| head``) as the end of output rather than an error."""
+
+    def __init__(self, stream: Any):
+        self._stream = stream
+        self.closed_reader = False
+
+    def _closed(self) -> None:
+        self.closed_reader = True
+        try:  # later writes, and the interpreter's last flush, go nowhere instead of failing
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, self._stream.fileno())
+            os.close(devnull)
+        except (OSError, ValueError, AttributeError):
+            pass
+
+    def write(self, text: str) -> int:
+        if not self.closed_reader:
+            try:
+                return self._stream.write(text)
+            except BrokenPipeError:
+                self._closed()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.closed_reader:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._closed()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
+def _interrupted(signum: int, out: str | None, mark: int) -> int:
+    """Remove what is left of this run's temporaries; say truthfully what is on disk; exit code 128+n."""
+    from vprfuse import fileio
+
+    fileio.cleanup()
+    name = signal.Signals(signum).name
+    if not out:
+        state = "no output was written"
+    elif fileio.committed(out, since=mark):
+        state = f"{out} holds the complete new output"
+    elif os.path.lexists(out):
+        state = f"{out} was left as it was"
+    else:
+        state = f"no output was written ({out} does not exist)"
+    print(f"vprfuse: interrupted by {name}; {state}; temporary files removed", file=sys.stderr)
+    return 128 + signum
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if getattr(args, "func", None) is None:
-        parser.print_help()
-        return 0
+    from vprfuse.fileio import commit_mark
+
+    streams = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = (None if s is None else _PipeGuard(s) for s in streams)
     try:
+        parser = build_parser()
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:  # --help, --version, or a usage error already reported in one line
+            return exc.code if isinstance(exc.code, int) else 0 if exc.code is None else 2
+        if getattr(args, "func", None) is None:
+            parser.print_help()
+            return 0
+        mark = commit_mark()
+        handlers = {}
+        if threading.current_thread() is threading.main_thread():
+            for s in _SIGNALS:
+                handlers[s] = signal.signal(s, _on_signal)
+        try:
+            return _run(args)
+        except KeyboardInterrupt as exc:
+            for s in handlers:  # a second Ctrl-C must not cut the clean-up short
+                signal.signal(s, signal.SIG_IGN)
+            return _interrupted(getattr(exc, "signum", signal.SIGINT), getattr(args, "out", None), mark)
+        finally:
+            for s, h in handlers.items():
+                signal.signal(s, signal.SIG_DFL if h is None else h)
+    finally:
+        if sys.stdout is not None:  # flushed while guarded: a reader that left after the last write is no error
+            sys.stdout.flush()
+        sys.stdout, sys.stderr = streams
+
+
+def _run(args: argparse.Namespace) -> int:
+    try:
+        if getattr(args, "config", None):  # a mistake in it is reported before any work
+            from vprfuse.fusion.app.configfile import load_config
+
+            load_config(args.config)
         return int(args.func(args) or 0)
     except (VprfuseError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError) as exc:
         msg = " ".join(str(exc).split())
         print(f"vprfuse: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("vprfuse: interrupted; no output was written", file=sys.stderr)
-        return 130
+        raise
     except Exception as exc:  # an internal error: say so plainly, keep the traceback for a bug report
         import traceback
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import os
 import re
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -54,15 +54,27 @@ def ros_name(policy: str) -> str:
     return token
 
 
-def check_result_bag_path(path: str | os.PathLike[str], force: bool = False) -> Path:
-    """The output bag path checked before any work: a known suffix, and free unless ``force``."""
+#: First bytes of the two formats: ``--force`` replaces only a bag.
+_MAGIC = (b"#ROSBAG V2.0\n", b"\x89MCAP0\r\n")
+
+
+def check_result_bag_path(path: str | os.PathLike[str], force: bool = False, inputs: Sequence[str] = ()) -> Path:
+    """The output bag path checked before any work: a known suffix, and free; ``force`` replaces only a bag file
+    (by its magic bytes) that is not one of the run's ``inputs``."""
     p = Path(path)
     if p.suffix not in BAG_SUFFIXES:
         raise ConfigError(f"--out-bag {p}: expected a '.bag' (ROS1) or '.mcap' (ROS2) file name")
-    if (p.exists() or p.is_symlink()) and not force:
-        raise ConfigError(f"--out-bag {p}: already exists; choose another name or pass --force")
     if p.is_dir():
         raise ConfigError(f"--out-bag {p}: is a folder; expected a file name")
+    if p.exists() or p.is_symlink():
+        if not force:
+            raise ConfigError(f"--out-bag {p}: already exists; choose another name or pass --force")
+        if any(os.path.exists(i) and os.path.samefile(p, i) for i in inputs):
+            raise ConfigError(f"--out-bag {p}: is an input of this run; --force never replaces an input")
+        with open(p, "rb") as fh:
+            head = fh.read(16)
+        if p.is_symlink() or not any(head.startswith(m) for m in _MAGIC):
+            raise ConfigError(f"--out-bag {p}: exists and is not a bag; --force replaces only a bag file")
     return p
 
 

@@ -10,14 +10,28 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from vprfuse.errors import ConfigError
+from vprfuse.datasets.traverse import Traverse
+from vprfuse.errors import ConfigError, DataError
 from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.localize import localize
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.core.policies import policy_set
 from vprfuse.fusion.evaluation import metrics as fm
+from vprfuse.integrity.monitor import Monitor
 
-__all__ = ["EXTRA_COLUMNS", "METRIC_COLUMNS", "Comparison", "PolicyResult", "compare", "markdown_table", "run_policy"]
+__all__ = [
+    "EXTRA_COLUMNS",
+    "METRIC_COLUMNS",
+    "SOLVER_KEYS",
+    "Comparison",
+    "PolicyResult",
+    "compare",
+    "compare_pair",
+    "markdown_table",
+    "run_policy",
+    "solver_info",
+]
 
 #: The main columns of a comparison, in table order.
 METRIC_COLUMNS = (
@@ -30,16 +44,39 @@ METRIC_COLUMNS = (
     "localized_fraction",
 )
 #: Further columns of ``comparison.csv`` / ``metrics.json``.
-EXTRA_COLUMNS = ("strict_precision", "cross_track_mean_m", "fix_precision", "fix_recall", "wall_s")
+EXTRA_COLUMNS = (
+    "strict_precision",
+    "cross_track_mean_m",
+    "fix_precision",
+    "fix_recall",
+    "fix_query_recall",
+    "wall_s",
+)
+
+
+#: Solver diagnostics of :attr:`Estimate.info` that ``metrics.json`` carries per policy (where the back end has them).
+SOLVER_KEYS = ("init", "iterations", "converged", "objective", "start_cost", "final_cost", "kept", "segments")
+
+
+def solver_info(est: Estimate) -> dict[str, Any]:
+    """The solver diagnostics of an estimate: :data:`SOLVER_KEYS` present in its info, and ``solver_events`` (the
+    failures recovered from, each ``{stage, error, action}``)."""
+    out = {k: est.info[k] for k in SOLVER_KEYS if k in est.info}
+    out["solver_events"] = list(est.info.get("solver_events", []))
+    return out
 
 
 @dataclass
 class PolicyResult:
-    """One policy's estimate, its metrics and its per-frame along-track error (m, NaN where not localized)."""
+    """One policy's estimate, its metrics and its per-frame along-track error (m, NaN where not localized).
+
+    ``not_scored`` says why the metrics are empty (no ground truth, a query too short, nothing localized), or None.
+    """
 
     estimate: Estimate
     metrics: dict[str, float]
     along_track_m: np.ndarray
+    not_scored: str | None = None
 
 
 @dataclass
@@ -63,14 +100,17 @@ def run_policy(
 ) -> PolicyResult:
     """Localize with one policy and evaluate it (metrics need the query's ground truth)."""
     est = localize(obs, policy, mode=mode, config=config)
+    reason = fm.unscorable_reason(obs.odometer_m, obs.gt_xyyaw is not None)
     if obs.gt_xyyaw is None:
         m = {"localized_fraction": float(np.mean(est.localized)), "wall_s": est.info.get("wall_s", np.nan)}
-        return PolicyResult(est, m, np.full(len(obs), np.nan))
+        return PolicyResult(est, m, np.full(len(obs), np.nan), reason)
     # One along-track form for every policy, so HoQ's reference indices and graph poses compare like for like.
     m = fm.evaluate(est, obs, along_track="polyline")
     m["wall_s"] = float(est.info.get("wall_s", np.nan))
     frames = fm.evaluate_frames(est, obs, along_track="polyline")
-    return PolicyResult(est, m, frames.along_track_m)
+    if reason is None and not m["n_localized"]:
+        reason = f"policy {policy!r} localized none of the {int(m['n_frames'])} evaluated frames"
+    return PolicyResult(est, m, frames.along_track_m, reason)
 
 
 def compare(
@@ -87,6 +127,58 @@ def compare(
     out = Comparison(obs)
     for p in tqdm(policies, desc="policies", unit="policy", disable=not progress, leave=False):
         out.results[p] = run_policy(obs, p, mode=mode, config=config)
+    return out
+
+
+def compare_pair(
+    reference: Traverse,
+    query: Traverse,
+    monitors: Mapping[str, Monitor | None],
+    tolerance_m: float,
+    policies: Sequence[str] | None = None,
+    modes: Sequence[str] = ("smooth",),
+    progress: bool = False,
+    workers: int | None = None,
+) -> dict[str, Comparison]:
+    """Match a query against a reference once, then :func:`compare` the policies in each mode.
+
+    The per-pair work of ``vprfuse compare`` (one mode) and ``vprfuse sweep`` (every mode of a manifest).
+
+    Parameters
+    ----------
+    reference, query : Traverse
+        With descriptors; the reference with ground-truth poses.
+    monitors : mapping of str to Monitor
+        Gates, as :func:`vprfuse.fusion.observe` takes them.
+    tolerance_m : float
+        Localization tolerance, metres.
+    policies : sequence of str, optional
+        Default: the ``"compare"`` set that can run in each mode.
+    modes : sequence of {"smooth", "causal"}
+    workers : int, optional
+        Matching threads (default: every CPU this process may use); the result does not depend on it.
+
+    Returns
+    -------
+    dict of str to Comparison
+        One per mode, in the order given.
+
+    Raises
+    ------
+    DataError
+        The reference has no ground truth, or ``"oracle"`` is asked of a query without it.
+    """
+    if reference.gt_xyyaw is None:
+        raise DataError(f"{reference.source}: the reference has no ground-truth poses; extract it with --gt-topic")
+    obs = observe(reference, query, monitors, tolerance_m, progress=progress, workers=workers)
+    out = {}
+    for mode in modes:
+        names = policy_set("compare", mode) if policies is None else tuple(policies)
+        if "oracle" in names and "oracle" not in obs.verdicts:
+            raise DataError(
+                f"{query.source}: policy 'oracle' needs the query's ground truth; extract it with --gt-topic"
+            )
+        out[mode] = compare(obs, names, mode=mode, progress=progress)
     return out
 
 
