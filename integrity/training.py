@@ -93,12 +93,6 @@ def check_pair(reference: Traverse, query: Traverse, need_query_gt: bool = True)
             f"{query.source}: the query must be whitened with the reference's own whitening "
             f"(extract it with --whiten-from {reference.source})"
         )
-    ref_name, qry_name = reference.metadata.get("descriptor"), query.metadata.get("descriptor")
-    if ref_name and qry_name and ref_name != qry_name:
-        raise DataError(
-            f"{query.source}: query descriptors are {qry_name!r}, the reference {reference.source} has {ref_name!r}; "
-            "use the same descriptor for both"
-        )
     if reference.descriptors.shape[1] != query.descriptors.shape[1]:
         raise DataError(
             f"{query.source}: query descriptors have dimension {query.descriptors.shape[1]}, "
