@@ -43,6 +43,7 @@ _EXPORTS = {
     "write_comparison": "vprfuse.fusion.app.outputs",
     "write_smooth": "vprfuse.fusion.app.outputs",
     "write_tum": "vprfuse.fusion.app.outputs",
+    "write_result_bag": "vprfuse.fusion.app.result_bag",
     "sweep": "vprfuse.fusion.app.sweep",
     "load_manifest": "vprfuse.fusion.app.manifest",
     "SWEEP_COLUMNS": "vprfuse.fusion.app.sweep",

@@ -87,6 +87,12 @@ def check_pair(reference: Traverse, query: Traverse, need_query_gt: bool = True)
     for role, tr in (("reference", reference), ("query", query)):
         if tr.descriptors is None:
             raise DataError(f"{tr.source}: {role} traverse has no field 'descriptors'; extract it with --descriptor")
+    ref_w, qry_w = (getattr(t, "whitening", None) for t in (reference, query))
+    if (ref_w is None) != (qry_w is None) or (ref_w is not None and ref_w.fingerprint != qry_w.fingerprint):
+        raise DataError(
+            f"{query.source}: the query must be whitened with the reference's own whitening "
+            f"(extract it with --whiten-from {reference.source})"
+        )
     if reference.descriptors.shape[1] != query.descriptors.shape[1]:
         raise DataError(
             f"{query.source}: query descriptors have dimension {query.descriptors.shape[1]}, "

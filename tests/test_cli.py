@@ -307,6 +307,33 @@ def test_causal_compare_refuses_gnc_before_any_work(extracted, monitor, tmp_path
     assert "VPR matching" not in p.stderr
 
 
+def test_smooth_and_compare_write_a_result_bag(extracted, monitor, tmp_path):
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from vprfuse.datasets.bags import seconds_to_ns
+
+    bag = tmp_path / "result.mcap"
+    run = [*_pair(extracted["ref"], extracted["qry"], monitor), "--tolerance", "0.5"]
+    rc = main(["compare", *run, "--policies", "gated+cauchy,hoq", "--out", str(tmp_path / "c"), "--out-bag", str(bag)])
+    assert rc == 0
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        topics = {c.topic: c.msgcount for c in reader.connections}
+        stamps = [t for c, t, _ in reader.messages() if c.topic == "/vprfuse/gated_cauchy/odometry"]
+    qry = Traverse.load(extracted["qry"])
+    assert stamps == seconds_to_ns(qry.times_s).tolist()  # batch smoothing localizes every frame
+    assert {"/vprfuse/hoq/odometry", "/vprfuse/monitor/probability", "/vprfuse/reference/path"} <= set(topics)
+    # an existing bag is refused before any work, and left as it was
+    taken = tmp_path / "taken.bag"
+    taken.write_bytes(b"mine")
+    rc = main(["smooth", *run, "--out", str(tmp_path / "s"), "--out-bag", str(taken)])
+    assert rc == 2 and taken.read_bytes() == b"mine" and not (tmp_path / "s").exists()
+    assert main(["smooth", *run, "--out", str(tmp_path / "s"), "--out-bag", str(tmp_path / "x.txt")]) == 2
+    assert main(["smooth", *run, "--out", str(tmp_path / "s"), "--out-bag", str(taken), "--force"]) == 2
+    assert taken.read_bytes() == b"mine"  # --force replaces only a bag
+    assert main(["smooth", *run, "--out", str(tmp_path / "s"), "--out-bag", str(bag), "--force"]) == 0
+
+
 def test_train_auto_selects_reports_candidates_and_baselines_are_checked(extracted, monitor, tmp_path, capsys):
     out = tmp_path / "auto.npz"
     pair_args = ["--pair", str(extracted["train_ref"]), str(extracted["train_qry"])]

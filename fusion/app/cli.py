@@ -22,6 +22,7 @@ Topic names and other defaults may come from a TOML file given with ``--config``
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import signal
@@ -134,8 +135,15 @@ def _load_traverse(path: str, args: argparse.Namespace, role: str):
     return _read_bag(path, args, role)
 
 
-def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", keep_images: bool | None = None):
+def _read_bag(
+    path: str | Path,
+    args: argparse.Namespace,
+    role: str = "bag",
+    keep_images: bool | None = None,
+    compute_descriptors: bool = True,
+):
     """Read a bag into a traverse with the topic flags / config; images become descriptors (HOG by default)."""
+    from vprfuse.datasets.descriptors import get_descriptor
     from vprfuse.fusion.app.inputs import bag_settings, read_bag
 
     cfg = _topics(args)
@@ -148,12 +156,24 @@ def _read_bag(path: str | Path, args: argparse.Namespace, role: str = "bag", kee
             f"{path}: {what}give --image-topic or --descriptor-topic (VPR needs images or descriptors); "
             "see 'vprfuse inspect'"
         )
-    return _warnings_to_stderr(read_bag, path, bag_settings(t, e), keep_images=keep_images, progress=True)
+    settings = bag_settings(t, e)
+    if not compute_descriptors:
+        settings["descriptor"] = None
+        keep_images = bool(keep_images) if t.get("image") else keep_images
+    # an unknown name or a missing optional package (cnn) fails here, before the bag is read
+    model = get_descriptor(settings["descriptor"]) if settings["descriptor"] else None
+    tr = _warnings_to_stderr(read_bag, path, settings, keep_images=keep_images, progress=True)
+    if model is not None:
+        tr.metadata["descriptor_params"] = model.params
+    if tr.descriptors is not None:
+        tr.metadata["descriptor_dim"] = int(tr.descriptors.shape[1])
+    return tr
 
 
 def _inputs(args: argparse.Namespace) -> list[str]:
     """Every input path of the command (never replaced by ``--force``)."""
-    paths = [getattr(args, k, None) for k in ("bag", "reference", "query", "monitor", "config")]
+    keys = ("bag", "reference", "query", "monitor", "config", "descriptors_from", "whiten_from")
+    paths = [getattr(args, k, None) for k in keys]
     paths += [spec.partition("=")[2] for spec in getattr(args, "baseline", None) or []]
     for group in (getattr(args, "pair", None) or []) + (getattr(args, "set", None) or []):
         paths += list(group[:2])
@@ -252,11 +272,67 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _whitening_source(args: argparse.Namespace):
+    """The reference traverse whose whitening ``--whiten-from`` names, checked before any work (or None)."""
+    from vprfuse.datasets.traverse import Traverse
+
+    if args.whiten is not None and args.whiten_from:
+        raise VprfuseError("--whiten and --whiten-from: fit a whitening on this log or apply a reference's, not both")
+    if args.whiten is not None and args.whiten < 0:
+        raise VprfuseError(
+            f"--whiten: expected a positive dimension (or 0 for the most the log allows), got {args.whiten}"
+        )
+    if not args.whiten_from:
+        return None
+    ref = Traverse.load(args.whiten_from)
+    if ref.whitening is None:
+        raise VprfuseError(f"{args.whiten_from}: has no whitening (extract the reference with --whiten)")
+    return ref
+
+
 def cmd_extract(args: argparse.Namespace) -> int:
     from vprfuse.fileio import atomic_file
+    from vprfuse.fusion.app.outputs import check_new_output
 
-    out = _check_out_file(args, "traverse")
-    tr = _read_bag(args.bag, args, keep_images=args.keep_images)
+    if not args.out and not args.images_out:
+        raise VprfuseError("extract: give --out (a traverse file), --images-out (a folder of frames) or both")
+    out = _check_out_file(args, "traverse") if args.out else None
+    if args.images_out:
+        check_new_output(args.images_out, args.force, inputs=_inputs(args))
+        if not _topics(args)["topics"].get("image"):
+            raise VprfuseError("--images-out: needs --image-topic (or [topics] image in --config)")
+    external = None
+    if args.descriptors_from:
+        from vprfuse.datasets.external import read_descriptors
+
+        if args.descriptor or args.descriptor_topic:
+            raise VprfuseError("--descriptors-from: give one source of descriptors, not also --descriptor/-topic")
+        external = read_descriptors(args.descriptors_from)
+    elif args.descriptor_name:
+        raise VprfuseError("--descriptor-name: only with --descriptors-from")
+    whiten_ref = _whitening_source(args)
+    if (args.whiten is not None or whiten_ref is not None) and out is None:
+        raise VprfuseError("--whiten/--whiten-from: whitened descriptors go to a traverse file; give --out")
+    compute = out is not None and external is None
+    keep = bool(args.keep_images or args.images_out)
+    tr = _read_bag(args.bag, args, keep_images=keep, compute_descriptors=compute)
+    if args.images_out:
+        from vprfuse.datasets.external import write_frames
+
+        write_frames(tr, args.images_out, replace_existing=args.force)
+        print(f"wrote {args.images_out}: {len(tr)} frames (PNG) and frames.csv (index, stamp_ns, file)")
+        if out is None:
+            return 0
+        if not args.keep_images:
+            tr = dataclasses.replace(tr, images=None)
+    if external is not None:
+        from vprfuse.datasets.external import attach_descriptors
+
+        tr = attach_descriptors(tr, external, name=args.descriptor_name)
+    if args.whiten is not None or whiten_ref is not None:
+        from vprfuse.datasets.whitening import whiten
+
+        tr = whiten(tr, like=whiten_ref, dim=args.whiten or None)
     if args.tolerance:
         tr.metadata["tolerance_m"] = float(args.tolerance)
     with atomic_file(out) as tmp:  # a pid-named temporary that a later run can sweep
@@ -308,15 +384,32 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_out_bag(args: argparse.Namespace) -> None:
+    if args.out_bag:
+        from vprfuse.fusion.app.result_bag import check_result_bag_path
+
+        check_result_bag_path(args.out_bag, args.force, inputs=_inputs(args))
+
+
+def _write_out_bag(args: argparse.Namespace, obs, estimates) -> None:
+    if args.out_bag:
+        from vprfuse.fusion.app.result_bag import write_result_bag
+
+        write_result_bag(args.out_bag, obs, estimates, force=args.force)
+        print(f"wrote {args.out_bag}: /vprfuse/<policy>/odometry, vpr_fix, path; monitor probability; reference path")
+
+
 def cmd_smooth(args: argparse.Namespace) -> int:
     from vprfuse.fusion.app.outputs import write_smooth
     from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, run_policy
 
     _check_out_dir(args)
+    _check_out_bag(args)
     _check_policies([args.policy], args.mode)
     obs = _observe(args)
     result = run_policy(obs, args.policy, mode=args.mode)
     write_smooth(args.out, obs, result, force=args.force)
+    _write_out_bag(args, obs, {args.policy: result.estimate})
     print(f"{args.policy} ({result.estimate.mode or args.mode}):")
     for k in METRIC_COLUMNS:
         if k in result.metrics:
@@ -335,12 +428,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
     else:  # the default set, less what cannot run in this mode
         policies = list(policy_set("compare", args.mode))
     _check_out_dir(args)
+    _check_out_bag(args)
     _check_policies(policies, args.mode)
     ref = _load_traverse(args.reference, args, "reference")
     qry = _load_traverse(args.query, args, "query")
     tolerance = _tolerance(args, qry, ref)
     comp = compare_pair(ref, qry, _monitors(args), tolerance, policies, modes=(args.mode,), progress=True)[args.mode]
     write_comparison(args.out, comp, force=args.force, extra={"policies": policies, "mode": args.mode})
+    _write_out_bag(args, comp.obs, {p: r.estimate for p, r in comp.results.items()})
     print(comp.markdown())
     print(f"\nwrote {args.out}/metrics.json, comparison.csv, trajectories/, figures/")
     return _report_unscored(args, {p: r.not_scored for p, r in comp.results.items()})
@@ -416,7 +511,7 @@ def cmd_policies(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from vprfuse.fusion.app.demo import run_demo
 
-    run_demo(args.out, quick=args.quick, seed=args.seed, force=args.force)
+    run_demo(args.out, quick=args.quick, seed=args.seed, force=args.force, descriptor=args.descriptor)
     return 0
 
 
@@ -427,7 +522,7 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--odom-topic", help="nav_msgs/Odometry wheel-odometry topic")
     g.add_argument("--gt-topic", help="ground truth: Odometry, PoseStamped, PoseWithCovarianceStamped or NavSatFix")
     g.add_argument("--descriptor-topic", help="precomputed descriptors (std_msgs/Float32MultiArray)")
-    g.add_argument("--descriptor", help="image descriptor for image topics: hog (default) or sad")
+    g.add_argument("--descriptor", help="image descriptor for image topics: hog (default), sad or cnn (vprfuse[cnn])")
     rate = _number(float, 0.0, 1000.0, " Hz", lo_open=True)
     g.add_argument("--rate", type=rate, help="sampling rate in Hz (default 10)")
     g.add_argument("--config", help="TOML file with [topics] image/odom/gt/descriptor and [extract] defaults")
@@ -466,6 +561,7 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=("smooth", "causal"), default="smooth", help="batch smoothing or causal")
     p.add_argument("--out", required=True, help="output directory (must not exist unless --force)")
     p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
+    p.add_argument("--out-bag", metavar="FILE", help="also write the results as a bag: .bag (ROS1) or .mcap (ROS2)")
     p.add_argument(
         "--allow-unscored",
         action="store_true",
@@ -496,8 +592,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("extract", help="read a bag into a traverse file (descriptors, odometry, ground truth)")
     p.add_argument("bag")
-    p.add_argument("--out", required=True, help="traverse file to write (.npz)")
+    p.add_argument("--out", help="traverse file to write (.npz)")
     p.add_argument("--keep-images", action="store_true", help="also store the images in the traverse file")
+    p.add_argument("--images-out", metavar="DIR", help="write the sampled frames as PNG with frames.csv (stamps, ns)")
+    p.add_argument(
+        "--descriptors-from",
+        metavar="FILE",
+        help="descriptors computed elsewhere: .npz/.h5 with stamps_ns and descriptors, or rows in frame order",
+    )
+    p.add_argument("--descriptor-name", help="name recorded for --descriptors-from (default: the file's, or external)")
+    p.add_argument(
+        "--whiten",
+        type=int,
+        nargs="?",
+        const=0,
+        metavar="DIM",
+        help="PCA-whiten the descriptors, fitted on this log (a reference); DIM output length (default: all)",
+    )
+    p.add_argument("--whiten-from", metavar="REF", help="apply the whitening saved in reference traverse REF (.npz)")
     p.add_argument("--tolerance", type=_tolerance_type, help="record a localization tolerance (m) in the traverse")
     p.add_argument("--force", action="store_true", help="replace an existing traverse file that vprfuse wrote")
     _add_topic_flags(p)
@@ -617,6 +729,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="demo_out", help="output directory (default demo_out)")
     p.add_argument("--quick", action="store_true", help="smaller worlds and fewer epochs (a smoke run)")
     p.add_argument("--seed", type=_SEED, default=0)
+    p.add_argument("--descriptor", default="hog", help="image descriptor: hog (default), sad or cnn (vprfuse[cnn])")
     p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
     p.set_defaults(func=cmd_demo)
     return parser

@@ -3,7 +3,8 @@
 1. Build the synthetic worlds (training routes and test routes, normal and adverse queries) and write them as bags
    (:func:`build_worlds`): office as ROS1 with raw images, campus as ROS2 mcap with compressed images, the hard
    corridor world as ROS2 sqlite3 with raw images.
-2. Read every bag back into a traverse with HOG descriptors (:func:`read_pairs`, ``vprfuse extract``).
+2. Read every bag back into a traverse with HOG descriptors, or another registered one (:func:`read_pairs`,
+   ``vprfuse extract``).
 3. Train the monitors (:func:`train_monitors`, ``vprfuse train``): the MLP's layout, alpha and epochs chosen by
    leave-one-environment-out validation, its probabilities calibrated and its threshold set for 95 % held-out
    precision; the SVM and the N_P / N_R thresholds on the same matches.
@@ -106,9 +107,13 @@ def build_worlds(bags: Path, seed: int, length_m: float | None, progress: bool =
 
 
 def read_pairs(
-    bags: Path, manifests: dict[str, dict[str, Any]], trav_dir: Path, progress: bool = True
+    bags: Path,
+    manifests: dict[str, dict[str, Any]],
+    trav_dir: Path,
+    progress: bool = True,
+    descriptor: str = DESCRIPTOR,
 ) -> dict[tuple[str, str], tuple[Any, Any, float]]:
-    """Step 2, bags -> traverses: read every bag back with HOG descriptors, save it under ``trav_dir``.
+    """Step 2, bags -> traverses: read every bag back with ``descriptor`` descriptors, save it under ``trav_dir``.
 
     Returns ``{(preset, condition): (reference, query, tolerance_m)}``; a reference shared by two conditions is read
     once.
@@ -126,7 +131,7 @@ def read_pairs(
                 image_topic=topics["image"],
                 odom_topic=topics["odom"],
                 gt_topic=topics["gt"],
-                descriptor=DESCRIPTOR,
+                descriptor=descriptor,
             )
             tr.metadata["tolerance_m"] = tolerance_m
             tr.save(trav_dir / f"{bag.name.split('.')[0]}.npz")
@@ -256,6 +261,7 @@ def run_demo(
     seed: int = 0,
     force: bool = False,
     progress: bool = True,
+    descriptor: str = DESCRIPTOR,
 ) -> dict[str, Any]:
     """Run the demo; returns ``{"tables": {set: {policy: metrics}}, "experiment_1": ..., "experiment_2": ...}``.
 
@@ -267,9 +273,13 @@ def run_demo(
         Short routes (40 m) and few epochs: a smoke run of the same steps in well under a minute.
     seed : int
         Seeds the worlds, the training and the missions; the same seed gives the same numbers.
+    descriptor : str
+        Image descriptor registry name (default ``"hog"``; ``"cnn"`` needs ``vprfuse[cnn]``).
     """
+    from vprfuse.datasets.descriptors import get_descriptor
     from vprfuse.fusion.app.demo_long_route import run_long_route
 
+    get_descriptor(descriptor)  # an unknown name or a missing optional package fails before any work
     t_start = time.perf_counter()
     length_m = 40.0 if quick else None
     epochs = 5 if quick else None
@@ -277,8 +287,8 @@ def run_demo(
     with atomic_output_dir(out_dir, force=force) as tmp:
         _log("[1/6] building synthetic worlds and writing them as bags")
         manifests = build_worlds(tmp / "bags", seed, length_m, progress)
-        _log(f"[2/6] reading the bags back with rosbags and computing {DESCRIPTOR.upper()} descriptors")
-        pairs = read_pairs(tmp / "bags", manifests, tmp / "traverses", progress)
+        _log(f"[2/6] reading the bags back with rosbags and computing {descriptor.upper()} descriptors")
+        pairs = read_pairs(tmp / "bags", manifests, tmp / "traverses", progress, descriptor)
         _log("[3/6] training the monitor (model selection over held-out environments), the SVM and thresholds")
         monitors, train_info = train_monitors(pairs, tmp / "monitors", seed, epochs, progress)
         _log("[4/6] comparing localization policies on every test pair")
@@ -294,10 +304,11 @@ def run_demo(
             **experiments,
             "seed": seed,
             "quick": quick,
+            "descriptor": descriptor,
             "wall_s": time.perf_counter() - t_start,
         }
         write_json(tmp / "results.json", result)
-        (tmp / "report.md").write_text(_report(tables, train_info, e1_md, e2_md, result["wall_s"], quick))
+        (tmp / "report.md").write_text(_report(tables, train_info, e1_md, e2_md, result["wall_s"], quick, descriptor))
     _log(
         f"\nwrote {out_dir}/report.md, compare/<set>/ (metrics, CSV, TUM, figures), monitors/, traverses/, bags/ "
         f"in {result['wall_s']:.0f} s"
@@ -332,12 +343,13 @@ def _report(
     e2_md: str,
     wall_s: float,
     quick: bool,
+    descriptor: str = DESCRIPTOR,
 ) -> str:
     lines = [
         "# vprfuse demo report",
         "",
         f"Synthetic office, campus and corridor worlds{' (quick mode: 40 m routes)' if quick else ''}; "
-        "HOG descriptors; "
+        f"{descriptor.upper()} descriptors; "
         f"MLP monitor trained on {train['samples']} fused training samples "
         f"({train['in_tolerance_share']:.1%} in tolerance; chosen by held-out validation: layout {train['layout']}, "
         f"alpha {train['alpha']:g}, {train['epochs']} epochs, threshold {train['threshold']:.3f}); "
