@@ -50,7 +50,7 @@ def test_at_rate_keeps_one_frame_per_period_and_the_odometry_between(obs) -> Non
     with pytest.raises(ConfigError, match="rate_hz"):
         at_rate(obs, 0.0)
     with pytest.raises(VprfuseError, match="ascending"):
-        obs.take(np.array([3, 1]))
+        obs.subset(np.array([3, 1]))
 
 
 def test_poor_odometry_has_the_scale_error_and_heading_bias(obs) -> None:

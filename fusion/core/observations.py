@@ -179,7 +179,17 @@ class VPRObservations:
         return self.ref_xyyaw[self.match_index]
 
     def subset(self, index: np.ndarray | slice, odom_xyyaw: np.ndarray | None = None) -> VPRObservations:
-        """Frames ``index`` of this log against the same reference, optionally with other odometry (M, 3)."""
+        """Frames ``index`` (a slice, a boolean mask of shape (N,) or ascending indices) of this log against the
+        same reference, optionally with other odometry (M, 3).
+
+        Odometry poses are cumulative, so keeping every k-th frame keeps the motion between the kept frames exactly:
+        this is how a log is thinned to a lower VPR rate.
+        """
+        if not isinstance(index, slice):
+            idx = np.asarray(index)
+            index = np.flatnonzero(idx) if idx.dtype == bool else idx.astype(np.int64)
+            if index.size == 0 or np.any(np.diff(index) <= 0) or index[0] < 0 or index[-1] >= len(self):
+                raise VprfuseError(f"observations: frames to keep must be ascending indices in [0, {len(self)})")
 
         def take(a: np.ndarray | None) -> np.ndarray | None:
             return None if a is None else a[index]
@@ -204,34 +214,6 @@ class VPRObservations:
         if name not in self.verdicts:
             raise VprfuseError(f"observations: no verdicts for gate {name!r}; available: {sorted(self.verdicts)}")
         return self.verdicts[name]
-
-    def take(self, frames: np.ndarray) -> VPRObservations:
-        """The observations of a subset of query frames (ascending indices, or a boolean mask of shape (N,)).
-
-        Odometry poses are cumulative, so keeping every k-th frame keeps the motion between the kept frames exactly:
-        this is how a log is thinned to a lower VPR rate.
-        """
-        idx = np.asarray(frames)
-        idx = np.flatnonzero(idx) if idx.dtype == bool else idx.astype(np.int64)
-        if idx.size == 0 or np.any(np.diff(idx) <= 0) or idx[0] < 0 or idx[-1] >= len(self):
-            raise VprfuseError(f"observations: frames to take must be ascending indices in [0, {len(self)})")
-
-        def pick(a: np.ndarray | None) -> np.ndarray | None:
-            return None if a is None else a[idx]
-
-        return VPRObservations(
-            times_s=self.times_s[idx],
-            odom_xyyaw=self.odom_xyyaw[idx],
-            match_index=self.match_index[idx],
-            match_distance=self.match_distance[idx],
-            ref_xyyaw=self.ref_xyyaw,
-            tolerance_m=self.tolerance_m,
-            probability=pick(self.probability),
-            verdicts={k: v[idx] for k, v in self.verdicts.items()},
-            gt_xyyaw=pick(self.gt_xyyaw),
-            odom_covariance=pick(self.odom_covariance),
-            metadata=dict(self.metadata),
-        )
 
 
 @dataclass

@@ -94,7 +94,7 @@ def at_rate(obs: VPRObservations, rate_hz: float) -> VPRObservations:
     for i in range(1, len(t)):
         if t[i] - t[keep[-1]] >= period:
             keep.append(i)
-    return obs.take(np.asarray(keep))
+    return obs.subset(np.asarray(keep))
 
 
 def with_odometry(obs: VPRObservations, quality: OdometryQuality, seed: int = 0) -> VPRObservations:
