@@ -50,13 +50,15 @@ def synthetic_row(preset: str, condition: str, length_m: float | None = None) ->
     return build
 
 
-#: Row name -> traverse source. Add a row here (e.g. a long route) and select it with ``--rows``.
+#: Row name -> traverse source. Add a row here and select it with ``--rows``.
 ROWS: dict[str, RowSource] = {
     "campus-normal": synthetic_row("campus", "normal"),
     "office-adverse": synthetic_row("office", "adverse"),
     "campus-adverse": synthetic_row("campus", "adverse"),
     "corridor-normal": synthetic_row("corridor", "normal"),
     "corridor-adverse": synthetic_row("corridor", "adverse"),
+    # the long route of the demo: 500 m of campus under the adverse condition, the odometry drifting for minutes
+    "campus-long": synthetic_row("campus", "adverse", 500.0),
 }
 DEFAULT_ROWS = ("campus-normal", "campus-adverse", "corridor-normal", "corridor-adverse")
 

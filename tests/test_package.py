@@ -7,6 +7,7 @@ import ast
 import importlib
 import json
 import os
+import shutil
 import subprocess
 import sys
 import venv
@@ -91,6 +92,15 @@ def test_installs_beside_huggingface_datasets(tmp_path: Path) -> None:
     """A fresh virtual environment holding the vprfuse wheel, with HuggingFace ``datasets`` (a dev dependency)
     beside it: ``import datasets`` is HuggingFace's, ``import vprfuse`` and ``vprfuse --help`` work."""
     pytest.importorskip("datasets", reason="HuggingFace datasets is not installed (pip install -e '.[dev]')")
+    # build from a copy of the tracked files: setuptools writes build/ and *.egg-info into the source folder
+    src = tmp_path / "src"
+    listed = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True)
+    if listed.returncode != 0:
+        pytest.skip("not a git checkout: the tracked files to build from are unknown")
+    for rel in listed.stdout.splitlines():
+        if (ROOT / rel).is_file():
+            (src / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / rel, src / rel)
     wheel_dir = tmp_path / "wheel"
     build = subprocess.run(
         [
@@ -103,7 +113,7 @@ def test_installs_beside_huggingface_datasets(tmp_path: Path) -> None:
             "-q",
             "-w",
             str(wheel_dir),
-            str(ROOT),
+            str(src),
         ],
         capture_output=True,
         text=True,

@@ -69,9 +69,10 @@ def test_the_registry_stress_set_splits_into_monitor_free_aware_and_oracle() -> 
     names = policy_set("stress")
     free = {p for p in names if not POLICIES[p].uses_monitor and POLICIES[p].gate != "oracle"}
     assert {"ungated", "robust:cauchy", "robust:dcs", "gnc"} <= free
-    assert {"gated", "soft", "gated+cauchy"} <= {p for p in names if POLICIES[p].uses_monitor}
+    assert {"gated", "soft", "gated+cauchy", "topo"} <= {p for p in names if POLICIES[p].uses_monitor}
+    assert "topo:vpr" in free  # the topometric filter without the monitor competes on the monitor-free side
     assert "oracle" in names and "gnc" not in policy_set("stress", "causal")
-    assert all(POLICIES[p].backend == "graph" for p in names)
+    assert {POLICIES[p].backend for p in names} == {"graph", "topo"}
 
 
 def test_a_tiny_stress_matrix_ranks_each_cell(obs, tmp_path) -> None:

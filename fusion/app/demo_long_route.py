@@ -12,10 +12,11 @@ from pathlib import Path
 from typing import Any
 
 from vprfuse.fusion.app.outputs import write_comparison
+from vprfuse.fusion.core.policies import policy_set
 from vprfuse.fusion.evaluation.compare import compare, markdown_table
 
 #: What the step compares: graph and filter baselines, the topometric policies, and the ground-truth gate.
-LONG_ROUTE_POLICIES = ("gated", "gated+cauchy", "ekf-gated+chi2", "hoq", "topo", "topo+graph", "oracle")
+LONG_ROUTE_POLICIES = policy_set("long")
 COLUMNS = ("along_track_mean_m", "along_track_median_m", "along_track_max_m", "localized_fraction")
 
 

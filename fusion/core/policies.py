@@ -95,7 +95,8 @@ class Policy:
         Modes the back end implements for this policy.
     sets : frozenset of str
         Named lists the policy belongs to: ``"compare"`` (``vprfuse compare``'s default), ``"demo"`` (``vprfuse
-        demo``), ``"stress"`` (the graph policies the stress matrix ranks, :mod:`vprfuse.fusion.evaluation.stress`).
+        demo``), ``"stress"`` (the graph and topometric policies the stress matrix ranks, :mod:`vprfuse.fusion.evaluation.stress`),
+        ``"long"`` (what the demo's long-route step compares).
     description : str
         One line for listings.
     """
@@ -200,11 +201,15 @@ class Policy:
 
 def _registry() -> list[Policy]:
     cmp, demo, stress = frozenset({"compare"}), frozenset({"demo"}), frozenset({"stress"})
+    long = frozenset({"long"})
     both = cmp | demo
     reg = [
         Policy("ungated", sets=both | stress, description="every VPR fix, Gaussian"),
         Policy(
-            "gated", gate="monitor", sets=both | stress, description="fixes the integrity monitor accepts, Gaussian"
+            "gated",
+            gate="monitor",
+            sets=both | stress | long,
+            description="fixes the integrity monitor accepts, Gaussian",
         ),
         Policy(
             "soft",
@@ -235,7 +240,7 @@ def _registry() -> list[Policy]:
             "gated+cauchy",
             gate="monitor",
             kernel="cauchy",
-            sets=demo | stress,
+            sets=demo | stress | long,
             description="monitor gate, then a Cauchy kernel",
         ),
         Policy(
@@ -254,7 +259,7 @@ def _registry() -> list[Policy]:
             backend="hoq",
             gate="monitor",
             modes=_CAUSAL,
-            sets=both,
+            sets=both | long,
             description="HoQ as a graph: the best verified fix of the last 1.5 m plus odometry",
         ),
         Policy(
@@ -274,7 +279,7 @@ def _registry() -> list[Policy]:
         ("ekf-oracle", "oracle", False, "EKF, only the truly in-tolerance fixes (ground truth)"),
     )
     for name, gate, chi2, text in ekf:
-        base_sets = cmp if name == "ekf-gated" else frozenset()
+        base_sets = {"ekf-gated": cmp, "ekf-gated+chi2": long}.get(name, frozenset())
         reg.append(Policy(name, backend="ekf", gate=gate, chi2=chi2, modes=_CAUSAL, sets=base_sets, description=text))
         rts_sets = demo if name == "ekf-gated+chi2" else frozenset()
         reg.append(
@@ -294,12 +299,13 @@ def _registry() -> list[Policy]:
             "topo",
             backend="topo",
             weighting="mixture",
-            sets=both,
+            sets=both | stress | long,
             description="Bayes filter / forward-backward over the route's arc length; monitor's p weights each frame",
         ),
         Policy(
             "topo:vpr",
             backend="topo",
+            sets=stress,
             description="the topometric filter with every frame weighted alike (no monitor)",
         ),
         Policy(
@@ -307,11 +313,14 @@ def _registry() -> list[Policy]:
             backend="topo-graph",
             weighting="mixture",
             kernel="cauchy",
-            sets=both,
+            sets=both | long,
             description="the topometric filter's confident positions as Cauchy fixes in the graph (2-D pose)",
         ),
         Policy(
-            "oracle", gate="oracle", sets=both | stress, description="only the truly in-tolerance fixes (ground truth)"
+            "oracle",
+            gate="oracle",
+            sets=both | stress | long,
+            description="only the truly in-tolerance fixes (ground truth)",
         ),
     ]
     return reg
