@@ -41,8 +41,11 @@ def nearest_candidates(
     index = np.empty((n_q, k), dtype=np.int32)
     dist = np.empty((n_q, k), dtype=np.float32)
     median = np.empty(n_q, dtype=np.float32)
-    chunks = iter_distance_chunks(query_desc, ref_desc, max_elements=max(max_elements, n_ref))
-    for sl, d in tqdm(chunks, desc="VPR candidates", unit="chunk", disable=not progress, leave=False):
+    bound = max(max_elements, n_ref)
+    chunks = iter_distance_chunks(query_desc, ref_desc, max_elements=bound)
+    n_chunks = -(-n_q // max(1, bound // n_ref))  # as iter_distance_chunks cuts them, for the bar's total
+    bar = tqdm(chunks, total=n_chunks, desc="VPR candidates", unit="chunk", disable=not progress, leave=False)
+    for sl, d in bar:
         part = np.argpartition(d, k - 1, axis=1)[:, :k] if k < n_ref else np.broadcast_to(np.arange(n_ref), d.shape)
         dk = np.take_along_axis(d, part, axis=1)
         order = np.argsort(dk, axis=1, kind="stable")

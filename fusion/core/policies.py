@@ -95,8 +95,8 @@ class Policy:
         Modes the back end implements for this policy.
     sets : frozenset of str
         Named lists the policy belongs to: ``"compare"`` (``vprfuse compare``'s default), ``"demo"`` (``vprfuse
-        demo``), ``"stress"`` (the graph and topometric policies the stress matrix ranks, :mod:`vprfuse.fusion.evaluation.stress`),
-        ``"long"`` (what the demo's long-route step compares).
+        demo``), ``"stress"`` (the graph and topometric policies the stress matrix ranks,
+        :mod:`vprfuse.fusion.evaluation.stress`), ``"long"`` (what the demo's long-route step compares).
     description : str
         One line for listings.
     """

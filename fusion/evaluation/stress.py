@@ -3,11 +3,12 @@ monitor-aware one and the oracle.
 
 Rows are observation sets (one world and query condition, with real VPR matches and a trained monitor's verdicts);
 what varies between rows is the inlier share, the share of VPR matches in tolerance. Columns cross the VPR fix rate
-(the log thinned to ``r`` Hz with :meth:`VPRObservations.subset`) with the odometry quality (the recorded odometry, or
-odometry re-simulated from ground truth with a scale error and a heading bias), once per mode. The candidates are the
-policy registry's ``"stress"`` set, split by :attr:`Policy.uses_monitor`: monitor-free (``ungated``, ``robust:*``,
-``gnc``, ``topo:vpr``), monitor-aware (``gated``, ``soft``, ``gated+cauchy``, ``topo``, ...) and ``oracle``. Each cell ranks them by mean
-along-track error over localized frames, among those that localize at least half of the frames.
+(the log thinned to ``r`` Hz with :meth:`VPRObservations.subset`) with the odometry quality (the recorded odometry,
+or odometry re-simulated from ground truth with a scale error and a heading bias), once per mode. The candidates are
+the policy registry's ``"stress"`` set, split by :attr:`Policy.uses_monitor`: monitor-free (``ungated``,
+``robust:*``, ``gnc``, ``topo:vpr``), monitor-aware (``gated``, ``soft``, ``gated+cauchy``, ``topo``, ...) and
+``oracle``. Each cell ranks them by mean along-track error over localized frames, among those that localize at least
+half of the frames.
 """
 
 from __future__ import annotations
