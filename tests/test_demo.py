@@ -42,3 +42,16 @@ def test_quick_demo_writes_the_report_and_every_comparison(tmp_path, capsys):
     assert (out / "long_route" / "report.md").exists()
     with pytest.raises(VprfuseError, match="already exists"):
         run_demo(out, quick=True, progress=False)
+
+
+def test_the_long_route_step_describes_its_routes_with_the_demos_descriptor(tmp_path):
+    """``vprfuse demo --descriptor X``: the long-route step must use X too (its monitor was trained on X)."""
+    from vprfuse.datasets.synthetic import make_pair
+    from vprfuse.fusion.app.demo_long_route import run_long_route
+    from vprfuse.fusion.evaluation.routes import train_route_monitor
+
+    train = make_pair("campus-train", "adverse", seed=1, length_m=40.0, descriptor="sad")
+    monitor = train_route_monitor([train], epochs=2)
+    tables = run_long_route(tmp_path / "long", monitor, quick=True, seed=0, progress=False, descriptor="sad")
+    assert {"campus-long-causal", "campus-long-smooth"} <= set(tables)
+    assert all("topo" in t for t in tables.values())

@@ -296,7 +296,9 @@ def run_demo(
         _log("[5/6] the paper's Experiments 1 and 2")
         experiments, e1_md, e2_md = run_experiments(pairs, monitors, quick, seed, iterations)
         _log("[6/6] long routes, most matches wrong: a long synthetic route and, if present, Nordland")
-        long_route = run_long_route(tmp / "long_route", monitors["monitor"], quick=quick, seed=seed, progress=progress)
+        long_route = run_long_route(
+            tmp / "long_route", monitors["monitor"], quick=quick, seed=seed, progress=progress, descriptor=descriptor
+        )
         result = {
             "tables": tables,
             "long_route": long_route,

@@ -20,20 +20,22 @@ LONG_ROUTE_POLICIES = policy_set("long")
 COLUMNS = ("along_track_mean_m", "along_track_median_m", "along_track_max_m", "localized_fraction")
 
 
-def _routes(monitor: Any, quick: bool, seed: int) -> dict[str, Any]:
+def _routes(monitor: Any, quick: bool, seed: int, descriptor: str) -> dict[str, Any]:
     from vprfuse.datasets.public import shared_data_root
     from vprfuse.fusion.evaluation.routes import nordland_pair, nordland_route, synthetic_route, train_route_monitor
 
-    routes = {"campus-long": synthetic_route(80.0 if quick else 500.0, monitor=monitor, seed=seed + 3)}
+    length_m = 80.0 if quick else 500.0
+    routes = {"campus-long": synthetic_route(length_m, monitor=monitor, seed=seed + 3, descriptor=descriptor)}
     if (shared_data_root() / "nordland").is_dir():
         n = 200 if quick else 1788
-        nordland_monitor = train_route_monitor([nordland_pair(0, 1, n)], epochs=3 if quick else 50, seed=seed)
-        routes["nordland"] = nordland_route(monitor=nordland_monitor, n_places=n, start=n)
+        train = [nordland_pair(0, 1, n, descriptor=descriptor)]
+        nordland_monitor = train_route_monitor(train, epochs=3 if quick else 50, seed=seed)
+        routes["nordland"] = nordland_route(monitor=nordland_monitor, n_places=n, start=n, descriptor=descriptor)
     return routes
 
 
 def run_long_route(
-    out_dir: Path, monitor: Any, quick: bool = False, seed: int = 0, progress: bool = True
+    out_dir: Path, monitor: Any, quick: bool = False, seed: int = 0, progress: bool = True, descriptor: str = "hog"
 ) -> dict[str, dict[str, dict[str, float]]]:
     """Compare :data:`LONG_ROUTE_POLICIES` on the long routes; ``{route-mode: {policy: metrics}}``.
 
@@ -43,10 +45,12 @@ def run_long_route(
         A new folder (inside the demo's atomic output).
     monitor : Monitor
         The demo's MLP, for the synthetic route.
+    descriptor : str
+        The demo's image descriptor (the monitor's): both routes are described with it.
     """
     tables: dict[str, dict[str, dict[str, float]]] = {}
     lines = ["# Long routes: most best matches wrong", ""]
-    for name, obs in _routes(monitor, quick, seed).items():
+    for name, obs in _routes(monitor, quick, seed, descriptor).items():
         for mode in ("causal", "smooth"):
             key = f"{name}-{mode}"
             comp = compare(obs, LONG_ROUTE_POLICIES, mode=mode, progress=progress)

@@ -95,6 +95,7 @@ def nordland_route(
     seed: int = 2,
     candidates: int = DEFAULT_CANDIDATES,
     epochs: int = 50,
+    descriptor: str = "hog",
 ) -> VPRObservations:
     """The Nordland test route as observations (see the module docstring).
 
@@ -109,10 +110,12 @@ def nordland_route(
         Nearest references kept per frame.
     epochs : int
         Training epochs of the default monitor.
+    descriptor : str
+        Image descriptor (the monitor's).
     """
     if monitor is None:
-        monitor = train_route_monitor([nordland_pair(0, 1, n_places)], epochs=epochs)
-    pair = nordland_pair(start, seed, n_places, odometry)
+        monitor = train_route_monitor([nordland_pair(0, 1, n_places, descriptor=descriptor)], epochs=epochs)
+    pair = nordland_pair(start, seed, n_places, odometry, descriptor)
     return _observe(pair, monitor, candidates, {"odometry": odometry, "start_place": start})
 
 
@@ -124,15 +127,17 @@ def synthetic_route(
     seed: int = 3,
     candidates: int = DEFAULT_CANDIDATES,
     epochs: int = 20,
+    descriptor: str = "hog",
 ) -> VPRObservations:
     """A long synthetic route (``length_m``, 10 Hz, wheel odometry with scale error and heading drift) as
-    observations; the default monitor is trained on the ``{preset}-train`` world (normal and adverse queries)."""
+    observations, with ``descriptor`` descriptors (the monitor's); the default monitor is trained on the
+    ``{preset}-train`` world (normal and adverse queries)."""
     from vprfuse.datasets.synthetic import make_pair
 
     if monitor is None:
-        train = [_describe(make_pair(f"{preset}-train", c, seed=seed + 100), "hog") for c in ("normal", "adverse")]
+        train = [_describe(make_pair(f"{preset}-train", c, seed=seed + 100), descriptor) for c in ("normal", "adverse")]
         monitor = train_route_monitor(train, epochs=epochs)
-    pair = _describe(make_pair(preset, condition, seed=seed, length_m=length_m), "hog")
+    pair = _describe(make_pair(preset, condition, seed=seed, length_m=length_m), descriptor)
     return _observe(pair, monitor, candidates, {"length_m": float(length_m)})
 
 
