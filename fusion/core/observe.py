@@ -41,17 +41,17 @@ def nearest_candidates(
     index = np.empty((n_q, k), dtype=np.int32)
     dist = np.empty((n_q, k), dtype=np.float32)
     median = np.empty(n_q, dtype=np.float32)
-    bound = max(max_elements, n_ref)
-    chunks = iter_distance_chunks(query_desc, ref_desc, max_elements=bound)
-    n_chunks = -(-n_q // max(1, bound // n_ref))  # as iter_distance_chunks cuts them, for the bar's total
-    bar = tqdm(chunks, total=n_chunks, desc="VPR candidates", unit="chunk", disable=not progress, leave=False)
-    for sl, d in bar:
+    chunks = iter_distance_chunks(query_desc, ref_desc, max_elements=max(max_elements, n_ref))
+    bar = tqdm(total=n_q, desc="VPR candidates", unit="query", disable=not progress, leave=False)
+    for sl, d in chunks:
         part = np.argpartition(d, k - 1, axis=1)[:, :k] if k < n_ref else np.broadcast_to(np.arange(n_ref), d.shape)
         dk = np.take_along_axis(d, part, axis=1)
         order = np.argsort(dk, axis=1, kind="stable")
         index[sl] = np.take_along_axis(part, order, axis=1)
         dist[sl] = np.take_along_axis(dk, order, axis=1)
         median[sl] = np.median(d, axis=1)
+        bar.update(sl.stop - sl.start)
+    bar.close()
     return MatchCandidates(index=index, distance=dist, row_median=median)
 
 
