@@ -255,9 +255,7 @@ class Monitor(ABC):
         for name, arr in arrays.items():
             payload[_ARRAY_PREFIX + name] = np.asarray(arr)
         with atomic_file(path) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, **payload)
-            fh.flush()
-            os.fsync(fh.fileno())
+            np.savez(fh, **payload)  # atomic_file fsyncs the finished file before the rename
         return path
 
     @classmethod

@@ -37,7 +37,6 @@ from vprfuse.integrity.calibration import (
     fit_calibration,
     threshold_for_precision,
 )
-from vprfuse.integrity.features import LAYOUTS
 from vprfuse.integrity.mlp import MLPMonitor
 from vprfuse.integrity.precision_recall import acceptance_metrics, average_precision
 
@@ -115,7 +114,7 @@ def fit_mlp(
         if key in extra:
             raise ConfigError(f"training: give {key!r} as its own argument, not in mlp_params")
     for name in layouts or ():
-        if name not in LAYOUTS or name in ("svm", "distance"):
+        if name not in AUTO_LAYOUTS:
             raise ConfigError(f"training: layout {name!r} is not an MLP layout; expected one of {AUTO_LAYOUTS}")
         if name not in ts.layouts:
             raise ConfigError(f"training: layout {name!r} was not computed for this training set")
@@ -189,9 +188,10 @@ def _cross_validate(
             f"{len(np.unique(fold))} folds, {len(folds)} usable; give more pairs, or use --preset paper"
         )
     out = {(lay, a, e): np.full(n, np.nan) for lay, a, e in product(layouts, alphas, epoch_list)}
+    features = {lay: ts.features(lay) for lay in layouts}  # each access concatenates every pair's rows
     jobs = list(product(layouts, alphas, folds))
     for lay, alpha, f in tqdm(jobs, desc="model selection", unit="fit", disable=not progress):
-        X = ts.features(lay)
+        X = features[lay]
         train, test = fold != f, fold == f
 
         def record(epoch: int, mon: MLPMonitor, key=(lay, alpha), test=test, X_test=X[test]) -> None:

@@ -33,6 +33,7 @@ from vprfuse.integrity.precision_recall import acceptance_metrics
 
 __all__ = [
     "KINDS",
+    "layouts_read",
     "MIN_PER_CLASS",
     "MIN_SAMPLES",
     "PRESETS",
@@ -238,7 +239,7 @@ class TrainingReport:
 
     def to_dict(self) -> dict[str, Any]:
         keys = ("kind", "preset", "samples", "in_tolerance_share", "folds", "candidates", "chosen", "calibration")
-        return {k: getattr(self, k) for k in keys} | {"in_sample": self.in_sample}
+        return {k: getattr(self, k) for k in (*keys, "in_sample")}
 
     def __str__(self) -> str:
         lines = [
@@ -343,7 +344,11 @@ def train_monitor(
     given = [k for k, v in mlp_only.items() if v is not None]
     if kind != "mlp" and given:
         raise ConfigError(f"training: {', '.join(given)} apply to kind 'mlp', not {kind!r}")
-    ts = pairs if isinstance(pairs, TrainingSet) else training_set(pairs, environments, progress=progress)
+    if isinstance(pairs, TrainingSet):
+        ts = pairs
+    else:
+        needed = layouts_read(kind, preset, layout, reference)
+        ts = training_set(pairs, environments, layouts=needed, progress=progress)
     labels = ts.labels
     check_training_labels(labels)
     if kind == "mlp":
@@ -365,10 +370,25 @@ def train_monitor(
     else:
         monitor, report = _fit_baseline(ts, kind, reference)
     monitor.training_context = descriptor_context(ts.pairs, monitor.layout, ts.environments)
-    monitor.training_report = report.to_dict()
     report.in_sample = _in_sample(monitor, ts)
-    monitor.training_report["in_sample"] = report.in_sample
+    monitor.training_report = report.to_dict()
     return monitor, report
+
+
+def layouts_read(kind: str, preset: str, layout: str | Sequence[str] | None, reference: Any) -> tuple[str, ...]:
+    """The feature layouts a fit of ``kind`` reads: the training set computes only these."""
+    from vprfuse.integrity.selection import AUTO_LAYOUTS, PAPER_MLP
+
+    if kind == "svm":
+        return ("svm",)
+    if kind == "threshold":
+        return ("distance",)
+    if kind in ("np", "nr"):
+        return ("distance",) if reference is None else tuple(dict.fromkeys(("distance", reference.layout)))
+    if layout is None:
+        return (PAPER_MLP["layout"],) if preset == "paper" else AUTO_LAYOUTS
+    # names that are no MLP layout are not computed: fit_mlp refuses them by name
+    return tuple(name for name in _as_tuple(layout) if name in AUTO_LAYOUTS)
 
 
 def _fit_baseline(ts: TrainingSet, kind: str, reference: Any) -> tuple[Any, TrainingReport]:

@@ -344,7 +344,7 @@ def cmd_extract(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from vprfuse.fileio import atomic_file
-    from vprfuse.integrity.training import train_monitor, training_set
+    from vprfuse.integrity.training import layouts_read, train_monitor, training_set
 
     out = _check_out_file(args, "monitor")
     tols, envs = args.tolerance or [], args.env or []
@@ -364,7 +364,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         if not tol:
             raise ConfigError(f"--tolerance is required for pair {ref} {qry} (the traverses do not record one)")
         pairs.append((r, q, _check_tolerance(tol, f"{qry}: metadata 'tolerance_m'")))
-    ts = training_set(pairs, envs or None, progress=True)
+    ts = training_set(pairs, envs or None, layouts_read(args.kind, args.preset, layouts, None), progress=True)
     monitor, report = train_monitor(
         ts,
         kind=args.kind,
