@@ -359,3 +359,21 @@ def test_train_auto_selects_reports_candidates_and_baselines_are_checked(extract
     errors = [ln for ln in p.stderr.splitlines() if ln.startswith("vprfuse: error:")]
     assert p.returncode == 2 and len(errors) == 1 and "0 out" in errors[0] and "Traceback" not in p.stderr
     assert not (tmp_path / "one.npz").exists()
+
+
+def test_allow_unrecorded_monitor_reaches_smooth_and_compare(extracted, monitor, tmp_path):
+    from vprfuse.integrity.monitor import load_monitor
+
+    bare = load_monitor(monitor)
+    bare.training_context = {}  # as a monitor file from before the descriptor was recorded
+    bare_path = bare.save(tmp_path / "bare.npz")
+    for cmd in ("smooth", "compare"):
+        args = [
+            cmd,
+            *_pair(extracted["ref"], extracted["qry"], bare_path),
+            "--policies" if cmd == "compare" else "--policy",
+        ]
+        args += ["gated"]
+        refused = _run([*args, "--out", str(tmp_path / f"{cmd}-refused")])
+        assert refused.returncode == 2 and "no record of the descriptor" in refused.stderr, refused.stderr
+        assert main([*args, "--out", str(tmp_path / f"{cmd}-ok"), "--allow-unrecorded-monitor"]) == 0

@@ -291,7 +291,6 @@ def _whitening_source(args: argparse.Namespace):
 
 
 def cmd_extract(args: argparse.Namespace) -> int:
-    from vprfuse.fileio import atomic_file
     from vprfuse.fusion.app.outputs import check_new_output
 
     if not args.out and not args.images_out:
@@ -335,15 +334,13 @@ def cmd_extract(args: argparse.Namespace) -> int:
         tr = whiten(tr, like=whiten_ref, dim=args.whiten or None)
     if args.tolerance:
         tr.metadata["tolerance_m"] = float(args.tolerance)
-    with atomic_file(out) as tmp:  # a pid-named temporary that a later run can sweep
-        tr.save(tmp)
+    tr.save(out)  # atomic: a pid-named temporary that a later run can sweep, then one rename
     d = "none" if tr.descriptors is None else f"{tr.descriptors.shape[1]}-d {tr.metadata.get('descriptor', '')}"
     print(f"wrote {out}: {len(tr)} frames, descriptors {d}, ground truth {'yes' if tr.gt_xyyaw is not None else 'no'}")
     return 0
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from vprfuse.fileio import atomic_file
     from vprfuse.integrity.training import layouts_read, train_monitor, training_set
 
     out = _check_out_file(args, "monitor")
@@ -377,8 +374,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         calibration=args.calibration,
         seed=args.seed,
     )
-    with atomic_file(out) as tmp:  # a pid-named temporary that a later run can sweep
-        monitor.save(tmp)
+    out.parent.mkdir(parents=True, exist_ok=True)  # Monitor.save writes only into an existing folder
+    monitor.save(out)  # atomic: a pid-named temporary that a later run can sweep, then one rename
     print(report)
     print(f"wrote {out}")
     return 0
@@ -433,7 +430,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
     ref = _load_traverse(args.reference, args, "reference")
     qry = _load_traverse(args.query, args, "query")
     tolerance = _tolerance(args, qry, ref)
-    comp = compare_pair(ref, qry, _monitors(args), tolerance, policies, modes=(args.mode,), progress=True)[args.mode]
+    allow = args.allow_unrecorded_monitor
+    comp = compare_pair(
+        ref, qry, _monitors(args), tolerance, policies, modes=(args.mode,), progress=True, allow_unrecorded=allow
+    )[args.mode]
     write_comparison(args.out, comp, force=args.force, extra={"policies": policies, "mode": args.mode})
     _write_out_bag(args, comp.obs, {p: r.estimate for p, r in comp.results.items()})
     print(comp.markdown())

@@ -244,14 +244,14 @@ def run_experiments(
     lengths = (5.0, 10.0, 25.0) if quick else (5.0, 10.0, 25.0, 50.0)
     e1 = experiment_1(esets, methods, slice_lengths_m=lengths, iterations=iterations, seed=seed)
     e2 = experiment_2(esets, methods)
-    e1_md = format_markdown(exp1_table(e1, by="aggregate"))
-    e2_md = format_markdown(exp2_table(e2, which="both", by="aggregate"))
-    _log("\n### Experiment 1 (goal-zone missions, all sets and lengths)\n\n" + e1_md)
-    _log("\n### Experiment 2 (History-of-Queries, 1.5 m)\n\n" + e2_md)
     results = {
         "experiment_1": exp1_table(e1, by="aggregate"),
         "experiment_2": exp2_table(e2, which="both", by="aggregate"),
     }
+    e1_md = format_markdown(results["experiment_1"])
+    e2_md = format_markdown(results["experiment_2"])
+    _log("\n### Experiment 1 (goal-zone missions, all sets and lengths)\n\n" + e1_md)
+    _log("\n### Experiment 2 (History-of-Queries, 1.5 m)\n\n" + e2_md)
     return results, e1_md, e2_md
 
 

@@ -38,14 +38,16 @@ from pathlib import Path
 from typing import Any
 
 from vprfuse.errors import ConfigError, VprfuseError
+from vprfuse.fusion.app.configfile import SCHEMA
+from vprfuse.fusion.app.inputs import BASELINE_KINDS
 
 __all__ = ["InputSpec", "PairSpec", "SweepManifest", "load_manifest"]
 
-_EXTRACT_KEYS = {"descriptor", "rate_hz", "max_speed", "max_yaw_rate", "allow_partial"}
+_EXTRACT_KEYS = set(SCHEMA["extract"])
 _TOP_KEYS = {"policies", "modes", "monitor", "baselines", "tolerance", "topics", "pairs"} | _EXTRACT_KEYS
 _PAIR_KEYS = {"name", "reference", "query", "monitor", "baselines", "tolerance", "topics"} | _EXTRACT_KEYS
-_TOPIC_KEYS = ("image", "odom", "gt", "descriptor")
-_BASELINES = ("svm", "np", "nr")
+_TOPIC_KEYS = tuple(SCHEMA["topics"])
+_BASELINES = tuple(BASELINE_KINDS)
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
 
 

@@ -447,21 +447,13 @@ def _write_outputs(out: Path, m: SweepManifest, rows: list[dict[str, Any]]) -> N
 
     write_csv(out / "results.csv", {c: [r[c] for r in rows] for c in SWEEP_COLUMNS})
     names = [p.name for p in m.pairs]
-    mean = {
-        mode: np.array(
-            [[_value(rows, pair, p, mode) for pair in names] for p in m.policies],
-        )
-        for mode in m.modes
-    }
+    value = {(r["pair"], r["policy"], r["mode"]): r["along_track_mean_m"] for r in rows}
+    mean = {mode: np.array([[value[(pair, p, mode)] for pair in names] for p in m.policies]) for mode in m.modes}
     failed = {r["pair"] for r in rows if r["status"] == "error"}
     labels = [f"{n} (failed)" if n in failed else n for n in names]
     plots.plot_heatmap(out / "heatmap.png", mean, list(m.policies), labels)
     with atomic_file(out / "summary.md") as tmp:
         tmp.write_text(_summary(m, rows, mean))
-
-
-def _value(rows: list[dict[str, Any]], pair: str, policy: str, mode: str, col: str = "along_track_mean_m") -> float:
-    return next(r[col] for r in rows if r["pair"] == pair and r["policy"] == policy and r["mode"] == mode)
 
 
 def _summary(m: SweepManifest, rows: list[dict[str, Any]], mean: Mapping[str, np.ndarray]) -> str:

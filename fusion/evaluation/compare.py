@@ -139,6 +139,7 @@ def compare_pair(
     modes: Sequence[str] = ("smooth",),
     progress: bool = False,
     workers: int | None = None,
+    allow_unrecorded: bool = False,
 ) -> dict[str, Comparison]:
     """Match a query against a reference once, then :func:`compare` the policies in each mode.
 
@@ -157,6 +158,8 @@ def compare_pair(
     modes : sequence of {"smooth", "causal"}
     workers : int, optional
         Matching threads (default: every CPU this process may use); the result does not depend on it.
+    allow_unrecorded : bool
+        Accept monitors that carry no record of their training descriptor (see :func:`vprfuse.fusion.observe`).
 
     Returns
     -------
@@ -170,7 +173,9 @@ def compare_pair(
     """
     if reference.gt_xyyaw is None:
         raise DataError(f"{reference.source}: the reference has no ground-truth poses; extract it with --gt-topic")
-    obs = observe(reference, query, monitors, tolerance_m, progress=progress, workers=workers)
+    obs = observe(
+        reference, query, monitors, tolerance_m, progress=progress, workers=workers, allow_unrecorded=allow_unrecorded
+    )
     out = {}
     for mode in modes:
         names = policy_set("compare", mode) if policies is None else tuple(policies)

@@ -135,9 +135,9 @@ def synthetic_route(
     from vprfuse.datasets.synthetic import make_pair
 
     if monitor is None:
-        train = [_describe(make_pair(f"{preset}-train", c, seed=seed + 100), descriptor) for c in ("normal", "adverse")]
+        train = [make_pair(f"{preset}-train", c, seed=seed + 100, descriptor=descriptor) for c in ("normal", "adverse")]
         monitor = train_route_monitor(train, epochs=epochs)
-    pair = _describe(make_pair(preset, condition, seed=seed, length_m=length_m), descriptor)
+    pair = make_pair(preset, condition, seed=seed, length_m=length_m, descriptor=descriptor)
     return _observe(pair, monitor, candidates, {"length_m": float(length_m)})
 
 
