@@ -32,7 +32,13 @@ from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.factors import log
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.policies import Policy
-from vprfuse.fusion.core.problem import GraphProblem, build_problem, dead_reckoning, not_localized
+from vprfuse.fusion.core.problem import (
+    GraphProblem,
+    build_problem,
+    dead_reckoning,
+    first_per_spacing,
+    not_localized,
+)
 
 __all__ = ["localize_graph", "solve_problem"]
 
@@ -165,8 +171,6 @@ def _forward_start(pb: GraphProblem) -> np.ndarray:
     pol, obs = pb.policy, pb.obs
     weighting = "inflate" if pol.weighting == "mixture" else pol.weighting
     fwd_pol = replace(pol, solver="lm", kernel="cauchy", weighting=weighting)
-    odo = obs.odometer_m[pb.fix_frames]
     spacing = max(pb.config.graph.warm_start_fix_spacing_m, 1e-9)
-    _, first = np.unique(np.floor(odo / spacing), return_index=True)
-    fwd_pb = replace(pb, policy=fwd_pol, fix_frames=pb.fix_frames[np.union1d(first, [0])])
+    fwd_pb = replace(pb, policy=fwd_pol, fix_frames=first_per_spacing(pb.fix_frames, obs.odometer_m, spacing))
     return solve_causal(fwd_pb, "cauchy", False)[0][pb.f0 :]

@@ -150,6 +150,20 @@ class Policy:
             return "causal"  # causal by construction: it uses no more data than smoothing may
         raise ConfigError(f"policy {self.name!r} runs in smooth mode only; it has no causal form")
 
+    def probability(self, obs: VPRObservations) -> np.ndarray | None:
+        """The monitor's probability per frame, shape (N,), where this policy reads it; None where it does not.
+
+        Raises
+        ------
+        DataError
+            The policy reads the probability and ``obs`` has none.
+        """
+        if not self.needs_probability:
+            return None
+        if obs.probability is None:
+            raise DataError(f"policy {self.name!r}: observations have no 'probability' (the monitor's P(in tol))")
+        return obs.probability
+
     def fix_mask(self, obs: VPRObservations) -> np.ndarray:
         """Frames whose VPR fix this policy uses, shape (N,) bool.
 
@@ -159,8 +173,7 @@ class Policy:
             The policy's gate has no verdicts in ``obs``, or a ``soft`` policy finds no probability.
         """
         n = len(obs)
-        if self.needs_probability and obs.probability is None:
-            raise DataError(f"policy {self.name!r}: observations have no 'probability' (the monitor's P(in tol))")
+        self.probability(obs)
         if self.gate is None:
             return np.ones(n, dtype=bool)
         if self.gate not in obs.verdicts:

@@ -13,7 +13,15 @@ from vprfuse.fusion.core.noise import cumulative_covariance, step_covariance
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.policies import Policy
 
-__all__ = ["GraphProblem", "build_problem", "dead_reckoning", "not_localized", "problem_from_fixes", "responsibility"]
+__all__ = [
+    "GraphProblem",
+    "build_problem",
+    "dead_reckoning",
+    "first_per_spacing",
+    "not_localized",
+    "problem_from_fixes",
+    "responsibility",
+]
 
 
 @dataclass
@@ -56,8 +64,7 @@ def build_problem(obs: VPRObservations, policy: Policy, config: LocalizerConfig)
     if len(anchor) == 0:
         return None
     f0 = int(anchor[0])
-    fixes = np.flatnonzero(mask)
-    fixes = fixes[fixes >= f0]
+    fixes = np.flatnonzero(mask)  # problem_from_fixes keeps those from f0 on
     sigma = policy.fix_sigma_m(obs, sigma_m, config.graph.soft_min_probability)
     return problem_from_fixes(obs, policy, config, fixes, sigma, f0)
 
@@ -87,6 +94,14 @@ def problem_from_fixes(
         sigma_m=config.fix_sigma(obs),
         odom_noise=source,
     )
+
+
+def first_per_spacing(frames: np.ndarray, odometer_m: np.ndarray, spacing_m: float) -> np.ndarray:
+    """``frames`` (ascending) thinned to the first in each ``spacing_m`` of odometry; ``odometer_m`` (N,) m."""
+    if len(frames) == 0:
+        return frames
+    _, first = np.unique(np.floor(odometer_m[frames] / spacing_m), return_index=True)
+    return frames[np.sort(first)]  # the odometer never decreases, so the first frame is always kept
 
 
 def not_localized(obs: VPRObservations, policy: str, mode: str, info: dict[str, Any]) -> Estimate:

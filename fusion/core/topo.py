@@ -52,7 +52,6 @@ __all__ = [
     "pose_at",
     "route_grid",
     "run_topo",
-    "topo_probability",
 ]
 
 
@@ -453,15 +452,6 @@ def pose_at(obs: VPRObservations, s_m: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return np.column_stack([x, y, yaw]), idx
 
 
-def topo_probability(obs: VPRObservations, policy: Policy) -> np.ndarray | None:
-    """The monitor's probability where ``policy`` reads it (``weighting="mixture"``), else None."""
-    if not policy.needs_probability:
-        return None
-    if obs.probability is None:
-        raise DataError(f"policy {policy.name!r}: observations have no 'probability' (the monitor's P(in tol))")
-    return obs.probability
-
-
 def localize_topo(obs: VPRObservations, policy: Policy, mode: str, config: LocalizerConfig) -> Estimate:
     """Localize one query traverse with the topometric filter (``causal``) or smoother (``smooth``).
 
@@ -474,7 +464,7 @@ def localize_topo(obs: VPRObservations, policy: Policy, mode: str, config: Local
     """
     cfg = config.topo
     t0 = time.perf_counter()
-    res = run_topo(obs, topo_probability(obs, policy), mode, cfg)
+    res = run_topo(obs, policy.probability(obs), mode, cfg)
     xyyaw, ref_index = pose_at(obs, res.s_m)
     ok = res.confidence >= cfg.localized_confidence
     localized = np.zeros(len(obs), dtype=bool)

@@ -26,8 +26,8 @@ from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.graph import solve_problem
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.policies import Policy
-from vprfuse.fusion.core.problem import not_localized, problem_from_fixes
-from vprfuse.fusion.core.topo import pose_at, run_topo, topo_probability
+from vprfuse.fusion.core.problem import first_per_spacing, not_localized, problem_from_fixes
+from vprfuse.fusion.core.topo import pose_at, run_topo
 
 __all__ = ["localize_topo_graph", "segment_starts", "topo_fix_frames"]
 
@@ -35,11 +35,7 @@ __all__ = ["localize_topo_graph", "segment_starts", "topo_fix_frames"]
 def topo_fix_frames(confidence: np.ndarray, odometer_m: np.ndarray, min_confidence: float, spacing_m: float):
     """Frames (ascending) whose confidence reaches ``min_confidence``, at most one (the first) per ``spacing_m`` of
     odometry."""
-    ok = np.flatnonzero(confidence >= min_confidence)
-    if len(ok) == 0:
-        return ok
-    _, first = np.unique(np.floor(odometer_m[ok] / spacing_m), return_index=True)
-    return ok[np.sort(first)]
+    return first_per_spacing(np.flatnonzero(confidence >= min_confidence), odometer_m, spacing_m)
 
 
 def segment_starts(fixes: np.ndarray, poses: np.ndarray, odom_xyyaw: np.ndarray, tolerance_m: float) -> np.ndarray:
@@ -67,7 +63,7 @@ def localize_topo_graph(obs: VPRObservations, policy: Policy, mode: str, config:
     """
     t0 = time.perf_counter()
     cfg = config.topo
-    res = run_topo(obs, topo_probability(obs, policy), mode, cfg)
+    res = run_topo(obs, policy.probability(obs), mode, cfg)
     poses, _ = pose_at(obs, res.s_m)
     spacing = cfg.fix_spacing_m if cfg.fix_spacing_m is not None else obs.tolerance_m
     fixes = topo_fix_frames(res.confidence, obs.odometer_m, cfg.fix_confidence, spacing)
