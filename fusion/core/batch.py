@@ -134,17 +134,27 @@ class Objective:
     evaluate: Callable[[gtsam.Values], float]
 
 
-def objective(pb: GraphProblem) -> Objective:
-    """The :class:`Objective` of ``pb.policy`` on ``pb``."""
+def _fix_r2(pb: GraphProblem, values: gtsam.Values) -> np.ndarray:
+    """Squared distance of each fix frame's position in ``values`` to its VPR match, m^2, shape (F,)."""
+    pos = extract_poses(values, len(pb.obs) - pb.f0)[pb.fix_frames - pb.f0, :2]
+    return np.sum((pos - pb.obs.match_xyyaw[pb.fix_frames, :2]) ** 2, axis=1)
+
+
+def _fix_probability(pb: GraphProblem) -> np.ndarray:
+    """The monitor's probability of each fix, clipped below as the mixture reads it, shape (F,)."""
+    assert pb.obs.probability is not None
+    return np.clip(pb.obs.probability[pb.fix_frames], pb.config.graph.soft_min_probability, 1.0)
+
+
+def objective(pb: GraphProblem, base: gtsam.NonlinearFactorGraph | None = None) -> Objective:
+    """The :class:`Objective` of ``pb.policy`` on ``pb``; ``base``: its odometry graph where the caller has built it."""
     obs, cfg, pol = pb.obs, pb.config.graph, pb.policy
-    base = odometry_graph(obs.odom_xyyaw, pb.q, pb.f0, obs.match_xyyaw[pb.f0], cfg)
+    if base is None:
+        base = odometry_graph(obs.odom_xyyaw, pb.q, pb.f0, obs.match_xyyaw[pb.f0], cfg)
     sig = pb.fix_sigma[pb.fix_frames]
-    match_xy = obs.match_xyyaw[pb.fix_frames, :2]
-    n_var = len(obs) - pb.f0
 
     def fix_r2(values: gtsam.Values) -> np.ndarray:
-        pos = extract_poses(values, n_var)[pb.fix_frames - pb.f0, :2]
-        return np.sum((pos - match_xy) ** 2, axis=1)
+        return _fix_r2(pb, values)
 
     if pol.solver == "gnc":
         thr = 0.5 * float(_chi2.ppf(cfg.gnc_inlier_probability, df=2))
@@ -154,8 +164,7 @@ def objective(pb: GraphProblem) -> Objective:
 
         return Objective("tls", tls)
     if pol.weighting == "mixture":
-        assert obs.probability is not None
-        p = np.clip(obs.probability[pb.fix_frames], cfg.soft_min_probability, 1.0)
+        p = _fix_probability(pb)
         s_in2, s_out2 = pb.sigma_m**2, cfg.mixture_outlier_sigma_m**2
 
         def nll(values: gtsam.Values) -> float:
@@ -194,7 +203,7 @@ def solve_batch(
     sig = pb.fix_sigma[pb.fix_frames]
     start = values_from(init_poses, pb.f0)
     values = start
-    cost = objective(pb)
+    cost = objective(pb, base)  # the same odometry factors, not built a second time
     info["build_s"] = time.perf_counter() - t0
     iters: list[int] = []
     t0 = time.perf_counter()
@@ -231,13 +240,10 @@ def solve_batch(
         info["gnc_outliers"] = int(np.sum(w[n_known:] < 0.5))
     elif pol.weighting == "mixture":
         # Generalised EM: M-step = LM with sigma / sqrt(w); E-step = responsibilities at the new solution.
-        assert obs.probability is not None
-        p_fix = np.clip(obs.probability[pb.fix_frames], cfg.soft_min_probability, 1.0)
-        match_xy = obs.match_xyyaw[pb.fix_frames, :2]
+        p_fix = _fix_probability(pb)
 
         def weights_at(v: gtsam.Values) -> np.ndarray:
-            pos = extract_poses(v, n_var)[pb.fix_frames - pb.f0, :2]
-            r2 = np.sum((pos - match_xy) ** 2, axis=1)
+            r2 = _fix_r2(pb, v)
             return responsibility(r2, p_fix, np.full(len(r2), pb.sigma_m**2), cfg.mixture_outlier_sigma_m**2)
 
         if warm:
