@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import os
 import re
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -33,7 +32,7 @@ import numpy as np
 
 from vprfuse.datasets.bags import ODOMETRY, PATH, POSE_STAMPED, open_writer, seconds_to_ns
 from vprfuse.errors import ConfigError
-from vprfuse.fileio import atomic_file, temp_prefix
+from vprfuse.fileio import atomic_file
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 
 __all__ = ["BAG_SUFFIXES", "UNKNOWN_VARIANCE", "check_result_bag_path", "ros_name", "write_result_bag"]
@@ -168,8 +167,8 @@ def write_result_bag(
             _write(w, obs, estimates, stamps)
         return p
     # ROS2: rosbags writes a bag folder; keep only its MCAP file, which carries schemas and channels itself
-    with atomic_file(p) as tmp_file, tempfile.TemporaryDirectory(prefix=temp_prefix(p.name), dir=p.parent) as d:
-        folder = Path(d) / "bag"
+    with atomic_file(p) as tmp_file:
+        folder = tmp_file.parent / "bag"  # atomic_file's private folder: removed with it, swept after a crash
         with open_writer(folder, fmt) as w:
             _write(w, obs, estimates, stamps)
         (mcap,) = folder.glob("*.mcap")
