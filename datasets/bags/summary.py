@@ -208,19 +208,15 @@ def inspect(path: str | os.PathLike[str], allow_partial: bool = False) -> BagInf
     """
     with open_bag(path) as bag:
         reader = bag.reader
-        first: dict[str, int] = {}
-        last: dict[str, int] = {}
-        counts: dict[str, int] = {}
         stream = MessageStream(bag, list(reader.connections), allow_partial=allow_partial, deserialize=False)
-        for m in stream:
-            first.setdefault(m.topic, m.recv_ns)
-            last[m.topic] = m.recv_ns
-            counts[m.topic] = counts.get(m.topic, 0) + 1
+        for _ in stream:  # the stream keeps every topic's receive times, in order
+            pass
         expected = expected_counts(bag)
         topics: dict[str, TopicInfo] = {}
         for name, info in sorted(reader.topics.items()):
-            n = counts.get(name, 0)
-            t0, t1 = first.get(name), last.get(name)
+            recv = stream.recv_ns.get(name, [])
+            n = len(recv)
+            t0, t1 = (recv[0], recv[-1]) if recv else (None, None)
             rate = (n - 1) / ((t1 - t0) / 1e9) if n >= 2 and t1 > t0 else None
             topics[name] = TopicInfo(
                 name=name,
@@ -231,9 +227,10 @@ def inspect(path: str | os.PathLike[str], allow_partial: bool = False) -> BagInf
                 last_s=None if t1 is None else t1 / 1e9,
                 expected=expected[name].count if name in expected else None,
             )
-        total = sum(counts.values())
-        start = min(first.values()) if first else 0
-        end = max(last.values()) if last else 0
+        read = [v for v in stream.recv_ns.values() if v]
+        total = sum(stream.counts.values())
+        start = min(v[0] for v in read) if read else 0
+        end = max(v[-1] for v in read) if read else 0
         return BagInfo(
             path=bag.path,
             storage=bag.storage,

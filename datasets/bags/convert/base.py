@@ -83,6 +83,12 @@ def pose_values(pose: Any) -> tuple[float, ...]:
     return (float(p.x), float(p.y), float(q.x), float(q.y), float(q.z), float(q.w))
 
 
+def read_pose_with_covariance(msg: Any) -> PoseReading:
+    """Position, orientation and pose covariance of a message holding ``pose.pose`` and ``pose.covariance``
+    (``nav_msgs/Odometry``, ``geometry_msgs/PoseWithCovarianceStamped``)."""
+    return PoseReading(pose_values(msg.pose.pose), np.asarray(msg.pose.covariance, dtype=np.float64))
+
+
 def planar_covariance(cov36: np.ndarray) -> np.ndarray:
     """The (x, y, yaw) block of stacked row-major 6x6 covariances, shape (N, 3, 3) (m², m·rad, rad²)."""
     c = np.asarray(cov36, dtype=np.float64).reshape(-1, 6, 6)
