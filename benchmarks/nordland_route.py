@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     header = "| odometry | mode | " + " | ".join(policies) + " |"
     lines = [header, "|" + "---|" * (len(policies) + 2)]
     events: list[str] = []
-    worse: list[str] = []
+    worse: dict[str, list[str]] = {}
     logs = {}
     for odometry in ("default", "better"):
         obs = nordland_route(odometry, monitor=monitor, n_places=n_places, start=n_places)
@@ -98,15 +98,19 @@ def main(argv: list[str] | None = None) -> int:
                 ev = r.estimate.info.get("solver_events", [])
                 events += [f"{odometry} {mode} {p}: {e['stage']}: {e['error']} -> {e['action']}" for e in ev]
                 cells.append(_cell(r.metrics, bool(ev)))
-                means.setdefault(p, {})[r.estimate.mode] = r.metrics["along_track_mean_m"]
+                for metric in ("along_track_mean_m", "ape_rmse_m"):
+                    means.setdefault((metric, p), {})[r.estimate.mode] = r.metrics[metric]
             lines.append(f"| {odometry} | {mode} | " + " | ".join(cells) + " |")
-        for p, m in means.items():
+        for (metric, p), m in means.items():
             if "causal" in m and "smooth" in m and m["smooth"] > m["causal"]:
-                worse.append(f"{odometry} {p}: smooth {m['smooth']:.1f} m > causal {m['causal']:.1f} m")
+                worse.setdefault(metric, []).append(
+                    f"{odometry} {p}: smooth {m['smooth']:.1f} m > causal {m['causal']:.1f} m"
+                )
     print("\nAlong-track error, mean / max (m):\n")
     print("\n".join(lines))
     print(f"\nsolver recoveries ({len(events)}):" + "".join(f"\n  {e}" for e in events))
-    print("smooth worse than causal (along-track mean): " + ("; ".join(worse) if worse else "none"))
+    for metric, label in (("along_track_mean_m", "along-track mean"), ("ape_rmse_m", "2-D APE RMSE")):
+        print(f"smooth worse than causal ({label}): " + ("; ".join(worse.get(metric, [])) or "none"))
     if args.kidnap:
         obs = logs["default"]
         route_m = float(obs.odometer_m[-1])

@@ -90,6 +90,26 @@ def test_measurement_model_puts_the_monitor_probability_on_the_best_match() -> N
     np.testing.assert_allclose(ratios / ratios[:, :1], expected, rtol=1e-4)
 
 
+def test_an_unverified_probability_leaves_the_image_alone() -> None:
+    """Two look-alike places: the image points at both alike. A mid-high p on a match the monitor rejects must not
+    break that tie (it did before verification gated the probability); an accepted match's p does."""
+    n_ref = 40
+    ref_s = np.arange(n_ref, dtype=np.float64)
+    d = np.full((2, n_ref), 0.8)
+    d[:, 5] = d[:, 30] = 0.2  # place 5 and its copy 30, equally close
+    d[:, 30] += 1e-4  # place 5 is the best match by a hair
+    idx = np.argsort(d, axis=1, kind="stable")
+    cand = MatchCandidates(idx, np.take_along_axis(d, idx, 1), np.median(d, axis=1))
+    p = np.array([0.8, 0.8])
+    verified = np.array([False, True])
+    ratios, _ = measurement_ratios(cand, ref_s, 1.5, 0.5, p, 0.2, verified=verified)
+    plain, _ = measurement_ratios(cand, ref_s, 1.5, 0.5, None, 0.2)
+    at = {int(j): k for k, j in enumerate(idx[0])}
+    np.testing.assert_allclose(ratios[0], plain[0], rtol=1e-5)  # rejected: the image's own likelihood
+    assert ratios[0, at[5]] / ratios[0, at[30]] < 1.01
+    assert ratios[1, at[5]] / ratios[1, at[30]] > 2.0  # accepted: the monitor's p goes to the best match
+
+
 def test_motion_moves_mass_and_its_backward_is_the_transpose() -> None:
     n = 200
     b = np.zeros(n)
@@ -184,6 +204,8 @@ def test_missing_candidates_and_bad_settings(route: VPRObservations) -> None:
         localize(VPRObservations(**{**route.__dict__, "probability": None}), "topo")
     with pytest.raises(ConfigError, match="weight_max"):
         localize(route, "topo", config=LocalizerConfig(topo=TopoConfig(weight_max=1.5)))
+    with pytest.raises(ConfigError, match="monitor_frames"):
+        localize(route, "topo", config=LocalizerConfig(topo=TopoConfig(monitor_frames="rejected")))
     bad = MatchCandidates(route.candidates.index[:5], route.candidates.distance[:5], route.candidates.row_median[:5])
     with pytest.raises(VprfuseError, match="candidates"):
         VPRObservations(**{**route.__dict__, "candidates": bad})

@@ -195,8 +195,12 @@ class TopoConfig:
         Probability that a frame's distance vector points at the place at all (else it says nothing).
     weight_min, weight_max : float
         The range the monitor's probability is clipped to before it replaces the best match's share of the
-        distance likelihood: no best match is ever fully trusted or fully ruled out (a monitor is rarely calibrated
-        off its training data).
+        distance likelihood (on the frames the monitor accepts): no best match is ever fully trusted or fully ruled
+        out (a monitor is rarely calibrated off its training data).
+    monitor_frames : {"accepted", "all"}
+        The frames whose monitor probability is read: ``"accepted"``, those whose match the monitor accepts (the
+        others keep the distance vector's own share); ``"all"``, every frame (misleads the filter where places
+        repeat: ``docs/topometric.md``).
     decorrelation_m : float or None
         Odometry over which the images count as one independent look at the scene: a frame's log-likelihood is scaled
         by ``min(1, step / decorrelation_m)``, so the evidence per metre does not depend on the frame rate; None: two
@@ -222,6 +226,7 @@ class TopoConfig:
     weight: float = 0.5
     weight_min: float = 0.05
     weight_max: float = 0.95
+    monitor_frames: str = "accepted"
     decorrelation_m: float | None = None
     motion_sigma0_m: float = 0.02
     motion_sigma_per_sqrt_m: float = 0.05
@@ -253,6 +258,10 @@ class TopoConfig:
             v = getattr(self, name)
             if not (0.0 < v < 1.0) and not (name.endswith("confidence") and v == 1.0):
                 raise ConfigError(f"config: topo field '{name}' must lie in (0, 1), got {v}")
+        if self.monitor_frames not in ("accepted", "all"):
+            raise ConfigError(
+                f"config: topo field 'monitor_frames' must be 'accepted' or 'all', got {self.monitor_frames!r}"
+            )
         if self.weight_min > self.weight_max:
             raise ConfigError(
                 f"config: topo field 'weight_min' {self.weight_min} exceeds 'weight_max' {self.weight_max}"

@@ -164,6 +164,18 @@ class Policy:
             raise DataError(f"policy {self.name!r}: observations have no 'probability' (the monitor's P(in tol))")
         return obs.probability
 
+    def verified(self, obs: VPRObservations) -> np.ndarray | None:
+        """Frames whose match the monitor accepts, shape (N,) bool; None where this policy does not read it.
+
+        The ``"monitor"`` gate's verdicts where ``obs`` has them, else ``probability >= 0.5``.
+        """
+        p = self.probability(obs)
+        if p is None:
+            return None
+        if "monitor" in obs.verdicts:
+            return np.asarray(obs.verdicts["monitor"], dtype=bool).copy()
+        return p >= 0.5
+
     def fix_mask(self, obs: VPRObservations) -> np.ndarray:
         """Frames whose VPR fix this policy uses, shape (N,) bool.
 
@@ -191,13 +203,8 @@ class Policy:
         trajectory: frames before the first trusted fix are reported as not localized.
         """
         mask = self.fix_mask(obs)
-        if self.needs_probability:
-            assert obs.probability is not None
-            trusted = obs.probability >= 0.5
-            if "monitor" in obs.verdicts:
-                trusted = obs.verdicts["monitor"]
-            mask = mask & trusted
-        return mask
+        trusted = self.verified(obs)
+        return mask if trusted is None else mask & trusted
 
     def fix_sigma_m(self, obs: VPRObservations, sigma_m: float, min_probability: float) -> np.ndarray:
         """Per-frame fix standard deviation before any iterative reweighting, shape (N,), metres.
@@ -313,7 +320,7 @@ def _registry() -> list[Policy]:
             backend="topo",
             weighting="mixture",
             sets=both | stress | long,
-            description="Bayes filter / forward-backward over the route's arc length; monitor's p weights each frame",
+            description="Bayes filter / forward-backward over the route's arc length; monitor's p on accepted matches",
         ),
         Policy(
             "topo:vpr",

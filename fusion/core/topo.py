@@ -11,9 +11,10 @@ arc length ``s`` on a uniform grid of cells (:class:`RouteGrid`); the belief is 
   wrong), which lets the filter recover from a kidnap;
 * **measurement**: the frame's whole distance vector, through its ``K`` nearest references
   (:class:`~vprfuse.fusion.core.observations.MatchCandidates`), turned into a pointing distribution over the
-  references whose share near the best match is the monitor's calibrated probability, mixed with "the image says
-  nothing"; see :func:`measurement_ratios` for the model and its derivation. Frames closer than the decorrelation
-  length count as one look (their log-likelihoods are scaled down);
+  references whose share near the best match is the monitor's calibrated probability where the monitor accepts the
+  match (the image's own share elsewhere), mixed with "the image says nothing"; see :func:`measurement_ratios` for
+  the model and its derivation. Frames closer than the decorrelation length count as one look (their
+  log-likelihoods are scaled down);
 * **start**: uniform over the route (global localization: no initial guess).
 
 ``causal`` is the forward filter; ``smooth`` the forward-backward marginals, with the forward beliefs kept at
@@ -117,6 +118,7 @@ def measurement_ratios(
     probability: np.ndarray | None,
     temperature_scale: float,
     p_range: tuple[float, float] = (0.05, 0.95),
+    verified: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """Per-frame likelihood ratios of the candidate references against a non-candidate one, shape (N, K).
 
@@ -127,8 +129,13 @@ def measurement_ratios(
 
     The monitor's calibrated probability ``p`` (clipped to ``p_range``) is the probability that the true place lies
     within one tolerance of the best match: the pointing distribution's own mass there, ``pi(N)``, is replaced by
-    ``p`` (``pi_j p / pi(N)`` inside, ``pi_j (1 - p) / (1 - pi(N))`` outside), so a doubted best match loses its
-    weight while the rest of the distance vector still counts. Without a monitor, ``pi`` is used as it is.
+    ``p`` (``pi_j p / pi(N)`` inside, ``pi_j (1 - p) / (1 - pi(N))`` outside), while the rest of the distance vector
+    still counts. Without a monitor, ``pi`` is used as it is.
+
+    ``verified`` (N,) bool: the frames whose match the monitor accepts; only their ``p`` replaces ``pi(N)``, the
+    other frames keep ``pi``. Below the monitor's operating threshold its probability is not calibrated where places
+    repeat (look-alikes get a mid-high ``p`` whichever of them is the true one), and read frame after frame it pulls
+    the belief onto one look-alike; the threshold is where the monitor's precision was set.
 
     The frame then either points at the place (probability ``weight``) or carries no information (a changed or
     aliased scene): ``L_j = weight pi'_j + (1 - weight) / n_ref``. Only ratios between places matter, so the ratio
@@ -160,6 +167,8 @@ def measurement_ratios(
         near = np.abs(s_c - s_c[:, :1]) <= np.float32(tolerance_m)
         mass = np.clip(np.einsum("ij,ij->i", pi, near, dtype=np.float64)[:, None], 1e-12, 1 - 1e-12)
         p = np.clip(np.asarray(probability, dtype=np.float64), *p_range)[:, None]
+        if verified is not None:
+            p = np.where(np.asarray(verified, dtype=bool)[:, None], p, mass)
         inside, outside = p / mass, (1.0 - p) / (1.0 - mass)
         factor = near * (inside - outside).astype(np.float32)
         factor += outside.astype(np.float32)
@@ -326,7 +335,12 @@ def _frame_stats(g: np.ndarray, grid: RouteGrid, moments: np.ndarray, half: int)
 
 
 def run_topo(
-    obs: VPRObservations, probability: np.ndarray | None, mode: str, config: TopoConfig, progress: bool = False
+    obs: VPRObservations,
+    probability: np.ndarray | None,
+    mode: str,
+    config: TopoConfig,
+    progress: bool = False,
+    verified: np.ndarray | None = None,
 ) -> TopoResult:
     """The forward filter (``causal``) or forward-backward marginals (``smooth``) over the route grid.
 
@@ -341,6 +355,9 @@ def run_topo(
     config : TopoConfig
     progress : bool
         tqdm bars over the passes.
+    verified : ndarray of bool, shape (N,), or None
+        The frames whose match the monitor accepts: with ``config.monitor_frames == "accepted"`` only their
+        ``probability`` is read; None: every frame's.
     """
     cand = obs.candidates
     if cand is None:
@@ -358,6 +375,7 @@ def run_topo(
         probability,
         config.temperature_scale,
         (config.weight_min, config.weight_max),
+        verified if config.monitor_frames == "accepted" else None,
     )
     # information per independent look: frames closer than the decorrelation length see the same scene
     steps = np.concatenate([[np.inf], np.hypot(*np.diff(obs.odom_xyyaw[:, :2], axis=0).T)])
@@ -464,7 +482,7 @@ def localize_topo(obs: VPRObservations, policy: Policy, mode: str, config: Local
     """
     cfg = config.topo
     t0 = time.perf_counter()
-    res = run_topo(obs, policy.probability(obs), mode, cfg)
+    res = run_topo(obs, policy.probability(obs), mode, cfg, verified=policy.verified(obs))
     xyyaw, ref_index = pose_at(obs, res.s_m)
     ok = res.confidence >= cfg.localized_confidence
     localized = np.zeros(len(obs), dtype=bool)

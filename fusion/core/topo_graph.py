@@ -63,7 +63,7 @@ def localize_topo_graph(obs: VPRObservations, policy: Policy, mode: str, config:
     """
     t0 = time.perf_counter()
     cfg = config.topo
-    res = run_topo(obs, policy.probability(obs), mode, cfg)
+    res = run_topo(obs, policy.probability(obs), mode, cfg, verified=policy.verified(obs))
     poses, _ = pose_at(obs, res.s_m)
     spacing = cfg.fix_spacing_m if cfg.fix_spacing_m is not None else obs.tolerance_m
     fixes = topo_fix_frames(res.confidence, obs.odometer_m, cfg.fix_confidence, spacing)
