@@ -602,6 +602,7 @@ def test_descriptors_computed_in_batches_match_describing_the_images(tmp_path, m
     got = bags.read_traverse(p, "/camera/image_raw", "/odom", gt_topic="/ground_truth/odom", descriptor="sad")
     assert got.images is None  # keep_images defaults to False with a descriptor
     assert got.metadata["descriptor"] == "sad"
+    assert got.metadata["descriptor_params"] == get_descriptor("sad").params  # provenance of what computed them
     want = get_descriptor("sad").compute(tr.images)
     assert got.descriptors.dtype == np.float32 and got.descriptors.shape == want.shape
     np.testing.assert_array_equal(got.descriptors, want)

@@ -296,6 +296,21 @@ def test_manifest_paths_are_relative_to_it_and_pairs_override(world):
     assert all(len(pickle.dumps(p)) < 2048 for p in m.pairs)  # a task carries paths and settings, not data
 
 
+def test_manifest_extraction_settings_follow_the_config_file_schema(world):
+    """A manifest's rate_hz / max_speed take the values a --config file's [extract] takes, no more, no fewer."""
+    base = (
+        'policies = ["ungated"]\nmonitor = "monitors/thr.npz"\ntolerance = 0.5\n{extra}\n'
+        '[topics]\nimage = "/camera/image_raw"\nodom = "/odom"\ngt = "/ground_truth/odom"\n'
+        '[[pairs]]\nreference = "office_reference.bag"\nquery = "office_normal_query.bag"\n'
+    )
+    path = world / "limits.toml"
+    path.write_text(base.format(extra="max_speed = inf\nmax_yaw_rate = inf"))  # inf: no limit, as in [extract]
+    assert load_manifest(path).pairs[0].reference.settings["max_speed"] == math.inf
+    path.write_text(base.format(extra="rate_hz = 2000.0"))
+    with pytest.raises(ConfigError, match=r"rate_hz.*at most 1000 Hz"):
+        load_manifest(path)
+
+
 def test_out_folder_of_someone_else_or_an_earlier_sweep(world, tmp_path):
     manifest = _manifest(
         world, "out", [("normal", "office_reference.bag", "office_normal_query.bag")], ["ungated"], ["smooth"]

@@ -400,6 +400,7 @@ def _assemble(bag: OpenBag, req: _Request, roles: dict[str, list[Any]], streams:
         "topics": {role: {"name": conns[0].topic, "type": conns[0].msgtype} for role, conns in roles.items()},
         "rate_hz": req.rate_hz,
         "descriptor": desc_name,
+        **({"descriptor_params": req.model.params} if req.model is not None else {}),
         "sampled_on": req.sample_role,
         "n_sampled": int(len(rows)),
         "n_dropped": int((~keep).sum()),

@@ -143,7 +143,6 @@ def _read_bag(
     compute_descriptors: bool = True,
 ):
     """Read a bag into a traverse with the topic flags / config; images become descriptors (HOG by default)."""
-    from vprfuse.datasets.descriptors import get_descriptor
     from vprfuse.fusion.app.inputs import bag_settings, read_bag
 
     cfg = _topics(args)
@@ -160,11 +159,8 @@ def _read_bag(
     if not compute_descriptors:
         settings["descriptor"] = None
         keep_images = bool(keep_images) if t.get("image") else keep_images
-    # an unknown name or a missing optional package (cnn) fails here, before the bag is read
-    model = get_descriptor(settings["descriptor"]) if settings["descriptor"] else None
+    # read_bag builds the descriptor (an unknown name or a missing optional package fails) before it opens the bag
     tr = _warnings_to_stderr(read_bag, path, settings, keep_images=keep_images, progress=True)
-    if model is not None:
-        tr.metadata["descriptor_params"] = model.params
     if tr.descriptors is not None:
         tr.metadata["descriptor_dim"] = int(tr.descriptors.shape[1])
     return tr

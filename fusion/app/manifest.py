@@ -243,10 +243,10 @@ def _check_bag(
     desc = settings["descriptor"]
     if desc is not None and desc not in descriptors:
         bad.add(f"{where}.descriptor", f"unknown descriptor {desc!r}; expected one of {', '.join(descriptors)}")
-    for key, what in (("rate_hz", "sampling rate in Hz"), ("max_speed", "m/s"), ("max_yaw_rate", "rad/s")):
-        v = settings[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-            bad.add(f"{where}.{key}", f"expected a positive number ({what}), got {v!r}")
+    for key in ("rate_hz", "max_speed", "max_yaw_rate"):  # the same checks as a --config file's [extract]
+        expected = SCHEMA["extract"][key](settings[key])
+        if expected:
+            bad.add(f"{where}.{key}", f"expected {expected}, got {settings[key]!r}")
     for k in ("image_topic", "odom_topic", "gt_topic", "descriptor_topic"):
         if settings[k] is not None and not isinstance(settings[k], str):
             bad.add(f"{where}.topics.{k.removesuffix('_topic')}", f"expected a topic name, got {settings[k]!r}")

@@ -106,7 +106,10 @@ def plot_error_cdf(
     ax.set_ylabel("fraction of localized frames")
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:  # no curve where no policy localized a frame
+        ax.legend(fontsize=7)
+    else:
+        ax.text(0.5, 0.5, "no localized frames", ha="center", va="center", transform=ax.transAxes)
     return _save(fig, path)
 
 
