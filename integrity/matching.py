@@ -31,7 +31,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from vprfuse.errors import ConfigError, DataError
+from vprfuse.errors import ConfigError, DataError, VprfuseError
 from vprfuse.integrity.features import (
     LAYOUTS,
     N_FEATURES,
@@ -44,6 +44,7 @@ from vprfuse.integrity.features import (
 __all__ = [
     "DEFAULT_MAX_ELEMENTS",
     "GroundTruth",
+    "MatchCandidates",
     "VPRMatches",
     "distance_matrix",
     "ground_truth",
@@ -82,6 +83,55 @@ class GroundTruth:
 
 
 @dataclass
+class MatchCandidates:
+    """The ``K`` nearest references of every query frame: a bounded, banded view of the whole distance vector.
+
+    Parameters
+    ----------
+    index : ndarray of int, shape (N, K)
+        Reference indices by ascending descriptor distance (column 0 is the best match).
+    distance : ndarray, shape (N, K)
+        Their distances (float32 is enough: only differences of about 1e-3 matter).
+    row_median : ndarray, shape (N,)
+        Median distance of each frame's whole distance vector (the background level of a row).
+    """
+
+    index: np.ndarray
+    distance: np.ndarray
+    row_median: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.index = np.asarray(self.index, dtype=np.int32)
+        self.distance = np.asarray(self.distance, dtype=np.float32)
+        self.row_median = np.asarray(self.row_median, dtype=np.float32)
+
+    @property
+    def k(self) -> int:
+        """Candidates per frame."""
+        return int(self.index.shape[1])
+
+    def subset(self, index: np.ndarray | slice) -> MatchCandidates:
+        """Rows ``index`` (frames)."""
+        return MatchCandidates(self.index[index], self.distance[index], self.row_median[index])
+
+    def validate(self, n: int, n_ref: int) -> None:
+        """Raise :class:`~vprfuse.errors.VprfuseError` unless the shapes fit ``n`` frames and ``n_ref`` references."""
+        if self.index.ndim != 2 or self.index.shape[0] != n or self.index.shape[1] < 1:
+            raise VprfuseError(
+                f"observations: field 'candidates.index' has shape {self.index.shape}, expected ({n}, K)"
+            )
+        if self.distance.shape != self.index.shape or self.row_median.shape != (n,):
+            raise VprfuseError(
+                f"observations: fields 'candidates.distance' {self.distance.shape} and 'candidates.row_median' "
+                f"{self.row_median.shape} must have shapes {self.index.shape} and ({n},)"
+            )
+        if np.any(self.index < 0) or np.any(self.index >= n_ref):
+            raise VprfuseError(f"observations: field 'candidates.index' must lie in [0, {n_ref})")
+        if not (np.all(np.isfinite(self.distance)) and np.all(np.isfinite(self.row_median))):
+            raise VprfuseError("observations: field 'candidates' has NaN or infinite distances")
+
+
+@dataclass
 class VPRMatches:
     """Best matches of a query set against a reference set, with the monitor features of each query.
 
@@ -94,11 +144,14 @@ class VPRMatches:
     features : dict of str to ndarray, each shape (N, k)
         One entry per requested layout (keys of :data:`vprfuse.integrity.features.LAYOUTS`); a monitor reads
         ``features[monitor.layout]``.
+    candidates : MatchCandidates or None
+        The nearest references of every query, where :func:`match` was asked for them.
     """
 
     match_index: np.ndarray
     match_distance: np.ndarray
     features: dict[str, np.ndarray]
+    candidates: MatchCandidates | None = None
 
 
 def distance_matrix(query_desc: np.ndarray, ref_desc: np.ndarray) -> np.ndarray:
@@ -225,6 +278,7 @@ def match(
     max_elements: int = DEFAULT_MAX_ELEMENTS,
     progress: bool = False,
     workers: int | None = None,
+    candidates: int = 0,
 ) -> VPRMatches:
     """Best match of every query and the monitor features of the requested layouts, chunk by chunk.
 
@@ -257,6 +311,9 @@ def match(
         Threads; default: the CPUs this process may use. BLAS is limited to one thread for the duration of the
         call (``threadpoolctl``, process-wide), so the results are bitwise the same for any ``workers`` and
         ``max_elements`` (and so on machines with different core counts).
+    candidates : int
+        Also keep each query's ``candidates`` nearest references (capped at ``Nr``) with their distances and the
+        median of its distance vector (:class:`MatchCandidates`), from the same distances; 0: none.
 
     Returns
     -------
@@ -268,20 +325,36 @@ def match(
         docstring.
     """
     qry, ref = _check_descriptors(query_desc, ref_desc)
-    job = _MatchJob(qry, ref, _check_layouts(layouts), _chunk_rows(ref.shape[0], max_elements), workers)
+    job = _MatchJob(qry, ref, _check_layouts(layouts), _chunk_rows(ref.shape[0], max_elements), workers, candidates)
     job.run(progress)
-    return VPRMatches(match_index=job.match_index, match_distance=job.match_distance, features=job.features)
+    cand = None
+    if job.k:
+        cand = MatchCandidates(index=job.cand_index, distance=job.cand_distance, row_median=job.row_median)
+    return VPRMatches(job.match_index, job.match_distance, job.features, cand)
 
 
 class _MatchJob:
     """The steps of :func:`match` and the state they share: outputs, the R-block store, the work split."""
 
-    def __init__(self, qry: np.ndarray, ref: np.ndarray, wanted: tuple[str, ...], rows: int, workers: int | None):
+    def __init__(
+        self,
+        qry: np.ndarray,
+        ref: np.ndarray,
+        wanted: tuple[str, ...],
+        rows: int,
+        workers: int | None,
+        candidates: int = 0,
+    ):
         self.qry, self.ref, self.ref_t = qry, ref, ref.T
         n_q, n_ref = qry.shape[0], ref.shape[0]
         self.match_index = np.empty(n_q, dtype=np.int64)
         self.match_distance = np.empty(n_q)
         self.features = {name: np.empty((n_q, LAYOUTS[name])) for name in wanted}
+        self.k = int(min(max(0, candidates), n_ref))
+        self.cand_index = np.empty((n_q, self.k), dtype=np.int32)
+        self.cand_distance = np.empty((n_q, self.k), dtype=np.float32)
+        self.row_median = np.empty(n_q if self.k else 0, dtype=np.float32)
+        self.mid = sorted({(n_ref - 1) // 2, n_ref // 2})  # the middle one or two of a sorted row
         self.want_192 = "192" in self.features
         self.want_d_block = self.want_192 or "48" in self.features or "svm" in self.features
         self._split_work(n_q, n_ref, rows, workers)
@@ -348,6 +421,8 @@ class _MatchJob:
         best_d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         dist[np.arange(best.size), best] = best_d
         self.match_distance[rows_q] = best_d
+        if self.k:
+            self.candidates_block(rows_q, dist)
         if "distance" in features:
             features["distance"][rows_q, 0] = best_d
         if self.want_d_block:
@@ -357,6 +432,17 @@ class _MatchJob:
                     features[name][rows_q] = value
             if self.want_192:
                 features["192"][rows_q, :N_FEATURES] = d_block
+
+    def candidates_block(self, rows_q: slice, dist: np.ndarray) -> None:
+        """The ``k`` nearest references of some queries (ascending), their distances and each row's median."""
+        # numpy's vectorised sort is faster than its partition (np.median) on rows of thousands
+        self.row_median[rows_q] = np.sort(dist, axis=1)[:, self.mid].mean(axis=1)
+        rows = np.arange(dist.shape[0])[:, None]
+        top = np.argpartition(dist, self.k - 1, axis=1)[:, : self.k]
+        d_top = dist[rows, top]
+        order = np.argsort(d_top, axis=1, kind="stable")
+        self.cand_index[rows_q] = np.take_along_axis(top, order, axis=1)
+        self.cand_distance[rows_q] = np.take_along_axis(d_top, order, axis=1)
 
     def descriptor_block(self, rows_q: slice) -> None:
         """R, Q and V blocks of some queries whose best matches are known."""

@@ -113,10 +113,12 @@ def pair_features(
     max_elements: int = 2**24,
     progress: bool = False,
     workers: int | None = None,
+    candidates: int = 0,
 ) -> VPRMatches:
     """Match ``query`` against ``reference`` and compute ``layouts``, the odometry-consistency ones included.
 
     ``workers`` matching threads (default: every CPU this process may use); the result does not depend on it.
+    ``candidates``: also keep each query's nearest references (:func:`~vprfuse.integrity.matching.match`).
     """
     layouts = tuple(dict.fromkeys(layouts))
     m = match(
@@ -126,6 +128,7 @@ def pair_features(
         max_elements=max_elements,
         progress=progress,
         workers=workers,
+        candidates=candidates,
     )
     add_sequence_layouts(m.features, layouts, m.match_index, reference.gt_xyyaw, query.odom_xyyaw, tolerance_m)
     m.features = {k: m.features[k] for k in layouts}

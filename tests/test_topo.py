@@ -9,7 +9,6 @@ from vprfuse.errors import ConfigError, DataError, VprfuseError
 from vprfuse.fusion.core.config import LocalizerConfig, TopoConfig
 from vprfuse.fusion.core.localize import localize
 from vprfuse.fusion.core.observations import MatchCandidates, VPRObservations
-from vprfuse.fusion.core.observe import nearest_candidates
 from vprfuse.fusion.core.policies import POLICIES, policy_set
 from vprfuse.fusion.core.topo import _Motion, measurement_ratios, route_grid, run_topo
 from vprfuse.fusion.core.topo_graph import segment_starts
@@ -21,7 +20,7 @@ from vprfuse.fusion.evaluation.routes import (
     start_midway,
 )
 from vprfuse.fusion.evaluation.simulation import simulate_route_log
-from vprfuse.integrity.matching import distance_matrix
+from vprfuse.integrity.matching import distance_matrix, match
 
 
 @pytest.fixture(scope="module")
@@ -45,15 +44,21 @@ def test_registry_and_sets() -> None:
     assert not POLICIES["topo:vpr"].needs_probability and POLICIES["topo"].modes == {"causal", "smooth"}
 
 
-def test_nearest_candidates_equal_a_full_sort() -> None:
+@pytest.mark.parametrize("n_ref", [90, 91])  # even and odd: the median of an even row is the mean of two
+def test_nearest_candidates_equal_a_full_sort(n_ref: int) -> None:
+    """The matching's candidates are the first K of a full sort of its distances, whatever the chunking."""
     rng = np.random.default_rng(0)
-    q, r = rng.normal(size=(37, 16)).astype(np.float32), rng.normal(size=(90, 16)).astype(np.float32)
-    c = nearest_candidates(q, r, k=12, max_elements=200)  # several chunks
+    q, r = rng.normal(size=(37, 16)).astype(np.float32), rng.normal(size=(n_ref, 16)).astype(np.float32)
+    c = match(q, r, layouts=("distance",), max_elements=200, workers=2, candidates=12).candidates  # several tasks
     d = distance_matrix(q, r)
     np.testing.assert_array_equal(c.index, np.argsort(d, axis=1, kind="stable")[:, :12])
-    np.testing.assert_allclose(c.distance, np.sort(d, axis=1)[:, :12], rtol=1e-6)
+    np.testing.assert_allclose(c.distance, np.sort(d, axis=1)[:, :12], rtol=1e-5)
     np.testing.assert_allclose(c.row_median, np.median(d, axis=1), rtol=1e-6)
-    assert nearest_candidates(q, r, k=500).k == 90  # capped at the references
+    one = match(q, r, layouts=("192",), workers=1, candidates=12).candidates  # other task sizes, the 192 features
+    np.testing.assert_array_equal(one.index, c.index)
+    np.testing.assert_array_equal(one.distance, c.distance)
+    assert match(q, r, layouts=("distance",), candidates=500).candidates.k == n_ref  # capped at the references
+    assert match(q, r, layouts=("distance",)).candidates is None
 
 
 def test_grid_covers_route_and_every_reference() -> None:

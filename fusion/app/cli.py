@@ -87,9 +87,12 @@ def _check_tolerance(tol: float, where: str) -> float:
 
 
 def _topics(args: argparse.Namespace) -> dict[str, Any]:
-    from vprfuse.fusion.app.configfile import load_config
+    """The topics and extraction settings: the ``--config`` file (read once per run, see :func:`_run`), then flags."""
+    cfg = getattr(args, "config_data", None)
+    if cfg is None:
+        from vprfuse.fusion.app.configfile import load_config
 
-    cfg = load_config(getattr(args, "config", None))
+        cfg = args.config_data = load_config(getattr(args, "config", None))
     topics = dict(cfg.get("topics", {}))
     ext = dict(cfg.get("extract", {}))
     for key in ("image", "odom", "gt", "descriptor"):
@@ -839,10 +842,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     try:
-        if getattr(args, "config", None):  # a mistake in it is reported before any work
+        if getattr(args, "config", None):  # a mistake in it is reported before any work, and it is read once
             from vprfuse.fusion.app.configfile import load_config
 
-            load_config(args.config)
+            args.config_data = load_config(args.config)
         return int(args.func(args) or 0)
     except (VprfuseError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError) as exc:
         msg = " ".join(str(exc).split())

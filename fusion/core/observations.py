@@ -13,55 +13,7 @@ import numpy as np
 
 from vprfuse.datasets.traverse import path_length_m
 from vprfuse.errors import VprfuseError
-
-
-@dataclass
-class MatchCandidates:
-    """The ``K`` nearest references of every query frame: a bounded, banded view of the whole distance vector.
-
-    Parameters
-    ----------
-    index : ndarray of int, shape (N, K)
-        Reference indices by ascending descriptor distance (column 0 is the best match).
-    distance : ndarray, shape (N, K)
-        Their distances (float32 is enough: only differences of about 1e-3 matter).
-    row_median : ndarray, shape (N,)
-        Median distance of each frame's whole distance vector (the background level of a row).
-    """
-
-    index: np.ndarray
-    distance: np.ndarray
-    row_median: np.ndarray
-
-    def __post_init__(self) -> None:
-        self.index = np.asarray(self.index, dtype=np.int32)
-        self.distance = np.asarray(self.distance, dtype=np.float32)
-        self.row_median = np.asarray(self.row_median, dtype=np.float32)
-
-    @property
-    def k(self) -> int:
-        """Candidates per frame."""
-        return int(self.index.shape[1])
-
-    def subset(self, index: np.ndarray | slice) -> MatchCandidates:
-        """Rows ``index`` (frames)."""
-        return MatchCandidates(self.index[index], self.distance[index], self.row_median[index])
-
-    def validate(self, n: int, n_ref: int) -> None:
-        """Raise :class:`~vprfuse.errors.VprfuseError` unless the shapes fit ``n`` frames and ``n_ref`` references."""
-        if self.index.ndim != 2 or self.index.shape[0] != n or self.index.shape[1] < 1:
-            raise VprfuseError(
-                f"observations: field 'candidates.index' has shape {self.index.shape}, expected ({n}, K)"
-            )
-        if self.distance.shape != self.index.shape or self.row_median.shape != (n,):
-            raise VprfuseError(
-                f"observations: fields 'candidates.distance' {self.distance.shape} and 'candidates.row_median' "
-                f"{self.row_median.shape} must have shapes {self.index.shape} and ({n},)"
-            )
-        if np.any(self.index < 0) or np.any(self.index >= n_ref):
-            raise VprfuseError(f"observations: field 'candidates.index' must lie in [0, {n_ref})")
-        if not (np.all(np.isfinite(self.distance)) and np.all(np.isfinite(self.row_median))):
-            raise VprfuseError("observations: field 'candidates' has NaN or infinite distances")
+from vprfuse.integrity.matching import MatchCandidates
 
 
 @dataclass

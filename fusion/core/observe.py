@@ -6,12 +6,11 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import ConfigError, DataError
-from vprfuse.fusion.core.observations import MatchCandidates, VPRObservations
-from vprfuse.integrity.matching import DEFAULT_MAX_ELEMENTS, ground_truth, iter_distance_chunks
+from vprfuse.fusion.core.observations import VPRObservations
+from vprfuse.integrity.matching import ground_truth
 from vprfuse.integrity.monitor import Monitor
 from vprfuse.integrity.training import check_monitor_fits, check_pair, pair_features
 
@@ -21,38 +20,6 @@ PRIMARY = "monitor"
 #: Nearest references kept per frame by default (what the topometric policies read): on the Nordland route the true
 #: place ranked within the first 256 of 1,788 references for 89 % of the frames and within 64 for 74 %.
 DEFAULT_CANDIDATES = 256
-
-
-def nearest_candidates(
-    query_desc: np.ndarray,
-    ref_desc: np.ndarray,
-    k: int = DEFAULT_CANDIDATES,
-    max_elements: int = DEFAULT_MAX_ELEMENTS,
-    progress: bool = False,
-) -> MatchCandidates:
-    """The ``k`` nearest references of every query (by descriptor distance) and each row's median distance.
-
-    Distances come a chunk of queries at a time (:func:`~vprfuse.integrity.matching.iter_distance_chunks`), so memory
-    is bounded by ``max_elements`` plus the (N, k) result; ``k`` is capped at the number of references.
-    """
-    n_ref = int(np.asarray(ref_desc).shape[0])
-    k = int(min(max(1, k), n_ref))
-    n_q = int(np.asarray(query_desc).shape[0])
-    index = np.empty((n_q, k), dtype=np.int32)
-    dist = np.empty((n_q, k), dtype=np.float32)
-    median = np.empty(n_q, dtype=np.float32)
-    chunks = iter_distance_chunks(query_desc, ref_desc, max_elements=max(max_elements, n_ref))
-    bar = tqdm(total=n_q, desc="VPR candidates", unit="query", disable=not progress, leave=False)
-    for sl, d in chunks:
-        part = np.argpartition(d, k - 1, axis=1)[:, :k] if k < n_ref else np.broadcast_to(np.arange(n_ref), d.shape)
-        dk = np.take_along_axis(d, part, axis=1)
-        order = np.argsort(dk, axis=1, kind="stable")
-        index[sl] = np.take_along_axis(part, order, axis=1)
-        dist[sl] = np.take_along_axis(dk, order, axis=1)
-        median[sl] = np.median(d, axis=1)
-        bar.update(sl.stop - sl.start)
-    bar.close()
-    return MatchCandidates(index=index, distance=dist, row_median=median)
 
 
 def accept(
@@ -129,8 +96,9 @@ def observe(
         Accept monitors without a record of the descriptor they were trained on (refused by default where the
         query names its descriptor, :func:`~vprfuse.integrity.training.check_monitor_fits`).
     candidates : int
-        Nearest references kept per frame (:func:`nearest_candidates`, a second pass over the distances); 0 keeps
-        none (the topometric policies then cannot run).
+        Nearest references kept per frame, from the matching's own distances
+        (:class:`~vprfuse.integrity.matching.MatchCandidates`); 0 keeps none (the topometric policies then cannot
+        run).
     """
     check_pair(reference, query, need_query_gt=False)
     for name, mon in monitors.items():
@@ -138,7 +106,14 @@ def observe(
             check_monitor_fits(mon, query, name=f"{name} monitor", allow_unrecorded=allow_unrecorded)
     layouts = tuple(sorted({m.layout for m in monitors.values() if m is not None} | {"distance"}))
     m = pair_features(
-        reference, query, tolerance_m, layouts, max_elements=max_elements, progress=progress, workers=workers
+        reference,
+        query,
+        tolerance_m,
+        layouts,
+        max_elements=max_elements,
+        progress=progress,
+        workers=workers,
+        candidates=candidates,
     )
     verdicts = {"vpr": np.ones(len(query), dtype=bool)}
     for name, mon in monitors.items():
@@ -148,9 +123,6 @@ def observe(
         verdicts.setdefault("oracle", gt.labels.astype(bool))
     prim = monitors.get(primary)
     probability = None if prim is None else prim.predict_proba(m.features[prim.layout])
-    cand = None
-    if candidates:
-        cand = nearest_candidates(query.descriptors, reference.descriptors, candidates, max_elements, progress)
     return VPRObservations(
         times_s=query.times_s,
         odom_xyyaw=query.odom_xyyaw,
@@ -169,5 +141,5 @@ def observe(
             "monitors": {k: (None if v is None else v.kind) for k, v in monitors.items()},
             **dict(metadata or {}),
         },
-        candidates=cand,
+        candidates=m.candidates,
     )
