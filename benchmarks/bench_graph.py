@@ -11,6 +11,10 @@ route, drifting odometry, 25 % gross VPR outliers, a simulated monitor with reca
 4. ``soft`` as an inlier/outlier mixture vs sigma inflated by 1/p, and the other policies, on 3,000 frames.
 
 Targets: 36,000 smoothed in <= 2 s, 100,000 without a crash, causal >= 1,000x real time at 10 Hz.
+
+The ``gated`` rows' maximum error (hundreds of metres and more) is the Gaussian policy following the monitor's few
+accepted wrong matches near the ends of the route, where ``simulate_log``'s outliers wrap round the reference and
+land kilometres away; the mean error shows the rest of the log.
 """
 
 from __future__ import annotations
