@@ -13,20 +13,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 import numpy as np
 
+from benchmarks.bench_features import random_descriptors
+from benchmarks.timing import best_of
 from vprfuse.integrity.matching import DEFAULT_MAX_ELEMENTS, MatchCandidates, iter_distance_chunks, match
 
 K = 256
-
-
-def random_descriptors(rng: np.random.Generator, n: int, dim: int) -> np.ndarray:
-    """``n`` random L2-normalised float32 descriptors, shape (n, dim)."""
-    x = rng.standard_normal((n, dim), dtype=np.float32)
-    x /= np.linalg.norm(x, axis=1, keepdims=True)
-    return x
 
 
 def second_pass(query: np.ndarray, ref: np.ndarray, k: int) -> MatchCandidates:
@@ -47,12 +41,9 @@ def second_pass(query: np.ndarray, ref: np.ndarray, k: int) -> MatchCandidates:
 
 
 def _best(fn, repeat: int):
-    best, out = np.inf, None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+    """:func:`benchmarks.timing.best_of` of ``fn``, and ``fn``'s result."""
+    box = []
+    return best_of(lambda: box.append(fn()), repeat), box[-1]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,7 +28,7 @@ from vprfuse.fusion.app.outputs import write_json
 from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.evaluation.compare import run_policy
-from vprfuse.fusion.evaluation.stress import ODOMETRY, RATES_HZ, at_rate, with_odometry
+from vprfuse.fusion.evaluation.stress import ODOMETRY, RATES_HZ, cell_observations
 from vprfuse.integrity.monitor import load_monitor
 
 #: (label, policy, monitor_frames) of each column.
@@ -97,9 +97,8 @@ def main(argv: list[str] | None = None) -> int:
             ref, qry, tol = ROWS[name](seed)
             obs = observe(ref, qry, {"monitor": monitor}, tol, progress=False)
             for hz in RATES_HZ:
-                for q, noise in ODOMETRY.items():
-                    o = at_rate(with_odometry(obs, noise, seed=seed + 1000 * i_row), hz)
-                    cells[f"{name} {hz:g} Hz {q}"] = run_cell(o, configs)
+                for q in ODOMETRY:
+                    cells[f"{name} {hz:g} Hz {q}"] = run_cell(cell_observations(obs, i_row, hz, q, seed), configs)
         by_set[f"seed {seed}"] = cells
         text += [f"## Seed {seed}", "", table(cells), ""]
         print(text[-2], flush=True)

@@ -86,13 +86,18 @@ def _check_tolerance(tol: float, where: str) -> float:
     return float(tol)
 
 
-def _topics(args: argparse.Namespace) -> dict[str, Any]:
-    """The topics and extraction settings: the ``--config`` file (read once per run, see :func:`_run`), then flags."""
-    cfg = getattr(args, "config_data", None)
-    if cfg is None:
+def _config(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """The ``--config`` file's tables (``{}`` without one), read and checked once per run."""
+    if getattr(args, "config_data", None) is None:
         from vprfuse.fusion.app.configfile import load_config
 
-        cfg = args.config_data = load_config(getattr(args, "config", None))
+        args.config_data = load_config(getattr(args, "config", None))
+    return args.config_data
+
+
+def _topics(args: argparse.Namespace) -> dict[str, Any]:
+    """The topics and extraction settings: the ``--config`` file, then the flags."""
+    cfg = _config(args)
     topics = dict(cfg.get("topics", {}))
     ext = dict(cfg.get("extract", {}))
     for key in ("image", "odom", "gt", "descriptor"):
@@ -842,10 +847,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     try:
-        if getattr(args, "config", None):  # a mistake in it is reported before any work, and it is read once
-            from vprfuse.fusion.app.configfile import load_config
-
-            args.config_data = load_config(args.config)
+        _config(args)  # a mistake in the --config file is reported before any work
         return int(args.func(args) or 0)
     except (VprfuseError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError) as exc:
         msg = " ".join(str(exc).split())

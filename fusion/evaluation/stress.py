@@ -34,6 +34,7 @@ __all__ = [
     "StressCell",
     "at_rate",
     "cell_from_dict",
+    "cell_observations",
     "stress_matrix",
     "stress_table",
     "with_odometry",
@@ -118,6 +119,14 @@ def with_odometry(obs: VPRObservations, quality: OdometryQuality, seed: int = 0)
         heading_drift_rad_per_m=quality.heading_bias_rad_per_m,
     )
     return replace(obs, odom_xyyaw=odom, odom_covariance=None)
+
+
+def cell_observations(
+    obs: VPRObservations, row_index: int, rate_hz: float, odometry: str, seed: int = 0
+) -> VPRObservations:
+    """The log of one cell: row ``row_index``'s ``obs`` with odometry of quality ``odometry`` (a key of
+    :data:`ODOMETRY`, re-simulated with seed ``seed + 1000 row_index``), thinned to ``rate_hz``."""
+    return at_rate(with_odometry(obs, ODOMETRY[odometry], seed=seed + 1000 * row_index), rate_hz)
 
 
 @dataclass
@@ -265,7 +274,7 @@ def stress_matrix(
         share = float(obs.verdicts["oracle"].mean())
         for hz in rates_hz:
             for q in odometry:
-                cell_obs = at_rate(with_odometry(obs, ODOMETRY[q], seed=seed + 1000 * i_row), hz)
+                cell_obs = cell_observations(obs, i_row, hz, q, seed)
                 for mode in modes:
                     ok = [p for p in names if mode == "smooth" or mode in get_policy(p).modes]
                     metrics = {p: run_policy(cell_obs, p, mode=mode, config=config).metrics for p in ok}
