@@ -13,7 +13,14 @@ from vprfuse.errors import ConfigError, VprfuseError
 from vprfuse.fusion.app import plots
 from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.core.policies import POLICIES, policy_set
-from vprfuse.fusion.evaluation.stress import ODOMETRY, at_rate, stress_matrix, stress_table, with_odometry
+from vprfuse.fusion.evaluation.stress import (
+    ODOMETRY,
+    at_rate,
+    best_pair,
+    stress_matrix,
+    stress_table,
+    with_odometry,
+)
 from vprfuse.integrity.training import train_monitor
 
 POLICIES_SMALL = ("ungated", "robust:cauchy", "gnc", "gated", "soft", "oracle")
@@ -116,3 +123,19 @@ def test_the_benchmark_runs_on_a_tiny_grid(monitor_file, tmp_path, capsys) -> No
     assert "| corridor-adverse (40 m)" in (out / "stress_matrix.md").read_text()
     assert bench.main(["--rows", "atlantis"]) == 2
     assert "unknown rows" in capsys.readouterr().err
+
+
+def test_both_sides_of_a_cell_are_ranked_under_the_same_coverage_rule() -> None:
+    def m(err: float, localized: float) -> dict[str, float]:
+        return {"along_track_mean_m": err, "localized_fraction": localized}
+
+    free, aware = ["robust:huber", "topo:vpr"], ["soft", "topo"]
+    # both sides have a policy localizing half the frames: partial-coverage ones are left out on both
+    metrics = {"robust:huber": m(40.0, 1.0), "topo:vpr": m(0.3, 0.4), "soft": m(0.5, 0.9), "topo": m(0.2, 0.4)}
+    assert best_pair(metrics, free, aware) == ("robust:huber", "soft")
+    # no monitor-aware policy localizes half: both sides rank every candidate, so topo:vpr meets topo
+    metrics["soft"] = m(0.5, 0.45)
+    assert best_pair(metrics, free, aware) == ("topo:vpr", "topo")
+    # the same the other way round, and a NaN error never wins
+    metrics = {"robust:huber": m(40.0, 0.3), "topo:vpr": m(float("nan"), 0.0), "soft": m(0.5, 0.9), "topo": m(9, 1)}
+    assert best_pair(metrics, free, aware) == ("robust:huber", "soft")

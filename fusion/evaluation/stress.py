@@ -33,6 +33,7 @@ __all__ = [
     "OdometryQuality",
     "StressCell",
     "at_rate",
+    "best_pair",
     "cell_from_dict",
     "cell_observations",
     "stress_matrix",
@@ -45,7 +46,8 @@ RATES_HZ: tuple[float, ...] = (10.0, 1.0, 0.2)
 
 #: The metric cells are ranked by.
 RANK_BY = "along_track_mean_m"
-#: A candidate must localize at least this share of frames to be ranked (mean errors over a few frames would win).
+#: A candidate must localize at least this share of frames to be ranked (mean errors over a few frames would win);
+#: where one side of a cell has none that do, both sides rank all theirs (:func:`best_pair`).
 MIN_LOCALIZED = 0.5
 
 
@@ -207,15 +209,25 @@ def cell_from_dict(d: Mapping[str, object]) -> StressCell:
     return StressCell(**{k: d[k] for k in names}, metrics=dict(d["metrics"]))  # type: ignore[arg-type]
 
 
-def _best(metrics: Mapping[str, Mapping[str, float]], names: Sequence[str]) -> str:
-    """The candidate with the least mean error among those localizing at least :data:`MIN_LOCALIZED` (else all)."""
+def best_pair(metrics: Mapping[str, Mapping[str, float]], free: Sequence[str], aware: Sequence[str]) -> tuple[str, str]:
+    """The best monitor-free and monitor-aware candidates of a cell: least mean error among those localizing at
+    least :data:`MIN_LOCALIZED` of the frames.
+
+    Where one side has no such candidate, both sides rank all of theirs, so that the two bests are held to the same
+    coverage rule (a side's partial-coverage best never meets only full-coverage rivals).
+    """
 
     def key(p: str) -> float:
         v = float(metrics[p][RANK_BY])
         return v if math.isfinite(v) else math.inf
 
-    enough = [p for p in names if metrics[p].get("localized_fraction", 0.0) >= MIN_LOCALIZED]
-    return min(enough or names, key=key)
+    def enough(names: Sequence[str]) -> list[str]:
+        return [p for p in names if metrics[p].get("localized_fraction", 0.0) >= MIN_LOCALIZED]
+
+    ranked_free, ranked_aware = enough(free), enough(aware)
+    if not ranked_free or not ranked_aware:
+        ranked_free, ranked_aware = list(free), list(aware)
+    return min(ranked_free, key=key), min(ranked_aware, key=key)
 
 
 def stress_matrix(
@@ -278,6 +290,9 @@ def stress_matrix(
                 for mode in modes:
                     ok = [p for p in names if mode == "smooth" or mode in get_policy(p).modes]
                     metrics = {p: run_policy(cell_obs, p, mode=mode, config=config).metrics for p in ok}
+                    best_free, best_aware = best_pair(
+                        metrics, [p for p in free if p in metrics], [p for p in aware if p in metrics]
+                    )
                     cell = StressCell(
                         row=row,
                         inlier_share=share,
@@ -285,8 +300,8 @@ def stress_matrix(
                         rate_hz=float(hz),
                         odometry=q,
                         mode=mode,
-                        best_free=_best(metrics, [p for p in free if p in metrics]),
-                        best_aware=_best(metrics, [p for p in aware if p in metrics]),
+                        best_free=best_free,
+                        best_aware=best_aware,
                         metrics=metrics,
                     )
                     cells.append(cell)
