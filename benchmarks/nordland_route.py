@@ -1,4 +1,4 @@
-"""The Nordland route table of issue 13: ``python -m benchmarks.nordland_route [--quick] [--kidnap]``.
+"""The Nordland route table of issue 13: ``python -m benchmarks.nordland_route [--quick] [--kidnap] [--solve-further]``.
 
 The MLP monitor is trained on Nordland places 0-1787 (summer reference, winter query, HOG, odometry seed 1) and
 every policy runs on places 1788-3575 (seed 2) with the loader's default odometry and with a better one (1 % scale
@@ -6,7 +6,10 @@ error, 0.02 deg/m heading drift), causal and smoothed. Cells: along-track error 
 ``*`` recovered from a solver failure (listed below the table). ``--kidnap`` adds the re-localization cases, each at
 five places along the route: the query starts there, loses its images for 200 m, or is carried 200 m with no
 odometry; the table gives the distance driven after the event until the error stays within tolerance for 20 m
-(median / max of the five). Needs ``../shared/data``.
+(median / max of the five). ``--solve-further`` re-solves the Gaussian policies' smoothing much closer to their
+optimum, to tell LM stopping early from the optimum itself. Below the table: each graph policy's fix-model check
+(share of its fixes outside their noise's 99 % region at the estimate, ``info["fixes_outside_bound"]``). Needs
+``../shared/data``.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import time
 
 import numpy as np
 
+from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig
 from vprfuse.fusion.evaluation.compare import run_policy
 from vprfuse.fusion.evaluation.metrics import project_to_path
 from vprfuse.fusion.evaluation.routes import (
@@ -63,11 +67,54 @@ def along_track_all_frames(result, obs) -> np.ndarray:
     return np.abs(np.asarray(s) - truth)
 
 
+#: The least-squares policies whose smoothed answer ``--solve-further`` re-solves.
+GAUSSIAN = ("ungated", "gated")
+#: The robust graph policies whose smoothing ``--solve-further`` also runs with diagonal damping alone.
+ROBUST = ("robust:cauchy", "gated+cauchy")
+
+
+def _solve_further(logs: dict, gaussian: dict[str, dict[str, dict[str, float]]]) -> None:
+    """Is the Gaussian policies' smoothed along-track loss LM stopping early? Solve them much further and see."""
+    further = LocalizerConfig(graph=GraphConfig(diagonal_damping=True, max_iterations=1000, relative_error_tol=1e-8))
+    print(
+        "\nGaussian policies solved further (diagonal damping, up to 1000 LM iterations, relative tolerance 1e-8): "
+        "along-track mean (m), objective, iterations\n"
+    )
+    print("| odometry | policy | causal | smooth (default LM) | smooth (solved further) |\n|---|---|---|---|---|")
+    for odometry, obs in logs.items():
+        for p, m in gaussian.get(odometry, {}).items():
+            default = run_policy(obs, p, "smooth").estimate.info
+            r = run_policy(obs, p, "smooth", further)
+            f = r.estimate.info
+            print(
+                f"| {odometry} | {p} | {m['causal']:.1f} | {m['smooth']:.1f} ({default['final_cost']:.3g}, "
+                f"{default['iterations']}) | {r.metrics['along_track_mean_m']:.1f} ({f['final_cost']:.3g}, "
+                f"{f['iterations']}) |",
+                flush=True,
+            )
+    damped = LocalizerConfig(graph=GraphConfig(diagonal_damping=True))
+    print(
+        "\nDiagonal damping alone (default 100 iterations) on the other graph policies, smoothed: along-track mean (m) "
+        "and objective, default LM -> damped\n"
+    )
+    print("| odometry | policy | default LM | damped |\n|---|---|---|---|")
+    for odometry, obs in logs.items():
+        for p in ROBUST:
+            a, b = run_policy(obs, p, "smooth"), run_policy(obs, p, "smooth", damped)
+            cells = [f"{r.metrics['along_track_mean_m']:.1f} ({r.estimate.info['final_cost']:.4g})" for r in (a, b)]
+            print(f"| {odometry} | {p} | " + " | ".join(cells) + " |", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="600 places, 10 training epochs (a smoke run)")
     ap.add_argument("--kidnap", action="store_true", help="also the re-localization cases")
     ap.add_argument("--policies", default=",".join(POLICIES))
+    ap.add_argument(
+        "--solve-further",
+        action="store_true",
+        help="also smooth the Gaussian policies much closer to their optimum (diagonal damping, 1000 iterations)",
+    )
     args = ap.parse_args(argv)
     logging.getLogger("vprfuse").setLevel(logging.ERROR)  # recoveries are listed below the table instead
     n_places = 600 if args.quick else 1788
@@ -79,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     lines = [header, "|" + "---|" * (len(policies) + 2)]
     events: list[str] = []
     worse: dict[str, list[str]] = {}
+    outside: dict[str, list[str]] = {}
+    gaussian: dict[str, dict[str, dict[str, float]]] = {}
     logs = {}
     for odometry in ("default", "better"):
         obs = nordland_route(odometry, monitor=monitor, n_places=n_places, start=n_places)
@@ -98,9 +147,14 @@ def main(argv: list[str] | None = None) -> int:
                 ev = r.estimate.info.get("solver_events", [])
                 events += [f"{odometry} {mode} {p}: {e['stage']}: {e['error']} -> {e['action']}" for e in ev]
                 cells.append(_cell(r.metrics, bool(ev)))
+                share = r.estimate.info.get("fixes_outside_bound", math.nan)
+                if math.isfinite(share):
+                    outside.setdefault(f"{odometry} {mode}", []).append(f"{p} {share:.1%}")
                 for metric in ("along_track_mean_m", "ape_rmse_m"):
                     means.setdefault((metric, p), {})[r.estimate.mode] = r.metrics[metric]
             lines.append(f"| {odometry} | {mode} | " + " | ".join(cells) + " |")
+        along = {p: means[("along_track_mean_m", p)] for p in GAUSSIAN if ("along_track_mean_m", p) in means}
+        gaussian[odometry] = along
         for (metric, p), m in means.items():
             if "causal" in m and "smooth" in m and m["smooth"] > m["causal"]:
                 worse.setdefault(metric, []).append(
@@ -109,8 +163,13 @@ def main(argv: list[str] | None = None) -> int:
     print("\nAlong-track error, mean / max (m):\n")
     print("\n".join(lines))
     print(f"\nsolver recoveries ({len(events)}):" + "".join(f"\n  {e}" for e in events))
+    print("\nfixes outside the 99 % region of their noise at the estimate (about 1 % or less where the model fits):")
+    for key, shares in outside.items():
+        print(f"  {key}: " + ", ".join(shares))
     for metric, label in (("along_track_mean_m", "along-track mean"), ("ape_rmse_m", "2-D APE RMSE")):
         print(f"smooth worse than causal ({label}): " + ("; ".join(worse.get(metric, [])) or "none"))
+    if args.solve_further:
+        _solve_further(logs, gaussian)
     if args.kidnap:
         obs = logs["default"]
         route_m = float(obs.odometer_m[-1])

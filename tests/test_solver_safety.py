@@ -12,10 +12,10 @@ from gtsam.symbol_shorthand import X
 from vprfuse.errors import SolverError, VprfuseError
 from vprfuse.fusion.core.batch import batch_sigma, objective
 from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig, OdometryNoise
-from vprfuse.fusion.core.factors import solver_message, values_from
+from vprfuse.fusion.core.factors import lm_params, solver_message, values_from
 from vprfuse.fusion.core.localize import localize
 from vprfuse.fusion.core.policies import get_policy
-from vprfuse.fusion.core.problem import build_problem
+from vprfuse.fusion.core.problem import build_problem, fixes_outside_bound
 from vprfuse.fusion.evaluation.simulation import simulate_route_log
 
 
@@ -87,3 +87,27 @@ def test_auto_start_keeps_the_lower_final_cost(log) -> None:
     costs = est.info["final_costs"]
     assert set(costs) == {"causal", "dead_reckoning"}
     assert est.info["final_cost"] == min(costs.values()) and est.info["init"] == min(costs, key=costs.get)
+
+
+def test_fixes_outside_bound_counts_fixes_beyond_the_noise_99_percent_region() -> None:
+    # the 99 % region of N(0, sigma^2 I) in 2-D has radius sigma * sqrt(-2 ln 0.01) = 3.035 sigma
+    est = np.zeros((4, 2))
+    fixes = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 3.1], [40.0, 0.0]])
+    assert fixes_outside_bound(est, fixes, 1.0) == pytest.approx(0.5)
+    assert fixes_outside_bound(est, fixes, 2.0) == pytest.approx(0.25)
+    assert np.isnan(fixes_outside_bound(np.zeros((0, 2)), np.zeros((0, 2)), 1.0))
+
+
+def test_fix_model_check_tells_a_fitting_model_from_a_rejected_one(log) -> None:
+    """70 % of the matches are wrong: the ungated Gaussian graph cannot fit them, the oracle's fixes fit."""
+    config = LocalizerConfig(graph=GraphConfig(position_sigma="none"))
+    for mode in ("causal", "smooth"):
+        oracle = localize(log, "oracle", mode, config).info["fixes_outside_bound"]
+        ungated = localize(log, "ungated", mode, config).info["fixes_outside_bound"]
+        assert oracle <= 0.02, (mode, oracle)
+        assert ungated >= 0.5, (mode, ungated)
+
+
+def test_diagonal_damping_reaches_the_lm_parameters() -> None:
+    assert not lm_params(GraphConfig()).getDiagonalDamping()
+    assert lm_params(GraphConfig(diagonal_damping=True)).getDiagonalDamping()

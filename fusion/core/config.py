@@ -43,6 +43,10 @@ class GraphConfig:
         GNC inlier threshold as a chi-square probability (0.99 matches GNC's default).
     max_iterations, relative_error_tol, ordering : int, float, str
         Levenberg-Marquardt settings. METIS, because COLAMD overflows the stack near 100k poses.
+    diagonal_damping : bool
+        Marquardt's damping (lambda times the Hessian's diagonal) instead of GTSAM's lambda I. On a Gaussian graph
+        full of wrong fixes the default stops at an objective tens of times above the one this reaches; off by
+        default, as on robust graphs it may end in a worse minimum (``benchmarks/nordland_route --solve-further``).
     init : {"auto", "causal", "forward", "dead_reckoning"}
         Smooth-mode start. ``causal``: the policy's own causal solution (a smooth-only policy: its gate's fixes in a
         causal pass under a Cauchy kernel); ``forward``: that Cauchy pass with one fix per
@@ -82,6 +86,7 @@ class GraphConfig:
     max_iterations: int = 100
     relative_error_tol: float = 1e-5
     ordering: str = "METIS"
+    diagonal_damping: bool = False
     init: Literal["auto", "causal", "forward", "dead_reckoning"] = "causal"
     warm_start_fix_spacing_m: float = 2.0
     causal_lag_s: float = 5.0

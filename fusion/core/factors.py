@@ -187,5 +187,6 @@ def lm_params(config: GraphConfig) -> gtsam.LevenbergMarquardtParams:
     p.setMaxIterations(config.max_iterations)
     p.setRelativeErrorTol(config.relative_error_tol)
     p.setOrderingType(config.ordering)
+    p.setDiagonalDamping(config.diagonal_damping)
     p.setVerbosityLM("SILENT")
     return p

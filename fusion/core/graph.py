@@ -37,6 +37,7 @@ from vprfuse.fusion.core.problem import (
     build_problem,
     dead_reckoning,
     first_per_spacing,
+    fixes_outside_bound,
     not_localized,
 )
 
@@ -63,7 +64,8 @@ def localize_graph(
         ``xyyaw`` (N, 3) in the map frame, NaN and ``localized`` False before the anchor or everywhere when no fix
         is accepted; ``position_sigma_m`` (N,) metres (NaN where not computed); ``info`` with ``n_fixes``,
         ``anchor_frame``, timings (s), solver diagnostics (smooth: ``init``, ``start_costs``, ``iterations``,
-        ``converged``, ``objective``, ``start_cost``, ``final_cost``, ``kept``) and ``solver_events``.
+        ``converged``, ``objective``, ``start_cost``, ``final_cost``, ``kept``), ``fixes_outside_bound`` (the fix
+        model's check, :func:`~vprfuse.fusion.core.problem.fixes_outside_bound`) and ``solver_events``.
 
     Raises
     ------
@@ -112,6 +114,8 @@ def solve_problem(pb: GraphProblem, mode: str, t_start: float | None = None) -> 
     if events:
         info["solver_events"] = events
     xyyaw[:, 2] = se2.wrap_angle(xyyaw[:, 2])
+    ff = pb.fix_frames
+    info["fixes_outside_bound"] = fixes_outside_bound(xyyaw[ff, :2], obs.match_xyyaw[ff, :2], pb.sigma_m)
     localized = np.zeros(n, dtype=bool)
     localized[pb.f0 :] = True
     info["total_s"] = time.perf_counter() - t_start

@@ -18,6 +18,7 @@ __all__ = [
     "build_problem",
     "dead_reckoning",
     "first_per_spacing",
+    "fixes_outside_bound",
     "not_localized",
     "problem_from_fixes",
     "responsibility",
@@ -117,6 +118,36 @@ def not_localized(obs: VPRObservations, policy: str, mode: str, info: dict[str, 
         mode=mode,
         info={"n_fixes": 0, "anchor_frame": None, **info},
     )
+
+
+#: The bound of :func:`fixes_outside_bound`: the fix noise's 99 % region.
+FIX_BOUND_PROBABILITY = 0.99
+
+
+def fixes_outside_bound(est_xy: np.ndarray, fix_xy: np.ndarray, sigma_m: float) -> float:
+    """Share of the fixes farther from the estimate than the 99 % region of their nominal noise N(0, sigma^2 I).
+
+    A check of the fix model at the solution that needs no ground truth: where the fixes fit it, about 1 % or less
+    lie outside (fewer where the estimate follows them); a Gaussian policy far above that is fitting a model its
+    data reject, and its least-squares answer, smoothed or causal, need not be close in metres.
+
+    Parameters
+    ----------
+    est_xy, fix_xy : ndarray, shape (F, 2)
+        Estimated positions of the fix frames and the fixes, metres.
+    sigma_m : float
+        The nominal fix sigma, metres.
+
+    Returns
+    -------
+    float
+        In [0, 1]; NaN without fixes.
+    """
+    if len(fix_xy) == 0:
+        return float("nan")
+    r2 = np.sum((np.asarray(est_xy) - np.asarray(fix_xy)) ** 2, axis=1) / sigma_m**2
+    bound = -2.0 * np.log(1.0 - FIX_BOUND_PROBABILITY)  # chi-square quantile, 2 degrees of freedom
+    return float(np.mean(r2 > bound))
 
 
 def dead_reckoning(pb: GraphProblem) -> np.ndarray:

@@ -26,7 +26,7 @@ from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.graph import solve_problem
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.policies import Policy
-from vprfuse.fusion.core.problem import first_per_spacing, not_localized, problem_from_fixes
+from vprfuse.fusion.core.problem import first_per_spacing, fixes_outside_bound, not_localized, problem_from_fixes
 from vprfuse.fusion.core.topo import pose_at, run_topo
 
 __all__ = ["localize_topo_graph", "segment_starts", "topo_fix_frames"]
@@ -86,6 +86,7 @@ def localize_topo_graph(obs: VPRObservations, policy: Policy, mode: str, config:
         parts.append(solve_problem(pb, mode))
     est = _stitch(obs, parts, bounds, policy.name, mode)
     est.info.update(topo=topo_info, topo_fixes=fixes, segments=len(parts), total_s=time.perf_counter() - t0)
+    est.info["fixes_outside_bound"] = fixes_outside_bound(est.xyyaw[fixes, :2], poses[fixes, :2], sigma[0])
     return est
 
 

@@ -55,7 +55,17 @@ EXTRA_COLUMNS = (
 
 
 #: Solver diagnostics of :attr:`Estimate.info` that ``metrics.json`` carries per policy (where the back end has them).
-SOLVER_KEYS = ("init", "iterations", "converged", "objective", "start_cost", "final_cost", "kept", "segments")
+SOLVER_KEYS = (
+    "init",
+    "iterations",
+    "converged",
+    "objective",
+    "start_cost",
+    "final_cost",
+    "kept",
+    "segments",
+    "fixes_outside_bound",
+)
 
 
 def solver_info(est: Estimate) -> dict[str, Any]:
