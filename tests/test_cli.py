@@ -148,6 +148,10 @@ def test_compare_reads_bags_directly(bags, monitor, tmp_path, capsys):
             "recall",
             "localized_fraction",
         } <= set(m)
+    # the graph policies carry the fix-model check: a share of their fixes
+    for p in ("ungated", "gated"):
+        assert 0.0 <= metrics[p]["solver"]["fixes_outside_bound"] <= 1.0
+    assert "fixes_outside_bound" not in metrics["hoq-reference"]["solver"]
     for fig in ("error_along_path", "trajectories", "error_cdf", "monitor_pr"):
         assert (out / "figures" / f"{fig}.png").exists()
     assert len(list((out / "trajectories").glob("*.tum"))) == 4
