@@ -5,7 +5,8 @@ route, drifting odometry, 25 % gross VPR outliers, a simulated monitor with reca
 ``vprfuse.fusion.simulate_log``):
 
 1. batch smoothing (``gated``) of 36,000 frames: METIS vs COLAMD ordering; dead-reckoning vs warm-start init;
-2. batch smoothing of 100,000 frames: warm-start (the default) vs dead reckoning, both METIS;
+   LM's default damping vs ``GraphConfig.diagonal_damping``;
+2. batch smoothing of 100,000 frames: warm-start (the default) vs dead reckoning, both METIS; and diagonal damping;
 3. causal per-frame latency over 36,000 frames: keyframe fixed-lag scheme vs plain per-frame iSAM2 (every frame a
    variable, ``update`` + ``calculateEstimatePose2`` each frame; on the first 10,000 frames, as it is slow);
 4. ``soft`` as an inlier/outlier mixture vs sigma inflated by 1/p, and the other policies, on 3,000 frames.
@@ -121,6 +122,7 @@ def main(argv: list[str] | None = None) -> None:
         ("METIS, dead-reckoning init", GraphConfig(position_sigma="none", init="dead_reckoning"), "baseline"),
         ("COLAMD, auto init", GraphConfig(position_sigma="none", ordering="COLAMD"), "baseline"),
         ("METIS, auto init, sampled sigma", GraphConfig(), "with 256 marginals"),
+        ("METIS, auto init, diagonal damping", GraphConfig(position_sigma="none", diagonal_damping=True), "option"),
     ]:
         t0 = time.perf_counter()
         est = localize(obs, "gated", "smooth", cfg)
@@ -140,6 +142,7 @@ def main(argv: list[str] | None = None) -> None:
     for label, cfg in [
         ("METIS, warm start (default)", none),
         ("METIS, dead-reckoning init", GraphConfig(position_sigma="none", init="dead_reckoning")),
+        ("METIS, warm start, diagonal damping", GraphConfig(position_sigma="none", diagonal_damping=True)),
     ]:
         t0 = time.perf_counter()
         est = localize(obs100, "gated", "smooth", cfg)
