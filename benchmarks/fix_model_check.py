@@ -1,0 +1,59 @@
+"""What the fix-model check says on the stress worlds: ``python -m benchmarks.fix_model_check``.
+
+``python -m benchmarks.fix_model_check [--monitor mlp.npz] [--seed 2] [--rows a,b]``
+
+For each graph policy, causal and smoothed, at the worlds' own 10 Hz and odometry: ``info["fixes_outside_bound"]``
+(the share of its fixes outside the 99 % region of their noise at the estimate,
+:func:`vprfuse.fusion.core.problem.fixes_outside_bound`) beside the along-track mean error it is meant to warn of.
+The default seed, 2, is one the check was not written on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+
+from benchmarks.stress_matrix import ROWS, train_monitor
+from vprfuse.fusion.core.observe import observe
+from vprfuse.fusion.core.policies import get_policy
+from vprfuse.fusion.evaluation.compare import run_policy
+from vprfuse.integrity.monitor import load_monitor
+
+POLICIES = ("ungated", "gated", "soft", "robust:cauchy", "gated+cauchy", "gnc", "oracle", "topo+graph")
+DEFAULT_ROWS = ("campus-adverse", "corridor-normal", "corridor-adverse")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--monitor", help="monitor file (default: train the stress matrix's recipe on seed 0)")
+    ap.add_argument("--seed", type=int, default=2, help="world seed")
+    ap.add_argument("--rows", default=",".join(DEFAULT_ROWS), help="stress matrix rows")
+    args = ap.parse_args(argv)
+    logging.getLogger("vprfuse").setLevel(logging.ERROR)
+    rows = [r for r in args.rows.split(",") if r]
+    unknown = [r for r in rows if r not in ROWS]
+    if unknown:
+        ap.error(f"unknown rows {unknown}; expected some of {', '.join(ROWS)}")
+    monitor = load_monitor(args.monitor) if args.monitor else train_monitor(0, None, None)
+    print("Fixes outside their 99 % region / along-track mean error (m)\n")
+    print("| world | mode | " + " | ".join(POLICIES) + " |\n|" + "---|" * (len(POLICIES) + 2))
+    for name in rows:
+        ref, qry, tol = ROWS[name](args.seed)
+        obs = observe(ref, qry, {"monitor": monitor}, tol, progress=False)
+        for mode in ("causal", "smooth"):
+            cells = []
+            for p in POLICIES:
+                if mode not in get_policy(p).modes:
+                    cells.append("–")
+                    continue
+                r = run_policy(obs, p, mode)
+                share = r.estimate.info.get("fixes_outside_bound", math.nan)
+                err = r.metrics.get("along_track_mean_m", math.nan)
+                cells.append("not localized" if not math.isfinite(err) else f"{share:.1%} / {err:.2f}")
+            print(f"| {name} (seed {args.seed}) | {mode} | " + " | ".join(cells) + " |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
