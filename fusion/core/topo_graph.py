@@ -86,7 +86,7 @@ def localize_topo_graph(obs: VPRObservations, policy: Policy, mode: str, config:
         parts.append(solve_problem(pb, mode))
     est = _stitch(obs, parts, bounds, policy.name, mode)
     est.info.update(topo=topo_info, topo_fixes=fixes, segments=len(parts), total_s=time.perf_counter() - t0)
-    est.info["fixes_outside_bound"] = fixes_outside_bound(est.xyyaw[fixes, :2], poses[fixes, :2], sigma[0])
+    est.info["fixes_outside_bound"] = fixes_outside_bound(est.xyyaw[fixes, :2], poses[fixes, :2], config.fix_sigma(obs))
     return est
 
 
