@@ -93,6 +93,26 @@ def test_extract_writes_traverse_with_descriptors(extracted):
     assert tr.metadata["tolerance_m"] == 0.5
 
 
+def test_smooth_warns_when_a_least_squares_policy_rejects_its_fix_model(extracted, monitor, tmp_path, capsys):
+    """ungated on the adverse office pair: many wrong fixes, one warning line; the oracle's fixes fit, no warning."""
+    shares = {}
+    for policy in ("ungated", "oracle", "robust:cauchy"):
+        out = tmp_path / policy.replace(":", "_")
+        assert (
+            main(["smooth", *_pair(extracted["ref"], extracted["qry"], monitor), "--policy", policy, "--out", str(out)])
+            == 0
+        )
+        err = capsys.readouterr().err
+        shares[policy] = json.loads((out / "metrics.json").read_text())["solver"]["fixes_outside_bound"]
+        warned = [line for line in err.splitlines() if "of its fixes lie outside" in line]
+        if policy == "ungated":
+            assert shares[policy] > 0.1 and len(warned) == 1
+            assert warned[0].startswith(f"vprfuse: warning: ungated: {shares[policy]:.0%} of its fixes")
+        else:
+            assert not warned  # the oracle fits; a robust kernel discounts wrong fixes by design
+    assert shares["oracle"] <= 0.02 < shares["robust:cauchy"]
+
+
 def test_smooth_writes_every_output(extracted, monitor, tmp_path):
     out = tmp_path / "run"
     rc = main(

@@ -40,6 +40,8 @@ from vprfuse.errors import ConfigError, VprfuseError
 TOLERANCE_RANGE_M = (0.01, 100.0)
 #: Exit code of a run that wrote its outputs but could not be scored.
 EXIT_UNSCORED = 3
+#: ``vprfuse smooth`` warns when more than this share of a least-squares policy's fixes reject their model.
+FIX_MODEL_WARNING_SHARE = 0.1
 #: Signals handled like Ctrl-C: temporaries removed, exit code 128 + n.
 _SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 
@@ -416,7 +418,22 @@ def cmd_smooth(args: argparse.Namespace) -> int:
         if k in result.metrics:
             print(f"  {k:22s} {result.metrics[k]:.3f}")
     print(f"wrote {args.out}/trajectory.tum, frames.csv, metrics.json, figures/")
+    _warn_fix_model(args.policy, result.estimate)
     return _report_unscored(args, {args.policy: result.not_scored})
+
+
+def _warn_fix_model(policy: str, est) -> None:
+    """One warning line where a least-squares policy's fixes reject its Gaussian model (its answer may be far off)."""
+    from vprfuse.fusion.core.policies import get_policy
+
+    share = est.info.get("fixes_outside_bound")
+    if get_policy(policy).gaussian_fixes and share is not None and share > FIX_MODEL_WARNING_SHARE:
+        print(
+            f"vprfuse: warning: {policy}: {share:.0%} of its fixes lie outside their noise's 99 % region at the "
+            "estimate (about 1 % where its Gaussian model fits); the answer may be far off: a robust or topometric "
+            "policy copes with wrong fixes",
+            file=sys.stderr,
+        )
 
 
 def cmd_compare(args: argparse.Namespace) -> int:

@@ -130,6 +130,12 @@ class Policy:
         return self.needs_probability or self.gate in ("monitor", "svm", "np", "nr")
 
     @property
+    def gaussian_fixes(self) -> bool:
+        """True where the fixes enter a plain least-squares graph (graph back end, no kernel, no weighting, LM): the
+        policy whose answer :func:`~vprfuse.fusion.core.problem.fixes_outside_bound` checks."""
+        return self.backend == "graph" and self.kernel is None and self.weighting == "none" and self.solver == "lm"
+
+    @property
     def verdict_key(self) -> str:
         """The verdicts its fixes went through (``"vpr"`` when ungated), for scoring the fixes it used."""
         return self.gate or "vpr"
