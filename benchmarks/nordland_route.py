@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig
-from vprfuse.fusion.evaluation.compare import run_policy
+from vprfuse.fusion.evaluation.compare import PolicyResult, run_policy
 from vprfuse.fusion.evaluation.metrics import project_to_path
 from vprfuse.fusion.evaluation.routes import (
     image_gap,
@@ -73,8 +73,16 @@ GAUSSIAN = ("ungated", "gated")
 ROBUST = ("robust:cauchy", "gated+cauchy")
 
 
-def _solve_further(logs: dict, gaussian: dict[str, dict[str, dict[str, float]]]) -> None:
-    """Is the Gaussian policies' smoothed along-track loss LM stopping early? Solve them much further and see."""
+def _solve_further(logs: dict, table: dict[tuple[str, str, str], PolicyResult]) -> None:
+    """Is the Gaussian policies' smoothed along-track loss LM stopping early? Solve them much further and see.
+
+    ``table``: the main table's results by (odometry, mode, policy), reused; a policy not in it is run here."""
+
+    def ran(odometry: str, mode: str, p: str) -> PolicyResult:
+        if (odometry, mode, p) not in table:
+            table[odometry, mode, p] = run_policy(logs[odometry], p, mode)
+        return table[odometry, mode, p]
+
     further = LocalizerConfig(graph=GraphConfig(diagonal_damping=True, max_iterations=1000, relative_error_tol=1e-8))
     print(
         "\nGaussian policies solved further (diagonal damping, up to 1000 LM iterations, relative tolerance 1e-8): "
@@ -82,14 +90,14 @@ def _solve_further(logs: dict, gaussian: dict[str, dict[str, dict[str, float]]])
     )
     print("| odometry | policy | causal | smooth (default LM) | smooth (solved further) |\n|---|---|---|---|---|")
     for odometry, obs in logs.items():
-        for p, m in gaussian.get(odometry, {}).items():
-            default = run_policy(obs, p, "smooth").estimate.info
+        for p in GAUSSIAN:
+            causal, smooth = ran(odometry, "causal", p), ran(odometry, "smooth", p)
             r = run_policy(obs, p, "smooth", further)
-            f = r.estimate.info
+            d, f = smooth.estimate.info, r.estimate.info
             print(
-                f"| {odometry} | {p} | {m['causal']:.1f} | {m['smooth']:.1f} ({default['final_cost']:.3g}, "
-                f"{default['iterations']}) | {r.metrics['along_track_mean_m']:.1f} ({f['final_cost']:.3g}, "
-                f"{f['iterations']}) |",
+                f"| {odometry} | {p} | {causal.metrics['along_track_mean_m']:.1f} | "
+                f"{smooth.metrics['along_track_mean_m']:.1f} ({d['final_cost']:.3g}, {d['iterations']}) | "
+                f"{r.metrics['along_track_mean_m']:.1f} ({f['final_cost']:.3g}, {f['iterations']}) |",
                 flush=True,
             )
     damped = LocalizerConfig(graph=GraphConfig(diagonal_damping=True))
@@ -100,7 +108,7 @@ def _solve_further(logs: dict, gaussian: dict[str, dict[str, dict[str, float]]])
     print("| odometry | policy | default LM | damped |\n|---|---|---|---|")
     for odometry, obs in logs.items():
         for p in ROBUST:
-            a, b = run_policy(obs, p, "smooth"), run_policy(obs, p, "smooth", damped)
+            a, b = ran(odometry, "smooth", p), run_policy(obs, p, "smooth", damped)
             cells = [f"{r.metrics['along_track_mean_m']:.1f} ({r.estimate.info['final_cost']:.4g})" for r in (a, b)]
             print(f"| {odometry} | {p} | " + " | ".join(cells) + " |", flush=True)
 
@@ -127,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     events: list[str] = []
     worse: dict[str, list[str]] = {}
     outside: dict[str, list[str]] = {}
-    gaussian: dict[str, dict[str, dict[str, float]]] = {}
+    table: dict[tuple[str, str, str], PolicyResult] = {}
     logs = {}
     for odometry in ("default", "better"):
         obs = nordland_route(odometry, monitor=monitor, n_places=n_places, start=n_places)
@@ -143,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         for mode in ("causal", "smooth"):
             cells = []
             for p in policies:
-                r = run_policy(obs, p, mode)
+                r = table[odometry, mode, p] = run_policy(obs, p, mode)
                 ev = r.estimate.info.get("solver_events", [])
                 events += [f"{odometry} {mode} {p}: {e['stage']}: {e['error']} -> {e['action']}" for e in ev]
                 cells.append(_cell(r.metrics, bool(ev)))
@@ -153,8 +161,6 @@ def main(argv: list[str] | None = None) -> int:
                 for metric in ("along_track_mean_m", "ape_rmse_m"):
                     means.setdefault((metric, p), {})[r.estimate.mode] = r.metrics[metric]
             lines.append(f"| {odometry} | {mode} | " + " | ".join(cells) + " |")
-        along = {p: means[("along_track_mean_m", p)] for p in GAUSSIAN if ("along_track_mean_m", p) in means}
-        gaussian[odometry] = along
         for (metric, p), m in means.items():
             if "causal" in m and "smooth" in m and m["smooth"] > m["causal"]:
                 worse.setdefault(metric, []).append(
@@ -169,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     for metric, label in (("along_track_mean_m", "along-track mean"), ("ape_rmse_m", "2-D APE RMSE")):
         print(f"smooth worse than causal ({label}): " + ("; ".join(worse.get(metric, [])) or "none"))
     if args.solve_further:
-        _solve_further(logs, gaussian)
+        _solve_further(logs, table)
     if args.kidnap:
         obs = logs["default"]
         route_m = float(obs.odometer_m[-1])
