@@ -14,11 +14,10 @@ import argparse
 import logging
 import math
 
-from benchmarks.stress_matrix import ROWS, train_monitor
+from benchmarks.stress_matrix import ROWS, add_world_arguments, world_arguments
 from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.core.policies import get_policy
 from vprfuse.fusion.evaluation.compare import run_policy
-from vprfuse.integrity.monitor import load_monitor
 
 POLICIES = ("ungated", "gated", "soft", "robust:cauchy", "gated+cauchy", "gnc", "oracle", "topo+graph")
 DEFAULT_ROWS = ("campus-adverse", "corridor-normal", "corridor-adverse")
@@ -26,16 +25,11 @@ DEFAULT_ROWS = ("campus-adverse", "corridor-normal", "corridor-adverse")
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--monitor", help="monitor file (default: train the stress matrix's recipe on seed 0)")
+    add_world_arguments(ap, DEFAULT_ROWS)
     ap.add_argument("--seed", type=int, default=2, help="world seed")
-    ap.add_argument("--rows", default=",".join(DEFAULT_ROWS), help="stress matrix rows")
     args = ap.parse_args(argv)
     logging.getLogger("vprfuse").setLevel(logging.ERROR)
-    rows = [r for r in args.rows.split(",") if r]
-    unknown = [r for r in rows if r not in ROWS]
-    if unknown:
-        ap.error(f"unknown rows {unknown}; expected some of {', '.join(ROWS)}")
-    monitor = load_monitor(args.monitor) if args.monitor else train_monitor(0, None, None)
+    rows, monitor = world_arguments(ap, args)
     print("Fixes outside their 99 % region / along-track mean error (m)\n")
     print("| world | mode | " + " | ".join(POLICIES) + " |\n|" + "---|" * (len(POLICIES) + 2))
     for name in rows:

@@ -17,10 +17,9 @@ import logging
 
 import numpy as np
 
-from benchmarks.stress_matrix import DEFAULT_ROWS, ROWS, train_monitor
+from benchmarks.stress_matrix import DEFAULT_ROWS, ROWS, add_world_arguments, world_arguments
 from vprfuse.fusion.core.observations import VPRObservations
 from vprfuse.fusion.core.observe import observe
-from vprfuse.integrity.monitor import load_monitor
 
 #: How far apart the two frames of a pair are, in tolerances of odometry.
 LAGS = (2, 10)
@@ -43,17 +42,12 @@ def persistence(obs: VPRObservations, lag: float) -> tuple[float, float, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--monitor", help="monitor file (default: train the stress matrix's recipe on seed 0)")
+    add_world_arguments(ap, (*DEFAULT_ROWS, "campus-long"))
     ap.add_argument("--seed", type=int, default=0, help="world seed")
-    ap.add_argument("--rows", default=",".join((*DEFAULT_ROWS, "campus-long")), help="stress matrix rows")
     ap.add_argument("--nordland", action="store_true", help="also the Nordland test route (needs ../shared/data)")
     args = ap.parse_args(argv)
     logging.getLogger("vprfuse").setLevel(logging.ERROR)
-    rows = [r for r in args.rows.split(",") if r]
-    unknown = [r for r in rows if r not in ROWS]
-    if unknown:
-        ap.error(f"unknown rows {unknown}; expected some of {', '.join(ROWS)}")
-    monitor = load_monitor(args.monitor) if args.monitor else train_monitor(0, None, None)
+    rows, monitor = world_arguments(ap, args)
     logs: dict[str, VPRObservations] = {}
     for name in rows:
         ref, qry, tol = ROWS[name](args.seed)

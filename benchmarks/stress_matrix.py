@@ -23,7 +23,7 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from vprfuse.datasets.synthetic import make_pair
@@ -80,6 +80,21 @@ def train_monitor(
     kw = {"epochs": epochs} if epochs else {}
     monitor, _ = fit(train, preset=preset, environments=envs, layout=layout, seed=seed, progress=False, **kw)
     return monitor
+
+
+def add_world_arguments(ap: argparse.ArgumentParser, rows: Sequence[str]) -> None:
+    """``--monitor`` and ``--rows`` (default ``rows``) for a benchmark that runs on this matrix's worlds."""
+    ap.add_argument("--monitor", help="monitor file (default: train the stress matrix's recipe on seed 0)")
+    ap.add_argument("--rows", default=",".join(rows), help="stress matrix rows")
+
+
+def world_arguments(ap: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[list[str], Monitor]:
+    """The rows (each checked, an unknown one is ``ap.error``) and the monitor of :func:`add_world_arguments`."""
+    rows = [r for r in args.rows.split(",") if r]
+    unknown = [r for r in rows if r not in ROWS]
+    if unknown:
+        ap.error(f"unknown rows {unknown}; expected some of {', '.join(ROWS)}")
+    return rows, load_monitor(args.monitor) if args.monitor else train_monitor(0, None, None)
 
 
 def main(argv: list[str] | None = None) -> int:

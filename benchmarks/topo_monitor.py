@@ -22,14 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.stress_matrix import DEFAULT_ROWS, ROWS, train_monitor
+from benchmarks.stress_matrix import DEFAULT_ROWS, ROWS, add_world_arguments, world_arguments
 from vprfuse.fileio import atomic_file
 from vprfuse.fusion.app.outputs import write_json
 from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.evaluation.compare import run_policy
 from vprfuse.fusion.evaluation.stress import ODOMETRY, RATES_HZ, cell_observations
-from vprfuse.integrity.monitor import load_monitor
 
 #: (label, policy, monitor_frames) of each column.
 VARIANTS = (("accepted", "topo", "accepted"), ("all", "topo", "all"), ("no monitor", "topo:vpr", "accepted"))
@@ -75,19 +74,14 @@ def summary(by_set: dict[str, dict[str, dict[str, float]]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--monitor", help="monitor file (default: train the stress matrix's recipe on seed 0)")
+    add_world_arguments(ap, (*DEFAULT_ROWS, "campus-long"))
     ap.add_argument("--seeds", default="0,1,2", help="world seeds, comma-separated")
-    ap.add_argument("--rows", default=",".join((*DEFAULT_ROWS, "campus-long")), help="stress matrix rows")
     ap.add_argument("--nordland", action="store_true", help="also the Nordland test route (needs ../shared/data)")
     ap.add_argument("--out", help="folder for topo_monitor.md and topo_monitor.json")
     args = ap.parse_args(argv)
     logging.getLogger("vprfuse").setLevel(logging.ERROR)
     t0 = time.perf_counter()
-    rows = [r for r in args.rows.split(",") if r]
-    unknown = [r for r in rows if r not in ROWS]
-    if unknown:
-        ap.error(f"unknown rows {unknown}; expected some of {', '.join(ROWS)}")
-    monitor = load_monitor(args.monitor) if args.monitor else train_monitor(0, None, None)
+    rows, monitor = world_arguments(ap, args)
     configs = _configs()
     by_set: dict[str, dict[str, dict[str, float]]] = {}
     text = []
