@@ -7,9 +7,10 @@ error, 0.02 deg/m heading drift), causal and smoothed. Cells: along-track error 
 five places along the route: the query starts there, loses its images for 200 m, or is carried 200 m with no
 odometry; the table gives the distance driven after the event until the error stays within tolerance for 20 m
 (median / max of the five). ``--solve-further`` re-solves the Gaussian policies' smoothing much closer to their
-optimum, to tell LM stopping early from the optimum itself. Below the table: each graph policy's fix-model check
-(share of its fixes outside their noise's 99 % region at the estimate, ``info["fixes_outside_bound"]``). Needs
-``../shared/data``.
+optimum, to tell LM stopping early from the optimum itself. ``--reverse`` (winter reference, summer query) and
+``--descriptor sad|cnn`` run the same table on conditions the topometric defaults were not chosen on. Below the
+table: each graph policy's fix-model check (share of its fixes outside their noise's 99 % region at the estimate,
+``info["fixes_outside_bound"]``). Needs ``../shared/data``.
 """
 
 from __future__ import annotations
@@ -123,13 +124,24 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="also smooth the Gaussian policies much closer to their optimum (diagonal damping, 1000 iterations)",
     )
+    ap.add_argument(
+        "--descriptor", default="hog", help="image descriptor of the monitor and the matching (hog, sad, cnn, ...)"
+    )
+    ap.add_argument(
+        "--reverse", action="store_true", help="winter reference and summer query (monitor trained the same way)"
+    )
     args = ap.parse_args(argv)
     logging.getLogger("vprfuse").setLevel(logging.ERROR)  # recoveries are listed below the table instead
     n_places = 600 if args.quick else 1788
     policies = args.policies.split(",")
+    seasons = ("winter", "summer") if args.reverse else ("summer", "winter")
     t0 = time.perf_counter()
-    monitor = train_route_monitor([nordland_pair(0, 1, n_places)], epochs=10 if args.quick else 50)
-    print(f"monitor trained in {time.perf_counter() - t0:.0f} s")
+    train = nordland_pair(0, 1, n_places, descriptor=args.descriptor, seasons=seasons)
+    monitor = train_route_monitor([train], epochs=10 if args.quick else 50)
+    print(
+        f"{seasons[0]} reference, {seasons[1]} query, {args.descriptor}: "
+        f"monitor trained in {time.perf_counter() - t0:.0f} s"
+    )
     header = "| odometry | mode | " + " | ".join(policies) + " |"
     lines = [header, "|" + "---|" * (len(policies) + 2)]
     events: list[str] = []
@@ -138,7 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     table: dict[tuple[str, str, str], PolicyResult] = {}
     logs = {}
     for odometry in ("default", "better"):
-        obs = nordland_route(odometry, monitor=monitor, n_places=n_places, start=n_places)
+        obs = nordland_route(
+            odometry, monitor=monitor, n_places=n_places, start=n_places, descriptor=args.descriptor, seasons=seasons
+        )
         logs[odometry] = obs
         if odometry == "default":
             acc = obs.verdicts["monitor"]

@@ -33,6 +33,14 @@ def _along(est, obs) -> float:
     return evaluate(est, obs, along_track="polyline")["along_track_mean_m"]
 
 
+def test_the_seasons_can_be_swapped(shared_data) -> None:
+    forward = nordland_pair(1788, 2, 20)
+    reverse = nordland_pair(1788, 2, 20, seasons=("winter", "summer"))
+    assert (reverse.reference.metadata["condition"], reverse.query.metadata["condition"]) == ("winter", "summer")
+    np.testing.assert_array_equal(reverse.reference.images, forward.query.images)
+    np.testing.assert_array_equal(reverse.query.images, forward.reference.images)
+
+
 def test_the_route_is_the_issue_regime(logs: dict) -> None:
     obs = logs["default"]
     good, acc = obs.verdicts["oracle"], obs.verdicts["monitor"]
@@ -81,3 +89,14 @@ def test_topometric_policies_localize_the_route(logs: dict) -> None:
             res = {m: _along(localize(obs, name, m), obs) for m in ("causal", "smooth")}
             assert res["smooth"] <= res["causal"] <= 5.0, (odo, name, res)
         assert _along(localize(obs, "gated+cauchy", "causal"), obs) > 50.0  # the graph alone still fails here
+
+
+def test_topo_graph_localizes_the_reversed_seasons(shared_data) -> None:
+    """Winter reference, summer query: a season pair no default was chosen on (``docs/topometric.md``). Here ``topo``
+    alone follows a look-alike 413 m back for about 35 m; ``topo+graph`` bridges it with odometry."""
+    seasons = ("winter", "summer")
+    monitor = train_route_monitor([nordland_pair(0, 1, seasons=seasons)], epochs=50)
+    obs = nordland_route("default", monitor=monitor, seasons=seasons)
+    res = {m: _along(localize(obs, "topo+graph", m), obs) for m in ("causal", "smooth")}
+    assert res["smooth"] <= res["causal"] <= 5.0, res
+    assert _along(localize(obs, "topo", "causal"), obs) > res["causal"]  # the failure the graph bridges

@@ -53,14 +53,27 @@ def _describe(pair: TraversePair, descriptor: str) -> TraversePair:
 
 
 def nordland_pair(
-    start: int, seed: int, n_places: int = 1788, odometry: str = "default", descriptor: str = "hog"
+    start: int,
+    seed: int,
+    n_places: int = 1788,
+    odometry: str = "default",
+    descriptor: str = "hog",
+    seasons: tuple[str, str] = ("summer", "winter"),
 ) -> TraversePair:
-    """Places ``start .. start + n_places - 1`` of Nordland (summer reference, winter query) with descriptors."""
+    """Places ``start .. start + n_places - 1`` of Nordland with descriptors; ``seasons``: (reference, query)."""
     from vprfuse.datasets.public import load_nordland_pair
 
     if odometry not in NORDLAND_ODOMETRY:
         raise ConfigError(f"argument 'odometry': expected one of {sorted(NORDLAND_ODOMETRY)}, got {odometry!r}")
-    pair = load_nordland_pair(n_places=n_places, start=start, seed=seed, odometry=NORDLAND_ODOMETRY[odometry])
+    reference, query = seasons
+    pair = load_nordland_pair(
+        n_places=n_places,
+        start=start,
+        seed=seed,
+        odometry=NORDLAND_ODOMETRY[odometry],
+        reference=reference,
+        query=query,
+    )
     return _describe(pair, descriptor)
 
 
@@ -96,6 +109,7 @@ def nordland_route(
     candidates: int = DEFAULT_CANDIDATES,
     epochs: int = 50,
     descriptor: str = "hog",
+    seasons: tuple[str, str] = ("summer", "winter"),
 ) -> VPRObservations:
     """The Nordland test route as observations (see the module docstring).
 
@@ -112,11 +126,15 @@ def nordland_route(
         Training epochs of the default monitor.
     descriptor : str
         Image descriptor (the monitor's).
+    seasons : (str, str)
+        Reference and query season; the default monitor is trained on the same pair.
     """
     if monitor is None:
-        monitor = train_route_monitor([nordland_pair(0, 1, n_places, descriptor=descriptor)], epochs=epochs)
-    pair = nordland_pair(start, seed, n_places, odometry, descriptor)
-    return _observe(pair, monitor, candidates, {"odometry": odometry, "start_place": start})
+        train = nordland_pair(0, 1, n_places, descriptor=descriptor, seasons=seasons)
+        monitor = train_route_monitor([train], epochs=epochs)
+    pair = nordland_pair(start, seed, n_places, odometry, descriptor, seasons)
+    metadata = {"odometry": odometry, "start_place": start, "seasons": "/".join(seasons)}
+    return _observe(pair, monitor, candidates, metadata)
 
 
 def synthetic_route(
