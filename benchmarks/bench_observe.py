@@ -6,7 +6,8 @@ these came from a second chunked pass over the distances after matching; ``match
 them from the matching's own distance blocks. Both are timed here on the same random L2-normalised float32
 descriptors (d = 756, the HOG descriptor's size; a 1 h log at 10 Hz against 4,000 references by default; each
 timing the fastest of ``--repeat`` runs), with the 192-d features as ``observe()`` computes them for the MLP, and the
-two results are compared.
+two results are compared. A last row times the standardised candidates (``standardise=True``, a lag of 60 queries),
+whose per-query statistics run in query order in the calling thread.
 """
 
 from __future__ import annotations
@@ -62,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     t_one, fused = _best(lambda: match(q, r, layouts=layouts, candidates=K), args.repeat)
     t_match, _ = _best(lambda: match(q, r, layouts=layouts), args.repeat)
     t_second, old = _best(lambda: second_pass(q, r, K), args.repeat)
+    lag = 60  # 20 tolerances at 10 Hz and 1 m/s with a 0.3 m tolerance, about what observe() derives
+    kw = {"layouts": layouts, "candidates": K, "standardise": True, "standardise_lag": lag}
+    t_std, _ = _best(lambda: match(q, r, **kw), args.repeat)
     t_two = t_match + t_second
     c = fused.candidates
     same_index = float(np.mean(c.index == old.index))
@@ -75,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"| match, then the former second pass (baseline) | {t_two:.2f} | {args.queries / t_two:,.0f} |")
     print(f"| (of which the second pass) | {t_second:.2f} | |")
     print(f"| (match without candidates) | {t_match:.2f} | |")
+    print(f"| match(..., candidates=256, standardise=True) | {t_std:.2f} | {args.queries / t_std:,.0f} |")
     print()
     print(f"speed-up {t_two / t_one:.2f}x; candidates: {same_index:.4%} of indices equal,")
     print(f"max |distance diff| {d_err:.2e}, max |median diff| {m_err:.2e} (one pass: exact best distance)")

@@ -22,8 +22,9 @@ from __future__ import annotations
 
 import os
 import threading
+from collections import deque
 from collections.abc import Iterable, Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass
 
@@ -57,6 +58,10 @@ DEFAULT_MAX_ELEMENTS = 2**24
 
 # Rows of one feature block in :func:`match`: about 2**18 distance elements (2 MiB float64), near the L2 size.
 _TASK_ELEMENTS = 1 << 18
+# Pseudo-queries of the prior in the standardised candidates: each reference's distance statistics start as the
+# current query's own row mean and variance (an affine map of the row, which changes no ranking) and become the
+# reference's own as queries accumulate.
+_STANDARDISE_PRIOR = 10.0
 # Queries per matrix product in :func:`match`: single-threaded BLAS reaches its full speed from about 1000 rows.
 _GEMM_ROWS = 1024
 # Rows x references per block of the ground-truth nearest-reference search.
@@ -91,14 +96,20 @@ class MatchCandidates:
     index : ndarray of int, shape (N, K)
         Reference indices by ascending descriptor distance (column 0 is the best match).
     distance : ndarray, shape (N, K)
-        Their distances (float32 is enough: only differences of about 1e-3 matter).
+        Their distances (float32 is enough: only differences of about 1e-3 matter), or their standardised
+        distances where ``standardised``.
     row_median : ndarray, shape (N,)
         Median distance of each frame's whole distance vector (the background level of a row).
+    standardised : bool
+        True where the distances are standardised per reference (:func:`match`, ``standardise=True``): ranked
+        by ``(d_ij - m_j) / s_j``, with ``m_j`` and ``s_j`` the mean and standard deviation of reference ``j``'s
+        distances to the queries before ``i``.
     """
 
     index: np.ndarray
     distance: np.ndarray
     row_median: np.ndarray
+    standardised: bool = False
 
     def __post_init__(self) -> None:
         self.index = np.asarray(self.index, dtype=np.int32)
@@ -112,7 +123,7 @@ class MatchCandidates:
 
     def subset(self, index: np.ndarray | slice) -> MatchCandidates:
         """Rows ``index`` (frames)."""
-        return MatchCandidates(self.index[index], self.distance[index], self.row_median[index])
+        return MatchCandidates(self.index[index], self.distance[index], self.row_median[index], self.standardised)
 
     def validate(self, n: int, n_ref: int) -> None:
         """Raise :class:`~vprfuse.errors.VprfuseError` unless the shapes fit ``n`` frames and ``n_ref`` references."""
@@ -279,6 +290,8 @@ def match(
     progress: bool = False,
     workers: int | None = None,
     candidates: int = 0,
+    standardise: bool = False,
+    standardise_lag: int = 0,
 ) -> VPRMatches:
     """Best match of every query and the monitor features of the requested layouts, chunk by chunk.
 
@@ -314,6 +327,18 @@ def match(
     candidates : int
         Also keep each query's ``candidates`` nearest references (capped at ``Nr``) with their distances and the
         median of its distance vector (:class:`MatchCandidates`), from the same distances; 0: none.
+    standardise : bool
+        Rank the candidates by each reference's standardised distance, ``(d_ij - m_j) / s_j``, where ``m_j`` and
+        ``s_j`` are the mean and standard deviation of reference ``j``'s distances to the queries more than
+        ``standardise_lag`` before ``i`` (causal; a prior of the query's own row statistics, worth 10 queries,
+        covers the first ones). The lag keeps the queries that see the same place as ``i`` out of its
+        statistics. A reference that is near every query (a "hub": a bland or degraded stretch of the map) then
+        stops attracting the candidates. The best match itself, its distance and the features are unchanged, and
+        the best match is always among the candidates. The standardisation runs in query order, in the calling
+        thread; a few more tasks' distances (float32), and the last ``standardise_lag`` queries' (float64), are
+        held.
+    standardise_lag : int
+        Queries just before ``i`` left out of its statistics (``standardise`` only).
 
     Returns
     -------
@@ -325,11 +350,12 @@ def match(
         docstring.
     """
     qry, ref = _check_descriptors(query_desc, ref_desc)
-    job = _MatchJob(qry, ref, _check_layouts(layouts), _chunk_rows(ref.shape[0], max_elements), workers, candidates)
+    rows = _chunk_rows(ref.shape[0], max_elements)
+    job = _MatchJob(qry, ref, _check_layouts(layouts), rows, workers, candidates, bool(standardise), standardise_lag)
     job.run(progress)
     cand = None
     if job.k:
-        cand = MatchCandidates(index=job.cand_index, distance=job.cand_distance, row_median=job.row_median)
+        cand = MatchCandidates(job.cand_index, job.cand_distance, job.row_median, job.standardise)
     return VPRMatches(job.match_index, job.match_distance, job.features, cand)
 
 
@@ -344,6 +370,8 @@ class _MatchJob:
         rows: int,
         workers: int | None,
         candidates: int = 0,
+        standardise: bool = False,
+        standardise_lag: int = 0,
     ):
         self.qry, self.ref, self.ref_t = qry, ref, ref.T
         n_q, n_ref = qry.shape[0], ref.shape[0]
@@ -355,6 +383,13 @@ class _MatchJob:
         self.cand_distance = np.empty((n_q, self.k), dtype=np.float32)
         self.row_median = np.empty(n_q if self.k else 0, dtype=np.float32)
         self.mid = sorted({(n_ref - 1) // 2, n_ref // 2})  # the middle one or two of a sorted row
+        self.standardise = bool(standardise) and self.k > 0
+        # running sums of every reference's distances (and squares) over the queries standardised so far
+        self.col_sum = np.zeros(n_ref if self.standardise else 0)
+        self.col_sq = np.zeros(n_ref if self.standardise else 0)
+        self.n_seen = 0
+        self.lag = max(0, int(standardise_lag))
+        self.recent: deque[np.ndarray] = deque()  # the last `lag` queries' distances, not yet in the sums
         self.want_192 = "192" in self.features
         self.want_d_block = self.want_192 or "48" in self.features or "svm" in self.features
         self._split_work(n_q, n_ref, rows, workers)
@@ -387,29 +422,53 @@ class _MatchJob:
             tqdm(total=self.qry.shape[0], unit="query", desc="VPR matching", disable=not progress) as bar,
         ):
             self.ref_sq_job = pool.submit(_squared_norms, self.ref)  # overlaps the first matrix products
-            tasks = self.tasks
-            for done in map(self.query_task, tasks) if self.n_workers == 1 else pool.map(self.query_task, tasks):
+            for task, (done, dist) in self._in_order(pool):
+                if dist is not None:
+                    self.standardised_candidates(task, dist)
                 bar.update(done)
 
-    def query_task(self, task: slice) -> int:
-        """One matrix product for some queries, then the rest a cache-sized block of queries at a time."""
+    def _in_order(self, pool: ThreadPoolExecutor) -> Iterator[tuple[slice, tuple[int, np.ndarray | None]]]:
+        """Each task and its result, in query order, with at most ``n_workers + 1`` tasks' results pending."""
+        if self.n_workers == 1:
+            yield from ((task, self.query_task(task)) for task in self.tasks)
+            return
+        todo = iter(self.tasks)
+        pending: deque[tuple[slice, Future]] = deque()
+        for task in todo:
+            pending.append((task, pool.submit(self.query_task, task)))
+            if len(pending) > self.n_workers:
+                break
+        while pending:
+            task, fut = pending.popleft()
+            nxt = next(todo, None)
+            if nxt is not None:
+                pending.append((nxt, pool.submit(self.query_task, nxt)))
+            yield task, fut.result()
+
+    def query_task(self, task: slice) -> tuple[int, np.ndarray | None]:
+        """One matrix product for some queries, then the rest a cache-sized block of queries at a time.
+
+        Returns the number of queries and, where the candidates are standardised, their distances (float32)."""
         if task.stop - task.start == 1:
             # BLAS takes another (GEMV) path for a single row, with other rounding: pad to two rows so every query's
             # products are the same bits whatever the task sizes.
             gram = np.matmul(self.qry[[task.start, task.start]], self.ref_t)[:1]
         else:
             gram = np.matmul(self.qry[task], self.ref_t)
+        keep = np.empty(gram.shape, dtype=np.float32) if self.standardise else None
         with self.feature_lock:
             for sub in range(0, gram.shape[0], self.block_rows):
                 local = slice(sub, min(sub + self.block_rows, gram.shape[0]))
-                self.distance_block(slice(task.start + local.start, task.start + local.stop), gram[local])
+                out = None if keep is None else keep[local]
+                self.distance_block(slice(task.start + local.start, task.start + local.stop), gram[local], out)
             # Descriptor blocks by their own block size (the distance blocks are short when Nr is large).
             for start in range(task.start, task.stop, self.desc_rows) if self.want_192 else ():
                 self.descriptor_block(slice(start, min(start + self.desc_rows, task.stop)))
-        return gram.shape[0]
+        return gram.shape[0], keep
 
-    def distance_block(self, rows_q: slice, gram: np.ndarray) -> None:
-        """Distances, best match and D block of some queries, from their products ``gram``."""
+    def distance_block(self, rows_q: slice, gram: np.ndarray, keep: np.ndarray | None = None) -> None:
+        """Distances, best match and D block of some queries, from their products ``gram``; ``keep``: where to copy
+        the distances for the standardised candidates (which are then chosen later, in query order)."""
         features = self.features
         dist = np.empty(gram.shape)
         q = self.qry[rows_q]
@@ -421,7 +480,9 @@ class _MatchJob:
         best_d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         dist[np.arange(best.size), best] = best_d
         self.match_distance[rows_q] = best_d
-        if self.k:
+        if keep is not None:
+            keep[...] = dist
+        elif self.k:
             self.candidates_block(rows_q, dist)
         if "distance" in features:
             features["distance"][rows_q, 0] = best_d
@@ -443,6 +504,37 @@ class _MatchJob:
         order = np.argsort(d_top, axis=1, kind="stable")
         self.cand_index[rows_q] = np.take_along_axis(top, order, axis=1)
         self.cand_distance[rows_q] = np.take_along_axis(d_top, order, axis=1)
+
+    def standardised_candidates(self, task: slice, dist: np.ndarray) -> None:
+        """The candidates of a task's queries by standardised distance; tasks must come in query order."""
+        n0 = _STANDARDISE_PRIOR
+        for sub in range(0, dist.shape[0], self.block_rows):
+            d = dist[sub : sub + self.block_rows].astype(np.float64)
+            rows_q = slice(task.start + sub, task.start + sub + d.shape[0])
+            mean = np.empty_like(d)
+            var = np.empty_like(d)
+            for r, row in enumerate(d):
+                # the sums hold the queries more than `lag` before this one, added one row at a time in query order
+                m0, v0 = row.mean(), row.var()
+                n = self.n_seen + n0
+                mean[r] = (self.col_sum + n0 * m0) / n
+                var[r] = (self.col_sq + n0 * (v0 + m0 * m0)) / n
+                self.recent.append(row)
+                if len(self.recent) > self.lag:
+                    old = self.recent.popleft()
+                    self.col_sum += old
+                    self.col_sq += old * old
+                    self.n_seen += 1
+            var -= mean * mean
+            z = (d - mean) / np.sqrt(np.maximum(var, 1e-18))
+            self.candidates_block(rows_q, z)
+            # the best match (which the monitor judges) is always a candidate: in place of the last one if need be
+            best = self.match_index[rows_q]
+            idx, dd = self.cand_index[rows_q], self.cand_distance[rows_q]
+            for r in np.flatnonzero(~(idx == best[:, None]).any(axis=1)):
+                idx[r, -1], dd[r, -1] = best[r], z[r, best[r]]
+                order = np.argsort(dd[r], kind="stable")
+                idx[r], dd[r] = idx[r, order], dd[r, order]
 
     def descriptor_block(self, rows_q: slice) -> None:
         """R, Q and V blocks of some queries whose best matches are known."""

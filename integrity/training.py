@@ -114,11 +114,14 @@ def pair_features(
     progress: bool = False,
     workers: int | None = None,
     candidates: int = 0,
+    standardise: bool = False,
+    standardise_lag: int = 0,
 ) -> VPRMatches:
     """Match ``query`` against ``reference`` and compute ``layouts``, the odometry-consistency ones included.
 
     ``workers`` matching threads (default: every CPU this process may use); the result does not depend on it.
-    ``candidates``: also keep each query's nearest references (:func:`~vprfuse.integrity.matching.match`).
+    ``candidates``, ``standardise``, ``standardise_lag``: also keep each query's nearest references
+    (:func:`~vprfuse.integrity.matching.match`).
     """
     layouts = tuple(dict.fromkeys(layouts))
     m = match(
@@ -129,6 +132,8 @@ def pair_features(
         progress=progress,
         workers=workers,
         candidates=candidates,
+        standardise=standardise,
+        standardise_lag=standardise_lag,
     )
     add_sequence_layouts(m.features, layouts, m.match_index, reference.gt_xyyaw, query.odom_xyyaw, tolerance_m)
     m.features = {k: m.features[k] for k in layouts}

@@ -136,6 +136,18 @@ def test_smooth_writes_every_output(extracted, monitor, tmp_path):
     assert (out / "figures" / "trajectory.png").stat().st_size > 1000
 
 
+def test_smooth_with_standardised_candidates_records_them(extracted, monitor, tmp_path):
+    runs = {}
+    for flag in ([], ["--standardise-candidates"]):
+        out = tmp_path / ("std" if flag else "raw")
+        args = ["smooth", *_pair(extracted["ref"], extracted["qry"], monitor), "--policy", "topo", "--out", str(out)]
+        assert main([*args, *flag]) == 0
+        runs[bool(flag)] = json.loads((out / "metrics.json").read_text())
+    assert runs[False]["metadata"]["candidates"] == "raw"
+    assert runs[True]["metadata"]["candidates"] == "standardised"
+    assert np.isfinite(runs[True]["metrics"]["along_track_mean_m"])
+
+
 def test_compare_reads_bags_directly(bags, monitor, tmp_path, capsys):
     """compare on the raw bags (no extract step) with the topic flags; a table and metrics.json per policy."""
     out = tmp_path / "cmp"

@@ -236,3 +236,52 @@ def test_match_is_bitwise_independent_of_workers_and_chunking():
         np.testing.assert_array_equal(other.match_distance, runs[0].match_distance)
         for k, v in runs[0].features.items():
             np.testing.assert_array_equal(other.features[k], v)
+
+
+def _hub_world(rng: np.random.Generator, n: int = 300, n_ref: int = 120, d: int = 64):
+    """Queries drive the references in order under a shared appearance change (e.g. snow), and reference 0 shows
+    little but that change: a "hub" that is near every query."""
+    ref = _unit_rows(rng, n_ref, d, np.float64)
+    change = _unit_rows(rng, 1, d, np.float64)[0]
+    ref[0] = change
+    truth = np.maximum(np.minimum(np.arange(n) * n_ref // n, n_ref - 1), 1)
+    qry = 0.6 * ref[truth] + 0.62 * change + 0.5 * rng.standard_normal((n, d)) / np.sqrt(d)
+    qry /= np.linalg.norm(qry, axis=1, keepdims=True)
+    return qry, ref, truth
+
+
+def test_standardised_candidates_demote_a_hub_and_keep_the_best_match() -> None:
+    qry, ref, truth = _hub_world(np.random.default_rng(3))
+    raw = match(qry, ref, layouts=("distance",), candidates=8).candidates
+    std = match(qry, ref, layouts=("distance",), candidates=8, standardise=True)
+    c = std.candidates
+    assert c.standardised and not raw.standardised
+    late = slice(100, None)  # once the statistics have seen enough queries
+    hub_raw, hub_std = (np.mean(x.index[late, 0] == 0) for x in (raw, c))
+    true_raw, true_std = (np.mean(x.index[late, 0] == truth[late]) for x in (raw, c))
+    assert hub_raw > 0.2 and hub_std < hub_raw / 4, (hub_raw, hub_std)
+    assert true_std > true_raw + 0.1, (true_raw, true_std)
+    assert np.all((c.index == std.match_index[:, None]).any(axis=1))  # the monitor's match is always a candidate
+    assert np.all(np.diff(c.distance, axis=1) >= 0)
+    np.testing.assert_array_equal(std.match_index, match(qry, ref, layouts=("distance",)).match_index)
+
+
+def test_standardised_candidates_are_causal_and_start_as_the_raw_ranking() -> None:
+    qry, ref, _ = _hub_world(np.random.default_rng(4))
+    full = match(qry, ref, layouts=("distance",), candidates=8, standardise=True, standardise_lag=5).candidates
+    head = match(qry[:150], ref, layouts=("distance",), candidates=8, standardise=True, standardise_lag=5)
+    np.testing.assert_array_equal(head.candidates.index, full.index[:150])  # later queries change nothing before
+    raw = match(qry, ref, layouts=("distance",), candidates=8).candidates
+    # within the lag no statistics exist yet: the standardisation is an affine map of each row
+    np.testing.assert_array_equal(full.index[:6], raw.index[:6])
+
+
+def test_standardised_candidates_do_not_depend_on_workers_or_chunking() -> None:
+    qry, ref, _ = _hub_world(np.random.default_rng(5), n=900)
+    kw = {"layouts": ("distance",), "candidates": 16, "standardise": True, "standardise_lag": 7}
+    a = match(qry, ref, workers=1, **kw).candidates
+    for workers, max_elements in ((2, 2**24), (2, 60 * 120), (3, 7 * 120)):
+        b = match(qry, ref, workers=workers, max_elements=max_elements, **kw).candidates
+        np.testing.assert_array_equal(a.index, b.index)
+        np.testing.assert_array_equal(a.distance, b.distance)
+        np.testing.assert_array_equal(a.row_median, b.row_median)

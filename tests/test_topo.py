@@ -95,6 +95,22 @@ def test_measurement_model_puts_the_monitor_probability_on_the_best_match() -> N
     np.testing.assert_allclose(ratios / ratios[:, :1], expected, rtol=1e-4)
 
 
+def test_the_monitor_probability_goes_to_the_match_it_judged() -> None:
+    """Standardised candidates may rank another reference first; p still belongs to the VPR best match."""
+    rng = np.random.default_rng(2)
+    n_ref, n = 50, 4
+    ref_s = np.arange(n_ref, dtype=np.float64)
+    d = rng.uniform(0.3, 0.7, (n, n_ref))
+    idx = np.argsort(d, axis=1)
+    cand = MatchCandidates(idx, np.take_along_axis(d, idx, 1), np.median(d, axis=1))
+    judged = idx[:, 10]  # the judged match is only the 11th candidate
+    p = np.full(n, 0.9)
+    ratios, _ = measurement_ratios(cand, ref_s, 1.5, 1 - 1e-9, p, 0.2, best_index=judged)
+    lik = ratios / ratios.sum(axis=1, keepdims=True)
+    near = np.abs(ref_s[idx] - ref_s[judged][:, None]) <= 1.5
+    np.testing.assert_allclose((lik * near).sum(axis=1), p, rtol=1e-4)
+
+
 def test_an_unverified_probability_leaves_the_image_alone() -> None:
     """Two look-alike places: the image points at both alike. A mid-high p on a match the monitor rejects must not
     break that tie (it did before verification gated the probability); an accepted match's p does."""

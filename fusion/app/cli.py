@@ -244,7 +244,8 @@ def _observe(args: argparse.Namespace):
     if reason and not args.allow_unscored:
         raise VprfuseError(f"{args.query}: {reason}; pass --allow-unscored to localize it anyway")
     allow = getattr(args, "allow_unrecorded_monitor", False)
-    return observe(ref, qry, monitors, tol, progress=True, allow_unrecorded=allow)
+    standardise = getattr(args, "standardise_candidates", False)
+    return observe(ref, qry, monitors, tol, progress=True, allow_unrecorded=allow, standardise=standardise)
 
 
 def _report_unscored(args: argparse.Namespace, reasons: dict[str, str | None]) -> int:
@@ -453,7 +454,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
     tolerance = _tolerance(args, qry, ref)
     allow = args.allow_unrecorded_monitor
     comp = compare_pair(
-        ref, qry, _monitors(args), tolerance, policies, modes=(args.mode,), progress=True, allow_unrecorded=allow
+        ref,
+        qry,
+        _monitors(args),
+        tolerance,
+        policies,
+        modes=(args.mode,),
+        progress=True,
+        allow_unrecorded=allow,
+        standardise=args.standardise_candidates,
     )[args.mode]
     write_comparison(args.out, comp, force=args.force, extra={"policies": policies, "mode": args.mode})
     _write_out_bag(args, comp.obs, {p: r.estimate for p, r in comp.results.items()})
@@ -592,6 +601,12 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
         "--allow-unrecorded-monitor",
         action="store_true",
         help="accept a monitor file without a record of the descriptor it was trained on",
+    )
+    p.add_argument(
+        "--standardise-candidates",
+        action="store_true",
+        help="topo policies: rank each frame's candidate references by distance standardised per reference over "
+        "the earlier frames (docs/topometric.md)",
     )
     _add_topic_flags(p)
 

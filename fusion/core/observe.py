@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -54,6 +55,18 @@ def accept(
     return np.asarray(monitor.predict(features[monitor.layout]), dtype=bool)
 
 
+#: Default lag of the standardised candidates, in tolerances of odometry (``observe(standardise=True)``).
+STANDARDISE_LAG_TOLERANCES = 20.0
+
+
+def _lag_frames(query: Traverse, tolerance_m: float, lag_m: float | None) -> int:
+    """Frames covering ``lag_m`` metres of the query's odometry at its median step."""
+    lag_m = STANDARDISE_LAG_TOLERANCES * tolerance_m if lag_m is None else float(lag_m)
+    steps = np.hypot(*np.diff(query.odom_xyyaw[:, :2], axis=0).T)
+    step = float(np.median(steps[steps > 0])) if np.any(steps > 0) else 0.0
+    return int(math.ceil(lag_m / step)) if step > 0 else 0
+
+
 def observe(
     reference: Traverse,
     query: Traverse,
@@ -67,6 +80,8 @@ def observe(
     workers: int | None = None,
     allow_unrecorded: bool = False,
     candidates: int = DEFAULT_CANDIDATES,
+    standardise: bool = False,
+    standardise_lag_m: float | None = None,
 ) -> VPRObservations:
     """Match every query frame against the reference and record what each monitor says of the match.
 
@@ -99,6 +114,13 @@ def observe(
         Nearest references kept per frame, from the matching's own distances
         (:class:`~vprfuse.integrity.matching.MatchCandidates`); 0 keeps none (the topometric policies then cannot
         run).
+    standardise : bool
+        Rank the candidates by each reference's distance standardised over the queries before (causal; a map
+        stretch near every query then stops attracting the topometric filter, ``docs/topometric.md``). The best
+        match, the monitors' verdicts and the graph policies are unchanged.
+    standardise_lag_m : float, optional
+        Odometry just before a frame whose queries stay out of its statistics (they see the same place); default
+        :data:`STANDARDISE_LAG_TOLERANCES` tolerances. Turned into frames with the query's median step.
     """
     check_pair(reference, query, need_query_gt=False)
     for name, mon in monitors.items():
@@ -114,6 +136,8 @@ def observe(
         progress=progress,
         workers=workers,
         candidates=candidates,
+        standardise=standardise,
+        standardise_lag=_lag_frames(query, tolerance_m, standardise_lag_m) if standardise else 0,
     )
     verdicts = {"vpr": np.ones(len(query), dtype=bool)}
     for name, mon in monitors.items():
@@ -139,6 +163,7 @@ def observe(
             "query": query.source,
             "descriptor": query.metadata.get("descriptor"),
             "monitors": {k: (None if v is None else v.kind) for k, v in monitors.items()},
+            "candidates": "standardised" if standardise and candidates else "raw",
             **dict(metadata or {}),
         },
         candidates=m.candidates,

@@ -119,6 +119,7 @@ def measurement_ratios(
     temperature_scale: float,
     p_range: tuple[float, float] = (0.05, 0.95),
     verified: np.ndarray | None = None,
+    best_index: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """Per-frame likelihood ratios of the candidate references against a non-candidate one, shape (N, K).
 
@@ -136,6 +137,10 @@ def measurement_ratios(
     other frames keep ``pi``. Below the monitor's operating threshold its probability is not calibrated where places
     repeat (look-alikes get a mid-high ``p`` whichever of them is the true one), and read frame after frame it pulls
     the belief onto one look-alike; the threshold is where the monitor's precision was set.
+
+    ``best_index`` (N,): the reference of the match the monitor judged (the VPR best match); ``p`` is placed around
+    it. Default: the first candidate, the same reference unless the candidates are standardised
+    (:class:`~vprfuse.integrity.matching.MatchCandidates`), which then still hold it.
 
     The frame then either points at the place (probability ``weight``) or carries no information (a changed or
     aliased scene): ``L_j = weight pi'_j + (1 - weight) / n_ref``. Only ratios between places matter, so the ratio
@@ -164,7 +169,8 @@ def measurement_ratios(
     pi_out = pi[:, -1:].astype(np.float64)
     if probability is not None:
         s_c = ref_s.astype(np.float32)[candidates.index]
-        near = np.abs(s_c - s_c[:, :1]) <= np.float32(tolerance_m)
+        s_best = s_c[:, :1] if best_index is None else ref_s.astype(np.float32)[np.asarray(best_index)][:, None]
+        near = np.abs(s_c - s_best) <= np.float32(tolerance_m)
         mass = np.clip(np.einsum("ij,ij->i", pi, near, dtype=np.float64)[:, None], 1e-12, 1 - 1e-12)
         p = np.clip(np.asarray(probability, dtype=np.float64), *p_range)[:, None]
         if verified is not None:
@@ -376,6 +382,7 @@ def run_topo(
         config.temperature_scale,
         (config.weight_min, config.weight_max),
         verified if config.monitor_frames == "accepted" else None,
+        obs.match_index,
     )
     # information per independent look: frames closer than the decorrelation length see the same scene
     steps = np.concatenate([[np.inf], np.hypot(*np.diff(obs.odom_xyyaw[:, :2], axis=0).T)])

@@ -150,6 +150,7 @@ def compare_pair(
     progress: bool = False,
     workers: int | None = None,
     allow_unrecorded: bool = False,
+    standardise: bool = False,
 ) -> dict[str, Comparison]:
     """Match a query against a reference once, then :func:`compare` the policies in each mode.
 
@@ -170,6 +171,8 @@ def compare_pair(
         Matching threads (default: every CPU this process may use); the result does not depend on it.
     allow_unrecorded : bool
         Accept monitors that carry no record of their training descriptor (see :func:`vprfuse.fusion.observe`).
+    standardise : bool
+        Standardised candidates for the topometric policies (see :func:`vprfuse.fusion.observe`).
 
     Returns
     -------
@@ -184,7 +187,14 @@ def compare_pair(
     if reference.gt_xyyaw is None:
         raise DataError(f"{reference.source}: the reference has no ground-truth poses; extract it with --gt-topic")
     obs = observe(
-        reference, query, monitors, tolerance_m, progress=progress, workers=workers, allow_unrecorded=allow_unrecorded
+        reference,
+        query,
+        monitors,
+        tolerance_m,
+        progress=progress,
+        workers=workers,
+        allow_unrecorded=allow_unrecorded,
+        standardise=standardise,
     )
     out = {}
     for mode in modes:
