@@ -93,10 +93,15 @@ def test_topometric_policies_localize_the_route(logs: dict) -> None:
 
 def test_topo_graph_localizes_the_reversed_seasons(shared_data) -> None:
     """Winter reference, summer query: a season pair no default was chosen on (``docs/topometric.md``). Here ``topo``
-    alone follows a look-alike 413 m back for about 35 m; ``topo+graph`` bridges it with odometry."""
+    alone follows a look-alike 413 m back for about 35 m; ``topo+graph`` bridges it with odometry, and standardised
+    candidates take it out of ``topo``'s evidence."""
     seasons = ("winter", "summer")
     monitor = train_route_monitor([nordland_pair(0, 1, seasons=seasons)], epochs=50)
     obs = nordland_route("default", monitor=monitor, seasons=seasons)
     res = {m: _along(localize(obs, "topo+graph", m), obs) for m in ("causal", "smooth")}
     assert res["smooth"] <= res["causal"] <= 5.0, res
-    assert _along(localize(obs, "topo", "causal"), obs) > res["causal"]  # the failure the graph bridges
+    topo = _along(localize(obs, "topo", "causal"), obs)
+    assert topo > res["causal"]  # the failure the graph bridges
+    # standardised candidates remove the look-alike (a map stretch near every query) from the filter's evidence
+    std = nordland_route("default", monitor=monitor, seasons=seasons, standardise=True)
+    assert _along(localize(std, "topo", "causal"), std) < min(1.0, topo / 5)

@@ -89,7 +89,9 @@ def train_route_monitor(
     return monitor
 
 
-def _observe(pair: TraversePair, monitor: Any, candidates: int, metadata: Mapping[str, Any]) -> VPRObservations:
+def _observe(
+    pair: TraversePair, monitor: Any, candidates: int, metadata: Mapping[str, Any], standardise: bool = False
+) -> VPRObservations:
     return observe(
         pair.reference,
         pair.query,
@@ -97,6 +99,7 @@ def _observe(pair: TraversePair, monitor: Any, candidates: int, metadata: Mappin
         pair.tolerance_m,
         metadata={"route": pair.name, **metadata},
         candidates=candidates,
+        standardise=standardise,
     )
 
 
@@ -110,6 +113,7 @@ def nordland_route(
     epochs: int = 50,
     descriptor: str = "hog",
     seasons: tuple[str, str] = ("summer", "winter"),
+    standardise: bool = False,
 ) -> VPRObservations:
     """The Nordland test route as observations (see the module docstring).
 
@@ -128,13 +132,15 @@ def nordland_route(
         Image descriptor (the monitor's).
     seasons : (str, str)
         Reference and query season; the default monitor is trained on the same pair.
+    standardise : bool
+        Standardised candidates (:func:`~vprfuse.fusion.core.observe.observe`).
     """
     if monitor is None:
         train = nordland_pair(0, 1, n_places, descriptor=descriptor, seasons=seasons)
         monitor = train_route_monitor([train], epochs=epochs)
     pair = nordland_pair(start, seed, n_places, odometry, descriptor, seasons)
     metadata = {"odometry": odometry, "start_place": start, "seasons": "/".join(seasons)}
-    return _observe(pair, monitor, candidates, metadata)
+    return _observe(pair, monitor, candidates, metadata, standardise)
 
 
 def synthetic_route(
