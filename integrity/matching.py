@@ -389,7 +389,7 @@ class _MatchJob:
         self.col_sq = np.zeros(n_ref if self.standardise else 0)
         self.n_seen = 0
         self.lag = max(0, int(standardise_lag))
-        self.recent: deque[np.ndarray] = deque()  # the last `lag` queries' distances, not yet in the sums
+        self.recent = np.empty((0, n_ref))  # the last `lag` queries' distances, not yet in the sums
         self.want_192 = "192" in self.features
         self.want_d_block = self.want_192 or "48" in self.features or "svm" in self.features
         self._split_work(n_q, n_ref, rows, workers)
@@ -510,22 +510,26 @@ class _MatchJob:
         n0 = _STANDARDISE_PRIOR
         for sub in range(0, dist.shape[0], self.block_rows):
             d = dist[sub : sub + self.block_rows].astype(np.float64)
-            rows_q = slice(task.start + sub, task.start + sub + d.shape[0])
-            mean = np.empty_like(d)
-            var = np.empty_like(d)
-            for r, row in enumerate(d):
-                # the sums hold the queries more than `lag` before this one, added one row at a time in query order
-                m0, v0 = row.mean(), row.var()
-                n = self.n_seen + n0
-                mean[r] = (self.col_sum + n0 * m0) / n
-                var[r] = (self.col_sq + n0 * (v0 + m0 * m0)) / n
-                self.recent.append(row)
-                if len(self.recent) > self.lag:
-                    old = self.recent.popleft()
-                    self.col_sum += old
-                    self.col_sq += old * old
-                    self.n_seen += 1
-            var -= mean * mean
+            b = d.shape[0]
+            rows_q = slice(task.start + sub, task.start + sub + b)
+            # Row r of the block sees the sums of every query more than `lag` before it: the running totals, plus
+            # the queries that leave the lag window before it (one per row once the window is full). They are
+            # added by one sequential cumulative sum, so the result does not depend on where blocks split.
+            pool = np.vstack([self.recent, d]) if len(self.recent) else d
+            j = np.arange(b) + len(self.recent) - self.lag  # pool row entering before row r + 1
+            entering = np.zeros((b, d.shape[1]))
+            valid = j >= 0
+            entering[valid] = pool[j[valid]]
+            sums = np.cumsum(np.vstack([self.col_sum[None], entering]), axis=0)
+            sq = np.cumsum(np.vstack([self.col_sq[None], entering * entering]), axis=0)
+            seen = self.n_seen + np.concatenate([[0], np.cumsum(valid)])
+            self.col_sum, self.col_sq, self.n_seen = sums[-1].copy(), sq[-1].copy(), int(seen[-1])
+            self.recent = pool[max(0, len(pool) - self.lag) :].copy() if self.lag else pool[:0]
+            m0 = d.mean(axis=1, keepdims=True)
+            v0 = d.var(axis=1, keepdims=True)
+            n = (seen[:-1] + n0)[:, None]
+            mean = (sums[:-1] + n0 * m0) / n
+            var = (sq[:-1] + n0 * (v0 + m0 * m0)) / n - mean * mean
             z = (d - mean) / np.sqrt(np.maximum(var, 1e-18))
             self.candidates_block(rows_q, z)
             # the best match (which the monitor judges) is always a candidate: in place of the last one if need be
