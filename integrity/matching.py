@@ -103,7 +103,7 @@ class MatchCandidates:
     standardised : bool
         True where the distances are standardised per reference (:func:`match`, ``standardise=True``): ranked
         by ``(d_ij - m_j) / s_j``, with ``m_j`` and ``s_j`` the mean and standard deviation of reference ``j``'s
-        distances to the queries before ``i``.
+        distances to the queries more than the lag before ``i``.
     """
 
     index: np.ndarray

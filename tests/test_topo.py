@@ -239,3 +239,16 @@ def test_memory_is_bounded_in_smoothing(route: VPRObservations) -> None:
     res_c = run_topo(route, route.probability, "causal", TopoConfig())
     assert res_s.s_m[-1] == pytest.approx(res_c.s_m[-1], abs=1e-6)
     assert res_s.confidence[-1] == pytest.approx(res_c.confidence[-1], rel=1e-6)
+
+
+def test_standardised_candidates_through_observe() -> None:
+    from vprfuse.datasets.synthetic import make_pair
+    from vprfuse.fusion.core.observe import observe
+
+    pair = make_pair("campus", "adverse", seed=0, descriptor="hog", length_m=60.0)
+    obs = observe(pair.reference, pair.query, {"monitor": None}, pair.tolerance_m, standardise=True)
+    assert obs.candidates.standardised and obs.metadata["candidates"] == "standardised"
+    assert np.all((obs.candidates.index == obs.match_index[:, None]).any(axis=1))
+    assert np.isfinite(_along(localize(obs, "topo:vpr", "causal"), obs))
+    with pytest.raises(ConfigError, match="standardise_lag_m"):
+        observe(pair.reference, pair.query, {}, pair.tolerance_m, standardise=True, standardise_lag_m=-1.0)
