@@ -72,15 +72,19 @@ def test_grid_covers_route_and_every_reference() -> None:
     assert np.all(np.abs(g.ref_s[g.cell_ref] - g.cell_s) <= 0.3 / 2 + 1e-9)
 
 
-def test_measurement_model_puts_the_monitor_probability_on_the_best_match() -> None:
-    """With every reference a candidate and w -> 1, the likelihood is the pointing distribution with mass p on the
-    best match's tolerance neighbourhood: its share there must be p, whatever the distances."""
-    rng = np.random.default_rng(1)
-    n_ref, n = 50, 6
+def _every_reference_a_candidate(rng: np.random.Generator, n: int, n_ref: int = 50):
+    """Random distances of ``n`` frames to ``n_ref`` references at 1 m spacing, every reference a candidate:
+    ``(ref_s, d, idx, candidates)``."""
     ref_s = np.arange(n_ref, dtype=np.float64)
     d = rng.uniform(0.3, 0.7, (n, n_ref))
     idx = np.argsort(d, axis=1)
-    cand = MatchCandidates(idx, np.take_along_axis(d, idx, 1), np.median(d, axis=1))
+    return ref_s, d, idx, MatchCandidates(idx, np.take_along_axis(d, idx, 1), np.median(d, axis=1))
+
+
+def test_measurement_model_puts_the_monitor_probability_on_the_best_match() -> None:
+    """With every reference a candidate and w -> 1, the likelihood is the pointing distribution with mass p on the
+    best match's tolerance neighbourhood: its share there must be p, whatever the distances."""
+    ref_s, d, idx, cand = _every_reference_a_candidate(np.random.default_rng(1), 6)
     p = np.array([0.05, 0.2, 0.5, 0.7, 0.9, 0.95])
     ratios, tau = measurement_ratios(cand, ref_s, 1.5, 1 - 1e-9, p, 0.2)
     lik = ratios / ratios.sum(axis=1, keepdims=True)
@@ -97,14 +101,9 @@ def test_measurement_model_puts_the_monitor_probability_on_the_best_match() -> N
 
 def test_the_monitor_probability_goes_to_the_match_it_judged() -> None:
     """Standardised candidates may rank another reference first; p still belongs to the VPR best match."""
-    rng = np.random.default_rng(2)
-    n_ref, n = 50, 4
-    ref_s = np.arange(n_ref, dtype=np.float64)
-    d = rng.uniform(0.3, 0.7, (n, n_ref))
-    idx = np.argsort(d, axis=1)
-    cand = MatchCandidates(idx, np.take_along_axis(d, idx, 1), np.median(d, axis=1))
+    ref_s, _, idx, cand = _every_reference_a_candidate(np.random.default_rng(2), 4)
     judged = idx[:, 10]  # the judged match is only the 11th candidate
-    p = np.full(n, 0.9)
+    p = np.full(len(idx), 0.9)
     ratios, _ = measurement_ratios(cand, ref_s, 1.5, 1 - 1e-9, p, 0.2, best_index=judged)
     lik = ratios / ratios.sum(axis=1, keepdims=True)
     near = np.abs(ref_s[idx] - ref_s[judged][:, None]) <= 1.5

@@ -64,7 +64,7 @@ def _lag_frames(query: Traverse, tolerance_m: float, lag_m: float | None) -> int
     if lag_m is not None and not (isinstance(lag_m, int | float) and math.isfinite(lag_m) and lag_m >= 0):
         raise ConfigError(f"argument 'standardise_lag_m': expected a distance >= 0 in metres, got {lag_m!r}")
     lag_m = STANDARDISE_LAG_TOLERANCES * tolerance_m if lag_m is None else float(lag_m)
-    steps = np.hypot(*np.diff(query.odom_xyyaw[:, :2], axis=0).T)
+    steps = np.diff(query.odometer_m)
     step = float(np.median(steps[steps > 0])) if np.any(steps > 0) else 0.0
     return int(math.ceil(lag_m / step)) if step > 0 else 0
 
