@@ -14,6 +14,7 @@ from vprfuse.fusion.core.localize import localize as localize_policy
 from vprfuse.fusion.core.noise import relative_covariance, step_covariance
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.policies import Policy, available_policies
+from vprfuse.fusion.evaluation.metrics import evaluate
 from vprfuse.fusion.evaluation.simulation import simulate_log
 
 
@@ -403,3 +404,12 @@ def test_hoq_2d_policy_is_the_subgraph_map(obs: VPRObservations) -> None:
     hoq_vpr = Policy("hoq:vpr", backend="hoq", gate="vpr", modes=frozenset({"causal"}))
     e_vpr = position_errors(localize_policy(obs, hoq_vpr, "causal", cfg), obs)
     assert position_errors(est, obs).mean() < e_vpr.mean()
+
+
+def test_the_sigma_is_honest_where_the_model_holds_and_not_for_a_gaussian_fit_to_wrong_fixes() -> None:
+    # drifting odometry, the oracle's fixes all right: the marginals should cover the error as a Gaussian would
+    obs = simulate_log(3000, step_m=0.1, outlier_fraction=0.25, odometry="drifting", monitor=(0.9, 0.98), seed=0)
+    for mode in ("causal", "smooth"):
+        assert evaluate(localize_policy(obs, "oracle", mode), obs)["within_3_sigma"] >= 0.95
+    # the Gaussian gate believes the few far wrong matches it accepts: small sigma, large error
+    assert evaluate(localize_policy(obs, "gated", "smooth"), obs)["within_3_sigma"] < 0.5

@@ -12,6 +12,7 @@ from vprfuse.fusion.core.hoq import localize_hoq_reference
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.evaluation.metrics import (
     EVALUATE_KEYS,
+    WITHIN_3_SIGMA_EXPECTED,
     ape_statistics,
     evaluate,
     history_possible,
@@ -202,3 +203,37 @@ def test_nearest_index_agrees_with_integrity_ground_truth() -> None:
     pts = ref[rng.integers(0, 500, 400)] + rng.normal(scale=0.3, size=(400, 2))
     gt = ground_truth(pts, ref, np.zeros(400, dtype=np.int64), 0.5)
     np.testing.assert_array_equal(nearest_index(pts, ref), gt.true_index)
+
+
+def _noisy_estimate(obs: VPRObservations, sigma_true: float, sigma_reported: float | None, seed: int) -> Estimate:
+    rng = np.random.default_rng(seed)
+    xyyaw = obs.gt_xyyaw.copy()
+    xyyaw[:, :2] += rng.normal(scale=sigma_true, size=(len(obs), 2))
+    sig = None if sigma_reported is None else np.full(len(obs), sigma_reported)
+    return Estimate(obs.times_s.copy(), xyyaw, np.ones(len(obs), bool), sig)
+
+
+def test_within_3_sigma_is_099_for_an_honest_sigma_and_drops_when_over_confident() -> None:
+    n = 20000
+    gt = np.column_stack([0.1 * np.arange(n), np.zeros(n), np.zeros(n)])
+    obs = VPRObservations(
+        times_s=0.1 * np.arange(n),
+        odom_xyyaw=gt.copy(),
+        match_index=np.arange(n),
+        match_distance=np.zeros(n),
+        ref_xyyaw=gt.copy(),
+        tolerance_m=0.5,
+        gt_xyyaw=gt,
+    )
+    honest = evaluate(_noisy_estimate(obs, 0.4, 0.4, 0), obs, start_m=1.0)
+    assert honest["within_3_sigma"] == pytest.approx(WITHIN_3_SIGMA_EXPECTED, abs=0.004)
+    assert honest["position_sigma_median_m"] == pytest.approx(0.4)
+    # claiming a quarter of the true spread: P(r <= 0.75 sigma) = 1 - exp(-0.75^2 / 2) = 0.245
+    over = evaluate(_noisy_estimate(obs, 0.4, 0.1, 1), obs, start_m=1.0)
+    assert over["within_3_sigma"] == pytest.approx(1 - np.exp(-0.28125), abs=0.01)
+    none = evaluate(_noisy_estimate(obs, 0.4, None, 2), obs, start_m=1.0)
+    assert np.isnan(none["within_3_sigma"]) and np.isnan(none["position_sigma_median_m"])
+    with pytest.raises(VprfuseError, match="position_sigma_m"):
+        bad = _noisy_estimate(obs, 0.4, 0.4, 3)
+        bad.position_sigma_m = bad.position_sigma_m[:-1]
+        evaluate(bad, obs)

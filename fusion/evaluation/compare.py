@@ -50,6 +50,8 @@ EXTRA_COLUMNS = (
     "fix_precision",
     "fix_recall",
     "fix_query_recall",
+    "position_sigma_median_m",
+    "within_3_sigma",
     "wall_s",
 )
 

@@ -31,6 +31,7 @@ from vprfuse.integrity.precision_recall import confusion
 __all__ = [
     "FrameEvaluation",
     "PathProjection",
+    "WITHIN_3_SIGMA_EXPECTED",
     "along_track_error_index_m",
     "along_track_error_m",
     "ape_statistics",
@@ -59,8 +60,13 @@ EVALUATE_KEYS = (
     "fix_precision",
     "fix_recall",
     "fix_query_recall",
+    "position_sigma_median_m",
+    "within_3_sigma",
     "n_frames",
 )
+
+#: Share of 2-D errors within 3 sigma when the sigma is right (isotropic Gaussian, per-axis sigma): 1 - exp(-9/2).
+WITHIN_3_SIGMA_EXPECTED = 1.0 - float(np.exp(-4.5))
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -308,6 +314,8 @@ class FrameEvaluation:
     along_track_m, cross_track_m, position_error_m : float
         Along-track error (m), signed cross-track offset of the estimate from the route (m, left positive) and
         planar position error (m); NaN where not localized.
+    position_sigma_m : float
+        The estimate's own 1-sigma position uncertainty (m); NaN where not localized or not given.
     possible : bool
         Experiment-2 ``possible`` (a ground-truth in-tolerance match, strict ``<``, in the history window).
     fix_accepted, fix_label : bool
@@ -323,6 +331,7 @@ class FrameEvaluation:
     along_track_m: np.ndarray
     cross_track_m: np.ndarray
     position_error_m: np.ndarray
+    position_sigma_m: np.ndarray
     possible: np.ndarray
     fix_accepted: np.ndarray
     fix_label: np.ndarray
@@ -382,6 +391,12 @@ def evaluate_frames(
     along = np.full(n, np.nan)
     cross = np.full(n, np.nan)
     pos_err = np.full(n, np.nan)
+    sigma = np.full(n, np.nan)
+    if estimate.position_sigma_m is not None:
+        given = np.asarray(estimate.position_sigma_m, dtype=np.float64)
+        if given.shape != (n,):
+            raise VprfuseError(f"estimate: field 'position_sigma_m' must have shape ({n},), got {given.shape}")
+        sigma[localized] = given[localized]
     if localized.any():
         proj = project_to_path(xy[localized], ref_xy)
         cross[localized] = proj.cross_track_m
@@ -400,6 +415,7 @@ def evaluate_frames(
         along_track_m=along,
         cross_track_m=cross,
         position_error_m=pos_err,
+        position_sigma_m=sigma,
         possible=possible,
         fix_accepted=obs.gate(_resolve_gate(estimate, obs, gate)).copy(),
         fix_label=ref_error <= obs.tolerance_m,
@@ -454,6 +470,8 @@ def summarize(frames: Sequence[FrameEvaluation]) -> dict[str, float]:
     along = cat("along_track_m")[loc]
     cross = np.abs(cat("cross_track_m")[loc])
     pos = cat("position_error_m")[loc]
+    sig = cat("position_sigma_m")[loc]
+    has_sig = np.isfinite(sig) & (sig >= 0)
     tol = np.concatenate([np.full(int(f.evaluated.sum()), f.tolerance_m) for f in frames])[loc]
     # Experiment 2 counts a localization as a positive and "a correct match lay in the history" as in tolerance
     pr = confusion(loc, cat("possible"))
@@ -476,6 +494,8 @@ def summarize(frames: Sequence[FrameEvaluation]) -> dict[str, float]:
         "fix_precision": fix.precision,
         "fix_recall": fix.recall,
         "fix_query_recall": fix.query_recall,
+        "position_sigma_median_m": _stat(sig[has_sig], np.median),
+        "within_3_sigma": _ratio(int(np.sum(pos[has_sig] <= 3.0 * sig[has_sig])), int(has_sig.sum())),
         "n_frames": float(n_eval),
         "n_localized": float(loc.sum()),
     }
@@ -516,7 +536,10 @@ def evaluate(
         ``recall`` (Experiment 2, §6.8), ``strict_precision`` (share of localized frames with along-track error
         < tolerance), ``localized_fraction``, ``fix_precision``, ``fix_recall`` and ``fix_query_recall`` (the gate's
         accepted fixes, labels ``<=`` tolerance; recall = accepted share of the in-tolerance fixes, query recall =
-        the authors' TP / (TP + every rejected query), :mod:`vprfuse.integrity.precision_recall`), ``n_frames``
-        (evaluated) and ``n_localized``. Errors are NaN when nothing is localized.
+        the authors' TP / (TP + every rejected query), :mod:`vprfuse.integrity.precision_recall`),
+        ``position_sigma_median_m`` (the estimate's median own sigma) and ``within_3_sigma`` (share of the frames
+        with a sigma whose position error is at most 3 sigma: :data:`WITHIN_3_SIGMA_EXPECTED`, 0.989, when the
+        sigma is honest; far less when the estimate is over-confident), ``n_frames`` (evaluated) and
+        ``n_localized``. Errors are NaN when nothing is localized.
     """
     return summarize([evaluate_frames(estimate, obs, history_m, start_m, gate, along_track)])
