@@ -14,6 +14,7 @@ _EXPORTS = {
     "GraphConfig": "vprfuse.fusion.core.config",
     "EKFConfig": "vprfuse.fusion.core.config",
     "HoQConfig": "vprfuse.fusion.core.config",
+    "TopoConfig": "vprfuse.fusion.core.config",
     "OdometryNoise": "vprfuse.fusion.core.noise",
     "POLICIES": "vprfuse.fusion.core.policies",
     "Policy": "vprfuse.fusion.core.policies",

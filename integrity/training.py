@@ -395,8 +395,10 @@ def layouts_read(kind: str, preset: str, layout: str | Sequence[str] | None, ref
         return ("distance",) if reference is None else tuple(dict.fromkeys(("distance", reference.layout)))
     if layout is None:
         return (PAPER_MLP["layout"],) if preset == "paper" else AUTO_LAYOUTS
-    # names that are no MLP layout are not computed: fit_mlp refuses them by name
-    return tuple(name for name in _as_tuple(layout) if name in AUTO_LAYOUTS)
+    unknown = [name for name in _as_tuple(layout) if name not in AUTO_LAYOUTS]
+    if unknown:  # refused here, before the training set's matching
+        raise ConfigError(f"training: unknown MLP layout {unknown[0]!r}; expected some of {', '.join(AUTO_LAYOUTS)}")
+    return _as_tuple(layout)
 
 
 def _fit_baseline(ts: TrainingSet, kind: str, reference: Any) -> tuple[Any, TrainingReport]:

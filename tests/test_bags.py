@@ -847,3 +847,18 @@ def test_no_overlap_between_images_and_odometry(tmp_path):
         "/cam",
         "/odom",
     )
+
+
+def test_a_fast_topic_is_held_to_the_speed_limit_and_the_message_adds_up() -> None:
+    from vprfuse.datasets.bags.motion import check_motion
+    from vprfuse.datasets.bags.poses import PoseSeries
+
+    n = 500
+    stamps = np.arange(n, dtype=np.int64) * 20_000_000  # 50 Hz: steps shorter than the 50 ms span
+    x = 3.0 * stamps / 1e9  # 3 m/s
+    series = PoseSeries(stamps / 1e9, np.column_stack([x, np.zeros(n), np.zeros(n)]), None, "Odometry", stamps, "/o")
+    check_motion("a.bag", series, 3.5, math.inf)
+    with pytest.raises(DataError) as err:
+        check_motion("a.bag", series, 2.5, math.inf)  # 0.06 m per 20 ms step: 1.2 m/s if one step counted as 50 ms
+    msg = str(err.value)
+    assert "moves 0.180 m in 0.060 s (3 m/s" in msg and "since message 0" in msg

@@ -413,3 +413,22 @@ def test_allow_unrecorded_monitor_reaches_smooth_and_compare(extracted, monitor,
         refused = _run([*args, "--out", str(tmp_path / f"{cmd}-refused")])
         assert refused.returncode == 2 and "no record of the descriptor" in refused.stderr, refused.stderr
         assert main([*args, "--out", str(tmp_path / f"{cmd}-ok"), "--allow-unrecorded-monitor"]) == 0
+
+
+def test_mistakes_found_in_review_are_refused_before_any_matching(extracted, monitor, tmp_path):
+    ref, qry = extracted["ref"], extracted["qry"]
+    cases = [
+        (["smooth", *_pair(ref, qry, monitor), "--policy", "svm", "--out", str(tmp_path / "a")], "--baseline svm="),
+        (["compare", *_pair(ref, qry, monitor), "--policies", "gated,np", "--out", str(tmp_path / "b")], "np baseline"),
+        (["train", "--pair", str(ref), str(qry), "--layout", "foo", "--out", str(tmp_path / "m.npz")], "'foo'"),
+        (
+            ["train", "--pair", str(ref), str(qry), "--target-precision", "1", "--out", str(tmp_path / "n.npz")],
+            "below 1",
+        ),
+    ]
+    for args, needle in cases:
+        p = _run(args)
+        errors = [ln for ln in p.stderr.splitlines() if ln.startswith("vprfuse: error:")]
+        assert p.returncode == 2 and len(errors) == 1 and needle in errors[0], (args, p.stderr)
+        assert "VPR matching" not in p.stderr and "Traceback" not in p.stderr
+    assert not any(tmp_path.iterdir())

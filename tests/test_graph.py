@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vprfuse.errors import DataError, VprfuseError
+from vprfuse.errors import ConfigError, DataError, VprfuseError
 from vprfuse.fusion.core import se2
 from vprfuse.fusion.core.config import GraphConfig, HoQConfig, LocalizerConfig, OdometryNoise
 from vprfuse.fusion.core.hoq import hoq_reference
@@ -413,3 +413,22 @@ def test_the_sigma_is_honest_where_the_model_holds_and_not_for_a_gaussian_fit_to
         assert evaluate(localize_policy(obs, "oracle", mode), obs)["within_3_sigma"] >= 0.95
     # the Gaussian gate believes the few far wrong matches it accepts: small sigma, large error
     assert evaluate(localize_policy(obs, "gated", "smooth"), obs)["within_3_sigma"] < 0.5
+
+
+@pytest.mark.parametrize(
+    "field",
+    [
+        {"relinearize_skip": 0},  # GTSAM divides by it: SIGFPE, the process dies, unless refused first
+        {"causal_lag_s": -1.0},
+        {"kernel_params": {"cauchy": -1.0}},
+        {"mixture_outlier_sigma_m": 0.0},
+        {"max_iterations": -5},
+        {"gnc_inlier_probability": 2.0},
+        {"sigma_samples": 0},
+        {"ordering": "NATURAL"},
+    ],
+)
+def test_a_bad_graph_setting_is_a_config_error_naming_it(field) -> None:
+    obs = synthetic_observations(200)
+    with pytest.raises(ConfigError, match=f"graph field '{next(iter(field))}"):
+        localize(obs, "gated", "smooth", GraphConfig(**field))

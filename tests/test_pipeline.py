@@ -38,3 +38,23 @@ def test_gated_fusion_beats_ungated_on_an_unseen_adverse_world(monitor, seed):
     assert robust["along_track_mean_m"] < 0.2 * ungated["along_track_mean_m"]
     assert robust["along_track_max_m"] < 0.2 * ungated["along_track_max_m"]
     assert robust["along_track_mean_m"] < 5 * table["oracle"]["along_track_mean_m"] + 0.1
+
+
+def test_observes_bad_arguments_are_config_errors_before_matching_and_compare_takes_one_name() -> None:
+    from vprfuse.errors import ConfigError
+
+    pair = make_pair("campus", "adverse", seed=2, descriptor="hog", length_m=30)
+    ref, qry, tol = pair.reference, pair.query, pair.tolerance_m
+    for kw, needle in [
+        ({"tolerance_m": "1"}, "tolerance_m"),
+        ({"tolerance_m": 0.0}, "tolerance_m"),
+        ({"candidates": -1}, "candidates"),
+        ({"candidates": 2.5}, "candidates"),
+        ({"workers": 0}, "workers"),
+        ({"primary": "mlp"}, "primary"),
+    ]:
+        with pytest.raises(ConfigError, match=needle):
+            observe(ref, qry, {}, **{"tolerance_m": tol, **kw})
+    obs = observe(ref, qry, None, tol)  # None: no monitors
+    assert set(obs.verdicts) == {"vpr", "oracle"} and obs.probability is None
+    assert list(compare(obs, "ungated", progress=False).results) == ["ungated"]

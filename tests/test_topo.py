@@ -10,7 +10,7 @@ from vprfuse.fusion.core.config import LocalizerConfig, TopoConfig
 from vprfuse.fusion.core.localize import localize
 from vprfuse.fusion.core.observations import MatchCandidates, VPRObservations
 from vprfuse.fusion.core.policies import POLICIES, policy_set
-from vprfuse.fusion.core.topo import _Motion, measurement_ratios, route_grid, run_topo
+from vprfuse.fusion.core.topo import _frame_stats, _Motion, measurement_ratios, route_grid, run_topo
 from vprfuse.fusion.core.topo_graph import segment_starts
 from vprfuse.fusion.evaluation.metrics import evaluate, project_to_path
 from vprfuse.fusion.evaluation.routes import (
@@ -251,3 +251,22 @@ def test_standardised_candidates_through_observe() -> None:
     assert np.isfinite(_along(localize(obs, "topo:vpr", "causal"), obs))
     with pytest.raises(ConfigError, match="standardise_lag_m"):
         observe(pair.reference, pair.query, {}, pair.tolerance_m, standardise=True, standardise_lag_m=-1.0)
+
+
+def test_the_sigma_is_a_gaussians_sigma_reaches_a_rival_mode_and_ignores_the_uniform_share() -> None:
+    ref = np.column_stack([np.arange(0.0, 1000.0, 0.5), np.zeros(2000), np.zeros(2000)])
+    grid = route_grid(ref, tolerance_m=1.0, cell_m=0.5)
+    s = grid.cell_s
+
+    def stats(g: np.ndarray) -> tuple[float, float, float, float]:
+        return _frame_stats(g, grid, half=2)
+
+    gauss = np.exp(-0.5 * ((s - 400.0) / 3.0) ** 2)
+    est, sig, _, _ = stats(gauss)
+    assert est == pytest.approx(400.0, abs=0.01) and sig == pytest.approx(3.0, abs=0.5)  # half a cell of rounding
+    # a thin uniform share (the kidnap prior) leaves it alone; a root-mean-square spread would be ~ 30 m here
+    thin = gauss / gauss.sum() + 0.005 / len(s)
+    assert stats(thin)[1] == pytest.approx(sig)
+    # a rival hypothesis 200 m away with 45 % of the mass: the 68 % interval must reach it
+    rival = gauss + 0.8 * np.exp(-0.5 * ((s - 600.0) / 3.0) ** 2)
+    assert stats(rival)[1] >= 195.0

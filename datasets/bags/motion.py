@@ -4,11 +4,14 @@ Wheel odometry moves smoothly; a step of a kilometre in one message is a glitch 
 (a driver restart, a ``reset_odom`` service, a visual odometry that relocalized), and fed to a localizer it puts
 the estimate that far off. The check runs on every message of the odometry topic, before rows are sampled:
 
-* speed: the planar distance between consecutive messages over the time between their stamps;
-* yaw rate: the wrapped yaw change over the same time.
+* speed: the planar distance from the latest earlier message at least :data:`MIN_STEP_S` before it over the time
+  between their stamps;
+* yaw rate: the wrapped yaw change over the same span.
 
-Steps shorter than :data:`MIN_STEP_S` are measured as that long, so the stamp jitter of a fast topic does not
-make a normal step look fast; a real jump still shows (1 km in one message is 20 km/s).
+Measuring over at least :data:`MIN_STEP_S` keeps the stamp jitter of a fast topic from making a normal step look
+fast, while the speed is still the robot's (at 50 Hz, each message is compared with the one three messages back); a
+real jump still shows (1 km in one message is 20 km/s). Within the topic's first :data:`MIN_STEP_S` the span is
+taken as :data:`MIN_STEP_S`.
 
 A reset of the odometry frame is exactly such a jump and is refused the same way: the message names the
 message and its stamp, so the log can be split there and each part used as its own traverse. It is not joined
@@ -36,7 +39,7 @@ MAX_SPEED_MPS = 5.0
 #: real Jackal log peaks at 1.6 rad/s, the TurtleBot log at 1.0 rad/s), while a heading reset of more than 0.3 rad
 #: between two messages exceeds it.
 MAX_YAW_RATE_RPS = 2.0 * math.pi
-#: Steps shorter than this (s) are measured as this long.
+#: Speed and yaw rate are measured over at least this span (s).
 MIN_STEP_S = 0.05
 
 
@@ -75,24 +78,30 @@ def check_motion(path: object, series: PoseSeries, max_speed: float, max_yaw_rat
     if len(series) < 2 or (math.isinf(max_speed) and math.isinf(max_yaw_rate)):
         return
     xyyaw = series.xyyaw
-    dt = np.diff(series.stamps_ns) / NS
+    t = np.asarray(series.stamps_ns, dtype=np.int64)
+    # each message against the latest one at least MIN_STEP_S earlier (the first message near the start)
+    back = np.maximum(np.searchsorted(t, t - int(round(MIN_STEP_S * NS)), side="right") - 1, 0)[1:]
+    k_all = np.arange(1, len(t))
+    dt = (t[1:] - t[back]) / NS
     span = np.maximum(dt, MIN_STEP_S)
-    dist = np.hypot(np.diff(xyyaw[:, 0]), np.diff(xyyaw[:, 1]))
-    turn = np.abs(np.angle(np.exp(1j * np.diff(xyyaw[:, 2]))))
+    dist = np.hypot(xyyaw[1:, 0] - xyyaw[back, 0], xyyaw[1:, 1] - xyyaw[back, 1])
+    turn = np.abs(np.angle(np.exp(1j * (xyyaw[1:, 2] - xyyaw[back, 2]))))
     fast = (dist / span > max_speed) | (turn / span > max_yaw_rate)
     if not fast.any():
         return
     i = int(np.argmax(fast))
-    k = i + 1
+    k, j = int(k_all[i]), int(back[i])
     if dist[i] / span[i] > max_speed:
-        what = f"moves {dist[i]:.3f} m in {dt[i]:.3f} s ({dist[i] / span[i]:.3g} m/s; limit max_speed = {max_speed:g})"
+        what = f"moves {dist[i]:.3f} m in {dt[i]:.3f} s ({dist[i] / span[i]:.4g} m/s; limit max_speed = {max_speed:g})"
     else:
         what = (
-            f"turns {turn[i]:.3f} rad in {dt[i]:.3f} s ({turn[i] / span[i]:.3g} rad/s; limit max_yaw_rate = "
+            f"turns {turn[i]:.3f} rad in {dt[i]:.3f} s ({turn[i] / span[i]:.4g} rad/s; limit max_yaw_rate = "
             f"{max_yaw_rate:g})"
         )
+    if dt[i] < MIN_STEP_S:
+        what = what.replace(" (", f" (counted as {MIN_STEP_S:g} s: ", 1)
     raise DataError(
-        f"{path}: topic {series.topic!r} message {k} (stamp {int(series.stamps_ns[k]) / NS:.9f} s) {what} after "
-        f"message {k - 1}; a glitch or a reset of the odometry frame? Split the log there, or raise the limit if "
+        f"{path}: topic {series.topic!r} message {k} (stamp {int(t[k]) / NS:.9f} s) {what} since "
+        f"message {j}; a glitch or a reset of the odometry frame? Split the log there, or raise the limit if "
         f"the robot really moves this fast"
     )

@@ -84,7 +84,13 @@ def open_bag(path: str | os.PathLike[str]) -> Iterator[OpenBag]:
         reader.open()
     except Exception as exc:  # rosbags, apsw, mcap and OS errors alike
         detail = one_line(exc)
-        raise BagError(f"{p}: cannot open bag ({detail}); expected an intact bag, truncated or corrupt?") from None
+        hint = {
+            "ros1": "; a recording cut short loses its index, which `rosbag reindex` rebuilds",
+            "ros2-mcap": "; a recording cut short loses its summary, which `mcap recover` rebuilds",
+        }.get(storage, "")
+        raise BagError(
+            f"{p}: cannot open bag ({detail}); expected an intact bag, truncated or corrupt?{hint}"
+        ) from None
     try:
         yield OpenBag(reader, p, storage)
     finally:

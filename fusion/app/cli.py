@@ -48,8 +48,10 @@ _SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if 
 
 # ---------------------------------------------------------------------------------------------------------------
 # helpers shared by the subcommands
-def _number(kind: type, lo: float, hi: float, unit: str = "", lo_open: bool = False) -> Callable[[str], Any]:
-    """An argparse ``type`` accepting a finite ``kind`` in [lo, hi] (or (lo, hi] with ``lo_open``)."""
+def _number(
+    kind: type, lo: float, hi: float, unit: str = "", lo_open: bool = False, hi_open: bool = False
+) -> Callable[[str], Any]:
+    """An argparse ``type`` accepting a finite ``kind`` in [lo, hi] (open ends with ``lo_open``, ``hi_open``)."""
 
     def parse(text: str) -> Any:
         try:
@@ -57,9 +59,10 @@ def _number(kind: type, lo: float, hi: float, unit: str = "", lo_open: bool = Fa
         except ValueError:
             what = "an integer" if kind is int else "a number"
             raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-        if not math.isfinite(v) or v > hi or v < lo or (lo_open and v == lo):
+        if not math.isfinite(v) or v > hi or v < lo or (lo_open and v == lo) or (hi_open and v == hi):
             low = f"greater than {lo:g}" if lo_open else f"at least {lo:g}"
-            raise argparse.ArgumentTypeError(f"expected a number {low} and at most {hi:g}{unit}, got {text}")
+            high = f"below {hi:g}" if hi_open else f"at most {hi:g}"
+            raise argparse.ArgumentTypeError(f"expected a number {low} and {high}{unit}, got {text}")
         return v
 
     return parse
@@ -222,12 +225,18 @@ def _check_out_dir(args: argparse.Namespace) -> None:
     check_new_output(args.out, args.force, inputs=_inputs(args))
 
 
-def _check_policies(policies: Sequence[str], mode: str) -> None:
-    """Every name known and able to run in ``mode``, before any work."""
+def _check_policies(policies: Sequence[str], mode: str, args: argparse.Namespace) -> None:
+    """Every name known, able to run in ``mode`` and given the baseline monitor it gates on, before any work."""
     from vprfuse.fusion.core.policies import get_policy
 
+    given = {spec.partition("=")[0] for spec in getattr(args, "baseline", None) or []}
     for p in policies:
-        get_policy(p).run_mode(mode)
+        policy = get_policy(p)
+        policy.run_mode(mode)
+        if policy.gate in ("svm", "np", "nr") and policy.gate not in given:
+            raise ConfigError(
+                f"policy {p!r} gates on the {policy.gate} baseline; give it with --baseline {policy.gate}=FILE"
+            )
 
 
 def _observe(args: argparse.Namespace):
@@ -360,6 +369,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.kind != "mlp" and (args.preset != "auto" or any(v is not None for v in auto_only)):
         raise ConfigError(f"--preset, --target-precision and --min-inlier-share apply to --kind mlp, not {args.kind}")
     layouts, alphas, epochs = args.layout, args.alpha, args.epochs
+    needed = layouts_read(args.kind, args.preset, layouts, None)  # an unknown layout is refused before any loading
     pairs = []
     for i, (ref, qry) in enumerate(args.pair):
         r = _load_traverse(ref, args, "reference")
@@ -368,7 +378,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         if not tol:
             raise ConfigError(f"--tolerance is required for pair {ref} {qry} (the traverses do not record one)")
         pairs.append((r, q, _check_tolerance(tol, f"{qry}: metadata 'tolerance_m'")))
-    ts = training_set(pairs, envs or None, layouts_read(args.kind, args.preset, layouts, None), progress=True)
+    ts = training_set(pairs, envs or None, needed, progress=True)
     monitor, report = train_monitor(
         ts,
         kind=args.kind,
@@ -409,7 +419,7 @@ def cmd_smooth(args: argparse.Namespace) -> int:
 
     _check_out_dir(args)
     _check_out_bag(args)
-    _check_policies([args.policy], args.mode)
+    _check_policies([args.policy], args.mode, args)
     obs = _observe(args)
     result = run_policy(obs, args.policy, mode=args.mode)
     write_smooth(args.out, obs, result, force=args.force)
@@ -448,7 +458,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         policies = list(policy_set("compare", args.mode))
     _check_out_dir(args)
     _check_out_bag(args)
-    _check_policies(policies, args.mode)
+    _check_policies(policies, args.mode, args)
     ref = _load_traverse(args.reference, args, "reference")
     qry = _load_traverse(args.query, args, "query")
     tolerance = _tolerance(args, qry, ref)
@@ -695,7 +705,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--target-precision",
-        type=_number(float, 0.0, 1.0, lo_open=True),
+        type=_number(float, 0.0, 1.0, lo_open=True, hi_open=True),
         help="auto: precision of accepted matches the threshold must reach on held-out data (default 0.95)",
     )
     p.add_argument(

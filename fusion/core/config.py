@@ -21,6 +21,25 @@ from vprfuse.fusion.core.policies import DEFAULT_KERNEL_PARAMS
 __all__ = ["EKFConfig", "GraphConfig", "HoQConfig", "LocalizerConfig", "OdometryNoise", "TopoConfig"]
 
 
+def _number(
+    section: str,
+    name: str,
+    v: object,
+    low: float,
+    low_open: bool = False,
+    high: float = math.inf,
+    high_open: bool = False,
+) -> None:
+    """Raise :class:`~vprfuse.errors.ConfigError` unless ``v`` is a finite number in the given range."""
+    ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
+    if ok:
+        ok = (v > low if low_open else v >= low) and (v < high if high_open else v <= high)
+    if not ok:
+        left, right = "(" if low_open else "[", ")" if high_open else "]"
+        hi = "inf)" if math.isinf(high) else f"{high:g}{right}"
+        raise ConfigError(f"config: {section} field '{name}' must be a number in {left}{low:g}, {hi}, got {v!r}")
+
+
 @dataclass(frozen=True)
 class GraphConfig:
     """Settings of the factor-graph back end (:mod:`vprfuse.fusion.core.graph`).
@@ -111,6 +130,38 @@ class GraphConfig:
             raise ConfigError(
                 f"config: graph field 'position_sigma' must be sampled, full or none, got {self.position_sigma!r}"
             )
+        if self.ordering not in ("METIS", "COLAMD"):
+            raise ConfigError(f"config: graph field 'ordering' must be METIS or COLAMD, got {self.ordering!r}")
+        for name in (
+            "fix_yaw_sigma_rad",
+            "heading_prior_sigma_rad",
+            "anchor_position_sigma_m",
+            "mixture_outlier_sigma_m",
+            "mixture_tol",
+            "causal_lag_s",
+            "warm_start_fix_spacing_m",
+        ):
+            _number("graph", name, getattr(self, name), low=0.0, low_open=True)
+        for name in ("relative_error_tol", "causal_update_interval_s", "relinearize_threshold", "wildfire_threshold"):
+            _number("graph", name, getattr(self, name), low=0.0)
+        _number("graph", "soft_min_probability", self.soft_min_probability, low=0.0, low_open=True, high=1.0)
+        _number("graph", "gnc_inlier_probability", self.gnc_inlier_probability, 0.0, True, 1.0, high_open=True)
+        # relinearize_skip = 0 makes GTSAM's iSAM2 divide by zero: the process dies of SIGFPE
+        for name, least in (
+            ("max_iterations", 1),
+            ("relinearize_skip", 1),
+            ("sigma_samples", 1),
+            ("stack_bytes", 1),
+            ("mixture_iterations", 0),
+            ("big_stack_min_frames", 0),
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
+                raise ConfigError(f"config: graph field '{name}' must be an int >= {least}, got {v!r}")
+        if not isinstance(self.kernel_params, dict):
+            raise ConfigError(f"config: graph field 'kernel_params' must be a dict, got {self.kernel_params!r}")
+        for kernel, width in self.kernel_params.items():
+            _number("graph", f"kernel_params.{kernel}", width, low=0.0, low_open=True)
 
 
 @dataclass(frozen=True)
@@ -183,6 +234,11 @@ class HoQConfig:
 
     history_m: float = 1.5
     start_m: float = 10.0
+
+    def validate(self) -> None:
+        """Raise :class:`~vprfuse.errors.ConfigError` naming the first bad field."""
+        _number("hoq", "history_m", self.history_m, low=0.0, low_open=True)
+        _number("hoq", "start_m", self.start_m, low=0.0)
 
 
 @dataclass(frozen=True)
@@ -316,4 +372,5 @@ class LocalizerConfig:
             raise ConfigError(f"config: field 'fix_sigma_scale' must be positive, got {self.fix_sigma_scale}")
         self.graph.validate()
         self.ekf.validate()
+        self.hoq.validate()
         self.topo.validate()

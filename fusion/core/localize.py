@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+from vprfuse.errors import ConfigError
 from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.policies import Policy, get_policy
@@ -94,6 +95,8 @@ def localize(
     pol = get_policy(policy)
     run_mode = pol.run_mode(mode)
     config = LocalizerConfig() if config is None else config
+    if not isinstance(config, LocalizerConfig):
+        raise ConfigError(f"localize: argument 'config' must be a LocalizerConfig, got {type(config).__name__}")
     config.validate()
     t0 = time.perf_counter()
     est = BACKENDS[pol.backend](obs, pol, run_mode, config)

@@ -69,10 +69,41 @@ def _lag_frames(query: Traverse, tolerance_m: float, lag_m: float | None) -> int
     return int(math.ceil(lag_m / step)) if step > 0 else 0
 
 
+def _check_arguments(
+    monitors: Mapping[str, Monitor | None] | None,
+    tolerance_m: float,
+    primary: str,
+    candidates: int,
+    workers: int | None,
+) -> tuple[Mapping[str, Monitor | None], float]:
+    """:func:`observe`'s arguments, checked before any matching; the monitors (None: none) and the tolerance."""
+    monitors = {} if monitors is None else monitors
+    if not isinstance(monitors, Mapping):
+        raise ConfigError(
+            f"observe: argument 'monitors' must map gate names to monitors, got {type(monitors).__name__}"
+        )
+    try:
+        tol = math.nan if isinstance(tolerance_m, (str, bytes, bool)) else float(tolerance_m)
+    except (TypeError, ValueError):
+        tol = math.nan
+    if not (math.isfinite(tol) and tol > 0):
+        raise ConfigError(f"observe: argument 'tolerance_m' must be a positive number of metres, got {tolerance_m!r}")
+    for name, value, least in (("candidates", candidates, 0), ("workers", workers, 1)):
+        if value is None and name == "workers":
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+            raise ConfigError(f"observe: argument '{name}' must be an int >= {least}, got {value!r}")
+    if primary != PRIMARY and primary not in monitors:
+        raise ConfigError(
+            f"observe: argument 'primary' names {primary!r}, which is not among the monitors {list(monitors)}"
+        )
+    return monitors, tol
+
+
 def observe(
     reference: Traverse,
     query: Traverse,
-    monitors: Mapping[str, Monitor | None],
+    monitors: Mapping[str, Monitor | None] | None,
     tolerance_m: float,
     comparison: str = "monitor",
     primary: str = PRIMARY,
@@ -95,8 +126,9 @@ def observe(
         (labels of docs/paper.md §2, ``<=`` tolerance) and enables metrics.
         The query's ``odom_covariance``, when the bag carried one, becomes the observations' (the localizers
         then derive the odometry noise from it, see :mod:`vprfuse.fusion.core.noise`).
-    monitors : mapping of str to Monitor
-        Gate name to monitor, e.g. ``{"monitor": mlp, "svm": svm, "np": n_p, "nr": n_r}``; None accepts all.
+    monitors : mapping of str to Monitor, or None
+        Gate name to monitor, e.g. ``{"monitor": mlp, "svm": svm, "np": n_p, "nr": n_r}``; a None monitor accepts
+        every match; None: no monitors.
     tolerance_m : float
         Localization tolerance, metres.
     comparison : {"monitor", "strict", "inclusive"}
@@ -124,6 +156,7 @@ def observe(
         Odometry just before a frame whose queries stay out of its statistics (they see the same place); default
         :data:`STANDARDISE_LAG_TOLERANCES` tolerances. Turned into frames with the query's median step.
     """
+    monitors, tolerance_m = _check_arguments(monitors, tolerance_m, primary, candidates, workers)
     check_pair(reference, query, need_query_gt=False)
     for name, mon in monitors.items():
         if mon is not None:

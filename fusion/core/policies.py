@@ -83,8 +83,9 @@ class Policy:
     kernel : str or None
         Graph back end: M-estimator on the fix factors (never on odometry); ``None`` is Gaussian.
     weighting : {"none", "inflate", "mixture"}
-        How the monitor's probability p shapes a fix (``soft`` policies), or, for ``topo``, a frame's likelihood
-        (``mixture``: the frame is informative with probability p).
+        How the monitor's probability p shapes a fix (``soft`` policies). For the topometric policies any value
+        but ``"none"`` means the filter reads p: on accepted matches it replaces the distance vector's own share
+        near the best match (:func:`~vprfuse.fusion.core.topo.measurement_ratios`).
     solver : {"lm", "gnc"}
         Graph back end: Levenberg-Marquardt or graduated non-convexity (TLS).
     chi2 : bool

@@ -22,7 +22,8 @@ arc length ``s`` on a uniform grid of cells (:class:`RouteGrid`); the belief is 
 ``O(N * cells)`` plus ``O(N * K)``.
 
 The estimate of a frame is the belief's mode refined by the mean within one tolerance of it; ``position_sigma_m``
-is the belief's root-mean-square spread about that estimate (large while several hypotheses are alive), and
+is the half-width of the interval centred there that holds 68.3 % of the belief (large while other hypotheses hold
+more than 32 % of it), and
 ``info["confidence"]`` the mass within one tolerance. Poses are read off the reference at the estimated arc length
 (its position and heading), so a query that drives beside the reference is reported on the reference line.
 """
@@ -325,19 +326,38 @@ class _Likelihood:
         return v
 
 
-def _frame_stats(g: np.ndarray, grid: RouteGrid, moments: np.ndarray, half: int) -> tuple[float, float, float, float]:
-    """(estimate m, spread m, confidence, total) of an unnormalised belief ``g``; ``moments`` (3, n_cells) holds
-    1, s and s^2 per cell, so one product gives the total and both moments."""
-    total, m1, m2 = moments @ g
+#: Mass of the interval centred on the estimate that ``position_sigma_m`` is the half-width of (a Gaussian's 1 sigma).
+CREDIBLE_MASS = 0.6827
+
+
+def _frame_stats(g: np.ndarray, grid: RouteGrid, half: int) -> tuple[float, float, float, float]:
+    """(estimate m, spread m, confidence, total) of an unnormalised belief ``g``.
+
+    The spread is the half-width of the smallest interval centred on the mode's cell that holds
+    :data:`CREDIBLE_MASS` of the belief: a Gaussian belief's sigma, and the distance to the other hypotheses while
+    they hold more than 32 % of the mass. Unlike the root-mean-square spread, it does not count the kidnap
+    prior's thin uniform share at its full distance.
+    """
+    cs = np.cumsum(g)
+    total = float(cs[-1])
     if not (total > 0 and math.isfinite(total)):
-        return float("nan"), float("nan"), 0.0, float(total)
+        return float("nan"), float("nan"), 0.0, total
+    n = len(g)
     c = int(np.argmax(g))
-    lo, hi = max(0, c - half), min(len(g), c + half + 1)
+    lo, hi = max(0, c - half), min(n, c + half + 1)
     win = g[lo:hi]
     mass = float(win.sum())
     s = float(np.dot(win, grid.cell_s[lo:hi]) / mass) if mass > 0 else float(grid.cell_s[c])
-    var = (m2 - 2.0 * s * m1) / total + s * s
-    return s, math.sqrt(max(var, 0.0)), mass / total, float(total)
+    target = CREDIBLE_MASS * total
+    k_lo, k_hi = 0, n  # smallest k with the mass of cells c-k .. c+k >= target (monotone in k)
+    while k_lo < k_hi:
+        k = (k_lo + k_hi) // 2
+        a, b = c - k, min(n - 1, c + k)
+        if cs[b] - (cs[a - 1] if a > 0 else 0.0) >= target:
+            k_hi = k
+        else:
+            k_lo = k + 1
+    return s, (k_lo + 0.5) * grid.cell_m, mass / total, total
 
 
 def run_topo(
@@ -395,7 +415,6 @@ def run_topo(
     n_frames, n_cells = len(obs), grid.n
     every = max(1, int(math.ceil(math.sqrt(n_frames))))  # smoothing checkpoints: O(sqrt(N)) beliefs in memory
     lik = _Likelihood(cand.index, ratios, grid, chunk=every * max(1, 1024 // every))  # a segment never spans two
-    moments = np.stack([np.ones(grid.n), grid.cell_s, grid.cell_s**2])
     setup_s = time.perf_counter() - t0
 
     def predict(i: int, b: np.ndarray) -> np.ndarray:
@@ -419,7 +438,7 @@ def run_topo(
     for i in tqdm(range(n_frames), desc="topo forward", unit="frame", disable=not progress, leave=False):
         b = lik.apply(i, predict(i, b))
         if mode == "causal":
-            s[i], sig[i], conf[i], total = _frame_stats(b, grid, moments, half)
+            s[i], sig[i], conf[i], total = _frame_stats(b, grid, half)
             b = rescale(b, total)
         elif i % every == 0:
             b = rescale(b, float(b.sum()))
@@ -446,7 +465,7 @@ def run_topo(
                 nxt = lik.apply(i, predict(i, seg[-1].copy()))
                 seg.append(rescale(nxt, float(nxt.sum())) if (i - a) % 16 == 0 else nxt)
             for i in range(z - 1, a - 1, -1):
-                s[i], sig[i], conf[i], _ = _frame_stats(seg[i - a] * beta, grid, moments, half)
+                s[i], sig[i], conf[i], _ = _frame_stats(seg[i - a] * beta, grid, half)
                 if i > 0:
                     op = ops[i]
                     beta = lik.apply(i, beta)

@@ -133,6 +133,8 @@ def compare(
     progress: bool = True,
 ) -> Comparison:
     """Run ``policies`` (default: the ``"compare"`` set that can run in ``mode``) on the same observations."""
+    if isinstance(policies, str):  # one name, not its letters
+        policies = (policies,)
     policies = policy_set("compare", mode) if policies is None else tuple(policies)
     if not policies:
         raise ConfigError("policies: give at least one policy")
