@@ -270,3 +270,18 @@ def test_the_sigma_is_a_gaussians_sigma_reaches_a_rival_mode_and_ignores_the_uni
     # a rival hypothesis 200 m away with 45 % of the mass: the 68 % interval must reach it
     rival = gauss + 0.8 * np.exp(-0.5 * ((s - 600.0) / 3.0) ** 2)
     assert stats(rival)[1] >= 195.0
+
+
+def test_the_sigma_matches_a_brute_force_search_of_the_centred_interval() -> None:
+    ref = np.column_stack([np.arange(0.0, 200.0, 0.5), np.zeros(400), np.zeros(400)])
+    grid = route_grid(ref, tolerance_m=1.0, cell_m=0.5)
+    rng = np.random.default_rng(4)
+    for trial in range(300):
+        g = rng.random(grid.n) ** rng.choice([1, 20, 200])  # flat to very peaked
+        if trial % 3 == 0:
+            g[: rng.integers(0, grid.n)] = 0.0  # beliefs against the route's ends
+        if g.sum() == 0:
+            continue
+        c = int(np.argmax(g))
+        k = next(k for k in range(grid.n) if g[max(0, c - k) : c + k + 1].sum() >= 0.6827 * g.sum())
+        assert _frame_stats(g, grid, half=2)[1] == pytest.approx((k + 0.5) * grid.cell_m), trial

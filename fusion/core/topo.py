@@ -338,8 +338,7 @@ def _frame_stats(g: np.ndarray, grid: RouteGrid, half: int) -> tuple[float, floa
     they hold more than 32 % of the mass. Unlike the root-mean-square spread, it does not count the kidnap
     prior's thin uniform share at its full distance.
     """
-    cs = np.cumsum(g)
-    total = float(cs[-1])
+    total = float(g.sum())
     if not (total > 0 and math.isfinite(total)):
         return float("nan"), float("nan"), 0.0, total
     n = len(g)
@@ -349,15 +348,32 @@ def _frame_stats(g: np.ndarray, grid: RouteGrid, half: int) -> tuple[float, floa
     mass = float(win.sum())
     s = float(np.dot(win, grid.cell_s[lo:hi]) / mass) if mass > 0 else float(grid.cell_s[c])
     target = CREDIBLE_MASS * total
-    k_lo, k_hi = 0, n  # smallest k with the mass of cells c-k .. c+k >= target (monotone in k)
-    while k_lo < k_hi:
-        k = (k_lo + k_hi) // 2
-        a, b = c - k, min(n - 1, c + k)
-        if cs[b] - (cs[a - 1] if a > 0 else 0.0) >= target:
-            k_hi = k
-        else:
-            k_lo = k + 1
-    return s, (k_lo + 0.5) * grid.cell_m, mass / total, total
+    if mass >= target:  # the usual, confident case: the interval lies inside the window already summed
+        cells = win.tolist()
+        held, k = cells[c - lo], 0
+        while held < target and k < half:
+            k += 1
+            held += (cells[c - k - lo] if c - k >= lo else 0.0) + (cells[c + k - lo] if c + k < hi else 0.0)
+        return s, (k + 0.5) * grid.cell_m, mass / total, total
+    return s, _credible_half_width(g, c, target, half) * grid.cell_m, mass / total, total
+
+
+def _credible_half_width(g: np.ndarray, c: int, target: float, k_max: int = 8) -> float:
+    """Half-width, in cells, of the smallest run of cells centred on ``c`` whose sum reaches ``target``: ``k + 1/2``
+    for cells ``c - k .. c + k``. The window grows eightfold until it holds the target, so a sharp belief costs a few
+    small sums and a spread one no more than one pass."""
+    n = len(g)
+    k_max = max(1, k_max)
+    while True:
+        a, b = max(0, c - k_max), min(n, c + k_max + 1)
+        run = np.cumsum(g[a:b])
+        k = np.arange(k_max + 1)
+        upper = np.minimum(c + k, b - 1) - a
+        lower = np.maximum(c - k, a) - a  # first cell in, relative to a
+        held = run[upper] - np.where(lower > 0, run[lower - 1], 0.0)
+        if held[-1] >= target or (a == 0 and b == n):
+            return min(int(np.searchsorted(held, target)), k_max) + 0.5
+        k_max *= 8
 
 
 def run_topo(
