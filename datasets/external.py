@@ -25,7 +25,7 @@ import numpy as np
 
 from vprfuse.datasets.descriptors import l2_normalise
 from vprfuse.errors import ConfigError, DataError
-from vprfuse.fileio import atomic_dir
+from vprfuse.fileio import NPZ_ERRORS, atomic_dir, npz_problem
 
 if TYPE_CHECKING:
     from vprfuse.datasets.traverse import Traverse
@@ -109,8 +109,8 @@ def _read_npz(p: Path) -> dict:
     try:
         with np.load(p, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as exc:
-        raise DataError(f"{p}: cannot read as .npz ({type(exc).__name__}: {exc})") from None
+    except NPZ_ERRORS as exc:
+        raise DataError(f"{p}: cannot read as .npz ({npz_problem(exc)})") from None
 
 
 def _read_h5(p: Path) -> dict:
@@ -147,8 +147,8 @@ def read_descriptors(path: str | os.PathLike[str]) -> ExternalDescriptors:
     if suffix == ".npy":
         try:
             fields = {"descriptors": np.load(p, allow_pickle=False)}
-        except (OSError, ValueError, EOFError) as exc:
-            raise DataError(f"{p}: cannot read as .npy ({type(exc).__name__}: {exc})") from None
+        except NPZ_ERRORS as exc:
+            raise DataError(f"{p}: cannot read as .npy ({npz_problem(exc)})") from None
     elif suffix == ".npz":
         fields = _read_npz(p)
     else:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -12,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from vprfuse.errors import DataError
-from vprfuse.fileio import atomic_file
+from vprfuse.fileio import NPZ_ERRORS, atomic_file, npz_problem
 
 if TYPE_CHECKING:
     from vprfuse.datasets.whitening import PCAWhitening
@@ -138,8 +137,8 @@ class Traverse:
         if n > 1 and np.any(np.diff(t) <= 0):
             row = int(np.argmax(np.diff(t) <= 0)) + 1
             raise DataError(
-                f"{src}: field 'times_s' must be strictly increasing; row {row} has {t[row]!r} "
-                f"after {t[row - 1]!r} (unsorted or duplicate stamps)"
+                f"{src}: field 'times_s' must be strictly increasing; row {row} has {float(t[row]):.9f} s "
+                f"after {float(t[row - 1]):.9f} s (unsorted or duplicate stamps)"
             )
         for name in ("odom_xyyaw", "gt_xyyaw"):
             a = getattr(self, name)
@@ -258,8 +257,8 @@ class Traverse:
                 return cls(times_s=z["times_s"], odom_xyyaw=z["odom_xyyaw"], metadata=meta, whitening=whitening, **opt)
         except DataError:
             raise
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
-            raise DataError(f"{path}: cannot read traverse file ({type(exc).__name__}: {exc})") from None
+        except (*NPZ_ERRORS, KeyError) as exc:
+            raise DataError(f"{path}: cannot read traverse file ({npz_problem(exc)})") from None
 
 
 def _bad_rows(a: np.ndarray, limit: int = 5) -> str:

@@ -26,7 +26,7 @@ from typing import Any, ClassVar, Self
 import numpy as np
 
 from vprfuse.errors import ConfigError, DataError, MonitorFileError, VprfuseError
-from vprfuse.fileio import atomic_file
+from vprfuse.fileio import NPZ_ERRORS, atomic_file, npz_problem
 from vprfuse.integrity.features import LAYOUTS
 
 #: Value of the ``format`` metadata field of every monitor file.
@@ -138,8 +138,8 @@ def _read_file(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, np.nd
     not_monitor = f"{path}: not a vprfuse monitor file"
     try:
         z = np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-        raise MonitorFileError(f"{not_monitor} (expected an .npz archive; {exc})") from None
+    except NPZ_ERRORS as exc:
+        raise MonitorFileError(f"{not_monitor} (expected an .npz archive; {npz_problem(exc)})") from None
     if not isinstance(z, np.lib.npyio.NpzFile):
         raise MonitorFileError(f"{not_monitor} (a single .npy array, expected an .npz archive)")
     try:
@@ -162,6 +162,10 @@ def _read_file(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, np.nd
     for field in ("kind", "layout"):
         if not isinstance(meta.get(field), str):
             raise MonitorFileError(f"{path}: field 'metadata.{field}' missing or not a string")
+    if meta["kind"] != "threshold":  # a threshold may be +inf (accept all); learned weights are always finite
+        for name, a in arrays.items():
+            if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
+                raise MonitorFileError(f"{path}: field {name!r} has NaN or infinite values; the file is damaged")
     return meta, arrays
 
 

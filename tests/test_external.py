@@ -123,6 +123,21 @@ def test_bad_descriptor_files_are_refused(tmp_path):
     np.savez(dup, descriptors=np.ones((2, 3)), stamps_ns=np.array([5, 5]))
     with pytest.raises(DataError, match="repeats stamp 5"):
         read_descriptors(dup)
+    whole = tmp_path / "whole.npz"
+    np.savez(whole, descriptors=np.ones((50, 64), np.float32), stamps_ns=np.arange(50))
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(whole.read_bytes()[:1000])  # a copy that stopped part-way: no zip directory
+    with pytest.raises(DataError, match="cut.npz: cannot read as .npz \\(not a whole .npz archive"):
+        read_descriptors(cut)
+    flipped = bytearray(whole.read_bytes())
+    flipped[len(flipped) // 2] ^= 0xFF  # the CRC of the member catches it
+    (tmp_path / "flip.npz").write_bytes(bytes(flipped))
+    with pytest.raises(DataError, match="flip.npz: cannot read as .npz"):
+        read_descriptors(tmp_path / "flip.npz")
+    png = tmp_path / "image.npy"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(100))
+    with pytest.raises(DataError, match="image.npy: cannot read as .npy"):
+        read_descriptors(png)
 
 
 def test_monitors_refuse_a_descriptor_of_another_name_or_dimension(in_process, tmp_path):

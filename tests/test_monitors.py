@@ -7,7 +7,7 @@ import pytest
 import torch
 from sklearn.preprocessing import StandardScaler
 
-from vprfuse.errors import VprfuseError
+from vprfuse.errors import MonitorFileError, VprfuseError
 from vprfuse.integrity.features import LAYOUTS
 from vprfuse.integrity.mlp import MLPMonitor, build_network, weighted_mse
 from vprfuse.integrity.monitor import Monitor, load_monitor
@@ -315,3 +315,16 @@ def test_naive_thresholds_build_monitors():
     assert mons["n_p"].strict and np.array_equal(mons["n_p"].predict(d[:, None]), d < cal.n_p)
     # an MLP stand-in at d < 0.3 is matched by thresholds near 0.3
     assert abs(cal.n_p - 0.3) < 0.1 and abs(cal.n_r - 0.3) < 0.1
+
+
+def test_a_monitor_with_non_finite_weights_is_damaged(tmp_path):
+    mon, _ = _fitted("mlp")
+    good = mon.save(tmp_path / "m.npz")
+    arrays = dict(np.load(good))
+    name = next(k for k in arrays if arrays[k].dtype.kind == "f" and arrays[k].size > 1)
+    for bad in (np.nan, np.inf):
+        arrays[name] = arrays[name].copy()
+        arrays[name].flat[0] = bad
+        np.savez(tmp_path / "bad.npz", **arrays)
+        with pytest.raises(MonitorFileError, match="bad.npz: field .* has NaN or infinite values"):
+            load_monitor(tmp_path / "bad.npz")

@@ -117,3 +117,18 @@ def test_outputs_are_refused_before_the_work(run, tmp_path):
     write_result_bag(ours, obs, {"hoq": estimates["hoq"]}, force=True)
     assert ours.read_bytes() != first and ours.read_bytes()[:8] == b"\x89MCAP0\r\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ours.mcap", "taken.bag"]  # no temporaries left
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap"])
+def test_force_never_replaces_a_recording_vprfuse_did_not_write(run, tmp_path, fmt):
+    from vprfuse.datasets.bags import write_bag
+    from vprfuse.datasets.synthetic import make_pair
+
+    obs, estimates = run
+    query = make_pair("office", "normal", seed=0, length_m=10).query
+    written = write_bag(query, tmp_path / ("rec.bag" if fmt == "ros1" else "rec"), fmt)
+    recording = next(written.glob("*.mcap")) if written.is_dir() else written  # a ROS2 bag folder holds the .mcap
+    before = recording.read_bytes()
+    with pytest.raises(ConfigError, match="topics vprfuse does not write"):
+        write_result_bag(recording, obs, estimates, force=True)
+    assert recording.read_bytes() == before

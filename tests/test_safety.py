@@ -196,9 +196,17 @@ def test_sigterm_and_sighup_mid_write_clean_up_and_exit_128_plus_n(data, tmp_pat
     rc, err = _signal_child(ch, sig)
     assert rc == 128 + sig, err
     lines = [ln for ln in err.splitlines() if ln.startswith("vprfuse:")]
-    assert lines == [f"vprfuse: interrupted by {signal.Signals(sig).name}; no output was written ({out} does not "
-                     "exist); temporary files removed"], err  # fmt: skip
+    assert lines == [f"vprfuse: interrupted by {signal.Signals(sig).name}; {out} was not written; temporary files "
+                     "removed"], err  # fmt: skip
     assert "Traceback" not in err and list(tmp_path.iterdir()) == []
+
+
+def test_an_interrupt_between_the_folder_and_the_bag_says_which_was_written(data, tmp_path):
+    out, bag = tmp_path / "run", tmp_path / "run.mcap"
+    ch = _child(_pause_after("vprfuse.fusion.app.outputs", "write_smooth"), _run_args(data, out, "--out-bag", str(bag)))
+    rc, err = _signal_child(ch, signal.SIGINT)
+    assert rc == 130 and f"{out} holds the complete new output; {bag} was not written" in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
 
 def test_extract_interrupted_leaves_no_temporary(data, tmp_path):

@@ -324,6 +324,12 @@ def test_out_folder_of_someone_else_or_an_earlier_sweep(world, tmp_path):
     earlier.mkdir()
     (earlier / "sweep.json").write_text("{}")
     assert main(["sweep", str(manifest), "--out", str(earlier)]) == 2
+    # a user's own sweep.json does not make the folder vprfuse's: --resume and --force leave it alone
+    (earlier / "results.csv").write_text("my,results\n")
+    for flag in ("--resume", "--force"):
+        assert main(["sweep", str(manifest), "--out", str(earlier), flag]) == 2
+    assert (earlier / "sweep.json").read_text() == "{}" and (earlier / "results.csv").read_text() == "my,results\n"
+    assert sorted(p.name for p in earlier.iterdir()) == ["results.csv", "sweep.json"]
     assert (
         main(
             ["sweep", str(manifest), "--out", str(tmp_path / "x"), "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"]

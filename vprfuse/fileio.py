@@ -29,6 +29,7 @@ import sys
 import tempfile
 import threading
 import time
+import zipfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -36,6 +37,7 @@ from vprfuse.errors import ConfigError
 
 __all__ = [
     "MARKER",
+    "NPZ_ERRORS",
     "atomic_dir",
     "atomic_file",
     "check_name",
@@ -45,9 +47,11 @@ __all__ = [
     "commit_mark",
     "committed",
     "is_output_dir",
+    "npz_problem",
     "protected_reason",
     "sweep_stale",
     "temp_prefix",
+    "write_marker",
 ]
 
 #: Marker file written into every output folder; only folders holding one are ever replaced.
@@ -242,6 +246,20 @@ def protected_reason(path: str | os.PathLike[str], inputs: Iterable[str | os.Pat
     return None
 
 
+#: What numpy raises for a file that is no readable .npz/.npy archive (truncated, corrupt, another format).
+NPZ_ERRORS = (OSError, ValueError, EOFError, zipfile.BadZipFile)
+
+
+def npz_problem(exc: BaseException) -> str:
+    """Why numpy (``allow_pickle=False``) could not read a ``.npz``/``.npy`` file, on one line for the user."""
+    text = " ".join(str(exc).split())
+    if isinstance(exc, zipfile.BadZipFile):
+        return f"not a whole .npz archive: truncated or corrupt? ({text})"
+    if "allow_pickle" in text or "pickled" in text:
+        return "not an array file (numpy would have to unpickle it, which vprfuse never does)"
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
 def is_output_dir(path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` is a folder (not a link) that vprfuse wrote: it holds a readable :data:`MARKER`."""
     p = Path(path)
@@ -305,7 +323,8 @@ def atomic_file(path: str | os.PathLike[str]) -> Iterator[Path]:
         _drop(tmpdir)
 
 
-def _write_marker(folder: Path) -> None:
+def write_marker(folder: str | os.PathLike[str]) -> None:
+    """Write :data:`MARKER` into ``folder``: vprfuse wrote it, and may replace or continue it."""
     from vprfuse import __version__
 
     meta = {
@@ -315,7 +334,7 @@ def _write_marker(folder: Path) -> None:
         "pid": os.getpid(),
         "written_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    (folder / MARKER).write_text(json.dumps(meta, indent=2) + "\n")
+    (Path(folder) / MARKER).write_text(json.dumps(meta, indent=2) + "\n")
 
 
 @contextlib.contextmanager
@@ -343,7 +362,7 @@ def atomic_dir(path: str | os.PathLike[str], replace: bool = False, marker: bool
     try:
         yield tmp
         if marker:
-            _write_marker(tmp)
+            write_marker(tmp)
         os.chmod(tmp, 0o777 & ~_umask())
         _fsync_dir(tmp)
         if os.path.lexists(out):

@@ -79,6 +79,8 @@ def open_bag(path: str | os.PathLike[str]) -> Iterator[OpenBag]:
     storage = storage_of(p)
     if p.is_dir() and not (p / "metadata.yaml").exists():
         raise BagError(f"{p}: not a ROS2 bag folder; expected a 'metadata.yaml' in it")
+    if _folder_of(p) is not None:
+        p = p.parent  # the folder's metadata.yaml holds the counts a damaged file is checked against
     try:
         reader = AnyReader([p], default_typestore=typestore(storage == "ros1"))
         reader.open()
@@ -98,6 +100,25 @@ def open_bag(path: str | os.PathLike[str]) -> Iterator[OpenBag]:
             reader.close()
         except Exception:  # closing a half-read corrupt bag must not mask the real error
             pass
+
+
+def _folder_of(path: Path) -> Path | None:
+    """The ROS2 bag folder whose ``metadata.yaml`` lists ``path`` as its only storage file, or None.
+
+    A ``.db3`` or ``.mcap`` file given on its own would be checked against its own records only (a sqlite file's
+    row count shrinks with the rows lost); its folder's ``metadata.yaml`` still says how many there were.
+    """
+    if path.is_dir() or path.suffix not in (".db3", ".mcap") or not (path.parent / "metadata.yaml").is_file():
+        return None
+    from rosbags.rosbag2 import Reader
+
+    try:
+        with Reader(path.parent) as folder:
+            files = [Path(f.path) for f in getattr(folder.storage, "storages", [])]
+    except Exception:  # noqa: BLE001 - an unreadable folder record: read the file as given
+        return None
+    same = len(files) == 1 and files[0].exists() and os.path.samefile(files[0], path)
+    return path.parent if same else None
 
 
 def _topic_list(reader: Any) -> str:

@@ -68,6 +68,21 @@ def _number(
     return parse
 
 
+def _limit(unit: str) -> Callable[[str], float]:
+    """An argparse ``type`` accepting a positive number, or ``inf`` for no limit."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = math.nan
+        if not v > 0:  # also NaN
+            raise argparse.ArgumentTypeError(f"expected a positive number of {unit} (inf: no limit), got {text}")
+        return v
+
+    return parse
+
+
 def _list_of(item: Callable[[str], Any]) -> Callable[[str], tuple]:
     """An argparse ``type`` for a comma-separated list, each value parsed by ``item``."""
 
@@ -524,11 +539,21 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     manifest = load_manifest(args.manifest)  # every problem before any work
     try:
         rows = sweep(manifest, args.out, args.scheduler, args.workers, resume=args.resume, force=args.force)
-    except KeyboardInterrupt:
-        print(
-            f"vprfuse: interrupted; finished pairs are kept in {args.out}/pairs; rerun with --resume", file=sys.stderr
+    except KeyboardInterrupt as exc:
+        from vprfuse import fileio
+
+        fileio.cleanup()
+        signum = getattr(exc, "signum", signal.SIGINT)
+        pairs = Path(args.out) / "pairs"
+        state = (
+            f"finished pairs are kept in {pairs}; rerun with --resume"
+            if pairs.is_dir() and any(pairs.iterdir())
+            else "no pair had finished"
         )
-        return 130
+        print(
+            f"vprfuse: interrupted by {signal.Signals(signum).name}; {state}; temporary files removed", file=sys.stderr
+        )
+        return 128 + signum
     failed = sorted({r["pair"] for r in rows if r["status"] == "error"})
     n = len({r["pair"] for r in rows})
     print(f"{n - len(failed)} of {n} pairs ok; wrote {args.out}/results.csv, summary.md, heatmap.png, pairs/")
@@ -573,13 +598,13 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--max-speed",
-        type=float,
+        type=_limit("m/s"),
         metavar="M/S",
         help="refuse odometry steps faster than this (default 5; inf: no limit)",
     )
     g.add_argument(
         "--max-yaw-rate",
-        type=float,
+        type=_limit("rad/s"),
         metavar="RAD/S",
         help="refuse odometry turning faster than this (default 6.28, one turn a second; inf: no limit)",
     )
@@ -835,20 +860,24 @@ class _PipeGuard:
         return getattr(self._stream, name)
 
 
-def _interrupted(signum: int, out: str | None, mark: int) -> int:
-    """Remove what is left of this run's temporaries; say truthfully what is on disk; exit code 128+n."""
+def _interrupted(signum: int, outputs: Sequence[str | None], mark: int) -> int:
+    """Remove what is left of this run's temporaries; say truthfully what is on disk; exit code 128+n.
+
+    ``outputs``: the run's output paths (``--out``, ``--out-bag``); each is reported, as each is committed alone.
+    """
     from vprfuse import fileio
 
     fileio.cleanup()
     name = signal.Signals(signum).name
-    if not out:
-        state = "no output was written"
-    elif fileio.committed(out, since=mark):
-        state = f"{out} holds the complete new output"
-    elif os.path.lexists(out):
-        state = f"{out} was left as it was"
-    else:
-        state = f"no output was written ({out} does not exist)"
+    states = []
+    for out in (o for o in outputs if o):
+        if fileio.committed(out, since=mark):
+            states.append(f"{out} holds the complete new output")
+        elif os.path.lexists(out):
+            states.append(f"{out} was left as it was")
+        else:
+            states.append(f"{out} was not written")
+    state = "; ".join(states) or "no output was written"
     print(f"vprfuse: interrupted by {name}; {state}; temporary files removed", file=sys.stderr)
     return 128 + signum
 
@@ -877,7 +906,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except KeyboardInterrupt as exc:
             for s in handlers:  # a second Ctrl-C must not cut the clean-up short
                 signal.signal(s, signal.SIG_IGN)
-            return _interrupted(getattr(exc, "signum", signal.SIGINT), getattr(args, "out", None), mark)
+            outputs = (getattr(args, "out", None), getattr(args, "out_bag", None))
+            return _interrupted(getattr(exc, "signum", signal.SIGINT), outputs, mark)
         finally:
             for s, h in handlers.items():
                 signal.signal(s, signal.SIG_DFL if h is None else h)

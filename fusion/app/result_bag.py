@@ -59,7 +59,8 @@ _MAGIC = (b"#ROSBAG V2.0\n", b"\x89MCAP0\r\n")
 
 def check_result_bag_path(path: str | os.PathLike[str], force: bool = False, inputs: Sequence[str] = ()) -> Path:
     """The output bag path checked before any work: a known suffix, and free; ``force`` replaces only a bag file
-    (by its magic bytes) that is not one of the run's ``inputs``."""
+    (by its magic bytes) whose every topic is vprfuse's (``/vprfuse/...``) and that is not one of the run's
+    ``inputs``."""
     p = Path(path)
     if p.suffix not in BAG_SUFFIXES:
         raise ConfigError(f"--out-bag {p}: expected a '.bag' (ROS1) or '.mcap' (ROS2) file name")
@@ -74,7 +75,26 @@ def check_result_bag_path(path: str | os.PathLike[str], force: bool = False, inp
             head = fh.read(16)
         if p.is_symlink() or not any(head.startswith(m) for m in _MAGIC):
             raise ConfigError(f"--out-bag {p}: exists and is not a bag; --force replaces only a bag file")
+        foreign = _foreign_topics(p)
+        if foreign:
+            raise ConfigError(
+                f"--out-bag {p}: exists and holds topics vprfuse does not write ({', '.join(foreign[:3])}); --force "
+                "replaces only a result bag of vprfuse's (every topic under /vprfuse/)"
+            )
     return p
+
+
+def _foreign_topics(path: Path) -> list[str]:
+    """The topics of the bag at ``path`` that are not vprfuse's (``["<unreadable>"]`` when it cannot be opened)."""
+    from vprfuse.datasets.bags.reader import open_bag
+    from vprfuse.errors import VprfuseError
+
+    try:
+        with open_bag(path) as bag:
+            topics = sorted(bag.reader.topics)
+    except VprfuseError:
+        return ["<it cannot be read>"]
+    return [t for t in topics if not t.startswith("/vprfuse/")] or ([] if topics else ["<no topics>"])
 
 
 def _covariances(est: Estimate) -> np.ndarray | None:

@@ -51,7 +51,7 @@ from tqdm import tqdm
 
 from vprfuse import __version__
 from vprfuse.errors import ConfigError, VprfuseError
-from vprfuse.fileio import atomic_dir, atomic_file
+from vprfuse.fileio import MARKER, atomic_dir, atomic_file, is_output_dir, write_marker
 from vprfuse.fusion.app.inputs import content_digest, load_monitors, read_bag
 from vprfuse.fusion.app.manifest import InputSpec, PairSpec, SweepManifest, load_manifest
 from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, markdown_table
@@ -76,6 +76,9 @@ ALLOWED_FAILURES = 3
 INSTALL_HINT = "vprfuse sweep needs Dask: pip install 'vprfuse[sweep]' (that is, dask and distributed)"
 
 _RECORD = "result.json"  # per pair
+#: The embedded cluster's processes per usable core at most: the pairs are CPU-bound, and every process holds the
+#: libraries (hundreds of MB), so far more processes than cores only exhaust memory.
+MAX_WORKERS_PER_CORE = 4
 _RUN_RECORD = "sweep.json"  # per sweep folder; also marks the folder as a sweep's
 _NUMERIC = (*METRIC_COLUMNS, "wall_s")
 
@@ -246,9 +249,13 @@ def _client(scheduler: str | None, workers: int | None, allowed_failures: int) -
                 ) from None
             yield client
         return
-    n = workers if workers is not None else len(os.sched_getaffinity(0))
-    if n < 1:
-        raise ConfigError(f"--workers must be at least 1, got {n}")
+    cores = len(os.sched_getaffinity(0))
+    n = workers if workers is not None else cores
+    if not 1 <= n <= MAX_WORKERS_PER_CORE * cores:
+        raise ConfigError(
+            f"--workers must be from 1 to {MAX_WORKERS_PER_CORE * cores} ({MAX_WORKERS_PER_CORE} per core of the "
+            f"{cores} this process may use; each worker is a process of its own), got {n}"
+        )
     settings = {
         "distributed.scheduler.allowed-failures": int(allowed_failures),
         "distributed.scheduler.worker-saturation": 1.0,  # one task per worker: a death takes only its own task
@@ -273,10 +280,21 @@ def _check_out(out: Path, resume: bool, force: bool) -> None:
         raise ConfigError(f"{out}: --out exists and is not a folder")
     if not any(out.iterdir()):
         return
-    if not (out / _RUN_RECORD).exists():
-        raise ConfigError(f"{out}: --out is a folder vprfuse sweep did not write; choose another --out")
+    if not (is_output_dir(out) or _earlier_sweep_record(out)):
+        raise ConfigError(
+            f"{out}: --out is a folder vprfuse sweep did not write (no {MARKER} in it); choose another --out"
+        )
     if not (resume or force):
         raise ConfigError(f"{out}: holds an earlier sweep; pass --resume to continue it or --force to redo it")
+
+
+def _earlier_sweep_record(out: Path) -> bool:
+    """A ``sweep.json`` as a sweep of this release wrote it before sweep folders carried :data:`MARKER`."""
+    try:
+        rec = json.loads((out / _RUN_RECORD).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
+    return isinstance(rec, dict) and {"manifest", "version", "policies", "modes", "status"} <= set(rec)
 
 
 def _remove_leftovers(out: Path) -> None:
@@ -340,45 +358,54 @@ def sweep(
         _remove_leftovers(out)
     t_start = time.perf_counter()
     cache, pairs_dir = out / "traverses", out / "pairs"
-    with _client(scheduler, workers, allowed_failures) as client:
-        t_cluster = time.perf_counter() - t_start
-        cache.mkdir(parents=True, exist_ok=True)
-        pairs_dir.mkdir(exist_ok=True)
-        _write_run_record(out, m, {"status": "running"})
-        run_id = uuid.uuid4().hex[:8]
-        inputs: dict[tuple[str, str], Any] = {}
-        for pair in m.pairs:
-            for spec in (pair.reference, pair.query):
-                ident = (spec.path, _digest(spec.settings))
-                if ident not in inputs:
-                    key = f"vprfuse-input-{_safe(Path(spec.path).name)}-{len(inputs)}-{run_id}"
-                    inputs[ident] = client.submit(prepare_input, spec, str(cache), key=key, pure=False)
-        futures = {}
-        for i, pair in enumerate(m.pairs):
-            ref = inputs[(pair.reference.path, _digest(pair.reference.settings))]
-            qry = inputs[(pair.query.path, _digest(pair.query.settings))]
-            futures[pair.name] = client.submit(
-                pair_task,
-                pair,
-                ref,
-                qry,
-                m.policies,
-                m.modes,
-                str(pairs_dir),
-                resume,
-                key=f"vprfuse-pair-{pair.name}-{i}-{run_id}",
-                pure=False,
-            )
-        outcomes = _gather(client, futures, progress)
-        for name, o in outcomes.items():  # an earlier run's folder of a pair that failed now would contradict it
-            if o["status"] == "error" and (pairs_dir / name / _RECORD).exists():
-                shutil.rmtree(pairs_dir / name)
-        prepared = {}
-        for (path, _), fut in inputs.items():
-            with contextlib.suppress(Exception):  # a failed input is reported through its pairs
-                p = fut.result()
-                prepared[path] = {"seconds": p.seconds, "cached": p.cached, "traverse": p.path}
-        n_workers = len(client.nthreads())
+    try:
+        with _client(scheduler, workers, allowed_failures) as client:
+            t_cluster = time.perf_counter() - t_start
+            out.mkdir(parents=True, exist_ok=True)
+            if not is_output_dir(out):
+                write_marker(out)
+            cache.mkdir(parents=True, exist_ok=True)
+            pairs_dir.mkdir(exist_ok=True)
+            _write_run_record(out, m, {"status": "running"})
+            run_id = uuid.uuid4().hex[:8]
+            inputs: dict[tuple[str, str], Any] = {}
+            for pair in m.pairs:
+                for spec in (pair.reference, pair.query):
+                    ident = (spec.path, _digest(spec.settings))
+                    if ident not in inputs:
+                        key = f"vprfuse-input-{_safe(Path(spec.path).name)}-{len(inputs)}-{run_id}"
+                        inputs[ident] = client.submit(prepare_input, spec, str(cache), key=key, pure=False)
+            futures = {}
+            for i, pair in enumerate(m.pairs):
+                ref = inputs[(pair.reference.path, _digest(pair.reference.settings))]
+                qry = inputs[(pair.query.path, _digest(pair.query.settings))]
+                futures[pair.name] = client.submit(
+                    pair_task,
+                    pair,
+                    ref,
+                    qry,
+                    m.policies,
+                    m.modes,
+                    str(pairs_dir),
+                    resume,
+                    key=f"vprfuse-pair-{pair.name}-{i}-{run_id}",
+                    pure=False,
+                )
+            outcomes = _gather(client, futures, progress)
+            for name, o in outcomes.items():  # an earlier run's folder of a pair that failed now would contradict it
+                if o["status"] == "error" and (pairs_dir / name / _RECORD).exists():
+                    shutil.rmtree(pairs_dir / name)
+            prepared = {}
+            for (path, _), fut in inputs.items():
+                with contextlib.suppress(Exception):  # a failed input is reported through its pairs
+                    p = fut.result()
+                    prepared[path] = {"seconds": p.seconds, "cached": p.cached, "traverse": p.path}
+            n_workers = len(client.nthreads())
+    except KeyboardInterrupt:
+        # the cluster is closed by now (its workers with it): what their killed tasks left is removed
+        if out.is_dir():
+            _remove_leftovers(out)
+        raise
     rows = [r for pair in m.pairs for r in _pair_rows(pair, m, outcomes[pair.name])]
     _write_outputs(out, m, rows)
     _write_run_record(
