@@ -245,6 +245,8 @@ class Traverse:
                 if str(z["format"]) != _FORMAT:
                     raise DataError(f"{path}: field 'format' is {str(z['format'])!r}, expected {_FORMAT!r}")
                 meta = json.loads(str(z["metadata_json"]))
+                if not isinstance(meta, dict):
+                    raise DataError(f"{path}: field 'metadata_json' must hold a JSON object, got {type(meta).__name__}")
                 meta["source"] = str(path)
                 opt = {k: (z[k] if k in files else None) for k in _OPTIONAL}
                 whitening = None

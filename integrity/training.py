@@ -19,6 +19,7 @@ saved with the monitor.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -83,8 +84,27 @@ class LabelledMatches:
     tolerance_m: float
 
 
+def _training_pair(i: int, item: Any) -> tuple[Traverse, Traverse, float]:
+    """One ``(reference, query, tolerance_m)`` of a training set, checked."""
+    if not (isinstance(item, (tuple, list)) and len(item) == 3):
+        raise ConfigError(f"training: pair {i} must be (reference, query, tolerance_m), got {type(item).__name__}")
+    r, q, t = item
+    check_pair(r, q)
+    ok = isinstance(t, (int, float, np.integer, np.floating)) and not isinstance(t, bool) and math.isfinite(t)
+    if not (ok and t > 0):
+        raise ConfigError(f"training: pair {i}: tolerance_m must be a positive number of metres, got {t!r}")
+    return r, q, float(t)
+
+
 def check_pair(reference: Traverse, query: Traverse, need_query_gt: bool = True) -> None:
-    """Raise :class:`DataError` unless both traverses carry compatible descriptors and the needed ground truth."""
+    """Raise :class:`DataError` unless both traverses carry compatible descriptors and the needed ground truth
+    (:class:`ConfigError` where they are not traverses at all)."""
+    for role, tr in (("reference", reference), ("query", query)):
+        if not isinstance(tr, Traverse):
+            raise ConfigError(
+                f"argument '{role}' must be a Traverse (vprfuse.read_traverse, Traverse.load, make_pair), "
+                f"got {type(tr).__name__}"
+            )
     for role, tr in (("reference", reference), ("query", query)):
         if tr.descriptors is None:
             raise DataError(f"{tr.source}: {role} traverse has no field 'descriptors'; extract it with --descriptor")
@@ -217,7 +237,7 @@ def training_set(
     """
     if not pairs:
         raise ConfigError("training: at least one (reference, query) pair is needed")
-    pairs = [(r, q, float(t)) for r, q, t in pairs]
+    pairs = [_training_pair(i, item) for i, item in enumerate(pairs)]
     _check_same_descriptor(pairs)
     if environments is None:
         environments = [q.metadata.get("environment") for _, q, _ in pairs]
@@ -347,6 +367,10 @@ def train_monitor(
         raise ConfigError(f"training: kind must be one of {', '.join(KINDS)}; got {kind!r}")
     if preset not in PRESETS:
         raise ConfigError(f"training: preset must be one of {', '.join(PRESETS)}; got {preset!r}")
+    from vprfuse.integrity.monitor import Monitor
+
+    if reference is not None and not isinstance(reference, Monitor):
+        raise ConfigError(f"training: 'reference' must be a fitted monitor, got {type(reference).__name__}")
     mlp_only = {"layout": layout, "alpha": alpha, "epochs": epochs, "target_precision": target_precision}
     mlp_only |= {"min_inlier_share": min_inlier_share, "mlp_params": mlp_params}
     given = [k for k, v in mlp_only.items() if v is not None]

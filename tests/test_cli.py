@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -432,3 +433,16 @@ def test_mistakes_found_in_review_are_refused_before_any_matching(extracted, mon
         assert p.returncode == 2 and len(errors) == 1 and needle in errors[0], (args, p.stderr)
         assert "VPR matching" not in p.stderr and "Traceback" not in p.stderr
     assert not any(tmp_path.iterdir())
+
+
+def test_experiments_refuse_a_query_that_cannot_be_scored(extracted, monitor, tmp_path):
+    from vprfuse.datasets.traverse import Traverse
+
+    qry = Traverse.load(extracted["qry"])
+    still = dataclasses.replace(qry, odom_xyyaw=np.repeat(qry.odom_xyyaw[:1], len(qry), axis=0))
+    still.save(tmp_path / "still.npz")
+    for number in ("1", "2"):
+        p = _run(["experiment", number, "--set", str(extracted["ref"]), str(tmp_path / "still.npz"), "0.5",
+                  "--monitor", str(monitor), "--out", str(tmp_path / f"e{number}")])  # fmt: skip
+        assert p.returncode == 2 and "no frame is evaluated" in p.stderr and "VPR matching" not in p.stderr, p.stderr
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["still.npz"]

@@ -138,6 +138,12 @@ def test_bad_descriptor_files_are_refused(tmp_path):
     png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(100))
     with pytest.raises(DataError, match="image.npy: cannot read as .npy"):
         read_descriptors(png)
+    np.save(tmp_path / "d.npy", np.ones((3, 4), np.float32))
+    header = bytearray((tmp_path / "d.npy").read_bytes())
+    header[20:29] = b"((((((((("  # numpy's header parser fails in the tokenizer
+    (tmp_path / "hdr.npy").write_bytes(bytes(header))
+    with pytest.raises(DataError, match="hdr.npy: cannot read as .npy"):
+        read_descriptors(tmp_path / "hdr.npy")
 
 
 def test_monitors_refuse_a_descriptor_of_another_name_or_dimension(in_process, tmp_path):

@@ -313,8 +313,16 @@ def test_sqlite_rows_missing_against_metadata_yaml(intact, tmp_path):
         topic_id = db.execute("SELECT id FROM topics WHERE name = '/cam'").fetchone()[0]
         ids = [r[0] for r in db.execute("SELECT id FROM messages WHERE topic_id = ? ORDER BY timestamp", (topic_id,))]
         db.executemany("DELETE FROM messages WHERE id = ?", [(i,) for i in ids[10:15]])
-    for path in (bag, _storage_file(bag)):  # the folder, or its .db3 file on its own
+    link = tmp_path / "link.db3"
+    link.symlink_to(_storage_file(bag))
+    for path in (bag, _storage_file(bag), link):  # the folder, its .db3 file on its own, a link to that file
         rc, _, err = _cli("extract", str(path), *TOPICS, *EXTRACT, "--out", str(tmp_path / "o.npz"))
         (line,) = _lines(err, "vprfuse: error:")
         assert rc == 2 and f"topic '/cam' has {N_FRAMES} messages by the bag's metadata.yaml but {N_FRAMES - 5}" in line
         assert "messages are missing after message 9" in line and not (tmp_path / "o.npz").exists()
+    # the .db3 without its folder: nothing to count against, and the user is told so
+    alone = tmp_path / "alone.db3"
+    shutil.copy(_storage_file(bag), alone)
+    rc, _, err = _cli("extract", str(alone), *TOPICS, *EXTRACT, "--out", str(tmp_path / "o.npz"))
+    (line,) = _lines(err, "vprfuse: warning:")
+    assert rc == 0 and "without its folder's metadata.yaml" in line

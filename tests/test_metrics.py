@@ -237,3 +237,11 @@ def test_within_3_sigma_is_099_for_an_honest_sigma_and_drops_when_over_confident
         bad = _noisy_estimate(obs, 0.4, 0.4, 3)
         bad.position_sigma_m = bad.position_sigma_m[:-1]
         evaluate(bad, obs)
+
+
+def test_a_query_standing_still_cannot_be_scored() -> None:
+    from vprfuse.fusion.evaluation.metrics import unscorable_reason
+
+    assert unscorable_reason(np.zeros(600)) is not None  # every frame "nearest" to 10 m: index 1 would be scored
+    assert unscorable_reason(np.linspace(0.0, 9.0, 90)) is not None
+    assert unscorable_reason(np.linspace(0.0, 30.0, 300)) is None

@@ -132,3 +132,14 @@ def test_force_never_replaces_a_recording_vprfuse_did_not_write(run, tmp_path, f
     with pytest.raises(ConfigError, match="topics vprfuse does not write"):
         write_result_bag(recording, obs, estimates, force=True)
     assert recording.read_bytes() == before
+
+
+def test_force_never_follows_a_link(run, tmp_path):
+    obs, estimates = run
+    ours = write_result_bag(tmp_path / "ours.mcap", obs, {"hoq": estimates["hoq"]})
+    (tmp_path / "link.mcap").symlink_to(ours)
+    (tmp_path / "dangling.mcap").symlink_to(tmp_path / "gone.mcap")
+    for name in ("link.mcap", "dangling.mcap"):
+        with pytest.raises(ConfigError, match="is a symbolic link"):
+            write_result_bag(tmp_path / name, obs, estimates, force=True)
+    assert (tmp_path / "link.mcap").is_symlink() and not (tmp_path / "gone.mcap").exists()

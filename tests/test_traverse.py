@@ -56,6 +56,16 @@ def test_missing_fields_and_missing_file(tmp_path):
     trunc.write_bytes(trunc.read_bytes()[:100])
     with pytest.raises(VprfuseError, match="cannot read"):
         Traverse.load(trunc)
+    whole = _traverse().save(tmp_path / "whole.npz")
+    fields = dict(np.load(whole))
+    fields["metadata_json"] = np.array('["a", "list"]')
+    np.savez(tmp_path / "listmeta.npz", **fields)
+    with pytest.raises(DataError, match="listmeta.npz: field 'metadata_json' must hold a JSON object"):
+        Traverse.load(tmp_path / "listmeta.npz")
+    png = tmp_path / "image.npz"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(100))
+    with pytest.raises(DataError, match="image.npz: cannot read traverse file"):
+        Traverse.load(png)
 
 
 def _covariances(n: int) -> np.ndarray:

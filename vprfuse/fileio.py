@@ -29,6 +29,7 @@ import sys
 import tempfile
 import threading
 import time
+import tokenize
 import zipfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -246,8 +247,9 @@ def protected_reason(path: str | os.PathLike[str], inputs: Iterable[str | os.Pat
     return None
 
 
-#: What numpy raises for a file that is no readable .npz/.npy archive (truncated, corrupt, another format).
-NPZ_ERRORS = (OSError, ValueError, EOFError, zipfile.BadZipFile)
+#: What numpy raises for a file that is no readable .npz/.npy archive (truncated, corrupt, another format; a damaged
+#: .npy header fails in numpy's header parser as a tokenizer or syntax error).
+NPZ_ERRORS = (OSError, ValueError, EOFError, zipfile.BadZipFile, SyntaxError, tokenize.TokenError)
 
 
 def npz_problem(exc: BaseException) -> str:
@@ -263,7 +265,7 @@ def npz_problem(exc: BaseException) -> str:
 def is_output_dir(path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` is a folder (not a link) that vprfuse wrote: it holds a readable :data:`MARKER`."""
     p = Path(path)
-    if p.is_symlink() or not p.is_dir():
+    if p.is_symlink() or not p.is_dir() or (p / MARKER).is_symlink():  # a linked marker is another folder's
         return False
     try:
         meta = json.loads((p / MARKER).read_text())
@@ -287,7 +289,8 @@ def check_replaceable_dir(
     elif reason is None and not p.is_dir():
         reason = "is a file, not an output folder"
     elif reason is None and need_marker and not is_output_dir(p):
-        reason = f"was not written by vprfuse (no {MARKER} in it)"
+        why = f"its {MARKER} is not vprfuse's" if os.path.lexists(p / MARKER) else f"no {MARKER} in it"
+        reason = f"was not written by vprfuse ({why})"
     if reason:
         raise ConfigError(f"{p}: {reason}; --force replaces only an output folder vprfuse wrote; choose another --out")
 

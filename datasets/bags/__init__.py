@@ -15,7 +15,7 @@ from __future__ import annotations
 from vprfuse.datasets.bags.builders import MessageBuilder
 from vprfuse.datasets.bags.convert import CONVERTERS, get_converter
 from vprfuse.datasets.bags.convert.navsatfix import GNSS_MIN_STEP_M
-from vprfuse.datasets.bags.damage import PartialRead, PartialReadWarning
+from vprfuse.datasets.bags.damage import BagWarning, PartialRead, PartialReadWarning, UncheckedCountWarning
 from vprfuse.datasets.bags.msgtypes import (
     COMPRESSED_IMAGE,
     DESCRIPTOR_TYPES,
@@ -64,12 +64,14 @@ __all__ = [
     "BagInfo",
     "BagMessage",
     "BagTopics",
+    "BagWarning",
     "BagWriter",
     "MessageBuilder",
     "PartialRead",
     "PartialReadWarning",
     "PoseSeries",
     "TopicInfo",
+    "UncheckedCountWarning",
     "get_converter",
     "inspect",
     "iter_messages",

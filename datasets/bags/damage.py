@@ -19,11 +19,29 @@ import numpy as np
 
 from vprfuse.datasets.bags.stamps import NS
 
-__all__ = ["Block", "Expected", "PartialRead", "PartialReadWarning", "expected_counts", "index_blocks", "shortfall"]
+__all__ = [
+    "BagWarning",
+    "Block",
+    "Expected",
+    "PartialRead",
+    "PartialReadWarning",
+    "UncheckedCountWarning",
+    "expected_counts",
+    "index_blocks",
+    "shortfall",
+]
 
 
-class PartialReadWarning(UserWarning):
+class BagWarning(UserWarning):
+    """A bag was read, but something about its completeness could not be vouched for (the CLI prints one line)."""
+
+
+class PartialReadWarning(BagWarning):
     """A damaged bag was read in part because the caller allowed it (``allow_partial=True``)."""
+
+
+class UncheckedCountWarning(BagWarning):
+    """A ROS2 ``.db3`` file was read without its folder's ``metadata.yaml``, so lost messages cannot be counted."""
 
 
 @dataclass(frozen=True)

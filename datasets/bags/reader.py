@@ -7,6 +7,7 @@ carry no type definitions); every rosbags failure becomes one error line naming 
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -14,6 +15,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from vprfuse.datasets.bags.damage import UncheckedCountWarning
 from vprfuse.errors import BagError, ConfigError
 
 __all__ = [
@@ -79,8 +81,16 @@ def open_bag(path: str | os.PathLike[str]) -> Iterator[OpenBag]:
     storage = storage_of(p)
     if p.is_dir() and not (p / "metadata.yaml").exists():
         raise BagError(f"{p}: not a ROS2 bag folder; expected a 'metadata.yaml' in it")
-    if _folder_of(p) is not None:
-        p = p.parent  # the folder's metadata.yaml holds the counts a damaged file is checked against
+    folder = _folder_of(p)
+    if folder is not None:
+        p = folder  # the folder's metadata.yaml holds the counts a damaged file is checked against
+    elif storage == "ros2-sqlite" and not p.is_dir():
+        warnings.warn(
+            f"{p}: a ROS2 .db3 read without its folder's metadata.yaml; messages lost from it cannot be counted (its "
+            "own row count shrinks with them); read the bag folder to have them counted",
+            UncheckedCountWarning,
+            stacklevel=3,
+        )
     try:
         reader = AnyReader([p], default_typestore=typestore(storage == "ros1"))
         reader.open()
@@ -108,6 +118,7 @@ def _folder_of(path: Path) -> Path | None:
     A ``.db3`` or ``.mcap`` file given on its own would be checked against its own records only (a sqlite file's
     row count shrinks with the rows lost); its folder's ``metadata.yaml`` still says how many there were.
     """
+    path = path.resolve()  # a link to the file: its folder is the target's
     if path.is_dir() or path.suffix not in (".db3", ".mcap") or not (path.parent / "metadata.yaml").is_file():
         return None
     from rosbags.rosbag2 import Reader

@@ -137,16 +137,17 @@ def _topics(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _warnings_to_stderr(fn, *args, **kwargs):
-    """Run ``fn``; a partial read's warning becomes one ``vprfuse: warning:`` line on stderr."""
+    """Run ``fn``; a bag's warning (a partial read, a count that cannot be checked) becomes one ``vprfuse: warning:``
+    line on stderr."""
     import warnings
 
-    from vprfuse.datasets.bags import PartialReadWarning
+    from vprfuse.datasets.bags import BagWarning
 
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", PartialReadWarning)
+        warnings.simplefilter("always", BagWarning)
         out = fn(*args, **kwargs)
     for w in caught:
-        if issubclass(w.category, PartialReadWarning):
+        if issubclass(w.category, BagWarning):
             print(f"vprfuse: warning: {' '.join(str(w.message).split())}", file=sys.stderr)
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
@@ -499,6 +500,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def cmd_experiment(args: argparse.Namespace) -> int:
     from vprfuse.fusion.app.outputs import atomic_output_dir, write_json
     from vprfuse.fusion.evaluation import experiments as ex
+    from vprfuse.fusion.evaluation.metrics import unscorable_reason
 
     if args.out:
         _check_out_dir(args)
@@ -509,7 +511,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         except argparse.ArgumentTypeError as exc:
             raise VprfuseError(f"--set {ref} {qry} {tol}: TOL must be a tolerance in metres ({exc})") from None
         name = f"set{i + 1}:{Path(qry).stem}"
-        sets[name] = ex.ExperimentSet(_load_traverse(ref, args, "reference"), _load_traverse(qry, args, "query"), tol_m)
+        query = _load_traverse(qry, args, "query")
+        reason = unscorable_reason(query.odometer_m, query.gt_xyyaw is not None)
+        if reason:  # the experiments score every query against its ground truth
+            raise VprfuseError(f"--set {ref} {qry} {tol}: {reason}")
+        sets[name] = ex.ExperimentSet(_load_traverse(ref, args, "reference"), query, tol_m)
     gates = _monitors(args)
     methods = gates
     if args.number == 1:
@@ -909,8 +915,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             outputs = (getattr(args, "out", None), getattr(args, "out_bag", None))
             return _interrupted(getattr(exc, "signum", signal.SIGINT), outputs, mark)
         finally:
+            # as the program (argv from the command line) the outputs are complete and only the exit is left: a
+            # signal now must not end the process with 128+n and no line, so it is ignored; blocked meanwhile, so
+            # that none lands half-way through the swap of handlers
+            blocked = signal.pthread_sigmask(signal.SIG_BLOCK, list(handlers)) if handlers else None
             for s, h in handlers.items():
-                signal.signal(s, signal.SIG_DFL if h is None else h)
+                signal.signal(s, signal.SIG_IGN if argv is None else signal.SIG_DFL if h is None else h)
+            if blocked is not None:
+                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
     finally:
         if sys.stdout is not None:  # flushed while guarded: a reader that left after the last write is no error
             sys.stdout.flush()

@@ -69,11 +69,15 @@ def check_result_bag_path(path: str | os.PathLike[str], force: bool = False, inp
     if p.exists() or p.is_symlink():
         if not force:
             raise ConfigError(f"--out-bag {p}: already exists; choose another name or pass --force")
+        if p.is_symlink():
+            raise ConfigError(
+                f"--out-bag {p}: is a symbolic link; --force never replaces a link (or what it points to)"
+            )
         if any(os.path.exists(i) and os.path.samefile(p, i) for i in inputs):
             raise ConfigError(f"--out-bag {p}: is an input of this run; --force never replaces an input")
         with open(p, "rb") as fh:
             head = fh.read(16)
-        if p.is_symlink() or not any(head.startswith(m) for m in _MAGIC):
+        if not any(head.startswith(m) for m in _MAGIC):
             raise ConfigError(f"--out-bag {p}: exists and is not a bag; --force replaces only a bag file")
         foreign = _foreign_topics(p)
         if foreign:

@@ -281,9 +281,8 @@ def _check_out(out: Path, resume: bool, force: bool) -> None:
     if not any(out.iterdir()):
         return
     if not (is_output_dir(out) or _earlier_sweep_record(out)):
-        raise ConfigError(
-            f"{out}: --out is a folder vprfuse sweep did not write (no {MARKER} in it); choose another --out"
-        )
+        why = f"its {MARKER} is not vprfuse's" if os.path.lexists(out / MARKER) else f"no {MARKER} in it"
+        raise ConfigError(f"{out}: --out is a folder vprfuse sweep did not write ({why}); choose another --out")
     if not (resume or force):
         raise ConfigError(f"{out}: holds an earlier sweep; pass --resume to continue it or --force to redo it")
 

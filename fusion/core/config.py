@@ -363,6 +363,16 @@ class LocalizerConfig:
 
     def validate(self) -> None:
         """Raise :class:`~vprfuse.errors.ConfigError` naming the first bad field."""
+        for name, kind in (
+            ("odometry", OdometryNoise),
+            ("graph", GraphConfig),
+            ("ekf", EKFConfig),
+            ("hoq", HoQConfig),
+            ("topo", TopoConfig),
+        ):
+            if not isinstance(getattr(self, name), kind):
+                got = type(getattr(self, name)).__name__
+                raise ConfigError(f"config: field '{name}' must be of type {kind.__name__}, got {got}")
         self.odometry.validate()
         if self.fix_sigma_m is not None and not (math.isfinite(self.fix_sigma_m) and self.fix_sigma_m > 0):
             raise ConfigError(

@@ -92,6 +92,10 @@ def localize(
     DataError
         The policy's gate or probability is missing from ``obs``.
     """
+    if not isinstance(obs, VPRObservations):
+        raise ConfigError(
+            f"localize: argument 'obs' must be VPRObservations (vprfuse.observe), got {type(obs).__name__}"
+        )
     pol = get_policy(policy)
     run_mode = pol.run_mode(mode)
     config = LocalizerConfig() if config is None else config

@@ -157,6 +157,8 @@ def observe(
         :data:`STANDARDISE_LAG_TOLERANCES` tolerances. Turned into frames with the query's median step.
     """
     monitors, tolerance_m = _check_arguments(monitors, tolerance_m, primary, candidates, workers)
+    if metadata is not None and not isinstance(metadata, Mapping):
+        raise ConfigError(f"observe: argument 'metadata' must be a mapping, got {type(metadata).__name__}")
     check_pair(reference, query, need_query_gt=False)
     for name, mon in monitors.items():
         if mon is not None:

@@ -133,6 +133,8 @@ def compare(
     progress: bool = True,
 ) -> Comparison:
     """Run ``policies`` (default: the ``"compare"`` set that can run in ``mode``) on the same observations."""
+    if mode not in ("smooth", "causal"):
+        raise ConfigError(f"compare: argument 'mode' must be 'smooth' or 'causal', got {mode!r}")
     if isinstance(policies, str):  # one name, not its letters
         policies = (policies,)
     policies = policy_set("compare", mode) if policies is None else tuple(policies)

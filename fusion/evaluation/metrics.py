@@ -443,7 +443,9 @@ def unscorable_reason(
     w = np.asarray(odometer_m, dtype=np.float64)
     if w.size == 0:
         return "the query has no frames"
-    if first_decision_index(w, history_m, start_m) >= w.size:
+    # a query that never drives the evaluation start (one standing still included: every frame ties for "nearest
+    # to start_m", and the first decision index is then 1) has nothing to score
+    if first_decision_index(w, history_m, start_m) >= w.size or w[-1] - w[0] < max(start_m, history_m):
         return (
             f"the query is {w[-1]:.1f} m long (wheel odometry) and scoring starts after "
             f"{max(start_m, history_m):g} m, so no frame is evaluated"
