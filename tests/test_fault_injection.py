@@ -326,3 +326,17 @@ def test_sqlite_rows_missing_against_metadata_yaml(intact, tmp_path):
     rc, _, err = _cli("extract", str(alone), *TOPICS, *EXTRACT, "--out", str(tmp_path / "o.npz"))
     (line,) = _lines(err, "vprfuse: warning:")
     assert rc == 0 and "without its folder's metadata.yaml" in line
+
+
+def test_sqlite_rows_missing_here_and_there_are_not_placed_at_the_end(intact, tmp_path):
+    import sqlite3
+
+    bag = tmp_path / "spread"
+    shutil.copytree(intact["ros2-sqlite"], bag)
+    with contextlib.closing(sqlite3.connect(_storage_file(bag))) as db, db:
+        topic_id = db.execute("SELECT id FROM topics WHERE name = '/cam'").fetchone()[0]
+        ids = [r[0] for r in db.execute("SELECT id FROM messages WHERE topic_id = ? ORDER BY timestamp", (topic_id,))]
+        db.executemany("DELETE FROM messages WHERE id = ?", [(i,) for i in ids[5:-5:10]])  # single ones, spread
+    rc, _, err = _cli("extract", str(bag), *TOPICS, *EXTRACT, "--out", str(tmp_path / "o.npz"))
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and "missing here and there" in line, line

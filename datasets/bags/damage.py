@@ -173,6 +173,11 @@ def _where(topic: str, recv_ns: list[int], blocks: list[Block]) -> str:
                 f"messages are missing after message {i} (received {t[i] / NS:.3f} s; the next one read came "
                 f"{gaps[i] / NS:.3f} s later)"
             )
+        # no gap stands out: the losses are spread through the log (single messages here and there) or at its end
+        return (
+            f"no gap in the receive times stands out (none over 3 x the median step), so messages are missing here "
+            f"and there or after message {len(t) - 1} (received {t[-1] / NS:.3f} s), the last one read"
+        )
     return f"messages are missing after message {len(t) - 1} (received {t[-1] / NS:.3f} s), the last one read"
 
 

@@ -101,7 +101,9 @@ _SEED = _number(int, 0, 2**32 - 1)
 
 def _check_tolerance(tol: float, where: str) -> float:
     lo, hi = TOLERANCE_RANGE_M
-    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and lo <= tol <= hi):
+    if isinstance(tol, bool) or not isinstance(tol, (int, float)):
+        raise ConfigError(f"{where}: tolerance {tol!r} is not a number of metres; give --tolerance")
+    if not (math.isfinite(tol) and lo <= tol <= hi):
         raise ConfigError(f"{where}: tolerance {tol!r} m is outside {lo:g}..{hi:g} m; give --tolerance")
     return float(tol)
 
