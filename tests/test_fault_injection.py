@@ -303,16 +303,21 @@ def test_a_1_km_odometry_jump_is_refused_unless_the_limit_is_raised(tmp_path):
     assert _cli("extract", str(reset), *flags, "--max-yaw-rate", "inf", "--out", str(tmp_path / "r.npz"))[0] == 0
 
 
-def test_sqlite_rows_missing_against_metadata_yaml(intact, tmp_path):
-    """A ROS2 sqlite3 bag whose database lost rows its metadata.yaml counts: refused, naming where."""
+def _sqlite_without(intact, folder: Path, lost: slice) -> Path:
+    """A copy of the ROS2 sqlite3 bag whose database lost the '/cam' messages ``lost`` (in time order)."""
     import sqlite3
 
-    bag = tmp_path / "lost"
-    shutil.copytree(intact["ros2-sqlite"], bag)
-    with contextlib.closing(sqlite3.connect(_storage_file(bag))) as db, db:
+    shutil.copytree(intact["ros2-sqlite"], folder)
+    with contextlib.closing(sqlite3.connect(_storage_file(folder))) as db, db:
         topic_id = db.execute("SELECT id FROM topics WHERE name = '/cam'").fetchone()[0]
         ids = [r[0] for r in db.execute("SELECT id FROM messages WHERE topic_id = ? ORDER BY timestamp", (topic_id,))]
-        db.executemany("DELETE FROM messages WHERE id = ?", [(i,) for i in ids[10:15]])
+        db.executemany("DELETE FROM messages WHERE id = ?", [(i,) for i in ids[lost]])
+    return folder
+
+
+def test_sqlite_rows_missing_against_metadata_yaml(intact, tmp_path):
+    """A ROS2 sqlite3 bag whose database lost rows its metadata.yaml counts: refused, naming where."""
+    bag = _sqlite_without(intact, tmp_path / "lost", slice(10, 15))
     link = tmp_path / "link.db3"
     link.symlink_to(_storage_file(bag))
     for path in (bag, _storage_file(bag), link):  # the folder, its .db3 file on its own, a link to that file
@@ -329,14 +334,7 @@ def test_sqlite_rows_missing_against_metadata_yaml(intact, tmp_path):
 
 
 def test_sqlite_rows_missing_here_and_there_are_not_placed_at_the_end(intact, tmp_path):
-    import sqlite3
-
-    bag = tmp_path / "spread"
-    shutil.copytree(intact["ros2-sqlite"], bag)
-    with contextlib.closing(sqlite3.connect(_storage_file(bag))) as db, db:
-        topic_id = db.execute("SELECT id FROM topics WHERE name = '/cam'").fetchone()[0]
-        ids = [r[0] for r in db.execute("SELECT id FROM messages WHERE topic_id = ? ORDER BY timestamp", (topic_id,))]
-        db.executemany("DELETE FROM messages WHERE id = ?", [(i,) for i in ids[5:-5:10]])  # single ones, spread
+    bag = _sqlite_without(intact, tmp_path / "spread", slice(5, -5, 10))  # single messages, spread out
     rc, _, err = _cli("extract", str(bag), *TOPICS, *EXTRACT, "--out", str(tmp_path / "o.npz"))
     (line,) = _lines(err, "vprfuse: error:")
     assert rc == 2 and "missing here and there" in line, line
