@@ -14,13 +14,17 @@ import argparse
 import logging
 import math
 
-from benchmarks.stress_matrix import ROWS, add_world_arguments, world_arguments
-from vprfuse.fusion.core.observe import observe
-from vprfuse.fusion.core.policies import get_policy
-from vprfuse.fusion.evaluation.compare import run_policy
+from benchmarks.stress_matrix import add_world_arguments, policy_rows, world_arguments, world_observations
+from vprfuse.fusion.evaluation.compare import PolicyResult
 
 POLICIES = ("ungated", "gated", "soft", "robust:cauchy", "gated+cauchy", "gnc", "oracle", "topo+graph")
 DEFAULT_ROWS = ("campus-adverse", "corridor-normal", "corridor-adverse")
+
+
+def _cell(result: PolicyResult) -> str:
+    share = result.estimate.info.get("fixes_outside_bound", math.nan)
+    err = result.metrics.get("along_track_mean_m", math.nan)
+    return "not localized" if not math.isfinite(err) else f"{share:.1%} / {err:.2f}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,19 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     print("Fixes outside their 99 % region / along-track mean error (m)\n")
     print("| world | mode | " + " | ".join(POLICIES) + " |\n|" + "---|" * (len(POLICIES) + 2))
     for name in rows:
-        ref, qry, tol = ROWS[name](args.seed)
-        obs = observe(ref, qry, {"monitor": monitor}, tol, progress=False)
-        for mode in ("causal", "smooth"):
-            cells = []
-            for p in POLICIES:
-                if mode not in get_policy(p).modes:
-                    cells.append("–")
-                    continue
-                r = run_policy(obs, p, mode)
-                share = r.estimate.info.get("fixes_outside_bound", math.nan)
-                err = r.metrics.get("along_track_mean_m", math.nan)
-                cells.append("not localized" if not math.isfinite(err) else f"{share:.1%} / {err:.2f}")
-            print(f"| {name} (seed {args.seed}) | {mode} | " + " | ".join(cells) + " |", flush=True)
+        policy_rows(f"{name} (seed {args.seed})", world_observations(name, args.seed, monitor), POLICIES, _cell)
     return 0
 
 

@@ -17,9 +17,8 @@ import logging
 
 import numpy as np
 
-from benchmarks.stress_matrix import DEFAULT_ROWS, ROWS, add_world_arguments, world_arguments
+from benchmarks.stress_matrix import DEFAULT_ROWS, add_world_arguments, world_arguments, world_observations
 from vprfuse.fusion.core.observations import VPRObservations
-from vprfuse.fusion.core.observe import observe
 
 #: How far apart the two frames of a pair are, in tolerances of odometry.
 LAGS = (2, 10)
@@ -50,8 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     rows, monitor = world_arguments(ap, args)
     logs: dict[str, VPRObservations] = {}
     for name in rows:
-        ref, qry, tol = ROWS[name](args.seed)
-        logs[f"{name} (seed {args.seed})"] = observe(ref, qry, {"monitor": monitor}, tol, progress=False)
+        logs[f"{name} (seed {args.seed})"] = world_observations(name, args.seed, monitor)
     if args.nordland:
         from vprfuse.fusion.evaluation.routes import nordland_pair, nordland_route, train_route_monitor
 

@@ -16,35 +16,19 @@ import argparse
 import logging
 import math
 
-from benchmarks.stress_matrix import ROWS, add_world_arguments, world_arguments
-from vprfuse.fusion.core.observations import VPRObservations
-from vprfuse.fusion.core.observe import observe
-from vprfuse.fusion.core.policies import get_policy
-from vprfuse.fusion.evaluation.compare import run_policy
+from benchmarks.stress_matrix import add_world_arguments, policy_rows, world_arguments, world_observations
+from vprfuse.fusion.evaluation.compare import PolicyResult
 
 POLICIES = ("ungated", "gated", "gated+cauchy", "gnc", "oracle", "ekf-gated+chi2", "topo", "topo+graph")
 DEFAULT_ROWS = ("campus-adverse", "corridor-normal", "corridor-adverse")
 
 
-def _rows(label: str, obs: VPRObservations) -> list[str]:
-    lines = []
-    for mode in ("causal", "smooth"):
-        cells = []
-        for p in POLICIES:
-            if mode not in get_policy(p).modes:
-                cells.append("–")
-                continue
-            m = run_policy(obs, p, mode).metrics
-            cov, sig, err = (
-                m.get(k, math.nan) for k in ("within_3_sigma", "position_sigma_median_m", "along_track_mean_m")
-            )
-            if not math.isfinite(err):
-                cells.append("not localized")
-            else:
-                cells.append("no sigma" if not math.isfinite(cov) else f"{cov:.2f} / {sig:.2f} / {err:.2f}")
-        lines.append(f"| {label} | {mode} | " + " | ".join(cells) + " |")
-        print(lines[-1], flush=True)
-    return lines
+def _cell(result: PolicyResult) -> str:
+    m = result.metrics
+    cov, sig, err = (m.get(k, math.nan) for k in ("within_3_sigma", "position_sigma_median_m", "along_track_mean_m"))
+    if not math.isfinite(err):
+        return "not localized"
+    return "no sigma" if not math.isfinite(cov) else f"{cov:.2f} / {sig:.2f} / {err:.2f}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,14 +42,15 @@ def main(argv: list[str] | None = None) -> int:
     print("Within 3 sigma (0.99 when honest) / median sigma (m) / along-track mean error (m)\n")
     print("| world | mode | " + " | ".join(POLICIES) + " |\n|" + "---|" * (len(POLICIES) + 2))
     for name in rows:
-        ref, qry, tol = ROWS[name](args.seed)
-        _rows(f"{name} (seed {args.seed})", observe(ref, qry, {"monitor": monitor}, tol, progress=False))
+        policy_rows(f"{name} (seed {args.seed})", world_observations(name, args.seed, monitor), POLICIES, _cell)
     if args.nordland:
         from vprfuse.fusion.evaluation.routes import nordland_pair, nordland_route, train_route_monitor
 
         route_monitor = train_route_monitor([nordland_pair(0, 1, 1788)])
         for odometry in ("default", "better"):
-            _rows(f"Nordland, {odometry} odometry", nordland_route(odometry, monitor=route_monitor))
+            policy_rows(
+                f"Nordland, {odometry} odometry", nordland_route(odometry, monitor=route_monitor), POLICIES, _cell
+            )
     return 0
 
 

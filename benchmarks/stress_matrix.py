@@ -31,7 +31,10 @@ from vprfuse.datasets.traverse import Traverse
 from vprfuse.fileio import atomic_file
 from vprfuse.fusion.app import plots
 from vprfuse.fusion.app.outputs import write_json, write_table_csv
+from vprfuse.fusion.core.observations import VPRObservations
 from vprfuse.fusion.core.observe import observe
+from vprfuse.fusion.core.policies import get_policy
+from vprfuse.fusion.evaluation.compare import PolicyResult, run_policy
 from vprfuse.fusion.evaluation.stress import ODOMETRY, RATES_HZ, cell_from_dict, stress_matrix, stress_table
 from vprfuse.integrity.monitor import Monitor, load_monitor
 
@@ -95,6 +98,25 @@ def world_arguments(ap: argparse.ArgumentParser, args: argparse.Namespace) -> tu
     if unknown:
         ap.error(f"unknown rows {unknown}; expected some of {', '.join(ROWS)}")
     return rows, load_monitor(args.monitor) if args.monitor else train_monitor(0, None, None)
+
+
+def world_observations(name: str, seed: int, monitor: Monitor) -> VPRObservations:
+    """The observations of row ``name`` at ``seed`` (the worlds' own 10 Hz and odometry) under ``monitor``."""
+    ref, qry, tol = ROWS[name](seed)
+    return observe(ref, qry, {"monitor": monitor}, tol, progress=False)
+
+
+def policy_rows(
+    label: str, obs: VPRObservations, policies: Sequence[str], cell: Callable[[PolicyResult], str]
+) -> list[str]:
+    """One markdown row per mode, causal then smooth: ``cell`` of each policy's result there ("–" where the policy
+    has no such mode); each row is printed as it is done."""
+    lines = []
+    for mode in ("causal", "smooth"):
+        cells = [cell(run_policy(obs, p, mode)) if mode in get_policy(p).modes else "–" for p in policies]
+        lines.append(f"| {label} | {mode} | " + " | ".join(cells) + " |")
+        print(lines[-1], flush=True)
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:

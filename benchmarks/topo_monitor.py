@@ -22,11 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.stress_matrix import DEFAULT_ROWS, ROWS, add_world_arguments, world_arguments
+from benchmarks.stress_matrix import DEFAULT_ROWS, add_world_arguments, world_arguments, world_observations
 from vprfuse.fileio import atomic_file
 from vprfuse.fusion.app.outputs import write_json
 from vprfuse.fusion.core.config import LocalizerConfig
-from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.evaluation.compare import run_policy
 from vprfuse.fusion.evaluation.stress import ODOMETRY, RATES_HZ, cell_observations
 
@@ -88,8 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     for seed in [int(s) for s in args.seeds.split(",") if s]:
         cells: dict[str, dict[str, float]] = {}
         for i_row, name in enumerate(rows):
-            ref, qry, tol = ROWS[name](seed)
-            obs = observe(ref, qry, {"monitor": monitor}, tol, progress=False)
+            obs = world_observations(name, seed, monitor)
             for hz in RATES_HZ:
                 for q in ODOMETRY:
                     cells[f"{name} {hz:g} Hz {q}"] = run_cell(cell_observations(obs, i_row, hz, q, seed), configs)
