@@ -195,20 +195,13 @@ class EKFConfig:
 
     def validate(self) -> None:
         """Raise :class:`~vprfuse.errors.ConfigError` naming the first bad field."""
-        if not (math.isfinite(self.init_heading_sigma_rad) and self.init_heading_sigma_rad > 0):
-            raise ConfigError(
-                f"config: ekf field 'init_heading_sigma_rad' must be > 0, got {self.init_heading_sigma_rad}"
-            )
-        if not (0.0 < self.chi2_probability < 1.0):
-            raise ConfigError(f"config: ekf field 'chi2_probability' must lie in (0, 1), got {self.chi2_probability}")
+        _number("ekf", "init_heading_sigma_rad", self.init_heading_sigma_rad, low=0.0, low_open=True)
+        _number("ekf", "chi2_probability", self.chi2_probability, 0.0, True, 1.0, high_open=True)
         if int(self.lockout_rejections) != self.lockout_rejections or self.lockout_rejections < 0:
             raise ConfigError(
                 f"config: ekf field 'lockout_rejections' must be an int >= 0, got {self.lockout_rejections}"
             )
-        if not (math.isfinite(self.lockout_heading_sigma_rad) and self.lockout_heading_sigma_rad >= 0):
-            raise ConfigError(
-                f"config: ekf field 'lockout_heading_sigma_rad' must be >= 0, got {self.lockout_heading_sigma_rad}"
-            )
+        _number("ekf", "lockout_heading_sigma_rad", self.lockout_heading_sigma_rad, low=0.0)
         if self.update_backend not in ("filterpy", "numpy"):
             raise ConfigError(
                 f"config: ekf field 'update_backend' must be filterpy or numpy, got {self.update_backend!r}"
@@ -299,26 +292,16 @@ class TopoConfig:
 
     def validate(self) -> None:
         """Raise :class:`~vprfuse.errors.ConfigError` naming the first bad field."""
-
-        def positive(name: str, allow_none: bool = False) -> None:
-            v = getattr(self, name)
-            if v is None and allow_none:
-                return
-            if v is None or not (math.isfinite(v) and v > 0):
-                raise ConfigError(f"config: topo field '{name}' must be a positive number, got {v}")
-
-        for name in ("cell_m", "decorrelation_m", "fix_spacing_m"):
-            positive(name, allow_none=True)
+        for name in ("cell_m", "decorrelation_m", "fix_spacing_m"):  # None: derived from the data
+            if getattr(self, name) is not None:
+                _number("topo", name, getattr(self, name), low=0.0, low_open=True)
         for name in ("temperature_scale", "kidnap_length_m"):
-            positive(name)
+            _number("topo", name, getattr(self, name), low=0.0, low_open=True)
         for name in ("motion_sigma0_m", "motion_sigma_per_sqrt_m", "motion_scale_sigma"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ConfigError(f"config: topo field '{name}' must be >= 0, got {v}")
+            _number("topo", name, getattr(self, name), low=0.0)
         for name in ("weight", "weight_min", "weight_max", "localized_confidence", "fix_confidence"):
-            v = getattr(self, name)
-            if not (0.0 < v < 1.0) and not (name.endswith("confidence") and v == 1.0):
-                raise ConfigError(f"config: topo field '{name}' must lie in (0, 1), got {v}")
+            # a confidence of 1 (all the mass within one tolerance) is reachable; a weight of 1 is not allowed
+            _number("topo", name, getattr(self, name), 0.0, True, 1.0, high_open=not name.endswith("confidence"))
         if self.monitor_frames not in ("accepted", "all"):
             raise ConfigError(
                 f"config: topo field 'monitor_frames' must be 'accepted' or 'all', got {self.monitor_frames!r}"
