@@ -43,6 +43,7 @@ __all__ = [
     "TrainingSet",
     "check_monitor_fits",
     "check_pair",
+    "check_tolerance",
     "descriptor_context",
     "label_pair",
     "train_monitor",
@@ -90,10 +91,18 @@ def _training_pair(i: int, item: Any) -> tuple[Traverse, Traverse, float]:
         raise ConfigError(f"training: pair {i} must be (reference, query, tolerance_m), got {type(item).__name__}")
     r, q, t = item
     check_pair(r, q)
-    ok = isinstance(t, (int, float, np.integer, np.floating)) and not isinstance(t, bool) and math.isfinite(t)
-    if not (ok and t > 0):
-        raise ConfigError(f"training: pair {i}: tolerance_m must be a positive number of metres, got {t!r}")
-    return r, q, float(t)
+    return r, q, check_tolerance(t, f"training: pair {i}: tolerance_m")
+
+
+def check_tolerance(tolerance_m: Any, where: str) -> float:
+    """``tolerance_m`` as a float, metres; a :class:`ConfigError` naming ``where`` unless it is a positive number."""
+    try:
+        tol = math.nan if isinstance(tolerance_m, (str, bytes, bool)) else float(tolerance_m)
+    except (TypeError, ValueError):
+        tol = math.nan
+    if not (math.isfinite(tol) and tol > 0):
+        raise ConfigError(f"{where} must be a positive number of metres, got {tolerance_m!r}")
+    return tol
 
 
 def check_pair(reference: Traverse, query: Traverse, need_query_gt: bool = True) -> None:

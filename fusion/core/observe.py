@@ -13,7 +13,7 @@ from vprfuse.errors import ConfigError, DataError
 from vprfuse.fusion.core.observations import VPRObservations
 from vprfuse.integrity.matching import ground_truth
 from vprfuse.integrity.monitor import Monitor
-from vprfuse.integrity.training import check_monitor_fits, check_pair, pair_features
+from vprfuse.integrity.training import check_monitor_fits, check_pair, check_tolerance, pair_features
 
 #: The verdict key of the primary monitor (the one whose probability drives the soft policies).
 PRIMARY = "monitor"
@@ -82,12 +82,7 @@ def _check_arguments(
         raise ConfigError(
             f"observe: argument 'monitors' must map gate names to monitors, got {type(monitors).__name__}"
         )
-    try:
-        tol = math.nan if isinstance(tolerance_m, (str, bytes, bool)) else float(tolerance_m)
-    except (TypeError, ValueError):
-        tol = math.nan
-    if not (math.isfinite(tol) and tol > 0):
-        raise ConfigError(f"observe: argument 'tolerance_m' must be a positive number of metres, got {tolerance_m!r}")
+    tol = check_tolerance(tolerance_m, "observe: argument 'tolerance_m'")
     for name, value, least in (("candidates", candidates, 0), ("workers", workers, 1)):
         if value is None and name == "workers":
             continue
