@@ -201,7 +201,7 @@ def _inputs(args: argparse.Namespace) -> list[str]:
     """Every input path of the command (never replaced by ``--force``)."""
     keys = ("bag", "reference", "query", "monitor", "config", "descriptors_from", "whiten_from")
     paths = [getattr(args, k, None) for k in keys]
-    paths += [spec.partition("=")[2] for spec in getattr(args, "baseline", None) or []]
+    paths += list(_baselines(args).values())
     for group in (getattr(args, "pair", None) or []) + (getattr(args, "set", None) or []):
         paths += list(group[:2])
     return [str(p) for p in paths if p]
@@ -224,16 +224,21 @@ def _tolerance(args: argparse.Namespace, *traverses) -> float:
     raise VprfuseError("--tolerance is required (the traverses do not record one), e.g. --tolerance 1.0")
 
 
-def _monitors(args: argparse.Namespace) -> dict[str, Any]:
-    from vprfuse.fusion.app.inputs import load_monitors
-
+def _baselines(args: argparse.Namespace) -> dict[str, str]:
+    """The ``--baseline NAME=PATH`` flags, by name."""
     baselines = {}
     for spec in getattr(args, "baseline", None) or []:
         name, sep, path = spec.partition("=")
         if not sep or name not in ("svm", "np", "nr"):
             raise ConfigError(f"--baseline {spec!r}: expected NAME=PATH with NAME one of svm, np, nr")
         baselines[name] = path
-    return load_monitors(args.monitor, baselines)
+    return baselines
+
+
+def _monitors(args: argparse.Namespace) -> dict[str, Any]:
+    from vprfuse.fusion.app.inputs import load_monitors
+
+    return load_monitors(args.monitor, _baselines(args))
 
 
 def _check_out_dir(args: argparse.Namespace) -> None:
@@ -247,7 +252,7 @@ def _check_policies(policies: Sequence[str], mode: str, args: argparse.Namespace
     """Every name known, able to run in ``mode`` and given the baseline monitor it gates on, before any work."""
     from vprfuse.fusion.core.policies import get_policy
 
-    given = {spec.partition("=")[0] for spec in getattr(args, "baseline", None) or []}
+    given = _baselines(args)
     for p in policies:
         policy = get_policy(p)
         policy.run_mode(mode)
@@ -548,20 +553,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:
         rows = sweep(manifest, args.out, args.scheduler, args.workers, resume=args.resume, force=args.force)
     except KeyboardInterrupt as exc:
-        from vprfuse import fileio
-
-        fileio.cleanup()
-        signum = getattr(exc, "signum", signal.SIGINT)
         pairs = Path(args.out) / "pairs"
         state = (
             f"finished pairs are kept in {pairs}; rerun with --resume"
             if pairs.is_dir() and any(pairs.iterdir())
             else "no pair had finished"
         )
-        print(
-            f"vprfuse: interrupted by {signal.Signals(signum).name}; {state}; temporary files removed", file=sys.stderr
-        )
-        return 128 + signum
+        return _report_interrupt(getattr(exc, "signum", signal.SIGINT), state)
     failed = sorted({r["pair"] for r in rows if r["status"] == "error"})
     n = len({r["pair"] for r in rows})
     print(f"{n - len(failed)} of {n} pairs ok; wrote {args.out}/results.csv, summary.md, heatmap.png, pairs/")
@@ -875,8 +873,6 @@ def _interrupted(signum: int, outputs: Sequence[str | None], mark: int) -> int:
     """
     from vprfuse import fileio
 
-    fileio.cleanup()
-    name = signal.Signals(signum).name
     states = []
     for out in (o for o in outputs if o):
         if fileio.committed(out, since=mark):
@@ -885,8 +881,15 @@ def _interrupted(signum: int, outputs: Sequence[str | None], mark: int) -> int:
             states.append(f"{out} was left as it was")
         else:
             states.append(f"{out} was not written")
-    state = "; ".join(states) or "no output was written"
-    print(f"vprfuse: interrupted by {name}; {state}; temporary files removed", file=sys.stderr)
+    return _report_interrupt(signum, "; ".join(states) or "no output was written")
+
+
+def _report_interrupt(signum: int, state: str) -> int:
+    """Remove what is left of this run's temporaries, say ``state`` (what is on disk) in one line; 128+n."""
+    from vprfuse import fileio
+
+    fileio.cleanup()
+    print(f"vprfuse: interrupted by {signal.Signals(signum).name}; {state}; temporary files removed", file=sys.stderr)
     return 128 + signum
 
 
