@@ -48,6 +48,7 @@ __all__ = [
     "commit_mark",
     "committed",
     "is_output_dir",
+    "not_output_reason",
     "npz_problem",
     "protected_reason",
     "sweep_stale",
@@ -264,14 +265,23 @@ def npz_problem(exc: BaseException) -> str:
 
 def is_output_dir(path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` is a folder (not a link) that vprfuse wrote: it holds a readable :data:`MARKER`."""
+    return not_output_reason(path) is None
+
+
+def not_output_reason(path: str | os.PathLike[str]) -> str | None:
+    """Why ``path`` is not a folder vprfuse wrote (a link, no folder, its :data:`MARKER` missing, linked or not
+    vprfuse's), or None."""
     p = Path(path)
-    if p.is_symlink() or not p.is_dir() or (p / MARKER).is_symlink():  # a linked marker is another folder's
-        return False
+    if p.is_symlink() or not p.is_dir():
+        return "is not a folder"
+    why = f"its {MARKER} is not vprfuse's" if os.path.lexists(p / MARKER) else f"no {MARKER} in it"
+    if (p / MARKER).is_symlink():  # a linked marker is another folder's
+        return why
     try:
         meta = json.loads((p / MARKER).read_text())
     except (OSError, ValueError, UnicodeDecodeError):
-        return False
-    return isinstance(meta, dict) and meta.get("tool") == "vprfuse"
+        return why
+    return None if isinstance(meta, dict) and meta.get("tool") == "vprfuse" else why
 
 
 def check_replaceable_dir(
@@ -289,8 +299,7 @@ def check_replaceable_dir(
     elif reason is None and not p.is_dir():
         reason = "is a file, not an output folder"
     elif reason is None and need_marker and not is_output_dir(p):
-        why = f"its {MARKER} is not vprfuse's" if os.path.lexists(p / MARKER) else f"no {MARKER} in it"
-        reason = f"was not written by vprfuse ({why})"
+        reason = f"was not written by vprfuse ({not_output_reason(p)})"
     if reason:
         raise ConfigError(f"{p}: {reason}; --force replaces only an output folder vprfuse wrote; choose another --out")
 

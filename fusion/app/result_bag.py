@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from vprfuse.datasets.bags import ODOMETRY, PATH, POSE_STAMPED, open_writer, seconds_to_ns
-from vprfuse.errors import ConfigError
+from vprfuse.errors import ConfigError, VprfuseError
 from vprfuse.fileio import atomic_file
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 
@@ -89,9 +89,9 @@ def check_result_bag_path(path: str | os.PathLike[str], force: bool = False, inp
 
 
 def _foreign_topics(path: Path) -> list[str]:
-    """The topics of the bag at ``path`` that are not vprfuse's (``["<unreadable>"]`` when it cannot be opened)."""
+    """The topics of the bag at ``path`` that are not vprfuse's (``["<it cannot be read>"]`` when it cannot be
+    opened, ``["<no topics>"]`` for an empty one)."""
     from vprfuse.datasets.bags.reader import open_bag
-    from vprfuse.errors import VprfuseError
 
     try:
         with open_bag(path) as bag:

@@ -51,7 +51,7 @@ from tqdm import tqdm
 
 from vprfuse import __version__
 from vprfuse.errors import ConfigError, VprfuseError
-from vprfuse.fileio import MARKER, atomic_dir, atomic_file, is_output_dir, write_marker
+from vprfuse.fileio import atomic_dir, atomic_file, is_output_dir, not_output_reason, write_marker
 from vprfuse.fusion.app.inputs import content_digest, load_monitors, read_bag
 from vprfuse.fusion.app.manifest import InputSpec, PairSpec, SweepManifest, load_manifest
 from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, markdown_table
@@ -79,7 +79,7 @@ _RECORD = "result.json"  # per pair
 #: The embedded cluster's processes per usable core at most: the pairs are CPU-bound, and every process holds the
 #: libraries (hundreds of MB), so far more processes than cores only exhaust memory.
 MAX_WORKERS_PER_CORE = 4
-_RUN_RECORD = "sweep.json"  # per sweep folder; also marks the folder as a sweep's
+_RUN_RECORD = "sweep.json"  # per sweep folder (the folder itself is marked by vprfuse.fileio.MARKER)
 _NUMERIC = (*METRIC_COLUMNS, "wall_s")
 
 
@@ -281,14 +281,15 @@ def _check_out(out: Path, resume: bool, force: bool) -> None:
     if not any(out.iterdir()):
         return
     if not (is_output_dir(out) or _earlier_sweep_record(out)):
-        why = f"its {MARKER} is not vprfuse's" if os.path.lexists(out / MARKER) else f"no {MARKER} in it"
+        why = not_output_reason(out)
         raise ConfigError(f"{out}: --out is a folder vprfuse sweep did not write ({why}); choose another --out")
     if not (resume or force):
         raise ConfigError(f"{out}: holds an earlier sweep; pass --resume to continue it or --force to redo it")
 
 
 def _earlier_sweep_record(out: Path) -> bool:
-    """A ``sweep.json`` as a sweep of this release wrote it before sweep folders carried :data:`MARKER`."""
+    """A ``sweep.json`` as a sweep of this release wrote it before sweep folders carried
+    :data:`vprfuse.fileio.MARKER`."""
     try:
         rec = json.loads((out / _RUN_RECORD).read_text())
     except (OSError, ValueError, UnicodeDecodeError):
