@@ -18,7 +18,6 @@ import importlib
 import json
 import os
 import platform
-import zipfile
 from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, ClassVar, Self
@@ -150,7 +149,7 @@ def _read_file(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, np.nd
             arrays = {k[len(_ARRAY_PREFIX) :]: z[k] for k in z.files if k.startswith(_ARRAY_PREFIX)}
     except MonitorFileError:
         raise
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError, TypeError) as exc:
+    except (*NPZ_ERRORS, KeyError, TypeError) as exc:
         raise MonitorFileError(f"{path}: monitor file is truncated or corrupt ({type(exc).__name__}: {exc})") from None
     if not isinstance(meta, dict) or meta.get("format") != FILE_FORMAT:
         raise MonitorFileError(f"{not_monitor} (field 'metadata.format' is not {FILE_FORMAT!r})")

@@ -81,7 +81,6 @@ def check_motion(path: object, series: PoseSeries, max_speed: float, max_yaw_rat
     t = np.asarray(series.stamps_ns, dtype=np.int64)
     # each message against the latest one at least MIN_STEP_S earlier (the first message near the start)
     back = np.maximum(np.searchsorted(t, t - int(round(MIN_STEP_S * NS)), side="right") - 1, 0)[1:]
-    k_all = np.arange(1, len(t))
     dt = (t[1:] - t[back]) / NS
     span = np.maximum(dt, MIN_STEP_S)
     dist = np.hypot(xyyaw[1:, 0] - xyyaw[back, 0], xyyaw[1:, 1] - xyyaw[back, 1])
@@ -90,16 +89,14 @@ def check_motion(path: object, series: PoseSeries, max_speed: float, max_yaw_rat
     if not fast.any():
         return
     i = int(np.argmax(fast))
-    k, j = int(k_all[i]), int(back[i])
+    k, j = i + 1, int(back[i])
+    counted = f"counted as {MIN_STEP_S:g} s: " if dt[i] < MIN_STEP_S else ""
     if dist[i] / span[i] > max_speed:
-        what = f"moves {dist[i]:.3f} m in {dt[i]:.3f} s ({dist[i] / span[i]:.4g} m/s; limit max_speed = {max_speed:g})"
+        rate = f"{dist[i] / span[i]:.4g} m/s; limit max_speed = {max_speed:g}"
+        what = f"moves {dist[i]:.3f} m in {dt[i]:.3f} s ({counted}{rate})"
     else:
-        what = (
-            f"turns {turn[i]:.3f} rad in {dt[i]:.3f} s ({turn[i] / span[i]:.4g} rad/s; limit max_yaw_rate = "
-            f"{max_yaw_rate:g})"
-        )
-    if dt[i] < MIN_STEP_S:
-        what = what.replace(" (", f" (counted as {MIN_STEP_S:g} s: ", 1)
+        rate = f"{turn[i] / span[i]:.4g} rad/s; limit max_yaw_rate = {max_yaw_rate:g}"
+        what = f"turns {turn[i]:.3f} rad in {dt[i]:.3f} s ({counted}{rate})"
     raise DataError(
         f"{path}: topic {series.topic!r} message {k} (stamp {int(t[k]) / NS:.9f} s) {what} since "
         f"message {j}; a glitch or a reset of the odometry frame? Split the log there, or raise the limit if "

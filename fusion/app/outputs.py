@@ -11,7 +11,6 @@ import csv
 import json
 import math
 import os
-import zipfile
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -69,7 +68,7 @@ def vprfuse_file_format(path: str | os.PathLike[str]) -> str | None:
 
     try:
         z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+    except fileio.NPZ_ERRORS:
         return None
     if not isinstance(z, np.lib.npyio.NpzFile):
         return None
@@ -79,7 +78,7 @@ def vprfuse_file_format(path: str | os.PathLike[str]) -> str | None:
                 return "traverse"
             if "metadata" in z.files and json.loads(str(z["metadata"][()])).get("format") == MONITOR_FORMAT:
                 return "monitor"
-    except (OSError, ValueError, EOFError, KeyError, AttributeError, zipfile.BadZipFile):
+    except (*fileio.NPZ_ERRORS, KeyError, AttributeError):
         return None
     return None
 
