@@ -114,7 +114,6 @@ def check_pair(reference: Traverse, query: Traverse, need_query_gt: bool = True)
                 f"argument '{role}' must be a Traverse (vprfuse.read_traverse, Traverse.load, make_pair), "
                 f"got {type(tr).__name__}"
             )
-    for role, tr in (("reference", reference), ("query", query)):
         if tr.descriptors is None:
             raise DataError(f"{tr.source}: {role} traverse has no field 'descriptors'; extract it with --descriptor")
     ref_w, qry_w = (getattr(t, "whitening", None) for t in (reference, query))

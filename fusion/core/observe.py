@@ -75,6 +75,7 @@ def _check_arguments(
     primary: str,
     candidates: int,
     workers: int | None,
+    metadata: Mapping[str, Any] | None,
 ) -> tuple[Mapping[str, Monitor | None], float]:
     """:func:`observe`'s arguments, checked before any matching; the monitors (None: none) and the tolerance."""
     monitors = {} if monitors is None else monitors
@@ -88,6 +89,8 @@ def _check_arguments(
             continue
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
             raise ConfigError(f"observe: argument '{name}' must be an int >= {least}, got {value!r}")
+    if metadata is not None and not isinstance(metadata, Mapping):
+        raise ConfigError(f"observe: argument 'metadata' must be a mapping, got {type(metadata).__name__}")
     if primary != PRIMARY and primary not in monitors:
         raise ConfigError(
             f"observe: argument 'primary' names {primary!r}, which is not among the monitors {list(monitors)}"
@@ -151,9 +154,7 @@ def observe(
         Odometry just before a frame whose queries stay out of its statistics (they see the same place); default
         :data:`STANDARDISE_LAG_TOLERANCES` tolerances. Turned into frames with the query's median step.
     """
-    monitors, tolerance_m = _check_arguments(monitors, tolerance_m, primary, candidates, workers)
-    if metadata is not None and not isinstance(metadata, Mapping):
-        raise ConfigError(f"observe: argument 'metadata' must be a mapping, got {type(metadata).__name__}")
+    monitors, tolerance_m = _check_arguments(monitors, tolerance_m, primary, candidates, workers, metadata)
     check_pair(reference, query, need_query_gt=False)
     for name, mon in monitors.items():
         if mon is not None:
