@@ -3,6 +3,7 @@ an interrupted sweep resumed; every pair's rows against ``vprfuse compare`` on t
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import logging
@@ -10,9 +11,11 @@ import math
 import os
 import pickle
 import signal
+import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -217,6 +220,64 @@ def test_resume_after_an_interrupted_sweep_recomputes_nothing_that_finished(worl
     assert by_pair["normal"]["status"] == "ok"
     assert by_pair["crash"]["status"] == "error" and "died repeatedly" in by_pair["crash"]["error"]
     assert len(cluster.scheduler_info["workers"]) == 2  # Dask restarted the dead workers
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+def test_a_signal_to_the_whole_process_group_gives_one_line_and_no_worker_left(world, tmp_path, sig):
+    """Issue: Ctrl-C at a terminal (SIGINT to the process group) made every Dask worker print a traceback, and a
+    hang-up killed multiprocessing's resource tracker, which then printed one per semaphore."""
+    pairs = [(f"p{i}", "office_reference.bag", "office_normal_query.bag") for i in range(6)]
+    manifest = _manifest(world, f"group-{sig}", pairs, ["ungated", "gated"], ["smooth"])
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "vprfuse.fusion.app.cli", "sweep", str(manifest), "--out", str(out), "--workers", "2"]
+    with _port_taken(8787):  # Dask's default HTTP port, often a notebook's own cluster: taking it warned
+        proc = subprocess.Popen(
+            cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
+        try:
+            deadline = time.monotonic() + 300
+            while not _finished(out) and time.monotonic() < deadline:
+                assert proc.poll() is None, proc.stderr.read()
+                time.sleep(0.1)
+            os.killpg(proc.pid, sig)
+            _, err = proc.communicate(timeout=120)
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 128 + sig, err
+    lines = [ln for ln in err.splitlines() if ln.strip() and "pair/s" not in ln and "pairs:" not in ln]
+    kept = f"finished pairs are kept in {out / 'pairs'}; rerun with --resume; temporary files removed"
+    assert lines == [f"vprfuse: interrupted by {signal.Signals(sig).name}; {kept}"], err
+    assert not (out / "results.csv").exists() and not [p for p in (out / "pairs").iterdir() if p.name.startswith(".")]
+    deadline = time.monotonic() + 20  # the workers are stopped by the sweep's own process, not orphaned
+    while _live_in_group(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _live_in_group(proc.pid)
+
+
+@contextlib.contextmanager
+def _port_taken(port: int) -> Iterator[None]:
+    """``port`` is in use while the block runs (by this socket, or already by something else)."""
+    sock = socket.socket()
+    try:
+        with contextlib.suppress(OSError):
+            sock.bind(("0.0.0.0", port))
+            sock.listen()
+        yield
+    finally:
+        sock.close()
+
+
+def _live_in_group(pgid: int) -> list[str]:
+    """Command lines of the processes of group ``pgid`` that still run (zombies not counted), from /proc."""
+    live = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError):
+            fields = stat.read_text().rsplit(")", 1)[1].split()  # after "pid (comm)": state, ppid, pgrp, ...
+            if int(fields[2]) == pgid and fields[0] != "Z":
+                live.append((stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"))
+    return live
 
 
 def _dies_on_crash(pair, *args):

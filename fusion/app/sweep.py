@@ -39,10 +39,13 @@ import logging
 import math
 import os
 import shutil
+import signal
+import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from multiprocessing import resource_tracker
 from pathlib import Path
 from typing import Any
 
@@ -264,12 +267,43 @@ def _client(scheduler: str | None, workers: int | None, allowed_failures: int) -
         "distributed.worker.memory.monitor-interval": "1s",
         "distributed.admin.system-monitor.interval": "2s",
     }
+    # multiprocessing's resource tracker, the process that frees the workers' semaphores, ignores SIGINT and SIGTERM
+    # but dies of SIGHUP and then prints tracebacks; started with SIGHUP blocked, it outlives a hang-up too
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGHUP})
+    try:
+        resource_tracker.ensure_running()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
     with dask.config.set(settings):
         cluster = LocalCluster(
-            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.CRITICAL
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            # the scheduler's HTTP server (metrics, even without a dashboard) takes any free port: the default, 8787,
+            # is often a notebook's own cluster, and taking it warns
+            scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+            silence_logs=logging.CRITICAL,
+            preload=[__name__],  # dask_setup below, in every worker process (restarted ones too)
         )
     with cluster, Client(cluster) as client:
         yield client
+
+
+#: Signals that reach a whole process group (Ctrl-C, a closed terminal, ``kill -- -PGID``, a batch system's
+#: cancel): the sweep's own process handles them and shuts its embedded cluster down.
+_GROUP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def dask_setup(worker: Any) -> None:
+    """Worker preload of the embedded cluster: a worker process ignores the group signals.
+
+    Its nanny, in the sweep's process, stops it when that process handles the signal; without this every worker
+    would also die on the signal itself and print a traceback of its own.
+    """
+    if threading.current_thread() is threading.main_thread():
+        for signum in _GROUP_SIGNALS:
+            signal.signal(signum, signal.SIG_IGN)
 
 
 def _check_out(out: Path, resume: bool, force: bool) -> None:
