@@ -416,8 +416,10 @@ def test_allow_unrecorded_monitor_reaches_smooth_and_compare(extracted, monitor,
         assert main([*args, "--out", str(tmp_path / f"{cmd}-ok"), "--allow-unrecorded-monitor"]) == 0
 
 
-def test_mistakes_found_in_review_are_refused_before_any_matching(extracted, monitor, tmp_path):
+def test_mistakes_found_in_review_are_refused_before_any_matching(extracted, monitor, tmp_path, tmp_path_factory):
     ref, qry = extracted["ref"], extracted["qry"]
+    config = tmp_path_factory.mktemp("config") / "c.toml"
+    config.write_text('[extract]\ndescriptor = "foo"\n')
     cases = [
         (["smooth", *_pair(ref, qry, monitor), "--policy", "svm", "--out", str(tmp_path / "a")], "--baseline svm="),
         (["compare", *_pair(ref, qry, monitor), "--policies", "gated,np", "--out", str(tmp_path / "b")], "np baseline"),
@@ -425,6 +427,20 @@ def test_mistakes_found_in_review_are_refused_before_any_matching(extracted, mon
         (
             ["train", "--pair", str(ref), str(qry), "--target-precision", "1", "--out", str(tmp_path / "n.npz")],
             "below 1",
+        ),
+        # the flag (or the config key) is named, not an API argument
+        (["smooth", *_pair(ref, qry, monitor), "--policy", "bogus", "--out", str(tmp_path / "c")], "--policy: unknown"),
+        (
+            ["compare", *_pair(ref, qry, monitor), "--policies", "gated,bogus", "--out", str(tmp_path / "d")],
+            "--policies: unknown policy 'bogus'",
+        ),
+        (
+            ["smooth", *_pair(ref, qry, monitor), "--descriptor", "foo", "--out", str(tmp_path / "e")],
+            "argument --descriptor: expected one of the descriptors cnn, hog, sad, got 'foo'",
+        ),
+        (
+            ["smooth", *_pair(ref, qry, monitor), "--config", str(config), "--out", str(tmp_path / "f")],
+            f"{config}: [extract] descriptor is 'foo'; expected one of the descriptors",
         ),
     ]
     for args, needle in cases:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from vprfuse.datasets.bags import BagTopics, ns_to_seconds, write_bag
+from vprfuse.datasets.descriptors import get_descriptor
 from vprfuse.datasets.external import attach_descriptors, read_descriptors, read_frames_csv
 from vprfuse.datasets.synthetic import make_pair
 from vprfuse.datasets.traverse import Traverse
@@ -176,3 +177,25 @@ def test_whitening_from_the_command_line(bag, in_process, tmp_path):
         == 2
     )
     assert not (tmp_path / "x.npz").exists() and not (tmp_path / "y.npz").exists()
+
+
+def test_whitening_lengths_are_checked_before_the_log_is_read(bag, tmp_path, monkeypatch, capsys):
+    sad = tmp_path / "sad.npz"
+    assert main(["extract", str(bag), *FLAGS, "--descriptor", "sad", "--whiten", "8", "--out", str(sad)]) == 0
+    capsys.readouterr()
+
+    def unread(*args, **kwargs):
+        raise AssertionError("the bag was read")
+
+    monkeypatch.setattr("vprfuse.fusion.app.inputs.read_bag", unread)
+    hog_dim = get_descriptor("hog").dim
+    assert main(["extract", str(bag), *FLAGS, "--whiten", "100000", "--out", str(tmp_path / "x.npz")]) == 2
+    err = capsys.readouterr().err
+    expected = f"--whiten: expected at most the descriptor length, {hog_dim} (fewer if the log has fewer frames)"
+    assert err == f"vprfuse: error: {expected}, got 100000\n"
+    assert main(["extract", str(bag), *FLAGS, "--whiten-from", str(sad), "--out", str(tmp_path / "y.npz")]) == 2
+    sad_dim = Traverse.load(sad).whitening.input_dim
+    assert f"its whitening takes descriptors of length {sad_dim}, but this log's are {hog_dim} long" in (
+        capsys.readouterr().err
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sad.npz"]

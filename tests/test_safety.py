@@ -390,7 +390,7 @@ def test_tolerance_out_of_range_is_an_argument_error(data, tmp_path, capsys, val
     assert main(_run_args(data, tmp_path / "run", "--tolerance", value)) == 2
     err = capsys.readouterr().err
     _one_error(err, "argument --tolerance")
-    assert err.splitlines()[-1] == "try 'vprfuse smooth --help'" and not (tmp_path / "run").exists()
+    assert err.endswith("; see 'vprfuse smooth --help'\n") and not (tmp_path / "run").exists()
 
 
 def test_tolerance_recorded_in_a_traverse_is_bounded_too(data, tmp_path, capsys):
@@ -418,12 +418,12 @@ def test_tolerance_recorded_in_a_traverse_is_bounded_too(data, tmp_path, capsys)
         (["bogus"], "invalid choice"),
     ],
 )
-def test_argument_errors_are_one_line_and_a_hint(argv, needle, capsys):
+def test_argument_errors_are_one_line_with_a_hint(argv, needle, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 2 and err[0].startswith("vprfuse: error: ") and needle in err[0], err
+    assert len(err) == 1 and err[0].startswith("vprfuse: error: ") and needle in err[0], err
     cmd = argv[0] if argv[0] != "bogus" else None
-    assert err[1] == (f"try 'vprfuse {cmd} --help'" if cmd else "try 'vprfuse --help'")
+    assert err[0].endswith(f"; see 'vprfuse {cmd} --help'" if cmd else "; see 'vprfuse --help'")
 
 
 @pytest.mark.parametrize(

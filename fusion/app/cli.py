@@ -95,6 +95,16 @@ def _list_of(item: Callable[[str], Any]) -> Callable[[str], tuple]:
     return parse
 
 
+def _descriptor_name(text: str) -> str:
+    """An argparse ``type`` accepting a registered image descriptor name."""
+    from vprfuse.datasets.descriptors import available_descriptors
+
+    names = available_descriptors()
+    if text not in names:
+        raise argparse.ArgumentTypeError(f"expected one of the descriptors {', '.join(names)}, got {text!r}")
+    return text
+
+
 _tolerance_type = _number(float, *TOLERANCE_RANGE_M, " m")
 _SEED = _number(int, 0, 2**32 - 1)
 
@@ -248,14 +258,18 @@ def _check_out_dir(args: argparse.Namespace) -> None:
     check_new_output(args.out, args.force, inputs=_inputs(args))
 
 
-def _check_policies(policies: Sequence[str], mode: str, args: argparse.Namespace) -> None:
-    """Every name known, able to run in ``mode`` and given the baseline monitor it gates on, before any work."""
+def _check_policies(policies: Sequence[str], mode: str, args: argparse.Namespace, flag: str) -> None:
+    """Every name given with ``flag`` known, able to run in ``mode`` and given the baseline monitor it gates on, before
+    any work."""
     from vprfuse.fusion.core.policies import get_policy
 
     given = _baselines(args)
     for p in policies:
-        policy = get_policy(p)
-        policy.run_mode(mode)
+        try:
+            policy = get_policy(p)
+            policy.run_mode(mode)
+        except ConfigError as exc:
+            raise ConfigError(f"{flag}: {exc}") from None
         if policy.gate in ("svm", "np", "nr") and policy.gate not in given:
             raise ConfigError(
                 f"policy {p!r} gates on the {policy.gate} baseline; give it with --baseline {policy.gate}=FILE"
@@ -329,6 +343,36 @@ def _whitening_source(args: argparse.Namespace):
     return ref
 
 
+def _known_descriptor_length(args: argparse.Namespace, external: Any) -> int | None:
+    """The length of the descriptors ``extract`` will write, where it is known before the log is read (None: from a
+    descriptor topic, or a model that says only when run)."""
+    from vprfuse.datasets.descriptors import get_descriptor
+    from vprfuse.fusion.app.inputs import bag_settings
+
+    if external is not None:
+        return int(external.descriptors.shape[1])
+    cfg = _topics(args)
+    name = bag_settings(cfg["topics"], cfg["extract"])["descriptor"]
+    # a descriptor topic's length is in its messages; building an image descriptor again in read_bag is cheap
+    return None if name is None else get_descriptor(name).dim
+
+
+def _check_whitening_length(args: argparse.Namespace, whiten_ref: Any, length: int | None) -> None:
+    """``--whiten DIM`` or ``--whiten-from REF`` against the descriptor length, before the log is read."""
+    if length is None:
+        return
+    if whiten_ref is not None and whiten_ref.whitening.input_dim != length:
+        raise VprfuseError(
+            f"{args.whiten_from}: its whitening takes descriptors of length {whiten_ref.whitening.input_dim}, but "
+            f"this log's are {length} long (extract both with the same descriptor)"
+        )
+    if args.whiten and args.whiten > length:
+        raise VprfuseError(
+            f"--whiten: expected at most the descriptor length, {length} (fewer if the log has fewer frames), "
+            f"got {args.whiten}"
+        )
+
+
 def cmd_extract(args: argparse.Namespace) -> int:
     from vprfuse.fusion.app.outputs import check_new_output
 
@@ -352,6 +396,8 @@ def cmd_extract(args: argparse.Namespace) -> int:
     if (args.whiten is not None or whiten_ref is not None) and out is None:
         raise VprfuseError("--whiten/--whiten-from: whitened descriptors go to a traverse file; give --out")
     compute = out is not None and external is None
+    if args.whiten or whiten_ref is not None:
+        _check_whitening_length(args, whiten_ref, _known_descriptor_length(args, external))
     keep = bool(args.keep_images or args.images_out)
     tr = _read_bag(args.bag, args, keep_images=keep, compute_descriptors=compute)
     if args.images_out:
@@ -442,7 +488,7 @@ def cmd_smooth(args: argparse.Namespace) -> int:
 
     _check_out_dir(args)
     _check_out_bag(args)
-    _check_policies([args.policy], args.mode, args)
+    _check_policies([args.policy], args.mode, args, "--policy")
     obs = _observe(args)
     result = run_policy(obs, args.policy, mode=args.mode)
     write_smooth(args.out, obs, result, force=args.force)
@@ -481,7 +527,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         policies = list(policy_set("compare", args.mode))
     _check_out_dir(args)
     _check_out_bag(args)
-    _check_policies(policies, args.mode, args)
+    _check_policies(policies, args.mode, args, "--policies")
     ref = _load_traverse(args.reference, args, "reference")
     qry = _load_traverse(args.query, args, "query")
     tolerance = _tolerance(args, qry, ref)
@@ -593,7 +639,11 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--odom-topic", help="nav_msgs/Odometry wheel-odometry topic")
     g.add_argument("--gt-topic", help="ground truth: Odometry, PoseStamped, PoseWithCovarianceStamped or NavSatFix")
     g.add_argument("--descriptor-topic", help="precomputed descriptors (std_msgs/Float32MultiArray)")
-    g.add_argument("--descriptor", help="image descriptor for image topics: hog (default), sad or cnn (vprfuse[cnn])")
+    g.add_argument(
+        "--descriptor",
+        type=_descriptor_name,
+        help="image descriptor for image topics: hog (default), sad or cnn (vprfuse[cnn])",
+    )
     rate = _number(float, 0.0, 1000.0, " Hz", lo_open=True)
     g.add_argument("--rate", type=rate, help="sampling rate in Hz (default 10)")
     g.add_argument("--config", help="TOML file with [topics] image/odom/gt/descriptor and [extract] defaults")
@@ -806,17 +856,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="demo_out", help="output directory (default demo_out)")
     p.add_argument("--quick", action="store_true", help="smaller worlds and fewer epochs (a smoke run)")
     p.add_argument("--seed", type=_SEED, default=0)
-    p.add_argument("--descriptor", default="hog", help="image descriptor: hog (default), sad or cnn (vprfuse[cnn])")
+    p.add_argument(
+        "--descriptor",
+        type=_descriptor_name,
+        default="hog",
+        help="image descriptor: hog (default), sad or cnn (vprfuse[cnn])",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
     p.set_defaults(func=cmd_demo)
     return parser
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors: ``vprfuse: error: ...`` then a hint, exit 2."""
+    """argparse with one-line errors, ``vprfuse: error: ...; see 'vprfuse COMMAND --help'``, exit 2."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"vprfuse: error: {' '.join(message.split())}\ntry '{self.prog} --help'\n")
+        self.exit(2, f"vprfuse: error: {' '.join(message.split())}; see '{self.prog} --help'\n")
 
 
 class Interrupted(KeyboardInterrupt):

@@ -25,6 +25,13 @@ def _string(v: Any) -> str | None:
     return None if isinstance(v, str) and v else "a non-empty string"
 
 
+def _descriptor_name(v: Any) -> str | None:
+    from vprfuse.datasets.descriptors import available_descriptors
+
+    names = available_descriptors()
+    return None if isinstance(v, str) and v in names else f"one of the descriptors {', '.join(names)}"
+
+
 def _boolean(v: Any) -> str | None:
     return None if isinstance(v, bool) else "true or false"
 
@@ -44,7 +51,7 @@ def number_in(lo: float, hi: float, unit: str = "") -> Check:
 SCHEMA: dict[str, dict[str, Check]] = {
     "topics": {"image": _string, "odom": _string, "gt": _string, "descriptor": _string},
     "extract": {
-        "descriptor": _string,
+        "descriptor": _descriptor_name,
         "rate_hz": number_in(0.0, 1000.0, " Hz"),
         "max_speed": number_in(0.0, math.inf),  # m/s, read by datasets.bags (odometry plausibility)
         "max_yaw_rate": number_in(0.0, math.inf),  # rad/s
