@@ -45,7 +45,6 @@ import time
 import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from multiprocessing import resource_tracker
 from pathlib import Path
 from typing import Any
 
@@ -269,11 +268,14 @@ def _client(scheduler: str | None, workers: int | None, allowed_failures: int) -
     }
     # multiprocessing's resource tracker, the process that frees the workers' semaphores, ignores SIGINT and SIGTERM
     # but dies of SIGHUP and then prints tracebacks; started with SIGHUP blocked, it outlives a hang-up too
-    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGHUP})
-    try:
-        resource_tracker.ensure_running()
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+    if hasattr(signal, "SIGHUP") and hasattr(signal, "pthread_sigmask"):
+        from multiprocessing import resource_tracker
+
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGHUP})
+        try:
+            resource_tracker.ensure_running()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
     with dask.config.set(settings):
         cluster = LocalCluster(
             n_workers=n,
@@ -292,7 +294,7 @@ def _client(scheduler: str | None, workers: int | None, allowed_failures: int) -
 
 #: Signals that reach a whole process group (Ctrl-C, a closed terminal, ``kill -- -PGID``, a batch system's
 #: cancel): the sweep's own process handles them and shuts its embedded cluster down.
-_GROUP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+_GROUP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 
 
 def dask_setup(worker: Any) -> None:
