@@ -111,7 +111,7 @@ def _line_observations(gate_reject: np.ndarray | None = None, gt_offset_y: float
 def test_experiment2_numbers_by_hand_baseline() -> None:
     obs = _line_observations()
     est = localize_hoq_reference(obs, gate="vpr", history_m=1.5, start_m=3.0)
-    r = evaluate(est, obs, history_m=1.5, start_m=3.0)
+    r = evaluate(est, obs, history_m=1.5, start_m=3.0, along_track="index")
     assert set(EVALUATE_KEYS) <= set(r)
     # decisions from frame 7 (nearest to 3 m is frame 6, plus one) to 39: 33 frames, all localized
     assert r["n_frames"] == 33 and r["localized_fraction"] == 1.0
@@ -131,7 +131,7 @@ def test_experiment2_numbers_by_hand_verified() -> None:
     reject[10:14] = True
     obs = _line_observations(gate_reject=reject)
     est = localize_hoq_reference(obs, gate="monitor", history_m=1.5, start_m=3.0)
-    r = evaluate(est, obs, history_m=1.5, start_m=3.0)
+    r = evaluate(est, obs, history_m=1.5, start_m=3.0, along_track="index")
     # only j = 13 sees no accepted match (window 10..13): a true negative; j = 14 localizes with no possible: FP
     assert r["n_localized"] == 32 and r["localized_fraction"] == pytest.approx(32 / 33)
     assert r["precision"] == pytest.approx(31 / 32) and r["recall"] == 1.0
@@ -145,12 +145,24 @@ def test_experiment2_numbers_by_hand_verified() -> None:
 def test_polyline_form_agrees_on_a_straight_route_and_cross_track() -> None:
     obs = _line_observations(gt_offset_y=0.2)
     est = localize_hoq_reference(obs, gate="vpr", history_m=1.5, start_m=3.0)
-    idx = evaluate(est, obs, start_m=3.0)
+    idx = evaluate(est, obs, start_m=3.0, along_track="index")
     shifted = Estimate(times_s=est.times_s, xyyaw=est.xyyaw + [0.0, -0.3, 0.0], localized=est.localized)
     poly = evaluate(shifted, obs, start_m=3.0)
     assert poly["along_track_mean_m"] == pytest.approx(idx["along_track_mean_m"])
     assert poly["cross_track_mean_m"] == pytest.approx(0.3)  # estimate 0.3 m right of the route
     assert idx["ape_median_m"] == pytest.approx(0.2) and poly["ape_median_m"] == pytest.approx(0.5)
+
+
+def test_every_estimate_is_scored_on_the_polyline_by_default_as_compare_does() -> None:
+    """An estimate with reference indices (HoQ, topo) was scored by index by default, a graph one on the polyline:
+    two forms of one metric, depending on the policy."""
+    obs = _line_observations()
+    obs.gt_xyyaw[:, 0] += 0.2  # between two references: the forms differ
+    est = localize_hoq_reference(obs, gate="vpr", history_m=1.5, start_m=3.0)
+    default, poly = evaluate(est, obs, start_m=3.0), evaluate(est, obs, start_m=3.0, along_track="polyline")
+    index = evaluate(est, obs, start_m=3.0, along_track="index")
+    assert default["along_track_mean_m"] == poly["along_track_mean_m"] != index["along_track_mean_m"]
+    assert evaluate(est, obs, start_m=3.0, along_track="auto")["along_track_mean_m"] == index["along_track_mean_m"]
 
 
 def test_estimate_that_localizes_nothing() -> None:

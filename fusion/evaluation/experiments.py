@@ -571,7 +571,7 @@ def experiment_2_from_observations(
             est = localize_hoq_reference(obs, gate=method, history_m=history_m, start_m=start_m)
             fe[method] = evaluate_frames(est, obs, history_m, start_m, gate=method, along_track="index")
         for loc_name, fn in extra.items():
-            fe[loc_name] = evaluate_frames(fn(obs), obs, history_m, start_m)
+            fe[loc_name] = evaluate_frames(fn(obs), obs, history_m, start_m, along_track="auto")
         frames[name] = fe
     columns = (*methods, *extra)
     per_set, aggregate = _pool(frames, columns)

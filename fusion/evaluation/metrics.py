@@ -354,7 +354,7 @@ def evaluate_frames(
     history_m: float = 1.5,
     start_m: float = 10.0,
     gate: str | None = None,
-    along_track: str = "auto",
+    along_track: str = "polyline",
 ) -> FrameEvaluation:
     """Per-frame errors and labels of ``estimate`` on ``obs``; see :func:`evaluate` for the parameters."""
     n = len(obs)
@@ -509,7 +509,7 @@ def evaluate(
     history_m: float = 1.5,
     start_m: float = 10.0,
     gate: str | None = None,
-    along_track: str = "auto",
+    along_track: str = "polyline",
 ) -> dict[str, float]:
     """Score one estimate against the query ground truth ``obs.gt_xyyaw``.
 
@@ -527,8 +527,8 @@ def evaluate(
         ``"monitor"`` when computed, else ``"vpr"``.
     along_track : {"auto", "index", "polyline"}
         ``"index"`` = the authors' ``|s_ref[true] − s_ref[est]|`` (needs ``estimate.ref_index``), ``"polyline"`` =
-        projection of estimate and ground truth onto the reference route; ``"auto"`` picks ``"index"`` when the
-        estimate carries ``ref_index``.
+        projection of estimate and ground truth onto the reference route: the default, as in ``compare``, so every
+        policy is scored alike; ``"auto"`` picks ``"index"`` when the estimate carries ``ref_index``.
 
     Returns
     -------
