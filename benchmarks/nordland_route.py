@@ -7,7 +7,8 @@ error, 0.02 deg/m heading drift), causal and smoothed. Cells: along-track error 
 five places along the route: the query starts there, loses its images for 200 m, or is carried 200 m with no
 odometry; the table gives the distance driven after the event until the error stays within tolerance for 20 m
 (median / max of the five). ``--solve-further`` re-solves the Gaussian policies' smoothing much closer to their
-optimum, to tell LM stopping early from the optimum itself. ``--reverse`` (winter reference, summer query) and
+optimum, to tell LM stopping early from the optimum itself, and once more from the ground truth, to see where
+the optimum nearest the truth lies. ``--reverse`` (winter reference, summer query) and
 ``--descriptor sad|cnn`` run the same table on conditions the topometric defaults were not chosen on. Below the
 table: each graph policy's fix-model check (share of its fixes outside their noise's 99 % region at the estimate,
 ``info["fixes_outside_bound"]``). Needs ``../shared/data``.
@@ -22,9 +23,13 @@ import time
 
 import numpy as np
 
+from vprfuse.fusion.core.batch import solve_batch
 from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig
+from vprfuse.fusion.core.observations import Estimate
+from vprfuse.fusion.core.policies import get_policy
+from vprfuse.fusion.core.problem import build_problem
 from vprfuse.fusion.evaluation.compare import PolicyResult, run_policy
-from vprfuse.fusion.evaluation.metrics import project_to_path
+from vprfuse.fusion.evaluation.metrics import evaluate, project_to_path
 from vprfuse.fusion.evaluation.routes import (
     image_gap,
     kidnap,
@@ -74,6 +79,17 @@ GAUSSIAN = ("ungated", "gated")
 ROBUST = ("robust:cauchy", "gated+cauchy")
 
 
+def _from_truth(obs, policy: str, config: LocalizerConfig) -> tuple[float, dict]:
+    """Smooth ``policy`` started at the ground truth itself (a diagnostic no user can run): where does its model's
+    nearest optimum lie? Along-track mean (m) and the solve's info (``start_cost`` is the objective at the truth)."""
+    pb = build_problem(obs, get_policy(policy), config)
+    est, _, _, info = solve_batch(pb, obs.gt_xyyaw[pb.f0 :].copy(), [])
+    xyyaw = np.full((len(obs), 3), np.nan)
+    xyyaw[pb.f0 :] = est
+    localized = np.arange(len(obs)) >= pb.f0
+    return evaluate(Estimate(obs.times_s, xyyaw, localized), obs)["along_track_mean_m"], info
+
+
 def _solve_further(logs: dict, table: dict[tuple[str, str, str], PolicyResult]) -> None:
     """Is the Gaussian policies' smoothed along-track loss LM stopping early? Solve them much further and see.
 
@@ -89,16 +105,21 @@ def _solve_further(logs: dict, table: dict[tuple[str, str, str], PolicyResult]) 
         "\nGaussian policies solved further (diagonal damping, up to 1000 LM iterations, relative tolerance 1e-8): "
         "along-track mean (m), objective, iterations\n"
     )
-    print("| odometry | policy | causal | smooth (default LM) | smooth (solved further) |\n|---|---|---|---|---|")
+    print(
+        "| odometry | policy | causal | smooth (default LM) | smooth (solved further) | solved further from the "
+        "ground truth (objective there) |\n|---|---|---|---|---|---|"
+    )
     for odometry, obs in logs.items():
         for p in GAUSSIAN:
             causal, smooth = ran(odometry, "causal", p), ran(odometry, "smooth", p)
             r = run_policy(obs, p, "smooth", further)
+            t_along, t_info = _from_truth(obs, p, further)
             d, f = smooth.estimate.info, r.estimate.info
             print(
                 f"| {odometry} | {p} | {causal.metrics['along_track_mean_m']:.1f} | "
                 f"{smooth.metrics['along_track_mean_m']:.1f} ({d['final_cost']:.3g}, {d['iterations']}) | "
-                f"{r.metrics['along_track_mean_m']:.1f} ({f['final_cost']:.3g}, {f['iterations']}) |",
+                f"{r.metrics['along_track_mean_m']:.1f} ({f['final_cost']:.3g}, {f['iterations']}) | "
+                f"{t_along:.1f} ({t_info['final_cost']:.3g}, {t_info['iterations']}; {t_info['start_cost']:.3g}) |",
                 flush=True,
             )
     damped = LocalizerConfig(graph=GraphConfig(diagonal_damping=True))
