@@ -149,6 +149,23 @@ def test_smooth_with_standardised_candidates_records_them(extracted, monitor, tm
     assert np.isfinite(runs[True]["metrics"]["along_track_mean_m"])
 
 
+def test_odometry_bias_flag_reaches_the_causal_graph_and_metrics_json(extracted, monitor, tmp_path):
+    runs = {}
+    for flag in ([], ["--odometry-bias"]):
+        out = tmp_path / ("bias" if flag else "plain")
+        args = ["smooth", *_pair(extracted["ref"], extracted["qry"], monitor), "--policy", "gated+cauchy"]
+        assert main([*args, "--mode", "causal", "--out", str(out), *flag]) == 0
+        runs[bool(flag)] = json.loads((out / "metrics.json").read_text())
+    assert "odometry_bias" not in runs[False]["solver"]
+    assert set(runs[True]["solver"]["odometry_bias"]) == {"scale", "heading_rate_rad_per_m"}
+    out = tmp_path / "cmp"
+    args = ["compare", *_pair(extracted["ref"], extracted["qry"], monitor), "--policies", "oracle,gated"]
+    assert main([*args, "--mode", "causal", "--odometry-bias", "--out", str(out)]) == 0
+    assert json.loads((out / "run.json").read_text())["odometry_bias"] is True
+    solver = json.loads((out / "metrics.json").read_text())["oracle"]["solver"]
+    assert set(solver["odometry_bias"]) == {"scale", "heading_rate_rad_per_m"}
+
+
 def test_compare_reads_bags_directly(bags, monitor, tmp_path, capsys):
     """compare on the raw bags (no extract step) with the topic flags; a table and metrics.json per policy."""
     out = tmp_path / "cmp"

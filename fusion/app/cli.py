@@ -482,6 +482,13 @@ def _write_out_bag(args: argparse.Namespace, obs, estimates) -> None:
         print(f"wrote {args.out_bag}: /vprfuse/<policy>/odometry, vpr_fix, path; monitor probability; reference path")
 
 
+def _localizer_config(args: argparse.Namespace):
+    """The localizers' settings the run flags ask for (``--odometry-bias``); defaults otherwise."""
+    from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig
+
+    return LocalizerConfig(graph=GraphConfig(odometry_bias=True if args.odometry_bias else None))
+
+
 def cmd_smooth(args: argparse.Namespace) -> int:
     from vprfuse.fusion.app.outputs import write_smooth
     from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, run_policy
@@ -490,7 +497,7 @@ def cmd_smooth(args: argparse.Namespace) -> int:
     _check_out_bag(args)
     _check_policies([args.policy], args.mode, args, "--policy")
     obs = _observe(args)
-    result = run_policy(obs, args.policy, mode=args.mode)
+    result = run_policy(obs, args.policy, mode=args.mode, config=_localizer_config(args))
     write_smooth(args.out, obs, result, force=args.force)
     _write_out_bag(args, obs, {args.policy: result.estimate})
     print(f"{args.policy} ({result.estimate.mode or args.mode}):")
@@ -542,8 +549,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
         progress=True,
         allow_unrecorded=allow,
         standardise=args.standardise_candidates,
+        config=_localizer_config(args),
     )[args.mode]
-    write_comparison(args.out, comp, force=args.force, extra={"policies": policies, "mode": args.mode})
+    extra = {"policies": policies, "mode": args.mode, "odometry_bias": args.odometry_bias}
+    write_comparison(args.out, comp, force=args.force, extra=extra)
     _write_out_bag(args, comp.obs, {p: r.estimate for p, r in comp.results.items()})
     print(comp.markdown())
     print(f"\nwrote {args.out}/metrics.json, comparison.csv, trajectories/, figures/")
@@ -692,6 +701,12 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
         "--allow-unrecorded-monitor",
         action="store_true",
         help="accept a monitor file without a record of the descriptor it was trained on",
+    )
+    p.add_argument(
+        "--odometry-bias",
+        action="store_true",
+        help="causal graph policies: all estimate the odometry's scale and heading-rate bias, not only topo+graph "
+        "(docs/uncertainty.md)",
     )
     p.add_argument(
         "--standardise-candidates",

@@ -46,10 +46,11 @@ from vprfuse.fusion.core.factors import (
     run_with_stack,
     values_from,
 )
+from vprfuse.fusion.core.odometry_bias import corrected_odometry
 from vprfuse.fusion.core.policies import REDESCENDING
 from vprfuse.fusion.core.problem import GraphProblem, responsibility
 
-__all__ = ["Objective", "batch_sigma", "objective", "solve_batch", "solve_lm"]
+__all__ = ["Objective", "batch_sigma", "objective", "odometry_base", "solve_batch", "solve_lm"]
 
 #: Sigmas (m, m, rad) of the regularising prior a failed solve is retried with: far weaker than any real constraint.
 REGULARISING_SIGMAS = (1e3, 1e3, 10.0)
@@ -146,11 +147,22 @@ def _fix_probability(pb: GraphProblem) -> np.ndarray:
     return np.clip(pb.obs.probability[pb.fix_frames], pb.config.graph.soft_min_probability, 1.0)
 
 
+def odometry_base(pb: GraphProblem, bias: np.ndarray | None = None) -> gtsam.NonlinearFactorGraph:
+    """The anchor prior and the odometry chain of ``pb``; where ``pb`` estimates the odometry bias and ``bias`` (one
+    row per fix frame, from the causal pass) is given, the odometry corrected by it
+    (:func:`~vprfuse.fusion.core.odometry_bias.corrected_odometry`)."""
+    obs, cfg = pb.obs, pb.config.graph
+    odom = obs.odom_xyyaw
+    if pb.estimates_bias and bias is not None:
+        odom = corrected_odometry(odom, pb.fix_frames, bias, pb.f0)
+    return odometry_graph(odom, pb.q, pb.f0, obs.match_xyyaw[pb.f0], cfg)
+
+
 def objective(pb: GraphProblem, base: gtsam.NonlinearFactorGraph | None = None) -> Objective:
     """The :class:`Objective` of ``pb.policy`` on ``pb``; ``base``: its odometry graph where the caller has built it."""
-    obs, cfg, pol = pb.obs, pb.config.graph, pb.policy
+    cfg, pol = pb.config.graph, pb.policy
     if base is None:
-        base = odometry_graph(obs.odom_xyyaw, pb.q, pb.f0, obs.match_xyyaw[pb.f0], cfg)
+        base = odometry_base(pb)
     sig = pb.fix_sigma[pb.fix_frames]
 
     def fix_r2(values: gtsam.Values) -> np.ndarray:
@@ -181,9 +193,17 @@ def objective(pb: GraphProblem, base: gtsam.NonlinearFactorGraph | None = None) 
 
 
 def solve_batch(
-    pb: GraphProblem, init_poses: np.ndarray, events: list[dict[str, Any]] | None = None, warm: bool = True
+    pb: GraphProblem,
+    init_poses: np.ndarray,
+    events: list[dict[str, Any]] | None = None,
+    warm: bool = True,
+    init_bias: np.ndarray | None = None,
 ) -> tuple[np.ndarray, gtsam.NonlinearFactorGraph, gtsam.Values, dict[str, Any]]:
     """Batch solution of frames f0.. (M, 3) from ``init_poses`` (M, 3); the graph, the GTSAM values, diagnostics.
+
+    ``init_bias``: where ``pb`` estimates the odometry bias, the causal pass's estimate (one row per fix frame); the
+    batch takes it as known and smooths the odometry it corrects (the bias as a state of the whole-log graph would
+    take a Python factor per frame, and GTSAM's Python factors make each LM iteration quadratic in the frames).
 
     ``warm``: the start is already a solution (a causal pass), so EM starts with an E-step there; from dead reckoning
     (``warm=False``) it starts from sigma / p instead.
@@ -198,7 +218,7 @@ def solve_batch(
     big = n_var >= cfg.big_stack_min_frames
     info: dict[str, Any] = {}
     t0 = time.perf_counter()
-    base = odometry_graph(obs.odom_xyyaw, pb.q, pb.f0, obs.match_xyyaw[pb.f0], cfg)
+    base = odometry_base(pb, init_bias)
     n_known = base.size()
     sig = pb.fix_sigma[pb.fix_frames]
     start = values_from(init_poses, pb.f0)

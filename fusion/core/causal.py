@@ -23,11 +23,12 @@ pending fixes are dropped (odometry kept). Each step goes to ``info["solver_even
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import X
+from gtsam.symbol_shorthand import B, X
 
 from vprfuse.errors import SolverError
 from vprfuse.fusion.core import se2
@@ -41,9 +42,28 @@ from vprfuse.fusion.core.factors import (
     record_solver_event,
 )
 from vprfuse.fusion.core.noise import relative_covariance
+from vprfuse.fusion.core.odometry_bias import (
+    bias_factor,
+    bias_walk_factor,
+    corrected_relative,
+    corrected_relative_jacobian,
+)
 from vprfuse.fusion.core.problem import GraphProblem, responsibility
 
 __all__ = ["solve_causal"]
+
+
+@dataclass(frozen=True)
+class _Seed:
+    """The last optimised keyframe: frame, time (s), pose (3,), its marginal (3, 3) or None, and where the odometry
+    bias is estimated its value (2,) and the prior sigmas (2,) it restarts with."""
+
+    frame: int
+    time_s: float
+    pose: np.ndarray
+    cov: np.ndarray | None
+    bias: np.ndarray | None = None
+    bias_sigma: tuple[float, float] | None = None
 
 
 class _Smoother:
@@ -68,10 +88,10 @@ class _Smoother:
         factors: list[tuple[int | None, Any]],
         v: gtsam.Values,
         stamps: list[tuple[int, float]],
-        last: tuple[int, float, np.ndarray, np.ndarray | None] | None,
+        last: _Seed | None,
     ) -> None:
         """Add ``factors`` (frame of a fix or None, factor), new ``v`` and ``stamps``; ``last`` is the last optimised
-        keyframe (frame, time, pose, covariance or None), the seed of a rebuilt smoother."""
+        keyframe, the seed of a rebuilt smoother."""
 
         def attempt(smoother, keep_fixes: bool, seed: bool) -> None:
             g = gtsam.NonlinearFactorGraph()
@@ -80,7 +100,7 @@ class _Smoother:
             for key, t in stamps:
                 st.insert((key, t))
             if seed and last is not None:
-                frame, t_last, pose, cov = last
+                frame, t_last, pose, cov = last.frame, last.time_s, last.pose, last.cov
                 # A weak regularising prior: the last marginal inflated (2x sigma) where it is tighter than the
                 # default, else the default. A lost smoother's marginal (sigma of hundreds of metres against
                 # centimetre odometry steps) is what makes iSAM2's system indeterminate in the first place.
@@ -89,6 +109,11 @@ class _Smoother:
                 g.add(gtsam.PriorFactorPose2(X(frame), gtsam.Pose2(*pose), gtsam.noiseModel.Gaussian.Covariance(c)))
                 vals.insert(X(frame), gtsam.Pose2(*pose))
                 st.insert((X(frame), t_last))
+                if last.bias is not None:  # the odometry bias restarts at its estimate, with its prior's width
+                    model = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(last.bias_sigma, dtype=np.float64))
+                    g.add(gtsam.PriorFactorPoint2(B(frame), last.bias, model))
+                    vals.insert(B(frame), last.bias)
+                    st.insert((B(frame), t_last))
             for fix_frame, f in factors:
                 if keep_fixes or fix_frame is None:
                     g.add(f)
@@ -131,6 +156,15 @@ def solve_causal(
     rel = se2.between(odom[kf[:-1]], odom[kf[1:]])
     rel_cov = relative_covariance(odom, pb.cum, kf[:-1], kf[1:])
 
+    bias_on = pb.estimates_bias
+    noise = pb.config.odometry
+    steps = se2.between(odom[:-1], odom[1:])  # step k: frame k to k + 1
+    bias = np.zeros(2)  # the newest estimate of the odometry bias (scale, heading rate), where it is estimated
+    upd_bias: list[np.ndarray] = []
+    upd_bias_cov: list[np.ndarray] = []
+    keyframe_bias = np.zeros((len(kf), 2))  # each keyframe's bias as the update that added it estimated it
+    pending: list[int] = []
+
     events: list[dict[str, Any]] = []
     fallback = (3.0 * pb.sigma_m, 3.0 * pb.sigma_m, cfg.heading_prior_sigma_rad)
     smoother = _Smoother(cfg, fallback, events)
@@ -146,7 +180,7 @@ def solve_causal(
     latency = np.zeros(len(kf))
     factors: list[tuple[int | None, Any]] = []
     v, stamps = gtsam.Values(), []
-    seed_kf: tuple[int, float, np.ndarray, np.ndarray | None] | None = None
+    seed_kf: _Seed | None = None
     last_run_s = -np.inf
     prev = gtsam.Pose2(*match[kf[0]])
     t0 = time.perf_counter()
@@ -156,6 +190,14 @@ def solve_causal(
         if m == 0:
             pred = prev
             factors.append((None, anchor_factor(c, match[c], cfg)))
+            if bias_on:
+                prior = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(noise.bias_sigma, dtype=np.float64))
+                factors.append((None, gtsam.PriorFactorPoint2(B(c), np.zeros(2), prior)))
+        elif bias_on:
+            a = int(kf[m - 1])
+            pred = prev.compose(gtsam.Pose2(*corrected_relative(steps[a:c], bias)[-1]))
+            factors.append((None, bias_factor(a, c, steps[a:c], covariance_model(rel_cov[m - 1]))))
+            factors.append((None, bias_walk_factor(a, c, obs.odometer_m[c] - obs.odometer_m[a], noise.bias_walk)))
         else:
             pred = prev.compose(rel_pose[m - 1])
             between = gtsam.BetweenFactorPose2(
@@ -171,6 +213,10 @@ def solve_causal(
         factors.append((c, fix_factor(c, match[c], sig, kernel, cfg)))
         v.insert(X(c), pred)
         stamps.append((X(c), float(times[c])))
+        if bias_on:
+            v.insert(B(c), bias)
+            stamps.append((B(c), float(times[c])))
+            pending.append(m)
         if times[c] - last_run_s >= cfg.causal_update_interval_s or m == len(kf) - 1:
             smoother.update(factors, v, stamps, seed_kf)
             prev = smoother.smoother.calculateEstimatePose2(X(c))
@@ -180,7 +226,17 @@ def solve_causal(
             if want_sigma:
                 cov = smoother.smoother.marginalCovariance(X(c))
                 upd_cov.append(cov)
-            seed_kf = (c, float(times[c]), np.array(upd_est[-1]), cov)
+            if bias_on:
+                window = smoother.smoother.calculateEstimate()
+                for k in pending:  # one already past the lag keeps the value it was added with
+                    key = B(int(kf[k]))
+                    keyframe_bias[k] = window.atPoint2(key) if window.exists(key) else bias
+                pending = []
+                bias = keyframe_bias[m].copy()
+                upd_bias.append(bias)
+                if want_sigma:
+                    upd_bias_cov.append(smoother.smoother.marginalCovariance(B(c)))
+            seed_kf = _Seed(c, float(times[c]), np.array(upd_est[-1]), cov, bias if bias_on else None, noise.bias_sigma)
             factors, v, stamps = [], gtsam.Values(), []
             last_run_s = float(times[c])
         else:
@@ -197,12 +253,16 @@ def solve_causal(
     last = np.searchsorted(run_frames, frames, side="right") - 1
     a = run_frames[last]
     t_ak = se2.between(odom[a], odom[frames])
+    if bias_on:
+        t_ak, bias_cov = _corrected_since_runs(steps, run_frames, frames, last, upd_bias, upd_bias_cov, want_sigma)
     xyyaw[pb.f0 :] = se2.compose(np.asarray(upd_est)[last], t_ak)
     if want_sigma:
         cov_run = np.asarray(upd_cov)[last]
         cov = se2.transform_covariance(se2.adjoint(se2.inverse(t_ak)), cov_run) + relative_covariance(
             odom, pb.cum, a, frames
         )
+        if bias_on:
+            cov = cov + bias_cov
         sigma[pb.f0 :] = position_sigma(cov)
     # Per-frame latency, s: a keyframe's update; other frames' share of the vectorised composition.
     frame_latency = np.full(n - pb.f0, (time.perf_counter() - t0) / max(n - pb.f0, 1))
@@ -219,4 +279,36 @@ def solve_causal(
         info["dropped_fixes"] = smoother.dropped
     if mixture:
         info["mean_inlier_weight"] = float(weights.mean())
+    if bias_on:
+        info["odometry_bias"] = {"scale": float(bias[0]), "heading_rate_rad_per_m": float(bias[1])}
+        info["keyframe_bias"] = keyframe_bias
     return xyyaw, sigma, info
+
+
+def _corrected_since_runs(
+    steps: np.ndarray,
+    run_frames: np.ndarray,
+    frames: np.ndarray,
+    last: np.ndarray,
+    bias: list[np.ndarray],
+    bias_cov: list[np.ndarray],
+    want_sigma: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each frame's pose relative to the newest optimiser run at or before it, the odometry corrected by that run's
+    bias estimate, (F, 3); and the covariance (F, 3, 3) the bias's uncertainty adds, in the frame's own frame (first
+    order; its correlation with the run's pose is left out)."""
+    rel = np.zeros((len(frames), 3))
+    cov = np.zeros((len(frames), 3, 3))
+    for r in np.unique(last):
+        at = np.flatnonzero(last == r)  # frames a..e of run r, ascending
+        a, e = int(run_frames[r]), int(frames[at[-1]])
+        if e == a:
+            continue
+        rel[at[1:]] = corrected_relative(steps[a:e], bias[r])
+        if want_sigma:
+            j = corrected_relative_jacobian(steps[a:e], bias[r])  # in the run's frame
+            c, sn = np.cos(rel[at[1:], 2]), np.sin(rel[at[1:], 2])
+            rot_t = np.stack([np.stack([c, sn], -1), np.stack([-sn, c], -1)], -2)  # R(theta)^T, into the frame's
+            jk = rot_t @ j
+            cov[at[1:], :2, :2] = jk @ bias_cov[r] @ np.swapaxes(jk, 1, 2)
+    return rel, cov

@@ -80,6 +80,11 @@ class GraphConfig:
         0 runs the optimiser at every accepted fix (the causal MAP at each keyframe). A positive value buffers
         fixes and runs it at most once per interval: every fix is still used, but frames in between use the last
         run's estimate composed with odometry, so a fix reaches the estimate up to that much later.
+    odometry_bias : bool or None
+        Causal mode also estimates the odometry's scale and heading-rate bias
+        (:mod:`vprfuse.fusion.core.odometry_bias`, prior and random walk from ``OdometryNoise.bias_sigma`` and
+        ``bias_walk``): True for every policy, False for none, None (default) where the policy says so
+        (``Policy.odometry_bias``: ``topo+graph``). Its factor is Python code, several times slower per keyframe.
     relinearize_threshold, relinearize_skip, wildfire_threshold : float, int, float
         iSAM2 settings inside the fixed-lag smoother. GTSAM's default wildfire threshold (1e-3) stops the
         back-substitution early, which on a long chain under position-only fixes left the newest heading a few
@@ -110,6 +115,7 @@ class GraphConfig:
     warm_start_fix_spacing_m: float = 2.0
     causal_lag_s: float = 5.0
     causal_update_interval_s: float = 0.2
+    odometry_bias: bool | None = None
     relinearize_threshold: float = 0.01
     relinearize_skip: int = 10
     wildfire_threshold: float = 0.0
@@ -132,6 +138,14 @@ class GraphConfig:
             )
         if self.ordering not in ("METIS", "COLAMD"):
             raise ConfigError(f"config: graph field 'ordering' must be METIS or COLAMD, got {self.ordering!r}")
+        if not isinstance(self.diagonal_damping, bool):
+            raise ConfigError(
+                f"config: graph field 'diagonal_damping' must be True or False, got {self.diagonal_damping!r}"
+            )
+        if self.odometry_bias is not None and not isinstance(self.odometry_bias, bool):
+            raise ConfigError(
+                f"config: graph field 'odometry_bias' must be True, False or None, got {self.odometry_bias!r}"
+            )
         for name in (
             "fix_yaw_sigma_rad",
             "heading_prior_sigma_rad",

@@ -99,7 +99,10 @@ def solve_problem(pb: GraphProblem, mode: str, t_start: float | None = None) -> 
         t0 = time.perf_counter()
         starts = _smooth_starts(pb, events)
         info["init_s"] = time.perf_counter() - t0
-        solved = {k: solve_batch(pb, v, events, warm=k != "dead_reckoning") for k, v in starts.items()}
+        solved = {
+            k: solve_batch(pb, poses, events, warm=k != "dead_reckoning", init_bias=bias)
+            for k, (poses, bias) in starts.items()
+        }
         if len(solved) > 1:
             info["final_costs"] = {k: r[3]["final_cost"] for k, r in solved.items()}
         init = min(solved, key=lambda k: _finite(solved[k][3]["final_cost"]))
@@ -135,10 +138,11 @@ def _finite(x: float) -> float:
     return x if np.isfinite(x) else np.inf
 
 
-def _smooth_starts(pb: GraphProblem, events: list[dict[str, Any]]) -> dict[str, np.ndarray]:
-    """The batch solver's start(s), frames f0.. (M, 3) each, by name (see ``GraphConfig.init``)."""
+def _smooth_starts(pb: GraphProblem, events: list[dict[str, Any]]) -> dict[str, tuple[np.ndarray, np.ndarray | None]]:
+    """The batch solver's start(s) by name (see ``GraphConfig.init``): frames f0.. (M, 3) and, from the causal pass,
+    its odometry bias per fix frame where it estimates one (else None)."""
     init = pb.config.graph.init
-    starts: dict[str, np.ndarray] = {}
+    starts: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
     if init in ("auto", "causal"):
         try:
             starts["causal"] = _causal_start(pb, events)
@@ -146,15 +150,16 @@ def _smooth_starts(pb: GraphProblem, events: list[dict[str, Any]]) -> dict[str, 
             events.append({"stage": "causal start", "error": str(exc), "action": "started from dead reckoning"})
             log.warning("vprfuse: causal start failed (%s); started from dead reckoning", exc)
     if init == "forward":
-        starts["forward"] = _forward_start(pb)
+        starts["forward"] = (_forward_start(pb), None)
     if init in ("auto", "dead_reckoning") or not starts:
-        starts["dead_reckoning"] = dead_reckoning(pb)
+        starts["dead_reckoning"] = (dead_reckoning(pb), None)
     return starts
 
 
-def _causal_start(pb: GraphProblem, events: list[dict[str, Any]]) -> np.ndarray:
-    """The policy's own causal solution, frames f0.. (M, 3). A smooth-only policy (GNC) has none: its gate's fixes
-    then go through a causal pass under a Cauchy kernel (a Gaussian pass is yanked by every false accept)."""
+def _causal_start(pb: GraphProblem, events: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray | None]:
+    """The policy's own causal solution, frames f0.. (M, 3), and its bias per fix frame (or None). A smooth-only
+    policy (GNC) has none: its gate's fixes then go through a causal pass under a Cauchy kernel (a Gaussian pass is
+    yanked by every false accept)."""
     pol = pb.policy
     if "causal" in pol.modes:
         cpb, kernel = pb, pol.kernel
@@ -162,7 +167,7 @@ def _causal_start(pb: GraphProblem, events: list[dict[str, Any]]) -> np.ndarray:
         cpb, kernel = replace(pb, policy=replace(pol, solver="lm", kernel="cauchy")), "cauchy"
     est, _, cinfo = solve_causal(cpb, kernel, False)
     events += cinfo.get("solver_events", [])
-    return est[pb.f0 :]
+    return est[pb.f0 :], cinfo.get("keyframe_bias")
 
 
 def _forward_start(pb: GraphProblem) -> np.ndarray:

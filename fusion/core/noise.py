@@ -38,20 +38,35 @@ class OdometryNoise:
         odometry sources that publish it that way); ``"auto"``: cumulative when its trace never shrinks and grows
         over the log, else ignored; ``"ignore"``: always the model. With a covariance, ``sigma0**2`` is added as a
         floor.
+    bias_sigma : tuple of 2 float
+        Prior sigma of the bias that ``GraphConfig.odometry_bias`` estimates: scale error (dimensionless) and
+        heading-rate error (rad/m). The defaults, 3 % and 0.57 deg/m, are wider than wheel odometry usually errs.
+    bias_walk : tuple of 2 float
+        How fast that bias may change: sigma per square-root metre (1/sqrt(m), rad/m/sqrt(m)).
     """
 
     sigma0: tuple[float, float, float] = (0.005, 0.005, 0.002)
     sigma_per_m: tuple[float, float, float] = (0.02, 0.01, 0.01)
     covariance_mode: CovarianceMode = "auto"
+    bias_sigma: tuple[float, float] = (0.03, 0.01)
+    bias_walk: tuple[float, float] = (0.002, 0.0005)
 
     def validate(self) -> None:
         """Raise :class:`~vprfuse.errors.ConfigError` naming the first bad field."""
-        for name in ("sigma0", "sigma_per_m"):
-            v = np.asarray(getattr(self, name), dtype=np.float64)
-            if v.shape != (3,) or not np.all(np.isfinite(v)) or np.any(v < 0):
-                raise ConfigError(
-                    f"config: odometry field '{name}' must be 3 non-negative numbers (x, y, yaw), got {v.tolist()}"
-                )
+        for name, size, what, least in (
+            ("sigma0", 3, "3 non-negative numbers (x, y, yaw)", 0.0),
+            ("sigma_per_m", 3, "3 non-negative numbers (x, y, yaw)", 0.0),
+            ("bias_sigma", 2, "2 positive numbers (scale, heading rate)", None),
+            ("bias_walk", 2, "2 non-negative numbers (scale, heading rate)", 0.0),
+        ):
+            given = getattr(self, name)
+            try:
+                v = np.asarray(given, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ConfigError(f"config: odometry field '{name}' must be {what}, got {given!r}") from None
+            bad = v.shape != (size,) or not np.all(np.isfinite(v))
+            if bad or (np.any(v < least) if least is not None else np.any(v <= 0)):
+                raise ConfigError(f"config: odometry field '{name}' must be {what}, got {v.tolist()}")
         if self.covariance_mode not in ("auto", "cumulative", "per-step", "ignore"):
             raise ConfigError(
                 "config: odometry field 'covariance_mode' must be one of auto, cumulative, per-step, ignore; "

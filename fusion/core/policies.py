@@ -92,6 +92,10 @@ class Policy:
         EKF back end: a fix must also pass the chi-square innovation gate.
     rts : bool
         EKF back end: run the RTS smoother after the forward pass.
+    odometry_bias : bool
+        Graph back end, causal mode: also estimate the odometry's bias (:mod:`~vprfuse.fusion.core.odometry_bias`)
+        unless ``GraphConfig.odometry_bias`` says otherwise. Only ``topo+graph`` does by default: its fixes are the
+        filter's confident positions, while a Gaussian gate's wrong fixes can pass themselves off as a bias.
     modes : frozenset of str
         Modes the back end implements for this policy.
     sets : frozenset of str
@@ -110,6 +114,7 @@ class Policy:
     solver: Solver = "lm"
     chi2: bool = False
     rts: bool = False
+    odometry_bias: bool = False
     modes: frozenset[str] = _BOTH
     sets: frozenset[str] = frozenset()
     description: str = ""
@@ -340,6 +345,7 @@ def _registry() -> list[Policy]:
             backend="topo-graph",
             weighting="mixture",
             kernel="cauchy",
+            odometry_bias=True,
             sets=both | long,
             description="the topometric filter's confident positions as Cauchy fixes in the graph (2-D pose)",
         ),

@@ -56,6 +56,13 @@ class GraphProblem:
     sigma_m: float
     odom_noise: str = "model"
 
+    @property
+    def estimates_bias(self) -> bool:
+        """Whether the odometry bias is a state (``GraphConfig.odometry_bias``, else the policy's own choice); its
+        keys are ``B(k)`` for ``k`` in ``fix_frames``, each the bias of the steps up to the next fix frame."""
+        flag = self.config.graph.odometry_bias
+        return self.policy.odometry_bias if flag is None else flag
+
 
 def build_problem(obs: VPRObservations, policy: Policy, config: LocalizerConfig) -> GraphProblem | None:
     """The problem of ``policy`` on ``obs``; ``None`` when no fix can anchor the trajectory."""

@@ -67,6 +67,7 @@ SOLVER_KEYS = (
     "kept",
     "segments",
     "fixes_outside_bound",
+    "odometry_bias",
 )
 
 
@@ -157,6 +158,7 @@ def compare_pair(
     workers: int | None = None,
     allow_unrecorded: bool = False,
     standardise: bool = False,
+    config: LocalizerConfig | None = None,
 ) -> dict[str, Comparison]:
     """Match a query against a reference once, then :func:`compare` the policies in each mode.
 
@@ -179,6 +181,8 @@ def compare_pair(
         Accept monitors that carry no record of their training descriptor (see :func:`vprfuse.fusion.observe`).
     standardise : bool
         Standardised candidates for the topometric policies (see :func:`vprfuse.fusion.observe`).
+    config : LocalizerConfig, optional
+        The localizers' settings (default ``LocalizerConfig()``).
 
     Returns
     -------
@@ -209,7 +213,7 @@ def compare_pair(
             raise DataError(
                 f"{query.source}: policy 'oracle' needs the query's ground truth; extract it with --gt-topic"
             )
-        out[mode] = compare(obs, names, mode=mode, progress=progress)
+        out[mode] = compare(obs, names, mode=mode, config=config, progress=progress)
     return out
 
 
