@@ -159,6 +159,7 @@ def solve_causal(
     bias_on = pb.estimates_bias
     noise = pb.config.odometry
     steps = se2.between(odom[:-1], odom[1:])  # step k: frame k to k + 1
+    odometer = obs.odometer_m  # a property computed from the whole odometry: once, not per keyframe
     bias = np.zeros(2)  # the newest estimate of the odometry bias (scale, heading rate), where it is estimated
     upd_bias: list[np.ndarray] = []
     upd_bias_cov: list[np.ndarray] = []
@@ -197,7 +198,7 @@ def solve_causal(
             a = int(kf[m - 1])
             pred = prev.compose(gtsam.Pose2(*corrected_relative(steps[a:c], bias)[-1]))
             factors.append((None, bias_factor(a, c, steps[a:c], covariance_model(rel_cov[m - 1]))))
-            factors.append((None, bias_walk_factor(a, c, obs.odometer_m[c] - obs.odometer_m[a], noise.bias_walk)))
+            factors.append((None, bias_walk_factor(a, c, odometer[c] - odometer[a], noise.bias_walk)))
         else:
             pred = prev.compose(rel_pose[m - 1])
             between = gtsam.BetweenFactorPose2(
@@ -299,8 +300,10 @@ def _corrected_since_runs(
     order; its correlation with the run's pose is left out)."""
     rel = np.zeros((len(frames), 3))
     cov = np.zeros((len(frames), 3, 3))
-    for r in np.unique(last):
-        at = np.flatnonzero(last == r)  # frames a..e of run r, ascending
+    runs, first = np.unique(last, return_index=True)  # ``last`` ascends: each run's frames are one block
+    ends = np.append(first[1:], len(last))
+    for r, i0, i1 in zip(runs, first, ends, strict=True):
+        at = np.arange(i0, i1)  # frames a..e of run r, ascending
         a, e = int(run_frames[r]), int(frames[at[-1]])
         if e == a:
             continue
