@@ -12,7 +12,9 @@ from gtsam.symbol_shorthand import B, X
 
 from vprfuse.errors import ConfigError, SolverError
 from vprfuse.fusion.core import se2
+from vprfuse.fusion.core.batch import objective, odometry_base, solve_batch
 from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig, OdometryNoise
+from vprfuse.fusion.core.graph import _smooth_starts
 from vprfuse.fusion.core.localize import localize
 from vprfuse.fusion.core.odometry_bias import (
     bias_factor,
@@ -20,6 +22,8 @@ from vprfuse.fusion.core.odometry_bias import (
     corrected_relative,
     corrected_relative_jacobian,
 )
+from vprfuse.fusion.core.policies import get_policy
+from vprfuse.fusion.core.problem import build_problem
 from vprfuse.fusion.evaluation.metrics import evaluate
 from vprfuse.fusion.evaluation.simulation import SimulatedOdometry, simulate_log, simulate_route_log
 
@@ -125,6 +129,33 @@ def test_a_causal_estimate_that_knows_the_bias_follows_its_fixes_with_an_honest_
     assert smoothed <= biased["along_track_mean_m"]
     assert smoothed < evaluate(localize(biased_log, "oracle", "smooth"), biased_log)["along_track_mean_m"]
     assert "odometry_bias" not in localize(biased_log, "oracle", "causal").info
+
+
+def test_the_mixture_still_weighs_each_fix_at_arrival_with_the_bias_on(biased_log) -> None:
+    """Review: the bias branch of the causal solver skipped ``soft``'s E-step (every weight 1, 6.4 m against 0.5 m)."""
+    plain = localize(biased_log, "soft", "causal")
+    biased = localize(biased_log, "soft", "causal", WITH_BIAS)
+    assert biased.info["mean_inlier_weight"] < 0.95
+    assert biased.info["mean_inlier_weight"] == pytest.approx(plain.info["mean_inlier_weight"], abs=0.05)
+    assert evaluate(biased, biased_log)["along_track_mean_m"] <= evaluate(plain, biased_log)["along_track_mean_m"]
+
+
+def test_every_smoothing_start_is_solved_under_the_one_odometry_model(biased_log) -> None:
+    """Review: with ``init="auto"`` the dead-reckoning start was solved on the uncorrected odometry and its cost
+    compared with the causal start's on the corrected one."""
+    config = LocalizerConfig(graph=GraphConfig(odometry_bias=True, init="auto"))
+    pb = build_problem(biased_log, get_policy("oracle"), config)
+    starts, bias = _smooth_starts(pb, [])
+    assert set(starts) == {"causal", "dead_reckoning"} and bias.shape == (len(pb.fix_frames), 2)
+    assert np.any(bias[0] != 0.0)  # revised while in the window, not left at its prior
+    est = localize(biased_log, "oracle", "smooth", config)
+    assert est.info["odometry_bias_from"] == "causal pass"
+    cost = objective(pb, odometry_base(pb, bias))
+    for name, poses in starts.items():
+        _, _, result, info = solve_batch(pb, poses, [], init_bias=bias)
+        assert (
+            est.info["final_costs"][name] == pytest.approx(cost.evaluate(result)) == pytest.approx(info["final_cost"])
+        )
 
 
 def test_topo_graph_estimates_the_bias_by_default_and_the_config_overrides_it() -> None:

@@ -163,7 +163,8 @@ def solve_causal(
     bias = np.zeros(2)  # the newest estimate of the odometry bias (scale, heading rate), where it is estimated
     upd_bias: list[np.ndarray] = []
     upd_bias_cov: list[np.ndarray] = []
-    keyframe_bias = np.zeros((len(kf), 2))  # each keyframe's bias as the update that added it estimated it
+    keyframe_bias = np.zeros((len(kf), 2))  # each keyframe's bias as last estimated while it was in the window
+    keyframe_at = {int(c): m for m, c in enumerate(kf)}
     pending: list[int] = []
 
     events: list[dict[str, Any]] = []
@@ -194,17 +195,16 @@ def solve_causal(
             if bias_on:
                 prior = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(noise.bias_sigma, dtype=np.float64))
                 factors.append((None, gtsam.PriorFactorPoint2(B(c), np.zeros(2), prior)))
-        elif bias_on:
-            a = int(kf[m - 1])
-            pred = prev.compose(gtsam.Pose2(*corrected_relative(steps[a:c], bias)[-1]))
-            factors.append((None, bias_factor(a, c, steps[a:c], covariance_model(rel_cov[m - 1]))))
-            factors.append((None, bias_walk_factor(a, c, odometer[c] - odometer[a], noise.bias_walk)))
         else:
-            pred = prev.compose(rel_pose[m - 1])
-            between = gtsam.BetweenFactorPose2(
-                X(int(kf[m - 1])), X(c), rel_pose[m - 1], covariance_model(rel_cov[m - 1])
-            )
-            factors.append((None, between))
+            a = int(kf[m - 1])
+            if bias_on:
+                pred = prev.compose(gtsam.Pose2(*corrected_relative(steps[a:c], bias)[-1]))
+                factors.append((None, bias_factor(a, c, steps[a:c], covariance_model(rel_cov[m - 1]))))
+                factors.append((None, bias_walk_factor(a, c, odometer[c] - odometer[a], noise.bias_walk)))
+            else:
+                pred = prev.compose(rel_pose[m - 1])
+                between = gtsam.BetweenFactorPose2(X(a), X(c), rel_pose[m - 1], covariance_model(rel_cov[m - 1]))
+                factors.append((None, between))
             if mixture:
                 # E-step at arrival: innovation against the odometry prediction (the newest odometry only).
                 r2 = (match[c, 0] - pred.x()) ** 2 + (match[c, 1] - pred.y()) ** 2
@@ -230,9 +230,12 @@ def solve_causal(
             if bias_on:
                 window = smoother.smoother.calculateEstimate()
                 for k in pending:  # one already past the lag keeps the value it was added with
-                    key = B(int(kf[k]))
-                    keyframe_bias[k] = window.atPoint2(key) if window.exists(key) else bias
+                    keyframe_bias[k] = bias
                 pending = []
+                for key in window.keys():  # every bias still in the window, as revised by this update
+                    sym = gtsam.Symbol(key)
+                    if sym.chr() == ord("b"):
+                        keyframe_bias[keyframe_at[int(sym.index())]] = window.atPoint2(key)
                 bias = keyframe_bias[m].copy()
                 upd_bias.append(bias)
                 if want_sigma:

@@ -138,11 +138,11 @@ class GraphConfig:
             )
         if self.ordering not in ("METIS", "COLAMD"):
             raise ConfigError(f"config: graph field 'ordering' must be METIS or COLAMD, got {self.ordering!r}")
-        if not isinstance(self.diagonal_damping, bool):
+        if not isinstance(self.diagonal_damping, (bool, np.bool_)):
             raise ConfigError(
                 f"config: graph field 'diagonal_damping' must be True or False, got {self.diagonal_damping!r}"
             )
-        if self.odometry_bias is not None and not isinstance(self.odometry_bias, bool):
+        if self.odometry_bias is not None and not isinstance(self.odometry_bias, (bool, np.bool_)):
             raise ConfigError(
                 f"config: graph field 'odometry_bias' must be True, False or None, got {self.odometry_bias!r}"
             )

@@ -97,12 +97,14 @@ def solve_problem(pb: GraphProblem, mode: str, t_start: float | None = None) -> 
     else:
         n_var = n - pb.f0
         t0 = time.perf_counter()
-        starts = _smooth_starts(pb, events)
+        starts, bias = _smooth_starts(pb, events)
         info["init_s"] = time.perf_counter() - t0
+        # one odometry model for every start (the causal pass's bias, where estimated), so their costs compare
         solved = {
-            k: solve_batch(pb, poses, events, warm=k != "dead_reckoning", init_bias=bias)
-            for k, (poses, bias) in starts.items()
+            k: solve_batch(pb, poses, events, warm=k != "dead_reckoning", init_bias=bias) for k, poses in starts.items()
         }
+        if pb.estimates_bias:
+            info["odometry_bias_from"] = "causal pass" if bias is not None else "none (no causal start)"
         if len(solved) > 1:
             info["final_costs"] = {k: r[3]["final_cost"] for k, r in solved.items()}
         init = min(solved, key=lambda k: _finite(solved[k][3]["final_cost"]))
@@ -138,22 +140,24 @@ def _finite(x: float) -> float:
     return x if np.isfinite(x) else np.inf
 
 
-def _smooth_starts(pb: GraphProblem, events: list[dict[str, Any]]) -> dict[str, tuple[np.ndarray, np.ndarray | None]]:
-    """The batch solver's start(s) by name (see ``GraphConfig.init``): frames f0.. (M, 3) and, from the causal pass,
-    its odometry bias per fix frame where it estimates one (else None)."""
+def _smooth_starts(pb: GraphProblem, events: list[dict[str, Any]]) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
+    """The batch solver's start(s) by name (see ``GraphConfig.init``), frames f0.. (M, 3) each; and, where ``pb``
+    estimates the odometry bias, the causal pass's estimate per fix frame (None without a causal start: ``init``
+    ``"forward"`` or ``"dead_reckoning"``, or a causal pass that failed)."""
     init = pb.config.graph.init
-    starts: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
+    starts: dict[str, np.ndarray] = {}
+    bias = None
     if init in ("auto", "causal"):
         try:
-            starts["causal"] = _causal_start(pb, events)
+            starts["causal"], bias = _causal_start(pb, events)
         except SolverError as exc:
             events.append({"stage": "causal start", "error": str(exc), "action": "started from dead reckoning"})
             log.warning("vprfuse: causal start failed (%s); started from dead reckoning", exc)
     if init == "forward":
-        starts["forward"] = (_forward_start(pb), None)
+        starts["forward"] = _forward_start(pb)
     if init in ("auto", "dead_reckoning") or not starts:
-        starts["dead_reckoning"] = (dead_reckoning(pb), None)
-    return starts
+        starts["dead_reckoning"] = dead_reckoning(pb)
+    return starts, bias
 
 
 def _causal_start(pb: GraphProblem, events: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray | None]:

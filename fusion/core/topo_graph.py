@@ -108,4 +108,6 @@ def _stitch(obs: VPRObservations, parts: list[Estimate], bounds: list[int], name
         info["segment_info"].append({k: v for k, v in est.info.items() if not isinstance(v, np.ndarray)})
     if len(parts) == 1:
         info.update(info["segment_info"][0])
+    elif "odometry_bias" in info["segment_info"][-1]:  # the newest estimate, as a single graph reports it
+        info["odometry_bias"] = info["segment_info"][-1]["odometry_bias"]
     return Estimate(obs.times_s.copy(), xyyaw, localized, sigma, None, name, mode, info)
