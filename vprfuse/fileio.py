@@ -37,6 +37,7 @@ from pathlib import Path
 from vprfuse.errors import ConfigError
 
 __all__ = [
+    "INTERRUPT_SIGNALS",
     "MARKER",
     "NPZ_ERRORS",
     "atomic_dir",
@@ -62,7 +63,9 @@ MARKER = ".vprfuse-output.json"
 _NAME_BYTES = 180
 _HOST = hashlib.sha1(socket.gethostname().encode()).hexdigest()[:6]
 _TEMP_RE = re.compile(r"^\..*\.vprfuse-(?P<pid>[0-9]+)-(?P<host>[0-9a-f]{6})-[a-z0-9_]+\.tmp$", re.DOTALL)
-_INTERRUPTS = tuple(getattr(signal, s) for s in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, s))
+#: The signals vprfuse treats as an interrupt (Ctrl-C, ``kill``/``timeout``/systemd, a closed terminal), where the
+#: platform has them.
+INTERRUPT_SIGNALS = tuple(getattr(signal, s) for s in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, s))
 
 _live: set[Path] = set()  # temporaries of this process not yet removed
 _committed: list[Path] = []  # outputs this process put in place
@@ -454,7 +457,7 @@ def _signals_held() -> Iterator[None]:
         return
     pending: list[int] = []
     previous = {}
-    for s in _INTERRUPTS:
+    for s in INTERRUPT_SIGNALS:
         previous[s] = signal.signal(s, lambda signum, frame: pending.append(signum))
     try:
         yield

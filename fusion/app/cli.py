@@ -34,6 +34,7 @@ from typing import Any
 
 from vprfuse import __version__
 from vprfuse.errors import ConfigError, VprfuseError
+from vprfuse.fileio import INTERRUPT_SIGNALS
 
 #: Accepted localization tolerances, metres: from ground-truth accuracy (1 cm) to coarse outdoor VPR (100 m);
 #: far larger ones make the VPR fixes uninformative and the factor graph indeterminate.
@@ -43,7 +44,6 @@ EXIT_UNSCORED = 3
 #: ``vprfuse smooth`` warns when more than this share of a least-squares policy's fixes reject their model.
 FIX_MODEL_WARNING_SHARE = 0.1
 #: Signals handled like Ctrl-C: temporaries removed, exit code 128 + n.
-_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -980,7 +980,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         mark = commit_mark()
         handlers = {}
         if threading.current_thread() is threading.main_thread():
-            for s in _SIGNALS:
+            for s in INTERRUPT_SIGNALS:
                 handlers[s] = signal.signal(s, _on_signal)
         try:
             return _run(args)

@@ -53,7 +53,7 @@ from tqdm import tqdm
 
 from vprfuse import __version__
 from vprfuse.errors import ConfigError, VprfuseError
-from vprfuse.fileio import atomic_dir, atomic_file, is_output_dir, not_output_reason, write_marker
+from vprfuse.fileio import INTERRUPT_SIGNALS, atomic_dir, atomic_file, is_output_dir, not_output_reason, write_marker
 from vprfuse.fusion.app.inputs import content_digest, load_monitors, read_bag
 from vprfuse.fusion.app.manifest import InputSpec, PairSpec, SweepManifest, load_manifest
 from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, markdown_table
@@ -292,19 +292,15 @@ def _client(scheduler: str | None, workers: int | None, allowed_failures: int) -
         yield client
 
 
-#: Signals that reach a whole process group (Ctrl-C, a closed terminal, ``kill -- -PGID``, a batch system's
-#: cancel): the sweep's own process handles them and shuts its embedded cluster down.
-_GROUP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
-
-
 def dask_setup(worker: Any) -> None:
-    """Worker preload of the embedded cluster: a worker process ignores the group signals.
+    """Worker preload of the embedded cluster: a worker process ignores the interrupt signals.
 
-    Its nanny, in the sweep's process, stops it when that process handles the signal; without this every worker
-    would also die on the signal itself and print a traceback of its own.
+    They reach a whole process group (Ctrl-C, a closed terminal, ``kill -- -PGID``, a batch system's cancel); its
+    nanny, in the sweep's process, stops it when that process handles the signal. Without this every worker would
+    also die on the signal itself and print a traceback of its own.
     """
     if threading.current_thread() is threading.main_thread():
-        for signum in _GROUP_SIGNALS:
+        for signum in INTERRUPT_SIGNALS:
             signal.signal(signum, signal.SIG_IGN)
 
 
