@@ -96,12 +96,12 @@ def _list_of(item: Callable[[str], Any]) -> Callable[[str], tuple]:
 
 
 def _descriptor_name(text: str) -> str:
-    """An argparse ``type`` accepting a registered image descriptor name."""
-    from vprfuse.datasets.descriptors import available_descriptors
+    """An argparse ``type`` accepting a registered image descriptor name (the ``--config`` file's check)."""
+    from vprfuse.fusion.app.configfile import descriptor_name
 
-    names = available_descriptors()
-    if text not in names:
-        raise argparse.ArgumentTypeError(f"expected one of the descriptors {', '.join(names)}, got {text!r}")
+    expected = descriptor_name(text)
+    if expected:
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
     return text
 
 

@@ -15,7 +15,7 @@ from typing import Any
 
 from vprfuse.errors import ConfigError
 
-__all__ = ["SCHEMA", "load_config"]
+__all__ = ["SCHEMA", "descriptor_name", "load_config"]
 
 # A check returns None when the value is acceptable, else what was expected.
 Check = Callable[[Any], str | None]
@@ -25,7 +25,9 @@ def _string(v: Any) -> str | None:
     return None if isinstance(v, str) and v else "a non-empty string"
 
 
-def _descriptor_name(v: Any) -> str | None:
+def descriptor_name(v: Any) -> str | None:
+    """None for a registered image descriptor's name, else what was expected (the ``--descriptor`` flag's check
+    too)."""
     from vprfuse.datasets.descriptors import available_descriptors
 
     names = available_descriptors()
@@ -51,7 +53,7 @@ def number_in(lo: float, hi: float, unit: str = "") -> Check:
 SCHEMA: dict[str, dict[str, Check]] = {
     "topics": {"image": _string, "odom": _string, "gt": _string, "descriptor": _string},
     "extract": {
-        "descriptor": _descriptor_name,
+        "descriptor": descriptor_name,
         "rate_hz": number_in(0.0, 1000.0, " Hz"),
         "max_speed": number_in(0.0, math.inf),  # m/s, read by datasets.bags (odometry plausibility)
         "max_yaw_rate": number_in(0.0, math.inf),  # rad/s
