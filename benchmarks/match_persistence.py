@@ -41,8 +41,7 @@ def persistence(obs: VPRObservations, lag: float) -> tuple[float, float, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    add_world_arguments(ap, (*DEFAULT_ROWS, "campus-long"))
-    ap.add_argument("--seed", type=int, default=0, help="world seed")
+    add_world_arguments(ap, (*DEFAULT_ROWS, "campus-long"), seed=0)
     ap.add_argument("--nordland", action="store_true", help="also the Nordland test route (needs ../shared/data)")
     args = ap.parse_args(argv)
     logging.getLogger("vprfuse").setLevel(logging.ERROR)

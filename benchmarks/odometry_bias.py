@@ -18,11 +18,16 @@ import argparse
 import logging
 import math
 
-from benchmarks.stress_matrix import add_world_arguments, world_arguments, world_observations
+from benchmarks.stress_matrix import (
+    add_world_arguments,
+    policy_rows,
+    print_table_header,
+    world_arguments,
+    world_observations,
+)
 from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig
 from vprfuse.fusion.core.observations import VPRObservations
-from vprfuse.fusion.core.policies import get_policy
-from vprfuse.fusion.evaluation.compare import run_policy
+from vprfuse.fusion.evaluation.compare import PolicyResult, run_policy
 
 POLICIES = ("topo+graph", "oracle", "gated+cauchy", "gated")
 DEFAULT_ROWS = ("campus-adverse", "corridor-normal", "corridor-adverse", "campus-long")
@@ -38,27 +43,22 @@ WITHOUT = LocalizerConfig(graph=GraphConfig(odometry_bias=False))
 WITH_BIAS = LocalizerConfig(graph=GraphConfig(odometry_bias=True))
 
 
-def _metrics(obs: VPRObservations, policy: str, mode: str, config: LocalizerConfig | None) -> str:
-    m = run_policy(obs, policy, mode, config).metrics
-    err, cov = m["along_track_mean_m"], m.get("within_3_sigma", math.nan)
+def _both(obs: VPRObservations, policy: str, mode: str) -> tuple[PolicyResult, PolicyResult]:
+    return run_policy(obs, policy, mode, WITHOUT), run_policy(obs, policy, mode, WITH_BIAS)
+
+
+def _metrics(result: PolicyResult) -> str:
+    err, cov = result.metrics["along_track_mean_m"], result.metrics.get("within_3_sigma", math.nan)
     return "not localized" if not math.isfinite(err) else f"{err:.2f} ({cov:.2f})"
 
 
-def _rows(label: str, obs: VPRObservations, policies: tuple[str, ...]) -> None:
-    for mode in ("causal", "smooth"):
-        cells = []
-        for p in policies:
-            if mode not in get_policy(p).modes:
-                cells.append("–")
-                continue
-            cells.append(f"{_metrics(obs, p, mode, WITHOUT)} → {_metrics(obs, p, mode, WITH_BIAS)}")
-        print(f"| {label} | {mode} | " + " | ".join(cells) + " |", flush=True)
+def _cell(results: tuple[PolicyResult, PolicyResult]) -> str:
+    return " → ".join(_metrics(r) for r in results)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    add_world_arguments(ap, DEFAULT_ROWS)
-    ap.add_argument("--seed", type=int, default=2, help="world seed")
+    add_world_arguments(ap, DEFAULT_ROWS, seed=2)
     ap.add_argument("--policies", default=",".join(POLICIES))
     ap.add_argument("--nordland", action="store_true", help="also the Nordland test route (needs ../shared/data)")
     ap.add_argument("--conditions", default=",".join(CONDITIONS), help="Nordland conditions (reference/query/desc)")
@@ -67,9 +67,10 @@ def main(argv: list[str] | None = None) -> int:
     policies = tuple(p for p in args.policies.split(",") if p)
     rows, monitor = world_arguments(ap, args)
     print("Along-track mean error, m (within 3 sigma): without -> with the odometry bias estimated\n")
-    print("| log | mode | " + " | ".join(policies) + " |\n|" + "---|" * (len(policies) + 2))
+    print_table_header(policies, first="log")
     for name in rows:
-        _rows(f"{name} (seed {args.seed})", world_observations(name, args.seed, monitor), policies)
+        obs = world_observations(name, args.seed, monitor)
+        policy_rows(f"{name} (seed {args.seed})", obs, policies, _cell, run=_both)
     if args.nordland:
         from vprfuse.fusion.evaluation.routes import nordland_pair, nordland_route, train_route_monitor
 
@@ -79,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
             route_monitor = train_route_monitor([nordland_pair(0, 1, 1788, descriptor=descriptor, seasons=seasons)])
             for odometry in ("default", "better"):
                 obs = nordland_route(odometry, monitor=route_monitor, descriptor=descriptor, seasons=seasons)
-                _rows(f"Nordland {condition}, {odometry} odometry", obs, policies)
+                policy_rows(f"Nordland {condition}, {odometry} odometry", obs, policies, _cell, run=_both)
     return 0
 
 

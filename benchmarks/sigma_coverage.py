@@ -16,7 +16,13 @@ import argparse
 import logging
 import math
 
-from benchmarks.stress_matrix import add_world_arguments, policy_rows, world_arguments, world_observations
+from benchmarks.stress_matrix import (
+    add_world_arguments,
+    policy_rows,
+    print_table_header,
+    world_arguments,
+    world_observations,
+)
 from vprfuse.fusion.evaluation.compare import PolicyResult
 
 POLICIES = ("ungated", "gated", "gated+cauchy", "gnc", "oracle", "ekf-gated+chi2", "topo", "topo+graph")
@@ -33,14 +39,13 @@ def _cell(result: PolicyResult) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    add_world_arguments(ap, DEFAULT_ROWS)
-    ap.add_argument("--seed", type=int, default=2, help="world seed")
+    add_world_arguments(ap, DEFAULT_ROWS, seed=2)
     ap.add_argument("--nordland", action="store_true", help="also the Nordland test route (needs ../shared/data)")
     args = ap.parse_args(argv)
     logging.getLogger("vprfuse").setLevel(logging.ERROR)
     rows, monitor = world_arguments(ap, args)
     print("Within 3 sigma (0.99 when honest) / median sigma (m) / along-track mean error (m)\n")
-    print("| world | mode | " + " | ".join(POLICIES) + " |\n|" + "---|" * (len(POLICIES) + 2))
+    print_table_header(POLICIES)
     for name in rows:
         policy_rows(f"{name} (seed {args.seed})", world_observations(name, args.seed, monitor), POLICIES, _cell)
     if args.nordland:

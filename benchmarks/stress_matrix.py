@@ -25,6 +25,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from vprfuse.datasets.synthetic import make_pair
 from vprfuse.datasets.traverse import Traverse
@@ -34,7 +35,7 @@ from vprfuse.fusion.app.outputs import write_json, write_table_csv
 from vprfuse.fusion.core.observations import VPRObservations
 from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.core.policies import get_policy
-from vprfuse.fusion.evaluation.compare import PolicyResult, run_policy
+from vprfuse.fusion.evaluation.compare import run_policy
 from vprfuse.fusion.evaluation.stress import ODOMETRY, RATES_HZ, cell_from_dict, stress_matrix, stress_table
 from vprfuse.integrity.monitor import Monitor, load_monitor
 
@@ -85,10 +86,13 @@ def train_monitor(
     return monitor
 
 
-def add_world_arguments(ap: argparse.ArgumentParser, rows: Sequence[str]) -> None:
-    """``--monitor`` and ``--rows`` (default ``rows``) for a benchmark that runs on this matrix's worlds."""
+def add_world_arguments(ap: argparse.ArgumentParser, rows: Sequence[str], seed: int | None = None) -> None:
+    """``--monitor`` and ``--rows`` (default ``rows``) for a benchmark that runs on this matrix's worlds, and
+    ``--seed`` (the worlds' seed, default ``seed``) unless ``seed`` is None."""
     ap.add_argument("--monitor", help="monitor file (default: train the stress matrix's recipe on seed 0)")
     ap.add_argument("--rows", default=",".join(rows), help="stress matrix rows")
+    if seed is not None:
+        ap.add_argument("--seed", type=int, default=seed, help="world seed")
 
 
 def world_arguments(ap: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[list[str], Monitor]:
@@ -106,14 +110,23 @@ def world_observations(name: str, seed: int, monitor: Monitor) -> VPRObservation
     return observe(ref, qry, {"monitor": monitor}, tol, progress=False)
 
 
+def print_table_header(policies: Sequence[str], first: str = "world") -> None:
+    """The markdown header of a :func:`policy_rows` table: ``first``, mode, one column per policy."""
+    print(f"| {first} | mode | " + " | ".join(policies) + " |\n|" + "---|" * (len(policies) + 2))
+
+
 def policy_rows(
-    label: str, obs: VPRObservations, policies: Sequence[str], cell: Callable[[PolicyResult], str]
+    label: str,
+    obs: VPRObservations,
+    policies: Sequence[str],
+    cell: Callable[[Any], str],
+    run: Callable[[VPRObservations, str, str], Any] = run_policy,
 ) -> list[str]:
-    """One markdown row per mode, causal then smooth: ``cell`` of each policy's result there ("–" where the policy
-    has no such mode); each row is printed as it is done."""
+    """One markdown row per mode, causal then smooth: ``cell`` of ``run(obs, policy, mode)`` (default the policy's
+    result) for each policy ("–" where the policy has no such mode); each row is printed as it is done."""
     lines = []
     for mode in ("causal", "smooth"):
-        cells = [cell(run_policy(obs, p, mode)) if mode in get_policy(p).modes else "–" for p in policies]
+        cells = [cell(run(obs, p, mode)) if mode in get_policy(p).modes else "–" for p in policies]
         lines.append(f"| {label} | {mode} | " + " | ".join(cells) + " |")
         print(lines[-1], flush=True)
     return lines
