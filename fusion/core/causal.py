@@ -45,6 +45,7 @@ from vprfuse.fusion.core.noise import relative_covariance
 from vprfuse.fusion.core.odometry_bias import (
     bias_factor,
     bias_walk_factor,
+    corrected_odometry,
     corrected_relative,
     corrected_relative_jacobian,
 )
@@ -158,8 +159,10 @@ def solve_causal(
 
     bias_on = pb.estimates_bias
     noise = pb.config.odometry
-    steps = se2.between(odom[:-1], odom[1:])  # step k: frame k to k + 1
-    odometer = obs.odometer_m  # a property computed from the whole odometry: once, not per keyframe
+    # where the bias is estimated: the steps (step k: frame k to k + 1) and the odometer, a property computed from
+    # the whole odometry, each once
+    steps = se2.between(odom[:-1], odom[1:]) if bias_on else None
+    odometer = obs.odometer_m if bias_on else None
     bias = np.zeros(2)  # the newest estimate of the odometry bias (scale, heading rate), where it is estimated
     upd_bias: list[np.ndarray] = []
     upd_bias_cov: list[np.ndarray] = []
@@ -256,9 +259,9 @@ def solve_causal(
     run_frames = kf[np.asarray(upd_m)]
     last = np.searchsorted(run_frames, frames, side="right") - 1
     a = run_frames[last]
-    t_ak = se2.between(odom[a], odom[frames])
-    if bias_on:
-        t_ak, bias_cov = _corrected_since_runs(steps, run_frames, frames, last, upd_bias, upd_bias_cov, want_sigma)
+    # where the bias is estimated, each run's frames follow the odometry corrected by that run's estimate
+    run_odom = corrected_odometry(odom, run_frames, np.asarray(upd_bias), pb.f0) if bias_on else odom
+    t_ak = se2.between(run_odom[a], run_odom[frames])
     xyyaw[pb.f0 :] = se2.compose(np.asarray(upd_est)[last], t_ak)
     if want_sigma:
         cov_run = np.asarray(upd_cov)[last]
@@ -266,7 +269,7 @@ def solve_causal(
             odom, pb.cum, a, frames
         )
         if bias_on:
-            cov = cov + bias_cov
+            cov[:, :2, :2] += _bias_covariance(steps, run_frames, last, t_ak, upd_bias, upd_bias_cov)
         sigma[pb.f0 :] = position_sigma(cov)
     # Per-frame latency, s: a keyframe's update; other frames' share of the vectorised composition.
     frame_latency = np.full(n - pb.f0, (time.perf_counter() - t0) / max(n - pb.f0, 1))
@@ -289,32 +292,27 @@ def solve_causal(
     return xyyaw, sigma, info
 
 
-def _corrected_since_runs(
+def _bias_covariance(
     steps: np.ndarray,
     run_frames: np.ndarray,
-    frames: np.ndarray,
     last: np.ndarray,
+    t_ak: np.ndarray,
     bias: list[np.ndarray],
     bias_cov: list[np.ndarray],
-    want_sigma: bool,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Each frame's pose relative to the newest optimiser run at or before it, the odometry corrected by that run's
-    bias estimate, (F, 3); and the covariance (F, 3, 3) the bias's uncertainty adds, in the frame's own frame (first
-    order; its correlation with the run's pose is left out)."""
-    rel = np.zeros((len(frames), 3))
-    cov = np.zeros((len(frames), 3, 3))
+) -> np.ndarray:
+    """The position covariance (F, 2, 2) that the uncertainty of the bias of the newest run at or before each frame
+    adds to the frame's pose, in the frame's own frame (first order; its correlation with the run's pose is left
+    out); ``t_ak`` (F, 3): each frame's pose relative to that run."""
+    cov = np.zeros((len(last), 2, 2))
     runs, first = np.unique(last, return_index=True)  # ``last`` ascends: each run's frames are one block
     ends = np.append(first[1:], len(last))
     for r, i0, i1 in zip(runs, first, ends, strict=True):
-        at = np.arange(i0, i1)  # frames a..e of run r, ascending
-        a, e = int(run_frames[r]), int(frames[at[-1]])
-        if e == a:
+        a = int(run_frames[r])  # the block is frames a .. a + (i1 - i0) - 1
+        if i1 - i0 < 2:
             continue
-        rel[at[1:]] = corrected_relative(steps[a:e], bias[r])
-        if want_sigma:
-            j = corrected_relative_jacobian(steps[a:e], bias[r])  # in the run's frame
-            c, sn = np.cos(rel[at[1:], 2]), np.sin(rel[at[1:], 2])
-            rot_t = np.stack([np.stack([c, sn], -1), np.stack([-sn, c], -1)], -2)  # R(theta)^T, into the frame's
-            jk = rot_t @ j
-            cov[at[1:], :2, :2] = jk @ bias_cov[r] @ np.swapaxes(jk, 1, 2)
-    return rel, cov
+        j = corrected_relative_jacobian(steps[a : a + i1 - i0 - 1], bias[r])  # in the run's frame
+        c, sn = np.cos(t_ak[i0 + 1 : i1, 2]), np.sin(t_ak[i0 + 1 : i1, 2])
+        rot_t = np.stack([np.stack([c, sn], -1), np.stack([-sn, c], -1)], -2)  # R(theta)^T, into the frame's
+        jk = rot_t @ j
+        cov[i0 + 1 : i1] = jk @ bias_cov[r] @ np.swapaxes(jk, 1, 2)
+    return cov
