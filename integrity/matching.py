@@ -62,8 +62,13 @@ _TASK_ELEMENTS = 1 << 18
 # current query's own row mean and variance (an affine map of the row, which changes no ranking) and become the
 # reference's own as queries accumulate.
 _STANDARDISE_PRIOR = 10.0
-# Queries per matrix product in :func:`match`: single-threaded BLAS reaches its full speed from about 1000 rows.
+# Queries per task of :func:`match`: single-threaded BLAS reaches its full speed from about 1000 rows.
 _GEMM_ROWS = 1024
+# Queries per BLAS call. A product's rounding depends on where its row falls in the BLAS kernel's tiles, which
+# depends on the call's shape (OpenBLAS's SGEMM gives other bits for a row in a short trailing tile). Every call
+# multiplies the same number of rows, aligned at multiples of it, so a query's products are the same bits however
+# the queries are split into tasks or chunks. Calls of 256 rows run near the speed of one call of 1024.
+_GEMM_BLOCK = 256
 # Rows x references per block of the ground-truth nearest-reference search.
 _GT_BLOCK_ELEMENTS = 1 << 22
 
@@ -202,7 +207,8 @@ def iter_distance_chunks(
         Reference descriptors, ``Nr >= 1``.
     max_elements : int
         Bound on the elements of each yielded chunk: chunks hold ``max(1, max_elements // Nr)`` queries. The
-        matrix product behind a chunk uses one scratch buffer of the same shape in the descriptor dtype.
+        matrix product behind a chunk uses one scratch buffer of the same shape in the descriptor dtype, and one
+        of 256 queries where the chunk does not start and end on a multiple of 256.
 
     Yields
     ------
@@ -315,7 +321,8 @@ def match(
         (:func:`~vprfuse.integrity.features.svm_factors`), ``"distance"`` (the best-match distance, shape (N, 1)).
     max_elements : int
         Bound on the query x reference elements held at once: the tasks in flight together multiply at most
-        ``max(1, max_elements // Nr)`` queries (products in the descriptor dtype), and float64 distances exist
+        ``max(256, max_elements // Nr)`` queries (products in the descriptor dtype; BLAS is called 256 queries
+        at a time, so that a query's products do not depend on how the queries are split), and float64 distances exist
         for one block of about 2**18 elements per worker. The R statistics of the distinct matched references
         (48 float64 each, at most ``min(Nq, Nr)``) are kept for the whole call.
     progress : bool
@@ -405,8 +412,9 @@ class _MatchJob:
     def _split_work(self, n_q: int, n_ref: int, rows: int, workers: int | None) -> None:
         """Workers, queries per task (tasks in flight together hold at most ``rows`` queries' products), blocks."""
         n_workers = max(1, int(workers) if workers is not None else _available_cpus())
-        self.task_rows = max(1, min(_GEMM_ROWS, rows // n_workers))
-        self.n_workers = max(1, min(n_workers, rows // self.task_rows))
+        task_rows = max(1, min(_GEMM_ROWS, rows // n_workers))
+        self.n_workers = max(1, min(n_workers, rows // task_rows))
+        self.task_rows = _GEMM_BLOCK * max(1, task_rows // _GEMM_BLOCK)  # whole BLAS blocks
         self.block_rows = max(1, _TASK_ELEMENTS // n_ref)
         self.desc_rows = max(1, _TASK_ELEMENTS // self.ref.shape[1])
         self.tasks = _task_slices(n_q, self.task_rows, self.n_workers)
@@ -449,12 +457,9 @@ class _MatchJob:
         """One matrix product for some queries, then the rest a cache-sized block of queries at a time.
 
         Returns the number of queries and, where the candidates are standardised, their distances (float32)."""
-        if task.stop - task.start == 1:
-            # BLAS takes another (GEMV) path for a single row, with other rounding: pad to two rows so every query's
-            # products are the same bits whatever the task sizes.
-            gram = np.matmul(self.qry[[task.start, task.start]], self.ref_t)[:1]
-        else:
-            gram = np.matmul(self.qry[task], self.ref_t)
+        gram = _products(
+            self.qry, self.ref_t, task, np.empty((task.stop - task.start, self.ref.shape[0]), self.qry.dtype)
+        )
         keep = np.empty(gram.shape, dtype=np.float32) if self.standardise else None
         with self.feature_lock:
             for sub in range(0, gram.shape[0], self.block_rows):
@@ -579,7 +584,8 @@ def _chunk_rows(n_ref: int, max_elements: int) -> int:
 
 
 def _task_slices(n_q: int, max_rows: int, n_workers: int) -> list[slice]:
-    """Query rows of the tasks of :func:`match`: at most ``max_rows`` each, shrinking towards both ends.
+    """Query rows of the tasks of :func:`match`: at most ``max_rows`` each, shrinking towards both ends, whole
+    :data:`_GEMM_BLOCK` blocks where ``max_rows`` is a multiple of it (the last task ends at ``n_q``).
 
     Guided scheduling: each task takes a ``2 n_workers``-th of the queries left (at least ``max_rows // 16``), so
     the last tasks are short and no worker sits idle long at the end. The first is half as long: its worker has
@@ -594,6 +600,7 @@ def _task_slices(n_q: int, max_rows: int, n_workers: int) -> list[slice]:
     while start < n_q:
         size = min(max_rows, max(smallest, -(-(n_q - start) // (2 * n_workers))))
         size = max(1, size // 2) if not slices else size
+        size = min(max_rows, -(-size // _GEMM_BLOCK) * _GEMM_BLOCK)
         slices.append(slice(start, min(start + size, n_q)))
         start += size
     return slices
@@ -615,9 +622,28 @@ def _gram_chunks(qry: np.ndarray, ref: np.ndarray, rows: int) -> Iterator[tuple[
     ref_t = ref.T
     for start in range(0, qry.shape[0], rows):
         stop = min(start + rows, qry.shape[0])
-        gram = buffer[: stop - start]
-        np.matmul(qry[start:stop], ref_t, out=gram)
-        yield slice(start, stop), gram
+        yield slice(start, stop), _products(qry, ref_t, slice(start, stop), buffer[: stop - start])
+
+
+def _products(qry: np.ndarray, ref_t: np.ndarray, rows: slice, out: np.ndarray) -> np.ndarray:
+    """``out = qry[rows] @ ref_t`` by BLAS calls of exactly :data:`_GEMM_BLOCK` rows each, aligned at its
+    multiples (rows past the end or outside ``rows`` are computed in a scratch block and dropped)."""
+    n_q, b = qry.shape[0], _GEMM_BLOCK
+    scratch = None
+    for lo in range(rows.start - rows.start % b, rows.stop, b):
+        hi = lo + b
+        if lo >= rows.start and hi <= rows.stop:
+            np.matmul(qry[lo:hi], ref_t, out=out[lo - rows.start : hi - rows.start])
+            continue
+        if scratch is None:
+            scratch = np.empty((b, ref_t.shape[1]), dtype=out.dtype)
+        block = qry[lo:hi]
+        if block.shape[0] < b:  # the last queries: pad with zero rows, which change no other row's bits
+            block = np.concatenate([block, np.zeros((b - block.shape[0], qry.shape[1]), dtype=qry.dtype)])
+        np.matmul(block, ref_t, out=scratch)
+        keep = slice(max(lo, rows.start), min(hi, rows.stop, n_q))
+        out[keep.start - rows.start : keep.stop - rows.start] = scratch[keep.start - lo : keep.stop - lo]
+    return out
 
 
 def _finish_distances(gram: np.ndarray, qry_sq: np.ndarray, ref_sq: np.ndarray, out: np.ndarray) -> np.ndarray:

@@ -66,20 +66,21 @@ def test_float32_gemm_error_is_bounded_against_float64() -> None:
 
 
 def test_chunks_equal_unchunked_and_respect_max_elements() -> None:
-    """BLAS picks kernels by matrix shape, so chunks agree with the whole to rounding, not bit for bit."""
+    """BLAS is called on blocks of one shape, so chunks agree with the whole bit for bit (float32 and float64)."""
     rng = np.random.default_rng(2)
-    q, r = _unit_rows(rng, 23, 16, np.float64), _unit_rows(rng, 7, 16, np.float64)
+    q, r = _unit_rows(rng, 600, 16, np.float64), _unit_rows(rng, 7, 16, np.float64)
     full = distance_matrix(q, r)
-    for max_elements in (7, 20, 50, 7 * 23, 10**6):
+    for max_elements in (7, 20, 50, 7 * 23, 7 * 260, 10**6):
         chunks = list(iter_distance_chunks(q, r, max_elements=max_elements))
         for sl, chunk in chunks:
             assert chunk.shape == (sl.stop - sl.start, 7)
             assert chunk.size <= max_elements
-        assert [sl.start for sl, _ in chunks] == list(range(0, 23, max(1, max_elements // 7)))
-        np.testing.assert_allclose(np.concatenate([c for _, c in chunks]), full, rtol=0, atol=1e-12)
+        assert [sl.start for sl, _ in chunks] == list(range(0, 600, max(1, max_elements // 7)))
+        np.testing.assert_array_equal(np.concatenate([c for _, c in chunks]), full)
     q32, r32 = q.astype(np.float32), r.astype(np.float32)
-    chunks32 = np.concatenate([c for _, c in iter_distance_chunks(q32, r32, max_elements=7)])
-    np.testing.assert_allclose(chunks32, distance_matrix(q32, r32), rtol=0, atol=1e-6)
+    for max_elements in (7, 7 * 37, 7 * 260):
+        chunks32 = np.concatenate([c for _, c in iter_distance_chunks(q32, r32, max_elements=max_elements)])
+        np.testing.assert_array_equal(chunks32, distance_matrix(q32, r32))
     # Each yielded chunk is its own array, safe to keep.
     kept = list(iter_distance_chunks(q, r, max_elements=14))
     assert len({id(c) for _, c in kept}) == len(kept)
@@ -145,6 +146,8 @@ def test_task_slices_cover_the_queries_in_order_within_the_bound() -> None:
         if n_q > 2 * max_rows:  # a short first task, then shrinking from the full size
             assert sizes[0] <= sizes[1] and sizes[-1] < max_rows
     assert [t.stop - t.start for t in _task_slices(8000, 1024, 2)][:3] == [512, 1024, 1024]
+    for n_q in (8000, 3000, 300):  # whole BLAS blocks, so a query's products do not depend on the split
+        assert all(t.start % 256 == 0 for t in _task_slices(n_q, 1024, 2))
     assert [t.stop - t.start for t in _task_slices(10, 4, 1)] == [4, 4, 2]
 
 
