@@ -21,11 +21,14 @@ from pathlib import Path
 import pytest
 
 from vprfuse.datasets.synthetic import make_pair, write_world
+from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import ConfigError
 from vprfuse.fusion.app.cli import main
+from vprfuse.fusion.app.inputs import load_monitors
 from vprfuse.fusion.app.manifest import load_manifest
-from vprfuse.fusion.app.sweep import SWEEP_COLUMNS, run_pair, sweep
-from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS
+from vprfuse.fusion.app.sweep import SWEEP_COLUMNS, prepare_input, run_pair, sweep
+from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig
+from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, compare_pair
 from vprfuse.integrity.training import train_monitor
 
 distributed = pytest.importorskip("distributed")
@@ -306,6 +309,7 @@ def test_bad_manifests_fail_before_any_work(world, tmp_path):
         "unknown key": ("polices = []\n" + good + topics + pair, "polices: unknown key"),
         "duplicate name": (good + topics + pair + pair, "names must be unique"),
         "no pairs": (good + topics, "[[pairs]]"),
+        "odometry bias": ('odometry_bias = "yes"\n' + good + topics + pair, "odometry_bias: expected true or false"),
     }
     for what, (text, needle) in cases.items():
         path = world / f"bad-{what.replace(' ', '_')}.toml"
@@ -370,6 +374,39 @@ def test_manifest_extraction_settings_follow_the_config_file_schema(world):
     path.write_text(base.format(extra="rate_hz = 2000.0"))
     with pytest.raises(ConfigError, match=r"rate_hz.*at most 1000 Hz"):
         load_manifest(path)
+
+
+def test_manifest_run_settings_reach_every_pair_and_its_key(world, tmp_path):
+    """odometry_bias / standardise_candidates: as compare's flags, recorded, and part of the resume key."""
+    policies, modes = ["gated+cauchy", "topo"], ["causal"]
+    path = _manifest(world, "settings", [("adverse", "office_reference.bag", "adverse.npz")], policies, modes)
+    path.write_text("odometry_bias = true\nstandardise_candidates = true\n" + path.read_text())
+    m = load_manifest(path)
+    assert m.odometry_bias is True and m.standardise_candidates is True
+    (pair,) = m.pairs
+    ref, qry = (prepare_input(s, str(tmp_path / "cache")) for s in (pair.reference, pair.query))
+    plain = run_pair(pair, ref, qry, m.policies, m.modes, str(tmp_path / "plain"), False)
+    biased = run_pair(pair, ref, qry, m.policies, m.modes, str(tmp_path / "biased"), False, True, True)
+    record = json.loads((tmp_path / "biased" / "adverse" / "causal" / "run.json").read_text())
+    assert record["odometry_bias"] is True and record["standardise_candidates"] is True
+    keys = [json.loads((tmp_path / d / "adverse" / "result.json").read_text())["key"] for d in ("plain", "biased")]
+    assert keys[0] != keys[1]  # --resume never takes one for the other
+    monitors = {"monitor": load_monitors(pair.monitor, {})["monitor"]}
+    expected = compare_pair(
+        Traverse.load(ref.path),
+        Traverse.load(qry.path),
+        monitors,
+        pair.tolerance_m,
+        policies,
+        modes,
+        standardise=True,
+        config=LocalizerConfig(graph=GraphConfig(odometry_bias=True)),
+    )["causal"].table()
+    for row in biased["rows"]:
+        assert _same(row["along_track_mean_m"], expected[row["policy"]]["along_track_mean_m"]), row
+    # gated+cauchy does not estimate the bias by default: the setting changed its answer
+    before, after = ({r["policy"]: r for r in run["rows"]}["gated+cauchy"] for run in (plain, biased))
+    assert before["along_track_mean_m"] != after["along_track_mean_m"]
 
 
 def test_out_folder_of_someone_else_or_an_earlier_sweep(world, tmp_path):

@@ -11,6 +11,8 @@ A TOML file; paths are relative to the file::
     max_speed = 5.0                         # m/s and rad/s: odometry steps beyond these are refused
     max_yaw_rate = 6.283
     allow_partial = false                   # keep what a damaged bag still holds (default: the pair fails)
+    odometry_bias = true                    # as compare's --odometry-bias; false: none (default: each policy's own)
+    standardise_candidates = false          # standardised candidates for the topometric policies (default false)
     tolerance = 0.5                         # metres; default for every pair
     [topics]                                # topic names for bags; a pair may override some
     image = "/camera/image_raw"
@@ -44,7 +46,9 @@ from vprfuse.fusion.app.inputs import BASELINE_KINDS
 __all__ = ["InputSpec", "PairSpec", "SweepManifest", "load_manifest"]
 
 _EXTRACT_KEYS = set(SCHEMA["extract"])
-_TOP_KEYS = {"policies", "modes", "monitor", "baselines", "tolerance", "topics", "pairs"} | _EXTRACT_KEYS
+#: The localizers' settings, as ``vprfuse compare``'s ``--odometry-bias`` and ``--standardise-candidates``.
+_RUN_KEYS = ("odometry_bias", "standardise_candidates")
+_TOP_KEYS = {"policies", "modes", "monitor", "baselines", "tolerance", "topics", "pairs", *_RUN_KEYS} | _EXTRACT_KEYS
 _PAIR_KEYS = {"name", "reference", "query", "monitor", "baselines", "tolerance", "topics"} | _EXTRACT_KEYS
 _TOPIC_KEYS = tuple(SCHEMA["topics"])
 _BASELINES = tuple(BASELINE_KINDS)
@@ -82,12 +86,18 @@ class PairSpec:
 
 @dataclass(frozen=True)
 class SweepManifest:
-    """A validated manifest: every pair is localized with every policy in every mode."""
+    """A validated manifest: every pair is localized with every policy in every mode.
+
+    ``odometry_bias``: ``GraphConfig.odometry_bias`` (None: each policy's own); ``standardise_candidates``: the
+    topometric policies' standardised candidates.
+    """
 
     path: Path
     policies: tuple[str, ...]
     modes: tuple[str, ...]
     pairs: tuple[PairSpec, ...]
+    odometry_bias: bool | None = None
+    standardise_candidates: bool = False
 
 
 class _Problems:
@@ -151,6 +161,10 @@ def load_manifest(path: str | os.PathLike[str]) -> SweepManifest:
             gates.add(pol.gate)
         except VprfuseError as exc:
             bad.add("policies", str(exc))
+
+    for k in _RUN_KEYS:
+        if not isinstance(doc.get(k, False), bool):
+            bad.add(k, f"expected true or false, got {doc[k]!r}")
 
     topics = _table(doc.get("topics", {}), "topics", bad)
     pairs_doc = doc.get("pairs")
@@ -217,7 +231,14 @@ def load_manifest(path: str | os.PathLike[str]) -> SweepManifest:
         if len(specs) == 2 and monitor_path and not bad.items:
             pairs.append(PairSpec(str(name), specs["reference"], specs["query"], float(tol), monitor_path, baselines))
     bad.raise_any()
-    return SweepManifest(p, tuple(policies), tuple(modes), tuple(pairs))
+    return SweepManifest(
+        p,
+        tuple(policies),
+        tuple(modes),
+        tuple(pairs),
+        odometry_bias=doc.get("odometry_bias"),
+        standardise_candidates=doc.get("standardise_candidates", False),
+    )
 
 
 def _runs(policy: str, modes: list[str]) -> bool:

@@ -119,19 +119,31 @@ def prepare_input(spec: InputSpec, cache_dir: str) -> Prepared:
     return Prepared(str(out), key, spec.path, time.perf_counter() - t0, cached)
 
 
-def _pair_key(pair: PairSpec, ref: Prepared, qry: Prepared, policies: Sequence[str], modes: Sequence[str]) -> str:
+def _pair_key(
+    pair: PairSpec,
+    ref: Prepared,
+    qry: Prepared,
+    policies: Sequence[str],
+    modes: Sequence[str],
+    odometry_bias: bool | None,
+    standardise: bool,
+) -> str:
     monitors = {"monitor": pair.monitor, **pair.baselines}
-    return _digest(
-        {
-            "version": __version__,
-            "reference": ref.key,
-            "query": qry.key,
-            "monitors": {k: content_digest(v) for k, v in monitors.items()},
-            "tolerance_m": pair.tolerance_m,
-            "policies": list(policies),
-            "modes": list(modes),
-        }
-    )
+    settings = {
+        "version": __version__,
+        "reference": ref.key,
+        "query": qry.key,
+        "monitors": {k: content_digest(v) for k, v in monitors.items()},
+        "tolerance_m": pair.tolerance_m,
+        "policies": list(policies),
+        "modes": list(modes),
+    }
+    # only where set, so that an earlier sweep without them is still resumed
+    if odometry_bias is not None:
+        settings["odometry_bias"] = odometry_bias
+    if standardise:
+        settings["standardise_candidates"] = True
+    return _digest(settings)
 
 
 def _load(prep: Prepared):
@@ -157,8 +169,12 @@ def run_pair(
     modes: Sequence[str],
     pairs_dir: str,
     resume: bool,
+    odometry_bias: bool | None = None,
+    standardise: bool = False,
 ) -> dict[str, Any]:
     """Task: one pair's comparison in every mode, written to ``pairs_dir/<name>/``; returns its rows.
+
+    ``odometry_bias`` and ``standardise``: the manifest's ``odometry_bias`` and ``standardise_candidates``.
 
     Returns
     -------
@@ -168,11 +184,12 @@ def run_pair(
         ``compute_s`` (reading, matching, localizing) and ``write_s`` (outputs and figures).
     """
     from vprfuse.fusion.app.outputs import write_comparison, write_json
+    from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig
     from vprfuse.fusion.evaluation.compare import compare_pair
 
     t0 = time.perf_counter()
     folder = Path(pairs_dir) / pair.name
-    key = _pair_key(pair, reference, query, policies, modes)
+    key = _pair_key(pair, reference, query, policies, modes, odometry_bias, standardise)
     if resume:
         rec = _read_record(folder)
         if rec is not None and rec.get("key") == key and isinstance(rec.get("rows"), list):
@@ -183,7 +200,18 @@ def run_pair(
             return {"rows": rows, "resumed": True, "seconds": time.perf_counter() - t0}
     monitors = load_monitors(pair.monitor, pair.baselines)
     threads = _worker_threads()  # one core per task: the cluster runs pairs side by side
-    comps = compare_pair(_load(reference), _load(query), monitors, pair.tolerance_m, policies, modes, workers=threads)
+    config = LocalizerConfig(graph=GraphConfig(odometry_bias=odometry_bias))
+    comps = compare_pair(
+        _load(reference),
+        _load(query),
+        monitors,
+        pair.tolerance_m,
+        policies,
+        modes,
+        workers=threads,
+        standardise=standardise,
+        config=config,
+    )
     t_compute = time.perf_counter() - t0
     rows = []
     for mode, comp in comps.items():
@@ -191,7 +219,8 @@ def run_pair(
             rows.append(_row(pair, policy, mode) | {k: float(metrics.get(k, math.nan)) for k in _NUMERIC})
     with atomic_dir(folder, replace=True) as tmp:
         for mode, comp in comps.items():
-            write_comparison(tmp / mode, comp, extra={"policies": list(policies), "mode": mode})
+            extra = {"policies": list(policies), "mode": mode, "odometry_bias": odometry_bias}
+            write_comparison(tmp / mode, comp, extra=extra | {"standardise_candidates": standardise})
         write_json(tmp / _RECORD, {"pair": pair.name, "key": key, "version": __version__, "rows": rows})
     seconds = time.perf_counter() - t0
     return {"rows": rows, "resumed": False, "seconds": seconds, "compute_s": t_compute, "write_s": seconds - t_compute}
@@ -420,6 +449,8 @@ def sweep(
                     m.modes,
                     str(pairs_dir),
                     resume,
+                    m.odometry_bias,
+                    m.standardise_candidates,
                     key=f"vprfuse-pair-{pair.name}-{i}-{run_id}",
                     pure=False,
                 )
@@ -495,7 +526,15 @@ def _write_run_record(out: Path, m: SweepManifest, info: Mapping[str, Any]) -> N
 
     write_json(
         out / _RUN_RECORD,
-        {"manifest": str(m.path), "version": __version__, "policies": m.policies, "modes": m.modes, **info},
+        {
+            "manifest": str(m.path),
+            "version": __version__,
+            "policies": m.policies,
+            "modes": m.modes,
+            "odometry_bias": m.odometry_bias,
+            "standardise_candidates": m.standardise_candidates,
+            **info,
+        },
     )
 
 
