@@ -620,29 +620,43 @@ def _gram_chunks(qry: np.ndarray, ref: np.ndarray, rows: int) -> Iterator[tuple[
     """Yield (query rows, q.r products) per chunk; the product buffer is reused, so consume it before the next."""
     buffer = np.empty((min(rows, qry.shape[0]), ref.shape[0]), dtype=qry.dtype)
     ref_t = ref.T
+    partial = _PartialBlock()  # a block two chunks share is multiplied once
     for start in range(0, qry.shape[0], rows):
         stop = min(start + rows, qry.shape[0])
-        yield slice(start, stop), _products(qry, ref_t, slice(start, stop), buffer[: stop - start])
+        yield slice(start, stop), _products(qry, ref_t, slice(start, stop), buffer[: stop - start], partial)
 
 
-def _products(qry: np.ndarray, ref_t: np.ndarray, rows: slice, out: np.ndarray) -> np.ndarray:
+@dataclass
+class _PartialBlock:
+    """The products of the last :data:`_GEMM_BLOCK` block that :func:`_products` needed only part of."""
+
+    start: int = -1
+    products: np.ndarray | None = None
+
+
+def _products(
+    qry: np.ndarray, ref_t: np.ndarray, rows: slice, out: np.ndarray, partial: _PartialBlock | None = None
+) -> np.ndarray:
     """``out = qry[rows] @ ref_t`` by BLAS calls of exactly :data:`_GEMM_BLOCK` rows each, aligned at its
-    multiples (rows past the end or outside ``rows`` are computed in a scratch block and dropped)."""
+    multiples. A block only partly in ``rows`` (or past the last query, padded with zero rows, which change no
+    other row's bits) is multiplied into ``partial``, and reused from there by the next call that needs it."""
     n_q, b = qry.shape[0], _GEMM_BLOCK
-    scratch = None
+    partial = _PartialBlock() if partial is None else partial
     for lo in range(rows.start - rows.start % b, rows.stop, b):
         hi = lo + b
         if lo >= rows.start and hi <= rows.stop:
             np.matmul(qry[lo:hi], ref_t, out=out[lo - rows.start : hi - rows.start])
             continue
-        if scratch is None:
-            scratch = np.empty((b, ref_t.shape[1]), dtype=out.dtype)
-        block = qry[lo:hi]
-        if block.shape[0] < b:  # the last queries: pad with zero rows, which change no other row's bits
-            block = np.concatenate([block, np.zeros((b - block.shape[0], qry.shape[1]), dtype=qry.dtype)])
-        np.matmul(block, ref_t, out=scratch)
+        if partial.start != lo:
+            if partial.products is None:
+                partial.products = np.empty((b, ref_t.shape[1]), dtype=out.dtype)
+            block = qry[lo:hi]
+            if block.shape[0] < b:
+                block = np.concatenate([block, np.zeros((b - block.shape[0], qry.shape[1]), dtype=qry.dtype)])
+            np.matmul(block, ref_t, out=partial.products)
+            partial.start = lo
         keep = slice(max(lo, rows.start), min(hi, rows.stop, n_q))
-        out[keep.start - rows.start : keep.stop - rows.start] = scratch[keep.start - lo : keep.stop - lo]
+        out[keep.start - rows.start : keep.stop - rows.start] = partial.products[keep.start - lo : keep.stop - lo]
     return out
 
 
