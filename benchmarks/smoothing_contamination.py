@@ -41,6 +41,18 @@ def with_precision(obs: VPRObservations, precision: float, seed: int) -> VPRObse
     return replace(obs, verdicts={**obs.verdicts, "monitor": gate})
 
 
+def _positive(text: str) -> int:
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive number of draws, got {text}")
+    return n
+
+
+def _precision(obs: VPRObservations) -> float:
+    acc = obs.verdicts["monitor"]
+    return float((acc & obs.verdicts["oracle"]).sum() / max(acc.sum(), 1))
+
+
 def _cell(pairs: list[tuple[float, float]]) -> str:
     causal, smooth = np.median(np.asarray(pairs), axis=0)
     wins = sum(s <= c for c, s in pairs)
@@ -49,17 +61,18 @@ def _cell(pairs: list[tuple[float, float]]) -> str:
 
 def rows_for(label: str, obs: VPRObservations, draws: int) -> list[str]:
     """The table's rows for one log: each precision, then the monitor's own gate."""
-    cases: list[tuple[str, list[VPRObservations]]] = [
-        (f"{p:.2f}", [with_precision(obs, p, d) for d in range(1 if p == 1.0 else draws)]) for p in PRECISIONS
-    ]
-    acc, right = obs.verdicts["monitor"], obs.verdicts["oracle"]
-    own = float((acc & right).sum() / max(acc.sum(), 1))
+    cases = [(f"{p:.2f}", p, [with_precision(obs, p, d) for d in range(1 if p == 1.0 else draws)]) for p in PRECISIONS]
+    own = _precision(obs)
     # the monitor's precision with the wrong fixes at random, then the monitor's own (whose wrong fixes come in runs)
     if 0.0 < own < 1.0:
-        cases.append((f"{own:.2f}, random", [with_precision(obs, own, d) for d in range(draws)]))
-    cases.append((f"{own:.2f}, the monitor's gate" if acc.any() else "the monitor's gate (accepts none)", [obs]))
+        cases.append((f"{own:.2f}, random", own, [with_precision(obs, own, d) for d in range(draws)]))
+    gate = f"{own:.2f}, the monitor's gate" if obs.verdicts["monitor"].any() else "the monitor's gate (accepts none)"
+    cases.append((gate, None, [obs]))
     lines = []
-    for name, logs in cases:
+    for name, target, logs in cases:
+        reached = float(np.mean([_precision(o) for o in logs]))
+        if target is not None and abs(reached - target) > 0.005:
+            name += f" (reached {reached:.2f}: too few wrong matches)"
         cells = []
         for p in POLICIES:
             pairs = []
@@ -76,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_world_arguments(ap, DEFAULT_ROWS, seed=2)
     ap.add_argument("--nordland", action="store_true", help="also the Nordland test route (needs ../shared/data)")
-    ap.add_argument("--draws", type=int, default=3, help="random draws of the wrong fixes per precision")
+    ap.add_argument("--draws", type=_positive, default=3, help="random draws of the wrong fixes per precision")
     args = ap.parse_args(argv)
     logging.getLogger("vprfuse").setLevel(logging.ERROR)
     rows, monitor = world_arguments(ap, args)

@@ -15,7 +15,8 @@ descriptors the squared distance is then accurate to about 1e-6 absolute (``d = 
 accurate to about ``1e-6 / D`` (``tests/test_matching.py`` checks the bound against a float64 computation); two
 references closer than that to a tie may swap as best match relative to an exact computation, and the distance
 of a query to an identical reference comes out near 1e-3 rather than 0. Cast the descriptors to float64 for an
-exact computation (at about half the speed).
+exact computation (at about half the speed). :func:`match` runs BLAS on one thread; :func:`distance_matrix` and
+:func:`iter_distance_chunks` on BLAS's own threads, so their products may differ from :func:`match`'s in the last bit.
 """
 
 from __future__ import annotations
@@ -412,9 +413,8 @@ class _MatchJob:
     def _split_work(self, n_q: int, n_ref: int, rows: int, workers: int | None) -> None:
         """Workers, queries per task (tasks in flight together hold at most ``rows`` queries' products), blocks."""
         n_workers = max(1, int(workers) if workers is not None else _available_cpus())
-        task_rows = max(1, min(_GEMM_ROWS, rows // n_workers))
-        self.n_workers = max(1, min(n_workers, rows // task_rows))
-        self.task_rows = _GEMM_BLOCK * max(1, task_rows // _GEMM_BLOCK)  # whole BLAS blocks
+        self.task_rows = _GEMM_BLOCK * max(1, min(_GEMM_ROWS, rows // n_workers) // _GEMM_BLOCK)  # whole BLAS blocks
+        self.n_workers = max(1, min(n_workers, rows // self.task_rows))  # tasks in flight hold at most max(rows, 256)
         self.block_rows = max(1, _TASK_ELEMENTS // n_ref)
         self.desc_rows = max(1, _TASK_ELEMENTS // self.ref.shape[1])
         self.tasks = _task_slices(n_q, self.task_rows, self.n_workers)

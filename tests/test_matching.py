@@ -11,6 +11,7 @@ from vprfuse.integrity.features import distance_features, monitor_features, svm_
 from vprfuse.integrity.matching import (
     GroundTruth,
     VPRMatches,
+    _MatchJob,
     _task_slices,
     distance_matrix,
     ground_truth,
@@ -149,6 +150,15 @@ def test_task_slices_cover_the_queries_in_order_within_the_bound() -> None:
     for n_q in (8000, 3000, 300):  # whole BLAS blocks, so a query's products do not depend on the split
         assert all(t.start % 256 == 0 for t in _task_slices(n_q, 1024, 2))
     assert [t.stop - t.start for t in _task_slices(10, 4, 1)] == [4, 4, 2]
+
+
+def test_tasks_in_flight_hold_no_more_queries_than_max_elements_allows() -> None:
+    """Whole 256-query BLAS blocks per task, and no more tasks in flight than the bound (or one block) holds."""
+    q, r = np.zeros((3000, 4), np.float32), np.zeros((10, 4), np.float32)
+    for rows, workers in ((300, 4), (5000, 16), (1, 2), (600, 2), (10**6, 3)):
+        job = _MatchJob(q, r, ("distance",), rows, workers)
+        assert job.task_rows % 256 == 0
+        assert job.n_workers * job.task_rows <= max(rows, 256), (rows, workers, job.n_workers, job.task_rows)
 
 
 def test_match_computes_only_requested_layouts_and_shows_progress(capsys: pytest.CaptureFixture) -> None:
