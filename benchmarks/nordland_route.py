@@ -39,6 +39,7 @@ from vprfuse.fusion.evaluation.routes import (
     start_midway,
     train_route_monitor,
 )
+from vprfuse.integrity.precision_recall import confusion
 
 #: The issue's columns, then the topometric policies and two more baselines.
 POLICIES = (
@@ -180,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
             good = obs.verdicts["oracle"]
             print(
                 f"test route: {len(obs)} frames, {good.mean():.1%} of best matches in tolerance; monitor accepts "
-                f"{acc.mean():.1%} at precision {(good & acc).sum() / max(acc.sum(), 1):.2f}"
+                f"{acc.mean():.1%} at precision {confusion(acc, good).precision:.2f}"
             )
         means: dict[str, dict[str, float]] = {}
         for mode in ("causal", "smooth"):

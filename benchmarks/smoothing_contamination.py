@@ -24,6 +24,7 @@ import numpy as np
 from benchmarks.stress_matrix import add_world_arguments, world_arguments, world_observations
 from vprfuse.fusion.core.observations import VPRObservations
 from vprfuse.fusion.evaluation.compare import run_policy
+from vprfuse.integrity.precision_recall import confusion
 
 POLICIES = ("gated", "gated+cauchy")
 PRECISIONS = (1.0, 0.99, 0.97, 0.95, 0.9, 0.8)
@@ -49,8 +50,8 @@ def _positive(text: str) -> int:
 
 
 def _precision(obs: VPRObservations) -> float:
-    acc = obs.verdicts["monitor"]
-    return float((acc & obs.verdicts["oracle"]).sum() / max(acc.sum(), 1))
+    """The gate's precision (NaN where it accepts nothing)."""
+    return confusion(obs.verdicts["monitor"], obs.verdicts["oracle"]).precision
 
 
 def _cell(pairs: list[tuple[float, float]]) -> str:

@@ -391,11 +391,10 @@ def test_manifest_run_settings_reach_every_pair_and_its_key(world, tmp_path):
     assert record["odometry_bias"] is True and record["standardise_candidates"] is True
     keys = [json.loads((tmp_path / d / "adverse" / "result.json").read_text())["key"] for d in ("plain", "biased")]
     assert keys[0] != keys[1]  # --resume never takes one for the other
-    monitors = {"monitor": load_monitors(pair.monitor, {})["monitor"]}
     expected = compare_pair(
         Traverse.load(ref.path),
         Traverse.load(qry.path),
-        monitors,
+        load_monitors(pair.monitor),
         pair.tolerance_m,
         policies,
         modes,

@@ -219,8 +219,13 @@ def run_pair(
             rows.append(_row(pair, policy, mode) | {k: float(metrics.get(k, math.nan)) for k in _NUMERIC})
     with atomic_dir(folder, replace=True) as tmp:
         for mode, comp in comps.items():
-            extra = {"policies": list(policies), "mode": mode, "odometry_bias": odometry_bias}
-            write_comparison(tmp / mode, comp, extra=extra | {"standardise_candidates": standardise})
+            extra = {
+                "policies": list(policies),
+                "mode": mode,
+                "odometry_bias": odometry_bias,
+                "standardise_candidates": standardise,
+            }
+            write_comparison(tmp / mode, comp, extra=extra)
         write_json(tmp / _RECORD, {"pair": pair.name, "key": key, "version": __version__, "rows": rows})
     seconds = time.perf_counter() - t0
     return {"rows": rows, "resumed": False, "seconds": seconds, "compute_s": t_compute, "write_s": seconds - t_compute}
