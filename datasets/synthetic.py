@@ -41,6 +41,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from vprfuse.angles import wrap_angle
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import ConfigError
 from vprfuse.fileio import atomic_file
@@ -241,7 +242,7 @@ class Route:
     length_m: float
 
     def at(self, s_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Position ``(N, 2)`` and tangent yaw ``(N,)`` (wrapped to (-pi, pi]) at arc lengths ``s_m`` (mod length)."""
+        """Position ``(N, 2)`` and tangent yaw ``(N,)`` (wrapped to [-pi, pi)) at arc lengths ``s_m`` (mod length)."""
         s = np.mod(np.asarray(s_m, dtype=np.float64), self.length_m)
         step = self.s_m[1] - self.s_m[0]
         i = np.floor(s / step).astype(np.int64)
@@ -249,13 +250,10 @@ class Route:
         j = (i + 1) % len(self.s_m)
         i %= len(self.s_m)
         xy = self.xy[i] * (1 - w) + self.xy[j] * w
+        # np.angle rounds unlike wrap_angle; a world's arrays (and the figures measured on them) stay as seeded
         dyaw = np.angle(np.exp(1j * (self.yaw_rad[j] - self.yaw_rad[i])))
         yaw = self.yaw_rad[i] + w[:, 0] * dyaw
-        return xy, _wrap(yaw)
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+        return xy, wrap_angle(yaw)
 
 
 def _resample_closed(poly: np.ndarray, step_m: float) -> np.ndarray:
@@ -523,7 +521,7 @@ def _drive(
     xy = centre + lat[:, None] * normal
     # Ground-truth heading = direction of travel (a wheeled robot does not slip sideways).
     d = np.gradient(xy, axis=0)
-    yaw = _wrap(np.unwrap(np.arctan2(d[:, 1], d[:, 0])))
+    yaw = wrap_angle(np.unwrap(np.arctan2(d[:, 1], d[:, 0])))
     jitter = rng.uniform(-0.002, 0.002, size=n)
     times = np.arange(n) * dt + jitter
     return {"s": s, "lat": lat, "xy": xy, "yaw": yaw, "route_yaw": tangent_yaw, "times": times}
@@ -563,7 +561,7 @@ def simulate_wheel_odometry(
     Returns
     -------
     odom_xyyaw : ndarray, shape (N, 3)
-        Odometry-frame poses (m, m, rad wrapped to (-pi, pi]).
+        Odometry-frame poses (m, m, rad wrapped to [-pi, pi)).
     params : dict
         The error parameters drawn (``scale_error``, ``yaw_scale_error``, ``heading_drift_deg_per_m``).
     """
@@ -581,7 +579,7 @@ def simulate_wheel_odometry(
     c, s = np.cos(gt[:-1, 2]), np.sin(gt[:-1, 2])
     dx = c * dxy[:, 0] + s * dxy[:, 1]
     dy = -s * dxy[:, 0] + c * dxy[:, 1]
-    dyaw = _wrap(np.diff(gt[:, 2]))
+    dyaw = wrap_angle(np.diff(gt[:, 2]))
     m = len(dx)
     dx_o = dx * (1.0 + k + step_noise * rng.standard_normal(m))
     dy_o = dy * (1.0 + k)
@@ -591,7 +589,7 @@ def simulate_wheel_odometry(
     c, s = np.cos(yaw_o[:-1]), np.sin(yaw_o[:-1])
     x_o = np.concatenate([[0.0], np.cumsum(c * dx_o - s * dy_o)])
     y_o = np.concatenate([[0.0], np.cumsum(s * dx_o + c * dy_o)])
-    odom = np.column_stack([x_o, y_o, _wrap(yaw_o)])
+    odom = np.column_stack([x_o, y_o, wrap_angle(yaw_o)])
     return odom, {"scale_error": k, "yaw_scale_error": k_yaw, "heading_drift_deg_per_m": float(np.rad2deg(b))}
 
 
@@ -738,7 +736,7 @@ def _traverse(
     drive = _drive(world.route, spec, rng[0], s_range[0], s_range[1], lat_sigma)
     gt = np.column_stack([drive["xy"], drive["yaw"]])
     odom, odom_params = simulate_wheel_odometry(gt, rng[1])
-    dyaw = _wrap(drive["yaw"] - drive["route_yaw"]) + np.deg2rad(0.3) * rng[2].standard_normal(len(gt))
+    dyaw = wrap_angle(drive["yaw"] - drive["route_yaw"]) + np.deg2rad(0.3) * rng[2].standard_normal(len(gt))
     imgs = _render(pano, spec, drive["s"], drive["lat"], dyaw, rng[2])
     images, events = _apply_condition(imgs, drive["times"], cond, rng[3:6])
     metadata = dict(meta)

@@ -26,6 +26,7 @@ import math
 
 import numpy as np
 
+from vprfuse.angles import wrap_angle
 from vprfuse.datasets.bags.poses import PoseSeries
 from vprfuse.datasets.bags.stamps import NS
 from vprfuse.errors import ConfigError, DataError
@@ -84,7 +85,7 @@ def check_motion(path: object, series: PoseSeries, max_speed: float, max_yaw_rat
     dt = (t[1:] - t[back]) / NS
     span = np.maximum(dt, MIN_STEP_S)
     dist = np.hypot(xyyaw[1:, 0] - xyyaw[back, 0], xyyaw[1:, 1] - xyyaw[back, 1])
-    turn = np.abs(np.angle(np.exp(1j * (xyyaw[1:, 2] - xyyaw[back, 2]))))
+    turn = np.abs(wrap_angle(xyyaw[1:, 2] - xyyaw[back, 2]))
     fast = (dist / span > max_speed) | (turn / span > max_yaw_rate)
     if not fast.any():
         return

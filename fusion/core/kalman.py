@@ -41,7 +41,6 @@ from vprfuse.fusion.core.policies import Policy
 __all__ = ["innovation_chi2", "localize_ekf", "motion_jacobians", "rts_smooth"]
 
 _H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-_TWO_PI = 2.0 * math.pi
 
 
 def motion_jacobians(x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -66,7 +65,7 @@ def motion_jacobians(x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarr
     c, s = math.cos(x[2]), math.sin(x[2])
     wx = c * u[0] - s * u[1]
     wy = s * u[0] + c * u[1]
-    x_next = np.array([x[0] + wx, x[1] + wy, (x[2] + u[2] + math.pi) % _TWO_PI - math.pi])
+    x_next = np.array([x[0] + wx, x[1] + wy, se2.wrap_angle(x[2] + u[2])])
     F = np.array([[1.0, 0.0, -wy], [0.0, 1.0, wx], [0.0, 0.0, 1.0]])
     G = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return x_next, F, G
@@ -160,9 +159,9 @@ def rts_smooth(
     P_next = Ps_s[-1].copy()
     for k in range(m - 2, -1, -1):
         d = x_next - xs_prior[k + 1]
-        d[2] = (d[2] + math.pi) % _TWO_PI - math.pi
+        d[2] = se2.wrap_angle(d[2])
         x_k = xs[k] + C[k] @ d
-        x_k[2] = (x_k[2] + math.pi) % _TWO_PI - math.pi
+        x_k[2] = se2.wrap_angle(x_k[2])
         P_k = Ps[k] + C[k] @ (P_next - Ps_prior[k + 1]) @ Ct[k]
         xs_s[k] = x_k
         Ps_s[k] = P_k
@@ -250,7 +249,7 @@ def _forward(
                 P = np.asarray(ekf.P, dtype=np.float64)
             else:
                 x, P = _numpy_update(x, P, z, R)
-            x[2] = (x[2] + math.pi) % _TWO_PI - math.pi
+            x[2] = se2.wrap_angle(x[2])
             out.used[k] = True
         out.xs[k], out.Ps[k] = x, P
     return out

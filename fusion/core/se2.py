@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from vprfuse.angles import wrap_angle  # re-exported: the one definition, importable by every layer
+
 __all__ = [
     "adjoint",
     "between",
@@ -17,13 +19,6 @@ __all__ = [
     "transform_covariance",
     "wrap_angle",
 ]
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
-    """Angles (rad) wrapped into [-pi, pi); a float in gives a float out."""
-    if np.ndim(a) == 0:
-        return (float(a) + np.pi) % (2.0 * np.pi) - np.pi
-    return (np.asarray(a, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
