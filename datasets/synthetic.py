@@ -55,6 +55,7 @@ __all__ = [
     "preset_spec",
     "make_route",
     "make_pair",
+    "dead_reckon",
     "simulate_wheel_odometry",
     "write_world",
 ]
@@ -585,12 +586,32 @@ def simulate_wheel_odometry(
     dy_o = dy * (1.0 + k)
     yaw_walk = yaw_noise_rad_per_sqrt_m * np.sqrt(np.abs(dx)) * rng.standard_normal(m)
     dyaw_o = dyaw * (1.0 + k_yaw) + b * np.abs(dx) + yaw_walk
-    yaw_o = np.concatenate([[0.0], np.cumsum(dyaw_o)])
-    c, s = np.cos(yaw_o[:-1]), np.sin(yaw_o[:-1])
-    x_o = np.concatenate([[0.0], np.cumsum(c * dx_o - s * dy_o)])
-    y_o = np.concatenate([[0.0], np.cumsum(s * dx_o + c * dy_o)])
-    odom = np.column_stack([x_o, y_o, wrap_angle(yaw_o)])
+    odom = dead_reckon(np.column_stack([dx_o, dy_o, dyaw_o]))
     return odom, {"scale_error": k, "yaw_scale_error": k_yaw, "heading_drift_deg_per_m": float(np.rad2deg(b))}
+
+
+def dead_reckon(steps: np.ndarray, origin: Sequence[float] = (0.0, 0.0, 0.0)) -> np.ndarray:
+    """Odometry poses from body-frame steps: each step composed onto the pose before it, from ``origin``.
+
+    Parameters
+    ----------
+    steps : ndarray, shape (M, 3)
+        Body-frame steps ``(dx m, dy m, dyaw rad)``, each in the frame of the pose it starts from.
+    origin : sequence of 3 float
+        The first pose ``(x m, y m, yaw rad)``.
+
+    Returns
+    -------
+    ndarray, shape (M + 1, 3)
+        Poses ``(x m, y m, yaw rad)``, yaw wrapped to [-pi, pi). Headings are summed unwrapped before the
+        positions are integrated, so a long drive accumulates no wrapping error.
+    """
+    steps = np.asarray(steps, dtype=np.float64)
+    yaw = origin[2] + np.concatenate([[0.0], np.cumsum(steps[:, 2])])
+    c, s = np.cos(yaw[:-1]), np.sin(yaw[:-1])
+    x = origin[0] + np.concatenate([[0.0], np.cumsum(c * steps[:, 0] - s * steps[:, 1])])
+    y = origin[1] + np.concatenate([[0.0], np.cumsum(s * steps[:, 0] + c * steps[:, 1])])
+    return np.column_stack([x, y, wrap_angle(yaw)])
 
 
 def _schedule(

@@ -91,6 +91,16 @@ def test_constant_odometry_noise_has_the_asked_sigma() -> None:
     assert np.all(np.abs(noise.mean(axis=0)) < 3 * np.asarray(ODOMETRY_PRESETS["constant"].sigma0) / np.sqrt(20_000))
 
 
+def test_noiseless_odometry_is_the_true_path_from_the_odometry_origin() -> None:
+    """Wheel odometry is integrated by the synthetic worlds' own dead reckoning: exact without errors."""
+    obs = simulate_log(600, step_m=0.25, odometry=SimulatedOdometry(), seed=3)
+    np.testing.assert_allclose(obs.odom_xyyaw[0], (5.0, -3.0, 1.0))
+    rel_odom = se2.between(obs.odom_xyyaw[0], obs.odom_xyyaw)
+    rel_gt = se2.between(obs.gt_xyyaw[0], obs.gt_xyyaw)
+    np.testing.assert_allclose(rel_odom[:, :2], rel_gt[:, :2], atol=1e-9)
+    np.testing.assert_allclose(se2.wrap_angle(rel_odom[:, 2] - rel_gt[:, 2]), 0.0, atol=1e-12)
+
+
 def test_drifting_odometry_has_its_scale_error_and_heading_bias() -> None:
     odo = SimulatedOdometry(sigma0=(0.001, 0.001, 0.0002), scale_error=0.01, yaw_bias_rad_per_m=0.002)
     obs = simulate_log(20_000, step_m=0.25, outlier_fraction=0.0, odometry=odo, seed=2)

@@ -12,6 +12,7 @@ from vprfuse.datasets.synthetic import (
     CONDITIONS,
     PRESETS,
     TraversePair,
+    dead_reckon,
     make_pair,
     make_route,
     preset_spec,
@@ -144,6 +145,27 @@ def test_odometry_integration_is_exact_without_errors(full_pairs) -> None:
     expected = np.column_stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]])
     np.testing.assert_allclose(odom[:, :2], expected, atol=1e-9)
     np.testing.assert_allclose(np.angle(np.exp(1j * (odom[:, 2] - (gt[:, 2] - gt[0, 2])))), 0.0, atol=1e-9)
+
+
+def test_dead_reckoning_composes_the_steps_as_gtsam_does() -> None:
+    """The one integration of wheel odometry (the synthetic worlds' and ``simulate_log``'s): GTSAM ``Pose2``s."""
+    import gtsam
+
+    rng = np.random.default_rng(5)
+    steps = np.column_stack([rng.uniform(0.0, 0.3, 400), rng.normal(0.0, 0.02, 400), rng.normal(0.0, 0.2, 400)])
+    origin = (5.0, -3.0, 3.0)
+    got = dead_reckon(steps, origin)
+    pose = gtsam.Pose2(*origin)
+    expected = [[pose.x(), pose.y(), pose.theta()]]
+    for dx, dy, dyaw in steps:
+        pose = pose.compose(gtsam.Pose2(dx, dy, dyaw))
+        expected.append([pose.x(), pose.y(), pose.theta()])
+    expected = np.asarray(expected)
+    assert got.shape == (401, 3)
+    np.testing.assert_allclose(got[:, :2], expected[:, :2], atol=1e-9)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (got[:, 2] - expected[:, 2]))), 0.0, atol=1e-9)
+    assert np.all((got[:, 2] >= -np.pi) & (got[:, 2] < np.pi))
+    np.testing.assert_array_equal(dead_reckon(np.zeros((0, 3)), origin), [[5.0, -3.0, 3.0]])
 
 
 def test_adverse_has_lower_in_tolerance_rate_and_gross_failures(short_pairs) -> None:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vprfuse.datasets.synthetic import dead_reckon
 from vprfuse.fusion.core import se2
 from vprfuse.fusion.core.observations import MatchCandidates, VPRObservations
 
@@ -296,11 +297,7 @@ def _odometry(gt: np.ndarray, odo: SimulatedOdometry, rng: np.random.Generator) 
     meas = inc + sigma * rng.standard_normal(inc.shape)
     meas[:, 0] += odo.scale_error * inc[:, 0]
     meas[:, 2] += odo.yaw_bias_rad_per_m * d
-    yaw = _ODOM_ORIGIN[2] + np.concatenate([[0.0], np.cumsum(meas[:, 2])])
-    c, s = np.cos(yaw[:-1]), np.sin(yaw[:-1])
-    x = _ODOM_ORIGIN[0] + np.concatenate([[0.0], np.cumsum(c * meas[:, 0] - s * meas[:, 1])])
-    y = _ODOM_ORIGIN[1] + np.concatenate([[0.0], np.cumsum(s * meas[:, 0] + c * meas[:, 1])])
-    return np.column_stack([x, y, se2.wrap_angle(yaw)])
+    return dead_reckon(meas, _ODOM_ORIGIN)
 
 
 def _outlier_places(ref: np.ndarray, true_idx: np.ndarray, step_m: float, rng: np.random.Generator) -> np.ndarray:
