@@ -147,6 +147,17 @@ def test_odometry_integration_is_exact_without_errors(full_pairs) -> None:
     np.testing.assert_allclose(np.angle(np.exp(1j * (odom[:, 2] - (gt[:, 2] - gt[0, 2])))), 0.0, atol=1e-9)
 
 
+def test_the_package_keeps_the_module_s_public_names() -> None:
+    """``vprfuse.datasets.synthetic`` was one module: its callers import these names from the package unchanged."""
+    import vprfuse.datasets.synthetic as synthetic
+
+    names = {"PRESETS", "CONDITIONS", "PresetSpec", "Route", "TraversePair", "preset_spec", "make_route"}
+    names |= {"make_pair", "dead_reckon", "simulate_wheel_odometry", "write_world"}
+    assert set(synthetic.__all__) == names
+    for name in names:
+        assert name.isupper() or getattr(synthetic, name).__module__.startswith("vprfuse.datasets.synthetic.")
+
+
 def test_dead_reckoning_composes_the_steps_as_gtsam_does() -> None:
     """The one integration of wheel odometry (the synthetic worlds' and ``simulate_log``'s): GTSAM ``Pose2``s."""
     import gtsam
