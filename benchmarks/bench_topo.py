@@ -5,7 +5,7 @@ The log (:func:`vprfuse.fusion.evaluation.simulation.simulate_route_log`): one h
 which 30 % of best matches are in tolerance, a simulated monitor. Every policy runs on the same observations; the
 table gives wall time, the multiple of real time (3,600 s / wall) and the along-track error.
 
-Target (issue 13): ``topo`` >= 1,000x real time, causal and smooth.
+Target: ``topo`` >= 1,000x real time, causal and smooth.
 """
 
 from __future__ import annotations

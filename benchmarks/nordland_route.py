@@ -1,4 +1,5 @@
-"""The Nordland route table of issue 13: ``python -m benchmarks.nordland_route [--quick] [--kidnap] [--solve-further]``.
+"""The Nordland route table, where most matches are wrong:
+``python -m benchmarks.nordland_route [--quick] [--kidnap] [--solve-further]``.
 
 The MLP monitor is trained on Nordland places 0-1787 (summer reference, winter query, HOG, odometry seed 1) and
 every policy runs on places 1788-3575 (seed 2) with the loader's default odometry and with a better one (1 % scale

@@ -1,4 +1,4 @@
-"""Issue 9's cases (data loss, tracebacks, litter, precision, empties): exit code, message, what is left on disk.
+"""The data-safety cases (data loss, tracebacks, litter, precision, empties): exit code, message, what is left on disk.
 
 Not a speed benchmark: it prints the before/after table of docs/safety.md's cases, one markdown row per case, by
 running the real ``vprfuse`` command in subprocesses on small synthetic data under ``OUT_DIR``. Run it on a

@@ -5,7 +5,7 @@
 Runs ``topo`` with the monitor's probability on the accepted matches only (``"accepted"``, the default) and on every
 frame (``"all"``), and ``topo:vpr`` (no monitor), on the stress matrix's rows and cells
 (:mod:`benchmarks.stress_matrix`: fix rate 10, 1, 0.2 Hz x good / poor odometry, causal and smooth) for each seed,
-and with ``--nordland`` on the Nordland test route of issue 13 (monitor trained on places 0-1787). Without
+and with ``--nordland`` on the Nordland test route (monitor trained on places 0-1787). Without
 ``--monitor`` the stress matrix's monitor recipe is trained first. Prints one markdown table per seed (along-track
 mean error, m) and a summary (mean and max over the cells, cells above 1 m); ``--out`` also writes them as
 ``topo_monitor.md`` and the numbers as ``topo_monitor.json``.

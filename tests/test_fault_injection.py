@@ -179,7 +179,7 @@ def test_the_real_entry_point_refuses_a_truncated_bag_in_one_line(intact, kind, 
     assert "truncated or corrupt" in lines[0] and not out.exists()
 
 
-# ---- the cases of issue 9, as regression tests -------------------------------------------------------------------
+# ---- damaged logs and odometry jumps that once went through silently, as regression tests ------------------------
 
 N_BIG = 142
 BIG_FLAGS = ["--image-topic", "/cam", "--odom-topic", "/odom", "--gt-topic", "/gt", "--descriptor", "sad"]

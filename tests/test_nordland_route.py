@@ -1,6 +1,7 @@
-"""Issue 13 on real images: the Nordland route (places 1788-3575, HOG, MLP trained on places 0-1787), default and
-better odometry. No solver exception reaches the caller, smoothing never ends above its causal start, and the
-topometric policies localize where every graph policy fails. Skips without ../shared/data."""
+"""Localizing where most matches are wrong, on real images: the Nordland route (places 1788-3575, HOG, MLP trained
+on places 0-1787), default and better odometry. No solver exception reaches the caller, smoothing never ends above
+its causal start, and the topometric policies localize where every graph policy fails. Skips without
+../shared/data."""
 
 from __future__ import annotations
 
@@ -54,9 +55,9 @@ def test_solver_failures_are_recovered_with_a_warning(logs: dict, policy: str, c
     for mode in ("causal", "smooth"):
         caplog.clear()
         with caplog.at_level(logging.WARNING, logger="vprfuse"):
-            est = localize(obs, policy, mode)  # raised IndeterminantLinearSystemException before issue 13
+            est = localize(obs, policy, mode)  # raised IndeterminantLinearSystemException before the recovery
         events = est.info.get("solver_events", [])
-        assert events, f"{policy} {mode}: the crash of issue 13 no longer happens here; pick another case"
+        assert events, f"{policy} {mode}: the solver failure to recover from no longer happens here; pick another case"
         assert all(e["error"].startswith("indeterminate linear system") for e in events)
         warnings = [r.getMessage() for r in caplog.records if r.name.startswith("vprfuse")]
         assert len(warnings) == len(events) and all("\n" not in w for w in warnings)

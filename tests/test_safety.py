@@ -1,5 +1,6 @@
-"""Issue 9 regressions through the real command line: --force that cannot hurt, signals, no litter, exact CSV,
-explained empties, one line (exit 2) for every user mistake before the work. Everything stays under tmp_path."""
+"""The data-safety cases of docs/safety.md through the real command line: --force that cannot hurt, signals, no
+litter, exact CSV, explained empties, one line (exit 2) for every user mistake before the work. Everything stays
+under tmp_path."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The long-route step of ``vprfuse demo``: localizing where most VPR matches are wrong.
 
 Two routes, each compared causal and smoothed: a long synthetic campus route under the adverse condition (drifting
-odometry, the demo's own monitor) and, where ``../shared/data`` holds it, the Nordland route of issue 13 (real
+odometry, the demo's own monitor) and, where ``../shared/data`` holds it, the Nordland test route (real
 images, summer reference, winter query, its own monitor trained on the places before it). Written to
 ``<out>/long_route/<route>-<mode>/`` like every other comparison, plus ``long_route/report.md``.
 """

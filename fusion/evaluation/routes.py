@@ -81,7 +81,7 @@ def train_route_monitor(
     pairs: list[TraversePair], epochs: int = 50, alpha: float = 1.0, seed: int = 0, progress: bool = False
 ):
     """The paper's MLP monitor (192 features, threshold 0.5) trained on ``pairs``; ``alpha = 1`` weighs both classes
-    alike, the setting under which it accepts at 0.65 precision on the Nordland test route (the regime of issue 13)."""
+    alike, the setting under which it accepts at 0.65 precision on the Nordland test route (most matches wrong)."""
     from vprfuse.integrity.training import train_monitor
 
     triples = [(p.reference, p.query, p.tolerance_m) for p in pairs]
