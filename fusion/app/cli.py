@@ -483,10 +483,20 @@ def _write_out_bag(args: argparse.Namespace, obs, estimates) -> None:
 
 
 def _localizer_config(args: argparse.Namespace):
-    """The localizers' settings the run flags ask for (``--odometry-bias``); defaults otherwise."""
-    from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig
+    """The localizers' settings: the defaults, under the ``--config`` file's ``[localizer]``, under the flags
+    (``--odometry-bias``), each overriding the one before key by key (docs/settings.md)."""
+    from vprfuse.fusion.core.settings import config_from_dict, merge_settings
 
-    return LocalizerConfig(graph=GraphConfig(odometry_bias=True if args.odometry_bias else None))
+    flags = {"graph": {"odometry_bias": True}} if getattr(args, "odometry_bias", False) else {}
+    given = _config(args).get("localizer", {})
+    return config_from_dict(merge_settings(given, flags), where=getattr(args, "config", None) or "settings")
+
+
+def cmd_config(args: argparse.Namespace) -> int:
+    from vprfuse.fusion.app.settings_doc import settings_document
+
+    print(settings_document(_localizer_config(args), source=args.config), end="")
+    return 0
 
 
 def cmd_smooth(args: argparse.Namespace) -> int:
@@ -497,8 +507,9 @@ def cmd_smooth(args: argparse.Namespace) -> int:
     _check_out_bag(args)
     _check_policies([args.policy], args.mode, args, "--policy")
     obs = _observe(args)
-    result = run_policy(obs, args.policy, mode=args.mode, config=_localizer_config(args))
-    write_smooth(args.out, obs, result, force=args.force)
+    config = _localizer_config(args)
+    result = run_policy(obs, args.policy, mode=args.mode, config=config)
+    write_smooth(args.out, obs, result, force=args.force, localizer=config)
     _write_out_bag(args, obs, {args.policy: result.estimate})
     print(f"{args.policy} ({result.estimate.mode or args.mode}):")
     for k in METRIC_COLUMNS:
@@ -539,6 +550,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     qry = _load_traverse(args.query, args, "query")
     tolerance = _tolerance(args, qry, ref)
     allow = args.allow_unrecorded_monitor
+    config = _localizer_config(args)
     comp = compare_pair(
         ref,
         qry,
@@ -549,10 +561,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
         progress=True,
         allow_unrecorded=allow,
         standardise=args.standardise_candidates,
-        config=_localizer_config(args),
+        config=config,
     )[args.mode]
-    extra = {"policies": policies, "mode": args.mode, "odometry_bias": args.odometry_bias}
-    write_comparison(args.out, comp, force=args.force, extra=extra)
+    extra = {"policies": policies, "mode": args.mode, "odometry_bias": config.graph.odometry_bias}
+    write_comparison(args.out, comp, force=args.force, extra=extra, localizer=config)
     _write_out_bag(args, comp.obs, {p: r.estimate for p, r in comp.results.items()})
     print(comp.markdown())
     print(f"\nwrote {args.out}/metrics.json, comparison.csv, trajectories/, figures/")
@@ -866,6 +878,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("policies", help="list the localization policies: back end, modes, what each does")
     p.set_defaults(func=cmd_policies)
+
+    p = sub.add_parser("config", help="print every localizer setting with its default and meaning, as TOML")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--defaults", action="store_true", help="the defaults (docs/settings.md)")
+    which.add_argument("--config", metavar="FILE", help="a --config file's [localizer] settings over the defaults")
+    p.set_defaults(func=cmd_config)
 
     p = sub.add_parser("demo", help="the whole job on embedded synthetic worlds: bags, training, comparison, report")
     p.add_argument("--out", default="demo_out", help="output directory (default demo_out)")

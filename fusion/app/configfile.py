@@ -1,7 +1,9 @@
 """The ``--config`` TOML file of the command line: read it and check it against :data:`SCHEMA` before any work.
 
+``[topics]`` and ``[extract]`` follow :data:`SCHEMA`; ``[localizer]`` and its sub-tables (``[localizer.odometry]``,
+``[localizer.graph]``, ...) the localizers' settings (:mod:`vprfuse.fusion.core.settings`, docs/settings.md).
 A mistake (an unknown table or key, a value of the wrong type or out of range, ``topics = "..."`` where a
-``[topics]`` table is meant) is one :class:`~vprfuse.errors.ConfigError` naming the file and the key.
+``[topics]`` table is meant) is one :class:`~vprfuse.errors.ConfigError` naming the file, the table and the key.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from vprfuse.errors import ConfigError
+from vprfuse.fusion.core.settings import ROOT, config_from_dict, did_you_mean
 
 __all__ = ["SCHEMA", "descriptor_name", "load_config"]
 
@@ -76,7 +79,8 @@ def load_config(path: str | os.PathLike[str] | None) -> dict[str, dict[str, Any]
     Returns
     -------
     dict
-        ``{table: {key: value}}`` with only the tables and keys of :data:`SCHEMA`.
+        ``{table: {key: value}}`` with only the tables and keys of :data:`SCHEMA`, and ``localizer``: the
+        ``[localizer]`` table as written (checked; :func:`vprfuse.fusion.core.settings.config_from_dict` builds it).
     """
     if not path:
         return {}
@@ -89,10 +93,14 @@ def load_config(path: str | os.PathLike[str] | None) -> dict[str, dict[str, Any]
         raise ConfigError(f"{p}: not valid TOML ({exc})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{p}: cannot read config file ({exc})") from None
-    tables = ", ".join(f"[{t}]" for t in SCHEMA)
+    tables = ", ".join(f"[{t}]" for t in (*SCHEMA, ROOT))
     for table, body in data.items():
+        if table == ROOT:
+            config_from_dict(body, where=str(p))
+            continue
         if table not in SCHEMA:
-            raise ConfigError(f"{p}: unknown table or key '{table}'; expected the tables {tables}")
+            hint = did_you_mean(table, [*SCHEMA, ROOT])
+            raise ConfigError(f"{p}: unknown table or key '{table}'; {hint}expected the tables {tables}")
         keys = ", ".join(SCHEMA[table])
         if not isinstance(body, dict):
             raise ConfigError(
@@ -102,7 +110,8 @@ def load_config(path: str | os.PathLike[str] | None) -> dict[str, dict[str, Any]
         for key, value in body.items():
             check = SCHEMA[table].get(key)
             if check is None:
-                raise ConfigError(f"{p}: unknown key '{key}' in [{table}]; expected one of {keys}")
+                hint = did_you_mean(key, list(SCHEMA[table]))
+                raise ConfigError(f"{p}: unknown key '{key}' in [{table}]; {hint}expected one of {keys}")
             expected = check(value)
             if expected:
                 raise ConfigError(f"{p}: [{table}] {key} is {value!r}; expected {expected}")

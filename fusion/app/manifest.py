@@ -18,18 +18,27 @@ A TOML file; paths are relative to the file::
     image = "/camera/image_raw"
     odom = "/odom"
     gt = "/ground_truth"
+    [localizer]                             # the localizers' settings for every pair (docs/settings.md)
+    fix_sigma_m = 2.0
+    [localizer.odometry]
+    sigma_per_m = [0.05, 0.02, 0.01]
     [[pairs]]
     name = "route1-2026-03-02"              # default: the query's file name without its suffix
     reference = "logs/route1_ref.bag"       # a bag or a traverse .npz
     query = "logs/route1_2026-03-02.mcap"
     tolerance = 0.5                         # also monitor, baselines, topics = {...} and the bag settings
+    [pairs.localizer.graph]                 # this pair's own settings, laid over the top-level [localizer]
+    causal_lag_s = 10.0
 
 :func:`load_manifest` checks all of it before any work: every key known, every path present, every topic a bag
-needs named, every policy known and able to run in every mode, names unique.
+needs named, every policy known and able to run in every mode, names unique, every setting known and in range.
+``odometry_bias`` is a shortcut for ``[localizer.graph] odometry_bias``; a manifest that gives both must give
+one value.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -42,14 +51,17 @@ from typing import Any
 from vprfuse.errors import ConfigError, VprfuseError
 from vprfuse.fusion.app.configfile import SCHEMA
 from vprfuse.fusion.app.inputs import BASELINE_KINDS
+from vprfuse.fusion.core.config import LocalizerConfig
+from vprfuse.fusion.core.settings import ROOT, config_from_dict, merge_settings
 
-__all__ = ["InputSpec", "PairSpec", "SweepManifest", "load_manifest"]
+__all__ = ["InputSpec", "PairSpec", "SweepManifest", "load_manifest", "localizer_config"]
 
 _EXTRACT_KEYS = set(SCHEMA["extract"])
 #: The localizers' settings, as ``vprfuse compare``'s ``--odometry-bias`` and ``--standardise-candidates``.
 _RUN_KEYS = ("odometry_bias", "standardise_candidates")
-_TOP_KEYS = {"policies", "modes", "monitor", "baselines", "tolerance", "topics", "pairs", *_RUN_KEYS} | _EXTRACT_KEYS
-_PAIR_KEYS = {"name", "reference", "query", "monitor", "baselines", "tolerance", "topics"} | _EXTRACT_KEYS
+_TOP_KEYS = {"policies", "modes", "monitor", "baselines", "tolerance", "topics", "pairs", ROOT, *_RUN_KEYS}
+_TOP_KEYS |= _EXTRACT_KEYS
+_PAIR_KEYS = {"name", "reference", "query", "monitor", "baselines", "tolerance", "topics", ROOT} | _EXTRACT_KEYS
 _TOPIC_KEYS = tuple(SCHEMA["topics"])
 _BASELINES = tuple(BASELINE_KINDS)
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
@@ -74,7 +86,11 @@ class InputSpec:
 
 @dataclass(frozen=True)
 class PairSpec:
-    """One (reference, query) pair with its own monitor files and tolerance (m)."""
+    """One (reference, query) pair with its own monitor files and tolerance (m).
+
+    ``localizer``: the settings the manifest gives this pair (its ``[pairs.localizer]`` laid over the top-level
+    ``[localizer]``), as written; :func:`localizer_config` builds them.
+    """
 
     name: str
     reference: InputSpec
@@ -82,6 +98,7 @@ class PairSpec:
     tolerance_m: float
     monitor: str
     baselines: Mapping[str, str] = field(default_factory=dict)
+    localizer: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -89,7 +106,7 @@ class SweepManifest:
     """A validated manifest: every pair is localized with every policy in every mode.
 
     ``odometry_bias``: ``GraphConfig.odometry_bias`` (None: each policy's own); ``standardise_candidates``: the
-    topometric policies' standardised candidates.
+    topometric policies' standardised candidates; ``localizer``: the top-level ``[localizer]`` table as written.
     """
 
     path: Path
@@ -98,6 +115,14 @@ class SweepManifest:
     pairs: tuple[PairSpec, ...]
     odometry_bias: bool | None = None
     standardise_candidates: bool = False
+    localizer: Mapping[str, Any] = field(default_factory=dict)
+
+
+def localizer_config(settings: Mapping[str, Any], odometry_bias: bool | None = None) -> LocalizerConfig:
+    """The settings a pair runs with: ``settings`` (:attr:`PairSpec.localizer`) with the ``odometry_bias``
+    shortcut (None: not given) written into ``[localizer.graph]``."""
+    shortcut = {} if odometry_bias is None else {"graph": {"odometry_bias": odometry_bias}}
+    return config_from_dict(merge_settings(settings, shortcut))
 
 
 class _Problems:
@@ -165,6 +190,7 @@ def load_manifest(path: str | os.PathLike[str]) -> SweepManifest:
     for k in _RUN_KEYS:
         if not isinstance(doc.get(k, False), bool):
             bad.add(k, f"expected true or false, got {doc[k]!r}")
+    top_settings = _settings(doc.get(ROOT, {}), {}, "", ROOT, doc.get("odometry_bias"), bad)
 
     topics = _table(doc.get("topics", {}), "topics", bad)
     pairs_doc = doc.get("pairs")
@@ -228,8 +254,10 @@ def load_manifest(path: str | os.PathLike[str]) -> SweepManifest:
                 settings = bag_settings(pair_topics, extract)
                 _check_bag(settings, role, "oracle" in gates and role == "query", descriptors, f"{where}", bad)
             specs[role] = InputSpec(str(full), label, settings)
+        pair_settings = _settings(pd.get(ROOT, {}), top_settings, where, f"pairs.{ROOT}", doc.get("odometry_bias"), bad)
         if len(specs) == 2 and monitor_path and not bad.items:
-            pairs.append(PairSpec(str(name), specs["reference"], specs["query"], float(tol), monitor_path, baselines))
+            pair = PairSpec(str(name), specs["reference"], specs["query"], float(tol), monitor_path, baselines)
+            pairs.append(dataclasses.replace(pair, localizer=pair_settings))
     bad.raise_any()
     return SweepManifest(
         p,
@@ -238,7 +266,32 @@ def load_manifest(path: str | os.PathLike[str]) -> SweepManifest:
         tuple(pairs),
         odometry_bias=doc.get("odometry_bias"),
         standardise_candidates=doc.get("standardise_candidates", False),
+        localizer=top_settings,
     )
+
+
+def _settings(
+    given: Any, over: Mapping[str, Any], where: str, table: str, shortcut: Any, bad: _Problems
+) -> dict[str, Any]:
+    """A ``[localizer]`` table laid over ``over`` and checked (``{}`` after a problem); ``shortcut`` is the
+    manifest's ``odometry_bias``, which must agree with the table's."""
+    if not isinstance(given, Mapping):
+        bad.add(f"{where}.{ROOT}" if where else ROOT, f"expected a table [{table}], got {given!r}")
+        return dict(over)
+    merged = merge_settings(over, given)
+    try:
+        config = config_from_dict(merged, root=table)
+    except ConfigError as exc:
+        bad.items.append(f"{where}: {exc}" if where else str(exc))
+        return dict(over)
+    in_table = given.get("graph", {}).get("odometry_bias") if isinstance(given.get("graph"), Mapping) else None
+    if isinstance(shortcut, bool) and in_table is not None and config.graph.odometry_bias != shortcut:
+        bad.add(
+            f"{where}.odometry_bias" if where else "odometry_bias",
+            f"odometry_bias = {str(shortcut).lower()} at the top and [{table}.graph] odometry_bias = "
+            f"{str(in_table).lower()} disagree; give one",
+        )
+    return merged
 
 
 def _runs(policy: str, modes: list[str]) -> bool:

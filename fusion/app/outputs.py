@@ -22,7 +22,9 @@ from vprfuse.datasets.traverse import path_length_m
 from vprfuse.errors import ConfigError, DataError
 from vprfuse.fileio import atomic_file
 from vprfuse.fusion.app import plots
+from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.settings import config_to_dict
 from vprfuse.fusion.evaluation.compare import EXTRA_COLUMNS, METRIC_COLUMNS, Comparison, PolicyResult, solver_info
 
 
@@ -244,12 +246,18 @@ def _along_query_m(obs: VPRObservations) -> np.ndarray:
 
 
 def write_smooth(
-    out_dir: str | os.PathLike[str], obs: VPRObservations, result: PolicyResult, force: bool = False
+    out_dir: str | os.PathLike[str],
+    obs: VPRObservations,
+    result: PolicyResult,
+    force: bool = False,
+    localizer: LocalizerConfig | None = None,
 ) -> Path:
     """Write ``trajectory.tum``, ``frames.csv``, ``metrics.json`` and ``figures/*.png`` for one policy.
 
-    ``metrics.json`` holds ``not_scored``: null, or why the run could not be scored (``result.not_scored``); and
-    ``solver``: the solver's diagnostics (:func:`~vprfuse.fusion.evaluation.compare.solver_info`).
+    ``metrics.json`` holds ``not_scored``: null, or why the run could not be scored (``result.not_scored``);
+    ``solver``: the solver's diagnostics (:func:`~vprfuse.fusion.evaluation.compare.solver_info`); and, given the
+    settings the run used (``localizer``), ``localizer``: every one of them, a table that ``[localizer]`` takes
+    back (:func:`~vprfuse.fusion.core.settings.config_to_dict`; null: unset).
     """
     with atomic_output_dir(out_dir, force=force, inputs=_obs_inputs(obs)) as tmp:
         write_tum(tmp / "trajectory.tum", result.estimate)
@@ -263,7 +271,8 @@ def write_smooth(
                 "solver": solver_info(result.estimate),
                 "not_scored": getattr(result, "not_scored", None),
                 "metadata": obs.metadata,
-            },
+            }
+            | ({} if localizer is None else {"localizer": config_to_dict(localizer)}),
         )
         figs = tmp / "figures"
         figs.mkdir()
@@ -282,12 +291,18 @@ def write_smooth(
 
 
 def write_comparison(
-    out_dir: str | os.PathLike[str], comparison: Comparison, force: bool = False, extra: Mapping[str, Any] | None = None
+    out_dir: str | os.PathLike[str],
+    comparison: Comparison,
+    force: bool = False,
+    extra: Mapping[str, Any] | None = None,
+    localizer: LocalizerConfig | None = None,
 ) -> Path:
     """Write ``metrics.json``, ``comparison.csv``, ``comparison.md``, per-policy TUM files and the figures.
 
     Each policy's row of ``metrics.json`` holds ``not_scored``: null, or why that policy could not be scored; and
-    ``solver``: the solver's diagnostics (:func:`~vprfuse.fusion.evaluation.compare.solver_info`).
+    ``solver``: the solver's diagnostics (:func:`~vprfuse.fusion.evaluation.compare.solver_info`). ``run.json``
+    (given ``extra`` or ``localizer``) holds ``extra``, the observations' metadata and, given the settings the
+    policies ran with, ``localizer``: every one of them (as :func:`write_smooth`'s ``metrics.json``).
     """
     obs = comparison.obs
     with atomic_output_dir(out_dir, force=force, inputs=_obs_inputs(obs)) as tmp:
@@ -305,8 +320,11 @@ def write_comparison(
         traj.mkdir()
         for p, r in comparison.results.items():
             write_tum(traj / f"{_safe(p)}.tum", r.estimate)
-        if extra:
-            write_json(tmp / "run.json", dict(extra) | {"metadata": obs.metadata})
+        if extra or localizer is not None:
+            record = dict(extra or {}) | {"metadata": obs.metadata}
+            if localizer is not None:
+                record["localizer"] = config_to_dict(localizer)
+            write_json(tmp / "run.json", record)
         figs = tmp / "figures"
         figs.mkdir()
         plots.plot_trajectories(

@@ -26,8 +26,14 @@ Faults
 
 Resume
     ``DIR/pairs/<name>/result.json`` records the pair's rows and a key: SHA-256 of the inputs' and monitors'
-    contents, the extraction settings, tolerance, policies, modes and the vprfuse version. With ``resume`` a pair
-    whose record has the same key is not recomputed.
+    contents, the extraction settings, tolerance, policies, modes, the localizers' settings the manifest gives
+    (where it gives any) and the vprfuse version. With ``resume`` a pair whose record has the same key is not
+    recomputed.
+
+Records
+    Each pair's ``run.json`` and ``sweep.json`` hold the full settings the localizers ran with (``localizer``, as
+    ``vprfuse compare``'s ``run.json``); ``sweep.json`` has the top-level ones, and a pair's own under its entry in
+    ``pairs`` where its ``[pairs.localizer]`` changes them.
 """
 
 from __future__ import annotations
@@ -55,7 +61,7 @@ from vprfuse import __version__
 from vprfuse.errors import ConfigError, VprfuseError
 from vprfuse.fileio import INTERRUPT_SIGNALS, atomic_dir, atomic_file, is_output_dir, not_output_reason, write_marker
 from vprfuse.fusion.app.inputs import content_digest, load_monitors, read_bag
-from vprfuse.fusion.app.manifest import InputSpec, PairSpec, SweepManifest, load_manifest
+from vprfuse.fusion.app.manifest import InputSpec, PairSpec, SweepManifest, load_manifest, localizer_config
 from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, markdown_table
 
 __all__ = ["ALLOWED_FAILURES", "INSTALL_HINT", "SWEEP_COLUMNS", "Prepared", "prepare_input", "run_pair", "sweep"]
@@ -143,6 +149,8 @@ def _pair_key(
         settings["odometry_bias"] = odometry_bias
     if standardise:
         settings["standardise_candidates"] = True
+    if pair.localizer:
+        settings["localizer"] = pair.localizer
     return _digest(settings)
 
 
@@ -174,7 +182,8 @@ def run_pair(
 ) -> dict[str, Any]:
     """Task: one pair's comparison in every mode, written to ``pairs_dir/<name>/``; returns its rows.
 
-    ``odometry_bias`` and ``standardise``: the manifest's ``odometry_bias`` and ``standardise_candidates``.
+    ``odometry_bias`` and ``standardise``: the manifest's ``odometry_bias`` and ``standardise_candidates``; the
+    other settings of the localizers are the pair's own (:attr:`PairSpec.localizer`).
 
     Returns
     -------
@@ -184,7 +193,6 @@ def run_pair(
         ``compute_s`` (reading, matching, localizing) and ``write_s`` (outputs and figures).
     """
     from vprfuse.fusion.app.outputs import write_comparison, write_json
-    from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig
     from vprfuse.fusion.evaluation.compare import compare_pair
 
     t0 = time.perf_counter()
@@ -200,7 +208,7 @@ def run_pair(
             return {"rows": rows, "resumed": True, "seconds": time.perf_counter() - t0}
     monitors = load_monitors(pair.monitor, pair.baselines)
     threads = _worker_threads()  # one core per task: the cluster runs pairs side by side
-    config = LocalizerConfig(graph=GraphConfig(odometry_bias=odometry_bias))
+    config = localizer_config(pair.localizer, odometry_bias)
     comps = compare_pair(
         _load(reference),
         _load(query),
@@ -222,10 +230,10 @@ def run_pair(
             extra = {
                 "policies": list(policies),
                 "mode": mode,
-                "odometry_bias": odometry_bias,
+                "odometry_bias": config.graph.odometry_bias,
                 "standardise_candidates": standardise,
             }
-            write_comparison(tmp / mode, comp, extra=extra)
+            write_comparison(tmp / mode, comp, extra=extra, localizer=config)
         write_json(tmp / _RECORD, {"pair": pair.name, "key": key, "version": __version__, "rows": rows})
     seconds = time.perf_counter() - t0
     return {"rows": rows, "resumed": False, "seconds": seconds, "compute_s": t_compute, "write_s": seconds - t_compute}
@@ -487,8 +495,8 @@ def sweep(
             "wall_s": time.perf_counter() - t_start,
             "inputs": prepared,
             "pairs": {
-                name: {k: o.get(k) for k in ("status", "resumed", "seconds", "compute_s", "write_s", "error")}
-                for name, o in outcomes.items()
+                pair.name: {k: outcomes[pair.name].get(k) for k in _OUTCOME_KEYS} | _own_settings(pair, m)
+                for pair in m.pairs
             },
         },
     )
@@ -526,8 +534,21 @@ def _pair_rows(pair: PairSpec, m: SweepManifest, outcome: Mapping[str, Any]) -> 
 
 # ---------------------------------------------------------------------------------------------------------------
 # outputs (client)
+_OUTCOME_KEYS = ("status", "resumed", "seconds", "compute_s", "write_s", "error")
+
+
+def _own_settings(pair: PairSpec, m: SweepManifest) -> dict[str, Any]:
+    """``{"localizer": ...}``, the full settings of a pair whose ``[pairs.localizer]`` changes the top-level ones."""
+    from vprfuse.fusion.core.settings import config_to_dict
+
+    if pair.localizer == m.localizer:
+        return {}
+    return {"localizer": config_to_dict(localizer_config(pair.localizer, m.odometry_bias))}
+
+
 def _write_run_record(out: Path, m: SweepManifest, info: Mapping[str, Any]) -> None:
     from vprfuse.fusion.app.outputs import write_json
+    from vprfuse.fusion.core.settings import config_to_dict
 
     write_json(
         out / _RUN_RECORD,
@@ -538,6 +559,7 @@ def _write_run_record(out: Path, m: SweepManifest, info: Mapping[str, Any]) -> N
             "modes": m.modes,
             "odometry_bias": m.odometry_bias,
             "standardise_candidates": m.standardise_candidates,
+            "localizer": config_to_dict(localizer_config(m.localizer, m.odometry_bias)),
             **info,
         },
     )

@@ -49,27 +49,37 @@ class GraphConfig:
     fix_factor : {"position", "pose"}
         ``PoseTranslationPrior2D`` (default) or ``PriorFactorPose2`` with ``fix_yaw_sigma_rad``.
     fix_yaw_sigma_rad : float
-        Yaw sigma of a full-pose fix (and of HoQ's fix prior).
-    heading_prior_sigma_rad, anchor_position_sigma_m : float
-        The weak prior on the anchor frame.
+        Yaw sigma of a full-pose fix (and of HoQ's fix prior), rad.
+    heading_prior_sigma_rad : float
+        Yaw sigma of the weak prior on the anchor frame, rad.
+    anchor_position_sigma_m : float
+        Position sigma of the weak prior on the anchor frame, m.
     kernel_params : dict
         M-estimator widths (whitened units) by kernel name.
     soft_min_probability : float
-        Floor on p before sigma / p.
-    mixture_outlier_sigma_m, mixture_iterations, mixture_tol : float, int, float
-        The outlier component of ``soft:mixture`` and its EM stopping rule (max change of a responsibility).
+        Floor on the monitor probability p before a soft policy's fix sigma / p.
+    mixture_outlier_sigma_m : float
+        Sigma of the outlier component of ``soft:mixture``, m.
+    mixture_iterations : int
+        EM iterations of ``soft:mixture`` at most.
+    mixture_tol : float
+        EM of ``soft:mixture`` stops when no responsibility changes by more than this.
     gnc_inlier_probability : float
         GNC inlier threshold as a chi-square probability (0.99 matches GNC's default).
-    max_iterations, relative_error_tol, ordering : int, float, str
-        Levenberg-Marquardt settings. METIS, because COLAMD overflows the stack near 100k poses.
+    max_iterations : int
+        Levenberg-Marquardt iterations at most.
+    relative_error_tol : float
+        Levenberg-Marquardt stops when the error's relative decrease is below this.
+    ordering : {"METIS", "COLAMD"}
+        Elimination ordering of the batch solve. METIS, because COLAMD overflows the stack near 100k poses.
     diagonal_damping : bool
         Marquardt's damping (lambda times the Hessian's diagonal) instead of GTSAM's lambda I. On a Gaussian graph
         full of wrong fixes the default stops at an objective tens of times above the one this reaches; off by
         default, as on robust graphs it may end in a worse minimum (``benchmarks/nordland_route --solve-further``).
     init : {"auto", "causal", "forward", "dead_reckoning"}
-        Smooth-mode start. ``causal``: the policy's own causal solution (a smooth-only policy: its gate's fixes in a
-        causal pass under a Cauchy kernel); ``forward``: that Cauchy pass with one fix per
-        ``warm_start_fix_spacing_m``; ``dead_reckoning``: odometry from the anchor; ``auto``: solve from ``causal``
+        Where the smooth-mode solve starts. ``causal``: the policy's own causal solution (a smooth-only
+        policy: its gate's fixes in a causal pass under a Cauchy kernel); ``forward``: that Cauchy pass with one fix
+        per ``warm_start_fix_spacing_m``; ``dead_reckoning``: odometry from the anchor; ``auto``: solve from ``causal``
         and from ``dead_reckoning`` and keep the lower final objective (twice the cost). The solve never ends above
         its start. Default ``causal``.
     warm_start_fix_spacing_m : float
@@ -77,24 +87,32 @@ class GraphConfig:
     causal_lag_s : float
         Fixed lag of the causal smoother, seconds of keyframes kept un-marginalised.
     causal_update_interval_s : float
-        0 runs the optimiser at every accepted fix (the causal MAP at each keyframe). A positive value buffers
+        Seconds between the causal smoother's optimiser runs; 0: at every accepted fix (the causal MAP at each
+        keyframe). A positive value buffers
         fixes and runs it at most once per interval: every fix is still used, but frames in between use the last
         run's estimate composed with odometry, so a fix reaches the estimate up to that much later.
     odometry_bias : bool or None
-        Causal mode also estimates the odometry's scale and heading-rate bias
-        (:mod:`vprfuse.fusion.core.odometry_bias`, prior and random walk from ``OdometryNoise.bias_sigma`` and
-        ``bias_walk``): True for every policy, False for none, None (default) where the policy says so
-        (``Policy.odometry_bias``: ``topo+graph``). Its factor is Python code, several times slower per keyframe.
-    relinearize_threshold, relinearize_skip, wildfire_threshold : float, int, float
-        iSAM2 settings inside the fixed-lag smoother. GTSAM's default wildfire threshold (1e-3) stops the
-        back-substitution early, which on a long chain under position-only fixes left the newest heading a few
-        mrad off the batch answer; 0 propagates every update.
+        Whether causal mode also estimates the odometry's scale and heading-rate bias: True for every policy, False
+        for none, None (default) where the policy says so (``Policy.odometry_bias``: ``topo+graph``). Prior and
+        random walk from ``OdometryNoise.bias_sigma`` and ``bias_walk`` (:mod:`vprfuse.fusion.core.odometry_bias`).
+        Its factor is Python code, several times slower per keyframe.
+    relinearize_threshold : float
+        iSAM2 (inside the fixed-lag smoother) relinearizes a variable whose update exceeds this.
+    relinearize_skip : int
+        iSAM2 relinearizes at most once per this many updates.
+    wildfire_threshold : float
+        iSAM2's back-substitution stops where a change is below this. GTSAM's default (1e-3) stopped it early,
+        which on a long chain under position-only fixes left the newest heading a few mrad off the batch answer;
+        0 propagates every update.
     position_sigma : {"sampled", "full", "none"}
-        Smooth-mode sigma (see :mod:`vprfuse.fusion.core.batch`). Causal mode always propagates, unless ``"none"``.
+        How smooth mode computes the position sigma (see :mod:`vprfuse.fusion.core.batch`). Causal mode always
+        propagates it, unless ``"none"``.
     sigma_samples : int
         Frames evaluated by ``"sampled"``.
-    big_stack_min_frames, stack_bytes : int
-        Batch solves on more frames run in a worker thread with this stack size (recursive elimination).
+    big_stack_min_frames : int
+        Batch solves on more frames than this run in a worker thread with a larger stack (recursive elimination).
+    stack_bytes : int
+        That worker thread's stack size, bytes.
     """
 
     fix_factor: Literal["position", "pose"] = "position"
@@ -109,7 +127,7 @@ class GraphConfig:
     gnc_inlier_probability: float = 0.99
     max_iterations: int = 100
     relative_error_tol: float = 1e-5
-    ordering: str = "METIS"
+    ordering: Literal["METIS", "COLAMD"] = "METIS"
     diagonal_damping: bool = False
     init: Literal["auto", "causal", "forward", "dead_reckoning"] = "causal"
     warm_start_fix_spacing_m: float = 2.0
@@ -185,27 +203,28 @@ class EKFConfig:
     Parameters
     ----------
     init_heading_sigma_rad : float
-        1-sigma of the initial heading, taken from the matched reference pose's yaw (the query is assumed to travel
-        the reference route in the same direction). The initial position sigma is the fix sigma.
+        1-sigma of the initial heading, rad. The heading is taken from the matched reference pose's yaw (the query
+        is assumed to travel the reference route in the same direction). The initial position sigma is the fix
+        sigma.
     chi2_probability : float
         Acceptance probability of the chi-square gate (df = 2): 0.99 gives the threshold 9.210.
     lockout_rejections : int
-        Lockout guard: after this many *consecutive* chi-square rejections of fixes that passed the verdict gate,
-        the filter is assumed lost. Its position covariance is then inflated by ``|y|^2 I`` (y the current
+        Consecutive chi-square rejections (of fixes that passed the verdict gate) after which the filter is assumed
+        lost (the lockout guard; 0 disables it). Its position covariance is then inflated by ``|y|^2 I`` (y the current
         innovation, so the current fix now passes with ``d^2 < 1``) and its heading variance by
-        ``lockout_heading_sigma_rad^2``; the fix is then applied. 0 disables the guard.
+        ``lockout_heading_sigma_rad^2``; the fix is then applied.
     lockout_heading_sigma_rad : float
         Heading 1-sigma added at a lockout reset, rad.
     update_backend : {"filterpy", "numpy"}
-        ``"filterpy"``: ``ExtendedKalmanFilter.update``; ``"numpy"``: the same Joseph-form update written out here
-        (same numbers to rounding, faster; the benchmark compares them).
+        The filter update: ``"filterpy"``, ``ExtendedKalmanFilter.update``; ``"numpy"``, the same Joseph-form update
+        written out here (same numbers to rounding, faster; the benchmark compares them).
     """
 
     init_heading_sigma_rad: float = 0.2
     chi2_probability: float = 0.99
     lockout_rejections: int = 10
     lockout_heading_sigma_rad: float = 0.2
-    update_backend: str = "filterpy"
+    update_backend: Literal["filterpy", "numpy"] = "filterpy"
 
     def validate(self) -> None:
         """Raise :class:`~vprfuse.errors.ConfigError` naming the first bad field."""
@@ -257,29 +276,32 @@ class TopoConfig:
     cell_m : float or None
         Grid cell along the route, metres; None: the median reference spacing within [tolerance/10, tolerance/2].
     temperature_scale : float
-        Tilt of the distance likelihood ``exp(-(d - d_min) / tau)``, as a share of the frame's spread of distances
-        (row median minus best).
+        Temperature tau of the distance likelihood ``exp(-(d - d_min) / tau)``, as a share of the frame's spread of
+        distances (row median minus best).
     weight : float
         Probability that a frame's distance vector points at the place at all (else it says nothing).
     weight_min, weight_max : float
-        The range the monitor's probability is clipped to before it replaces the best match's share of the
-        distance likelihood (on the frames the monitor accepts): no best match is ever fully trusted or fully ruled
-        out (a monitor is rarely calibrated off its training data).
+        The range the monitor's probability is clipped to where it replaces the best match's share of the distance
+        likelihood (on the frames the monitor accepts). No best match is ever fully trusted or fully ruled out (a
+        monitor is rarely calibrated off its training data).
     monitor_frames : {"accepted", "all"}
         The frames whose monitor probability is read: ``"accepted"``, those whose match the monitor accepts (the
         others keep the distance vector's own share); ``"all"``, every frame (misleads the filter where places
         repeat: ``docs/topometric.md``).
     decorrelation_m : float or None
-        Odometry over which the images count as one independent look at the scene: a frame's log-likelihood is scaled
-        by ``min(1, step / decorrelation_m)``, so the evidence per metre does not depend on the frame rate; None: two
-        tolerances (chosen on Nordland places 0-1787 and the synthetic worlds: one tolerance let single aliased
-        frames flip the belief, four made the causal filter lag).
-    motion_sigma0_m, motion_sigma_per_sqrt_m, motion_scale_sigma : float
-        Odometry step noise along the route: ``sigma^2 = sigma0^2 + q^2 |dx| + (k dx)^2`` (m, m/sqrt(m), relative
-        scale uncertainty).
+        Odometry over which the images count as one independent look at the scene, metres; None: two tolerances. A
+        frame's log-likelihood is scaled by ``min(1, step / decorrelation_m)``, so the evidence per metre does not
+        depend on the frame rate (two tolerances were chosen on Nordland places 0-1787 and the synthetic worlds: one
+        tolerance let single aliased frames flip the belief, four made the causal filter lag).
+    motion_sigma0_m : float
+        Floor of the odometry step noise along the route, m: ``sigma^2 = sigma0^2 + q^2 |dx| + (k dx)^2``.
+    motion_sigma_per_sqrt_m : float
+        Random-walk term q of that step noise, m/sqrt(m).
+    motion_scale_sigma : float
+        Relative scale uncertainty k of that step noise (dimensionless).
     kidnap_length_m : float
-        Mean distance between "the robot was moved" events: each metre driven spreads ``1 / kidnap_length_m`` of the
-        mass uniformly, so the filter can recover from a wrong belief.
+        Mean distance between "the robot was moved" events, metres. Each metre driven spreads
+        ``1 / kidnap_length_m`` of the mass uniformly, so the filter can recover from a wrong belief.
     localized_confidence : float
         A frame is reported localized from the first one whose belief holds this much mass within one tolerance.
     fix_confidence : float
@@ -294,7 +316,7 @@ class TopoConfig:
     weight: float = 0.5
     weight_min: float = 0.05
     weight_max: float = 0.95
-    monitor_frames: str = "accepted"
+    monitor_frames: Literal["accepted", "all"] = "accepted"
     decorrelation_m: float | None = None
     motion_sigma0_m: float = 0.02
     motion_sigma_per_sqrt_m: float = 0.05
