@@ -29,7 +29,7 @@ from vprfuse.fusion.core.observations import Estimate
 from vprfuse.fusion.core.policies import get_policy
 from vprfuse.fusion.core.problem import build_problem
 from vprfuse.fusion.evaluation.compare import PolicyResult, run_policy
-from vprfuse.fusion.evaluation.metrics import evaluate, project_to_path
+from vprfuse.fusion.evaluation.metrics import along_track_from_arclength_m, evaluate
 from vprfuse.fusion.evaluation.routes import (
     image_gap,
     kidnap,
@@ -70,8 +70,7 @@ def along_track_all_frames(result, obs) -> np.ndarray:
     s = result.estimate.info.get("arclength_m")
     if s is None:
         return result.along_track_m
-    truth = project_to_path(obs.gt_xyyaw[:, :2], obs.ref_xyyaw[:, :2]).arclength_m
-    return np.abs(np.asarray(s) - truth)
+    return along_track_from_arclength_m(np.asarray(s), obs.gt_xyyaw[:, :2], obs.ref_xyyaw[:, :2])
 
 
 #: The least-squares policies whose smoothed answer ``--solve-further`` re-solves.

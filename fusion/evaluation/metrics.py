@@ -4,10 +4,16 @@ precision and recall, and the precision and recalls of the accepted VPR fixes (c
 
 Conventions (docs/paper.md §2, §6.8, §8; ``docs/libraries.md`` §4):
 
-* Along-track positions are arc lengths of the reference ground-truth path (no loop wrap-around anywhere).
+* Along-track positions are arc lengths of the reference ground-truth path. One definition,
+  :func:`track_errors`, scores every estimate: the ground truth is projected onto the nearest point of the route,
+  and the estimate onto the pass of the route (a run of segments within :data:`PASS_RADIUS_M` of its nearest
+  point) that lies nearest that arc position, so that on a route that revisits a place an estimate at the right
+  place is not charged a lap. On a closed route (its last vertex within :func:`route_period_m`'s gap of its
+  first) arc differences wrap around the loop (:func:`arc_difference_m`), so the seam costs nothing. On an open
+  route that visits each place once both rules change nothing.
 * A HoQ-style estimate (with ``ref_index``) is scored as the authors' code does, ``|s_ref[true] − s_ref[est]|`` with
-  ``true`` the reference frame nearest the query's ground truth; any other estimate by projecting both the estimate
-  and the ground truth onto the reference polyline.
+  ``true`` the reference frame nearest the query's ground truth (wrapped on a closed route as above); any other
+  estimate by projecting both the estimate and the ground truth onto the reference polyline.
 * Single-query labels use ``error <= tolerance`` (docs/paper.md §2); Experiment-2 ground truth uses strict ``<``
   (the code's own small inconsistency, kept).
 * Every statistic is over the *evaluated* frames: the HoQ decision frames, i.e. from
@@ -31,16 +37,21 @@ from vprfuse.integrity.precision_recall import confusion
 __all__ = [
     "FrameEvaluation",
     "PathProjection",
+    "PASS_RADIUS_M",
     "WITHIN_3_SIGMA_EXPECTED",
     "along_track_error_index_m",
+    "arc_difference_m",
     "along_track_error_m",
+    "along_track_from_arclength_m",
     "ape_statistics",
     "evaluate",
     "evaluate_frames",
     "history_possible",
     "nearest_index",
     "project_to_path",
+    "route_period_m",
     "summarize",
+    "track_errors",
     "unscorable_reason",
 ]
 
@@ -67,6 +78,11 @@ EVALUATE_KEYS = (
 
 #: Share of 2-D errors within 3 sigma when the sigma is right (isotropic Gaussian, per-axis sigma): 1 - exp(-9/2).
 WITHIN_3_SIGMA_EXPECTED = 1.0 - float(np.exp(-4.5))
+#: Another pass of the route within this distance (m) of a point's nearest pass is also "at" the point
+#: (:func:`project_to_path` with ``near_arclength_m``): two passes of one corridor lie closer than this.
+PASS_RADIUS_M = 2.0
+#: A route whose last vertex lies within this distance (m), or within five median steps, of its first is closed.
+CLOSED_GAP_M = 1.0
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -137,11 +153,46 @@ class PathProjection:
     segment: np.ndarray
 
 
-def project_to_path(points_xy: np.ndarray, path_xy: np.ndarray) -> PathProjection:
-    """Project points onto the nearest point of a polyline (the reference route).
+def route_period_m(path_xy: np.ndarray) -> float | None:
+    """The loop length (m) of a closed route, or None for an open one.
 
-    The nearest segment over the whole route is used (first segment on equal distances), so on a route that passes
-    the same place twice a point may project to either pass; there is no loop wrap-around.
+    A route is closed where its last vertex lies within ``max(CLOSED_GAP_M, 5 median steps)`` of its first and the
+    route is at least ten times that long; the loop length then includes the closing gap.
+    """
+    v = _xy("path_xy", path_xy)
+    if v.shape[0] < 3:
+        return None
+    steps = np.hypot(*np.diff(v, axis=0).T)
+    length = float(steps.sum())
+    gap = float(np.hypot(*(v[-1] - v[0])))
+    limit = max(CLOSED_GAP_M, 5.0 * float(np.median(steps)))
+    return length + gap if gap <= limit and length >= 10.0 * limit else None
+
+
+def arc_difference_m(s_a: np.ndarray, s_b: np.ndarray, period_m: float | None = None) -> np.ndarray:
+    """``|s_a − s_b|`` (m), the shorter way round a closed route of loop length ``period_m`` (None: open)."""
+    d = np.abs(np.asarray(s_a, dtype=np.float64) - np.asarray(s_b, dtype=np.float64))
+    if period_m is None:
+        return d
+    d = np.mod(d, period_m)
+    return np.minimum(d, period_m - d)
+
+
+def project_to_path(
+    points_xy: np.ndarray,
+    path_xy: np.ndarray,
+    near_arclength_m: np.ndarray | None = None,
+    pass_radius_m: float = PASS_RADIUS_M,
+    period_m: float | None = None,
+) -> PathProjection:
+    """Project points onto a polyline (the reference route): onto its nearest point, or onto the pass nearest an arc.
+
+    Without ``near_arclength_m`` the nearest segment over the whole route is used (first segment on equal
+    distances), so on a route that passes the same place twice a point may project to either pass. With it, every
+    pass within ``pass_radius_m`` of the nearest distance is a candidate (a pass: a run of consecutive segments that
+    close, each represented by its nearest segment) and the one whose foot lies nearest ``near_arclength_m[i]``
+    along the route (:func:`arc_difference_m` with ``period_m``) is used; on a route that visits the point's
+    neighbourhood once that is the nearest segment again.
 
     Parameters
     ----------
@@ -149,6 +200,12 @@ def project_to_path(points_xy: np.ndarray, path_xy: np.ndarray) -> PathProjectio
         Positions, metres.
     path_xy : ndarray, shape (n, 2) or (n, 3)
         Route vertices in travel order, metres.
+    near_arclength_m : ndarray, shape (N,), optional
+        Arc length (m) each point's pass should lie nearest (the ground truth's, when projecting an estimate).
+    pass_radius_m : float
+        Metres beyond the nearest distance within which another pass is a candidate.
+    period_m : float, optional
+        Loop length of a closed route (:func:`route_period_m`); None: open.
 
     Returns
     -------
@@ -175,9 +232,13 @@ def project_to_path(points_xy: np.ndarray, path_xy: np.ndarray) -> PathProjectio
     max_half = 0.5 * float(np.sqrt(seg_len2.max()))
     # The foot point on segment (a, b) lies within half its length of a vertex, so a segment closer than the nearest
     # vertex must have a vertex within (nearest-vertex distance + half the longest segment): only those are tried.
+    near = None if near_arclength_m is None else np.asarray(near_arclength_m, dtype=np.float64)
+    if near is not None and near.shape != (m,):
+        raise VprfuseError(f"metrics: argument 'near_arclength_m' must have shape ({m},), got {near.shape}")
+    reach = 0.0 if near is None else float(pass_radius_m)
     tree = cKDTree(v)
     d_vert, _ = tree.query(p, k=1)
-    groups = tree.query_ball_point(p, d_vert + max_half + 1e-9)
+    groups = tree.query_ball_point(p, d_vert + max_half + reach + 1e-9)
     counts = np.fromiter((len(g) for g in groups), dtype=np.int64, count=m)
     verts = np.fromiter((i for g in groups for i in g), dtype=np.int64, count=int(counts.sum()))
     owner = np.repeat(np.arange(m), counts)
@@ -194,6 +255,8 @@ def project_to_path(points_xy: np.ndarray, path_xy: np.ndarray) -> PathProjectio
     order = np.lexsort((segs, dist, owner))
     first = np.searchsorted(owner[order], np.arange(m), side="left")
     k = order[first]
+    if near is not None:
+        k = _nearest_pass(owner, segs, dist, s_vert[segs] + t * np.sqrt(seg_len2[segs]), dist[k], near, reach, period_m)
     best_seg = segs[k]
     seg_len = np.sqrt(seg_len2[best_seg])
     cross = seg[best_seg, 0] * rel[k, 1] - seg[best_seg, 1] * rel[k, 0]
@@ -205,8 +268,42 @@ def project_to_path(points_xy: np.ndarray, path_xy: np.ndarray) -> PathProjectio
     )
 
 
-def along_track_error_m(est_xy: np.ndarray, gt_xy: np.ndarray, path_xy: np.ndarray) -> np.ndarray:
-    """``|s(est) − s(gt)|``: both positions projected onto the reference route, shape (N,), metres (NaN stays NaN).
+def _nearest_pass(
+    owner: np.ndarray,
+    segs: np.ndarray,
+    dist: np.ndarray,
+    arc: np.ndarray,
+    dmin: np.ndarray,
+    near: np.ndarray,
+    reach: float,
+    period_m: float | None,
+) -> np.ndarray:
+    """Per point, the (point, segment) pair of the pass within ``reach`` whose foot lies nearest ``near`` (arc).
+
+    Pairs are sorted by point, then segment. A pass is a run of consecutive kept segments; it is represented by its
+    nearest segment (first on ties), and passes are ranked by arc difference, then distance, then segment.
+    """
+    idx = np.flatnonzero(dist <= dmin[owner] + reach + 1e-12)
+    o, sg = owner[idx], segs[idx]
+    new_run = np.ones(idx.size, dtype=bool)
+    new_run[1:] = (o[1:] != o[:-1]) | (sg[1:] != sg[:-1] + 1)
+    run = np.cumsum(new_run) - 1
+    order = np.lexsort((sg, dist[idx], run))
+    rep = idx[order[np.searchsorted(run[order], np.arange(run[-1] + 1), side="left")]]
+    gap = arc_difference_m(arc[rep], near[owner[rep]], period_m)
+    pick = np.lexsort((segs[rep], dist[rep], gap, owner[rep]))
+    first = np.searchsorted(owner[rep][pick], np.arange(near.shape[0]), side="left")
+    return rep[pick[first]]
+
+
+def track_errors(
+    est_xy: np.ndarray, gt_xy: np.ndarray, path_xy: np.ndarray, pass_radius_m: float = PASS_RADIUS_M
+) -> tuple[np.ndarray, np.ndarray]:
+    """Along-track error and signed cross-track offset of estimates against the reference route (module docstring).
+
+    The ground truth is projected onto the route's nearest point (arc ``s_gt``); the estimate onto the pass nearest
+    ``s_gt`` (:func:`project_to_path` with ``near_arclength_m``); the along-track error is the arc difference,
+    wrapped on a closed route.
 
     Parameters
     ----------
@@ -214,20 +311,67 @@ def along_track_error_m(est_xy: np.ndarray, gt_xy: np.ndarray, path_xy: np.ndarr
         Estimated and true positions, metres.
     path_xy : ndarray, shape (n, 2) or (n, 3)
         Reference route, metres.
+    pass_radius_m : float
+        See :func:`project_to_path`.
+
+    Returns
+    -------
+    along_m, cross_m : ndarray, shape (N,)
+        ``|s(est) − s(gt)|`` (m) and the estimate's signed offset from its pass (m, left positive); NaN where either
+        position is not finite.
     """
     e = _xy("est_xy", est_xy)
     g = _xy("gt_xy", gt_xy)
     if e.shape != g.shape:
         raise VprfuseError(f"metrics: arguments 'est_xy' {e.shape} and 'gt_xy' {g.shape} must have the same shape")
-    out = np.full(e.shape[0], np.nan)
+    along = np.full(e.shape[0], np.nan)
+    cross = np.full(e.shape[0], np.nan)
     ok = np.isfinite(e).all(axis=1) & np.isfinite(g).all(axis=1)
     if ok.any():
-        out[ok] = np.abs(project_to_path(e[ok], path_xy).arclength_m - project_to_path(g[ok], path_xy).arclength_m)
-    return out
+        period = route_period_m(path_xy)
+        s_gt = project_to_path(g[ok], path_xy).arclength_m
+        proj = project_to_path(e[ok], path_xy, s_gt, pass_radius_m, period)
+        along[ok] = arc_difference_m(proj.arclength_m, s_gt, period)
+        cross[ok] = proj.cross_track_m
+    return along, cross
 
 
-def along_track_error_index_m(true_index: np.ndarray, est_index: np.ndarray, ref_arclength_m: np.ndarray) -> np.ndarray:
+def along_track_error_m(
+    est_xy: np.ndarray, gt_xy: np.ndarray, path_xy: np.ndarray, pass_radius_m: float = PASS_RADIUS_M
+) -> np.ndarray:
+    """``|s(est) − s(gt)|`` along the reference route, shape (N,), metres (NaN stays NaN): :func:`track_errors`.
+
+    Parameters
+    ----------
+    est_xy, gt_xy : ndarray, shape (N, 2) or (N, 3)
+        Estimated and true positions, metres.
+    path_xy : ndarray, shape (n, 2) or (n, 3)
+        Reference route, metres.
+    pass_radius_m : float
+        See :func:`project_to_path`.
+    """
+    return track_errors(est_xy, gt_xy, path_xy, pass_radius_m)[0]
+
+
+def along_track_from_arclength_m(s_est_m: np.ndarray, gt_xy: np.ndarray, path_xy: np.ndarray) -> np.ndarray:
+    """Along-track error (m) of estimates given as arc lengths of the route (a topometric filter's), shape (N,).
+
+    The ground truth is projected onto the route's nearest point; the difference wraps on a closed route, as in
+    :func:`track_errors`.
+    """
+    s = np.asarray(s_est_m, dtype=np.float64)
+    g = _xy("gt_xy", gt_xy)
+    if s.shape != (g.shape[0],):
+        raise VprfuseError(f"metrics: argument 's_est_m' must have shape ({g.shape[0]},), got {s.shape}")
+    return arc_difference_m(s, project_to_path(g, path_xy).arclength_m, route_period_m(path_xy))
+
+
+def along_track_error_index_m(
+    true_index: np.ndarray, est_index: np.ndarray, ref_arclength_m: np.ndarray, period_m: float | None = None
+) -> np.ndarray:
     """The authors' Experiment-2 error ``|s_ref[true] − s_ref[est]|`` (docs/paper.md §6.7), shape (N,), metres.
+
+    On a closed route (``period_m``, :func:`route_period_m`) the difference wraps around the loop.
 
     Parameters
     ----------
@@ -247,7 +391,7 @@ def along_track_error_index_m(true_index: np.ndarray, est_index: np.ndarray, ref
         raise VprfuseError(f"metrics: reference indices must lie in [0, {s_ref.size}) (est_index may be -1)")
     out = np.full(t.shape, np.nan)
     ok = e >= 0
-    out[ok] = np.abs(s_ref[t[ok]] - s_ref[e[ok]])
+    out[ok] = arc_difference_m(s_ref[t[ok]], s_ref[e[ok]], period_m)
     return out
 
 
@@ -398,17 +542,16 @@ def evaluate_frames(
             raise VprfuseError(f"estimate: field 'position_sigma_m' must have shape ({n},), got {given.shape}")
         sigma[localized] = given[localized]
     if localized.any():
-        proj = project_to_path(xy[localized], ref_xy)
-        cross[localized] = proj.cross_track_m
+        poly_along, cross[localized] = track_errors(xy[localized], gt_xy[localized], ref_xy)
         pos_err[localized] = np.hypot(*(xy[localized] - gt_xy[localized]).T)
         if form == "index":
             ref_index = np.asarray(estimate.ref_index, dtype=np.int64)
             if ref_index.shape != (n,) or np.any(ref_index[localized] < 0):
                 raise VprfuseError("estimate: field 'ref_index' must be (N,) and >= 0 on every localized frame")
-            along[localized] = along_track_error_index_m(true_index[localized], ref_index[localized], s_ref)
+            period = route_period_m(ref_xy)
+            along[localized] = along_track_error_index_m(true_index[localized], ref_index[localized], s_ref, period)
         else:
-            gt_s = project_to_path(gt_xy[localized], ref_xy).arclength_m
-            along[localized] = np.abs(proj.arclength_m - gt_s)
+            along[localized] = poly_along
     return FrameEvaluation(
         evaluated=evaluated,
         localized=localized,
