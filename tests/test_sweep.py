@@ -249,14 +249,41 @@ def test_a_signal_to_the_whole_process_group_gives_one_line_and_no_worker_left(w
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 128 + sig, err
+    # no traceback and no leaked-semaphore warning (a killed worker's tqdm lock, under load) from any process
+    assert "Traceback" not in err and "leaked" not in err, err
     lines = [ln for ln in err.splitlines() if ln.strip() and "pair/s" not in ln and "pairs:" not in ln]
     kept = f"finished pairs are kept in {out / 'pairs'}; rerun with --resume; temporary files removed"
     assert lines == [f"vprfuse: interrupted by {signal.Signals(sig).name}; {kept}"], err
     assert not (out / "results.csv").exists() and not [p for p in (out / "pairs").iterdir() if p.name.startswith(".")]
-    deadline = time.monotonic() + 20  # the workers are stopped by the sweep's own process, not orphaned
+    # the workers are stopped by the sweep's own process, not orphaned; the bound is generous for a loaded machine
+    deadline = time.monotonic() + 120
     while _live_in_group(proc.pid) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not _live_in_group(proc.pid)
+
+
+def test_worker_preload_leaves_no_semaphore_for_a_killed_worker_to_leak():
+    """A worker's tqdm bar must not create a multiprocessing lock: the nanny may kill a slow worker, which then never
+    unregisters it, and the shared resource tracker warns of a leaked semaphore at shutdown."""
+    code = (
+        "import multiprocessing, tqdm, tqdm.std\n"
+        "multiprocessing.set_start_method('spawn')\n"  # as in a Dask worker process
+        "from multiprocessing import resource_tracker as rt\n"
+        "seen = []\n"
+        "rt.register = lambda name, rtype: seen.append(name)\n"
+        "from vprfuse.fusion.app.sweep import dask_setup\n"
+        "dask_setup(None)\n"
+        "for _ in tqdm.tqdm(range(3), disable=False): pass\n"
+        "assert seen == [], seen\n"
+        "assert not isinstance(tqdm.tqdm.get_lock(), tqdm.std.TqdmDefaultWriteLock)\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    # the same bar without the preload does create one: the check above is not vacuous
+    bare = code.replace("dask_setup(None)\n", "").replace("assert not isinstance", "assert isinstance")
+    bare = bare.replace("assert seen == [], seen", "assert len(seen) == 1, seen")
+    p = subprocess.run([sys.executable, "-c", bare], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
 
 
 @contextlib.contextmanager

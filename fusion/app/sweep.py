@@ -283,7 +283,8 @@ def _client(scheduler: str | None, workers: int | None, allowed_failures: int) -
                 raise ConfigError(
                     f"--scheduler {scheduler}: no workers; start some with 'dask worker {scheduler}'"
                 ) from None
-            yield client
+            with _quiet_on_interrupt():
+                yield client
         return
     cores = len(os.sched_getaffinity(0))
     n = workers if workers is not None else cores
@@ -323,16 +324,39 @@ def _client(scheduler: str | None, workers: int | None, allowed_failures: int) -
             preload=[__name__],  # dask_setup below, in every worker process (restarted ones too)
         )
     with cluster, Client(cluster) as client:
-        yield client
+        with _quiet_on_interrupt():
+            yield client
+
+
+@contextlib.contextmanager
+def _quiet_on_interrupt() -> Iterator[None]:
+    """On an interrupt, silence Dask's logging in this process before the client and cluster close.
+
+    Closing them with tasks in flight logs a ``CommClosedError`` traceback per open connection (dozens on a large
+    sweep) that would bury the one line the command line prints; the interrupt is reported there instead.
+    """
+    try:
+        yield
+    except KeyboardInterrupt:
+        for name in ("distributed", "tornado", "asyncio"):
+            logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+        raise
 
 
 def dask_setup(worker: Any) -> None:
-    """Worker preload of the embedded cluster: a worker process ignores the interrupt signals.
+    """Worker preload of the embedded cluster: a worker process ignores the interrupt signals and creates no
+    semaphore of its own.
 
-    They reach a whole process group (Ctrl-C, a closed terminal, ``kill -- -PGID``, a batch system's cancel); its
-    nanny, in the sweep's process, stops it when that process handles the signal. Without this every worker would
-    also die on the signal itself and print a traceback of its own.
+    The signals reach a whole process group (Ctrl-C, a closed terminal, ``kill -- -PGID``, a batch system's cancel);
+    its nanny, in the sweep's process, stops it when that process handles the signal. Without this every worker
+    would also die on the signal itself and print a traceback of its own.
+
+    tqdm's first bar in a process creates a ``multiprocessing.RLock``, a named semaphore registered with the resource
+    tracker the whole cluster shares; a worker that its nanny kills on shutdown (it does when the worker is slow to
+    stop, as on a loaded machine) never unregisters it, and the tracker then warns of a leaked semaphore. A worker's
+    bars need no lock across processes, so a thread lock is given to tqdm before any bar exists.
     """
+    tqdm.set_lock(threading.RLock())
     if threading.current_thread() is threading.main_thread():
         for signum in INTERRUPT_SIGNALS:
             signal.signal(signum, signal.SIG_IGN)
