@@ -80,6 +80,17 @@ def test_bag_reads_back_with_query_stamps_and_marginals(run, tmp_path, suffix):
     np.testing.assert_allclose([m.data for _, m in probs], obs.probability, rtol=1e-6)
     (ref,) = msgs["/vprfuse/reference/path"]
     assert len(ref[1].poses) == len(obs.ref_xyyaw)
+    gt = msgs["/vprfuse/ground_truth/pose"]
+    assert [t for t, _ in gt] == stamps.tolist()
+    np.testing.assert_allclose([[m.pose.position.x, m.pose.position.y] for _, m in gt], obs.gt_xyyaw[:, :2])
+    (gt_path,) = msgs["/vprfuse/ground_truth/path"]
+    assert len(gt_path[1].poses) == len(obs)
+
+
+def test_a_query_without_ground_truth_has_no_ground_truth_topic(run, tmp_path):
+    obs, estimates = run
+    path = write_result_bag(tmp_path / "nogt.bag", dataclasses.replace(obs, gt_xyyaw=None), estimates)
+    assert not any(t.startswith("/vprfuse/ground_truth/") for t in _messages(path))
 
 
 @pytest.mark.parametrize("suffix", [".bag", ".mcap"])
@@ -98,6 +109,9 @@ def test_evo_reads_the_odometry(run, tmp_path, suffix):
     loc = est.localized
     np.testing.assert_allclose(traj.timestamps, obs.times_s[loc], atol=1e-6)
     np.testing.assert_allclose(traj.positions_xyz[:, :2], est.xyyaw[loc, :2], atol=1e-9)
+    with (Reader1 if suffix == ".bag" else Reader2)(path) as reader:  # the ground truth evo_ape compares against
+        gt = file_interface.read_bag_trajectory(reader, "/vprfuse/ground_truth/pose")
+    np.testing.assert_allclose(gt.positions_xyz[:, :2], obs.gt_xyyaw[:, :2], atol=1e-9)
 
 
 def test_outputs_are_refused_before_the_work(run, tmp_path):

@@ -497,14 +497,16 @@ def cmd_smooth(args: argparse.Namespace) -> int:
     _check_out_bag(args)
     _check_policies([args.policy], args.mode, args, "--policy")
     obs = _observe(args)
-    result = run_policy(obs, args.policy, mode=args.mode, config=_localizer_config(args))
+    result = run_policy(
+        obs, args.policy, mode=args.mode, config=_localizer_config(args), all_frames=args.score_all_frames
+    )
     write_smooth(args.out, obs, result, force=args.force)
     _write_out_bag(args, obs, {args.policy: result.estimate})
     print(f"{args.policy} ({result.estimate.mode or args.mode}):")
     for k in METRIC_COLUMNS:
         if k in result.metrics:
             print(f"  {k:22s} {result.metrics[k]:.3f}")
-    print(f"wrote {args.out}/trajectory.tum, frames.csv, metrics.json, figures/")
+    print(f"wrote {args.out}/trajectory.tum, ground_truth.tum, frames.csv, metrics.json, figures/")
     _warn_fix_model(args.policy, result.estimate)
     return _report_unscored(args, {args.policy: result.not_scored})
 
@@ -550,12 +552,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
         allow_unrecorded=allow,
         standardise=args.standardise_candidates,
         config=_localizer_config(args),
+        all_frames=args.score_all_frames,
     )[args.mode]
     extra = {"policies": policies, "mode": args.mode, "odometry_bias": args.odometry_bias}
+    extra["score_all_frames"] = args.score_all_frames
     write_comparison(args.out, comp, force=args.force, extra=extra)
     _write_out_bag(args, comp.obs, {p: r.estimate for p, r in comp.results.items()})
     print(comp.markdown())
-    print(f"\nwrote {args.out}/metrics.json, comparison.csv, trajectories/, figures/")
+    print(f"\nwrote {args.out}/metrics.json, comparison.csv, frames.csv, ground_truth.tum, trajectories/, figures/")
     return _report_unscored(args, {p: r.not_scored for p, r in comp.results.items()})
 
 
@@ -713,6 +717,12 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="topo policies: rank each frame's candidate references by distance standardised per reference over "
         "the earlier frames (docs/topometric.md)",
+    )
+    p.add_argument(
+        "--score-all-frames",
+        action="store_true",
+        help="score every frame (APE as evo's on ground_truth.tum) instead of from the first HoQ decision after "
+        "~10 m, the paper's window",
     )
     _add_topic_flags(p)
 

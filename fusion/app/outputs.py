@@ -197,12 +197,30 @@ def write_tum(path: str | os.PathLike[str], estimate: Estimate) -> Path:
     Path
         The written file.
     """
+    return write_tum_poses(path, estimate.times_s, estimate.xyyaw, estimate.localized)
+
+
+def write_tum_poses(
+    path: str | os.PathLike[str], times_s: np.ndarray, xyyaw: np.ndarray, keep: np.ndarray | None = None
+) -> Path:
+    """Write planar poses as a TUM trajectory (see :func:`write_tum`); rows not ``keep`` or not finite are left out.
+
+    Parameters
+    ----------
+    times_s : ndarray, shape (N,)
+        Stamps, s.
+    xyyaw : ndarray, shape (N, 3)
+        Poses (x m, y m, yaw rad).
+    keep : ndarray of bool, shape (N,), optional
+        Rows to write (default every finite row).
+    """
     path = Path(path)
-    xyyaw = np.asarray(estimate.xyyaw, dtype=np.float64)
-    t = np.asarray(estimate.times_s, dtype=np.float64)
+    xyyaw = np.asarray(xyyaw, dtype=np.float64)
+    t = np.asarray(times_s, dtype=np.float64)
     if xyyaw.shape != (t.shape[0], 3):
         raise DataError(f"estimate: field 'xyyaw' must have shape ({t.shape[0]}, 3), got {xyyaw.shape}")
-    ok = np.asarray(estimate.localized, dtype=bool) & np.isfinite(xyyaw).all(axis=1) & np.isfinite(t)
+    ok = np.ones(len(t), bool) if keep is None else np.asarray(keep, dtype=bool)
+    ok = ok & np.isfinite(xyyaw).all(axis=1) & np.isfinite(t)
     yaw = xyyaw[ok, 2]
     zeros = np.zeros(int(ok.sum()))
     rows = np.column_stack([t[ok], xyyaw[ok, 0], xyyaw[ok, 1], zeros, zeros, zeros, np.sin(yaw / 2), np.cos(yaw / 2)])
@@ -212,31 +230,81 @@ def write_tum(path: str | os.PathLike[str], estimate: Estimate) -> Path:
     return path
 
 
+def write_ground_truth(path: str | os.PathLike[str], obs: VPRObservations) -> Path | None:
+    """Write the query's ground truth, the poses every policy is scored against, as ``ground_truth.tum`` (every frame
+    with a finite pose); None (nothing written) for a query without ground truth."""
+    if obs.gt_xyyaw is None:
+        return None
+    return write_tum_poses(path, obs.times_s, obs.gt_xyyaw)
+
+
+#: The columns of ``frames.csv`` (one row per query frame; ``compare`` adds ``policy`` first, one block per policy).
+FRAMES_COLUMNS = {
+    "time_s": "query frame stamp, float seconds",
+    "stamp_ns": "the same stamp, integer nanoseconds (exact)",
+    "match_index": "reference frame of the VPR match",
+    "match_distance": "descriptor distance of the match",
+    "probability": "the monitor's P(match within tolerance); empty without a monitor",
+    "accepted": "the monitor's verdict on the match (1 accepted; every match without a monitor)",
+    "fix_taken": "1 where this policy took the frame's VPR fix (its gate's verdict, the EKF's own test)",
+    "est_x_m": "estimated x, m (empty where not localized)",
+    "est_y_m": "estimated y, m",
+    "est_yaw_rad": "estimated yaw, rad",
+    "localized": "1 where the policy has an estimate",
+    "gt_x_m": "ground-truth x, m (empty without ground truth)",
+    "gt_y_m": "ground-truth y, m",
+    "gt_yaw_rad": "ground-truth yaw, rad",
+    "evaluated": "1 where the frame is in the scoring window (metrics.json 'scoring_window')",
+    "position_error_m": "planar distance estimate to ground truth, m (APE's per-frame error)",
+    "along_track_error_m": "along-track error on the reference route, m",
+}
+
+
 def frames_columns(obs: VPRObservations, result: PolicyResult) -> dict[str, Any]:
-    """The per-frame table of ``frames.csv``: ``time_s`` (float seconds) with ``stamp_ns`` (integer ns) beside it."""
+    """The per-frame table of ``frames.csv`` (:data:`FRAMES_COLUMNS`): ``time_s`` (float seconds) with ``stamp_ns``
+    (integer ns) beside it."""
     from vprfuse.datasets.bags import seconds_to_ns
+    from vprfuse.fusion.app.result_bag import accepted_fixes
 
     est = result.estimate
     n = len(obs)
     gt = obs.gt_xyyaw if obs.gt_xyyaw is not None else np.full((n, 3), np.nan)
     prob = obs.probability if obs.probability is not None else np.full(n, np.nan)
     accepted = obs.verdicts.get("monitor", np.ones(n, bool))
-    return {
+    evaluated = result.evaluated if result.evaluated is not None else np.zeros(n, bool)
+    localized = np.asarray(est.localized, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        pos_err = np.where(localized, np.hypot(*(est.xyyaw[:, :2] - gt[:, :2]).T), np.nan)
+    columns = {
         "time_s": obs.times_s,
         "stamp_ns": seconds_to_ns(obs.times_s),
         "match_index": obs.match_index,
         "match_distance": obs.match_distance,
         "probability": prob,
         "accepted": accepted,
+        "fix_taken": accepted_fixes(obs, est),
         "est_x_m": est.xyyaw[:, 0],
         "est_y_m": est.xyyaw[:, 1],
         "est_yaw_rad": est.xyyaw[:, 2],
-        "localized": est.localized,
+        "localized": localized,
         "gt_x_m": gt[:, 0],
         "gt_y_m": gt[:, 1],
         "gt_yaw_rad": gt[:, 2],
+        "evaluated": evaluated,
+        "position_error_m": pos_err,
         "along_track_error_m": result.along_track_m,
     }
+    return columns
+
+
+def comparison_frames_columns(comparison: Comparison) -> dict[str, Any]:
+    """``compare``'s ``frames.csv``: :func:`frames_columns` of every policy stacked (long format), ``policy`` first."""
+    blocks = [frames_columns(comparison.obs, r) for r in comparison.results.values()]
+    n = len(comparison.obs)
+    out: dict[str, Any] = {"policy": np.repeat(np.array(list(comparison.results), dtype=object), n)}
+    for key in FRAMES_COLUMNS:
+        out[key] = np.concatenate([np.asarray(b[key]) for b in blocks]) if blocks else np.zeros(0)
+    return out
 
 
 def _along_query_m(obs: VPRObservations) -> np.ndarray:
@@ -246,13 +314,16 @@ def _along_query_m(obs: VPRObservations) -> np.ndarray:
 def write_smooth(
     out_dir: str | os.PathLike[str], obs: VPRObservations, result: PolicyResult, force: bool = False
 ) -> Path:
-    """Write ``trajectory.tum``, ``frames.csv``, ``metrics.json`` and ``figures/*.png`` for one policy.
+    """Write ``trajectory.tum``, ``ground_truth.tum``, ``frames.csv``, ``metrics.json`` and ``figures/*.png`` for one
+    policy.
 
-    ``metrics.json`` holds ``not_scored``: null, or why the run could not be scored (``result.not_scored``); and
-    ``solver``: the solver's diagnostics (:func:`~vprfuse.fusion.evaluation.compare.solver_info`).
+    ``metrics.json`` holds ``not_scored``: null, or why the run could not be scored (``result.not_scored``);
+    ``scoring_window``: the frames the metrics are over (:func:`~vprfuse.fusion.evaluation.compare.scoring_window`);
+    and ``solver``: the solver's diagnostics (:func:`~vprfuse.fusion.evaluation.compare.solver_info`).
     """
     with atomic_output_dir(out_dir, force=force, inputs=_obs_inputs(obs)) as tmp:
         write_tum(tmp / "trajectory.tum", result.estimate)
+        write_ground_truth(tmp / "ground_truth.tum", obs)
         write_csv(tmp / "frames.csv", frames_columns(obs, result))
         write_json(
             tmp / "metrics.json",
@@ -260,6 +331,7 @@ def write_smooth(
                 "policy": result.estimate.policy,
                 "mode": result.estimate.mode,
                 "metrics": result.metrics,
+                "scoring_window": result.window,
                 "solver": solver_info(result.estimate),
                 "not_scored": getattr(result, "not_scored", None),
                 "metadata": obs.metadata,
@@ -278,16 +350,32 @@ def write_smooth(
             errs = {name: result.along_track_m}
             plots.plot_error_along_path(figs / "error_along_path.png", _along_query_m(obs), errs, obs.tolerance_m)
             plots.plot_error_cdf(figs / "error_cdf.png", errs, obs.tolerance_m)
+            _plot_error_trajectories(figs / "error_trajectory.png", obs, {name: result})
     return Path(out_dir)
+
+
+def _plot_error_trajectories(path: Path, obs: VPRObservations, results: Mapping[str, PolicyResult]) -> None:
+    """The error-coloured trajectory figure: each policy's estimate coloured by its position error (m)."""
+    errs = {p: frames_columns(obs, r)["position_error_m"] for p, r in results.items()}
+    plots.plot_error_trajectories(
+        path,
+        obs.ref_xyyaw[:, :2],
+        obs.gt_xyyaw[:, :2],
+        {p: estimate_xy(r.estimate) for p, r in results.items()},
+        errs,
+        obs.tolerance_m,
+    )
 
 
 def write_comparison(
     out_dir: str | os.PathLike[str], comparison: Comparison, force: bool = False, extra: Mapping[str, Any] | None = None
 ) -> Path:
-    """Write ``metrics.json``, ``comparison.csv``, ``comparison.md``, per-policy TUM files and the figures.
+    """Write ``metrics.json``, ``comparison.csv``, ``comparison.md``, ``frames.csv`` (every policy, long format:
+    :data:`FRAMES_COLUMNS` after ``policy``), ``ground_truth.tum``, per-policy TUM files and the figures.
 
-    Each policy's row of ``metrics.json`` holds ``not_scored``: null, or why that policy could not be scored; and
-    ``solver``: the solver's diagnostics (:func:`~vprfuse.fusion.evaluation.compare.solver_info`).
+    Each policy's row of ``metrics.json`` holds ``not_scored``: null, or why that policy could not be scored;
+    ``scoring_window``: the frames its metrics are over; and ``solver``: the solver's diagnostics
+    (:func:`~vprfuse.fusion.evaluation.compare.solver_info`).
     """
     obs = comparison.obs
     with atomic_output_dir(out_dir, force=force, inputs=_obs_inputs(obs)) as tmp:
@@ -295,12 +383,18 @@ def write_comparison(
         table = {p: {k: m.get(k) for k in columns} for p, m in comparison.table().items()}
         reasons = {p: getattr(r, "not_scored", None) for p, r in comparison.results.items()}
         solver = {p: solver_info(r.estimate) for p, r in comparison.results.items()}
+        windows = {p: r.window for p, r in comparison.results.items()}
         write_json(
             tmp / "metrics.json",
-            {p: row | {"not_scored": reasons.get(p), "solver": solver.get(p)} for p, row in table.items()},
+            {
+                p: row | {"not_scored": reasons.get(p), "scoring_window": windows.get(p), "solver": solver.get(p)}
+                for p, row in table.items()
+            },
         )
         write_table_csv(tmp / "comparison.csv", table)
         (tmp / "comparison.md").write_text(comparison.markdown() + "\n")
+        write_csv(tmp / "frames.csv", comparison_frames_columns(comparison))
+        write_ground_truth(tmp / "ground_truth.tum", obs)
         traj = tmp / "trajectories"
         traj.mkdir()
         for p, r in comparison.results.items():
@@ -319,6 +413,7 @@ def write_comparison(
             errs = {p: r.along_track_m for p, r in comparison.results.items()}
             plots.plot_error_along_path(figs / "error_along_path.png", _along_query_m(obs), errs, obs.tolerance_m)
             plots.plot_error_cdf(figs / "error_cdf.png", errs, obs.tolerance_m)
+            _plot_error_trajectories(figs / "error_trajectory.png", obs, comparison.results)
             if obs.probability is not None and "oracle" in obs.verdicts:
                 others = {k: v for k, v in obs.verdicts.items() if k in ("svm", "np", "nr")}
                 labels = obs.verdicts["oracle"]

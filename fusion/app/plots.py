@@ -21,6 +21,9 @@ from vprfuse.fileio import atomic_file
 if TYPE_CHECKING:
     from vprfuse.fusion.evaluation.stress import StressCell
 
+#: Most curves (or panels) one figure draws; the rest are chosen by role (:func:`choose_by_role`).
+MAX_PANEL_CURVES = 6
+
 
 def _save(fig: plt.Figure, path: str | os.PathLike[str]) -> Path:
     path = Path(path)
@@ -82,6 +85,65 @@ def plot_trajectories(
     for ax in list(axes.flat)[len(names) :]:
         ax.axis("off")
     axes.flat[0].legend(fontsize=7)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_error_trajectories(
+    path: str | os.PathLike[str],
+    ref_xy: np.ndarray,
+    gt_xy: np.ndarray,
+    estimates_xy: Mapping[str, np.ndarray],
+    errors_m: Mapping[str, np.ndarray],
+    tolerance_m: float | None = None,
+    title: str = "Estimates coloured by position error",
+) -> Path:
+    """Each policy's estimated positions (x, y in m) coloured by their position error (m, log colour scale shared by
+    every panel), over the reference route (grey) and the query ground truth (black dashed); frames without an
+    estimate are not drawn (the panel title gives the share localized).
+
+    Parameters
+    ----------
+    ref_xy, gt_xy : ndarray, shape (n_ref, 2) and (N, 2)
+    estimates_xy : mapping of str to ndarray, shape (N, 2)
+        NaN where not localized.
+    errors_m : mapping of str to ndarray, shape (N,)
+        Position error per frame, m (NaN where not localized).
+    """
+    from matplotlib.colors import LogNorm
+
+    names = list(estimates_xy)[:MAX_PANEL_CURVES]
+    finite = np.concatenate([np.asarray(errors_m[n], float) for n in names] + [np.empty(0)])
+    finite = finite[np.isfinite(finite)]
+    lo = max(float(finite.min()) if finite.size else 1e-2, 1e-3)
+    hi = max(float(finite.max()) if finite.size else 1.0, lo * 10)
+    norm = LogNorm(vmin=lo, vmax=hi)
+    ncol = min(3, max(1, len(names)))
+    nrow = int(np.ceil(len(names) / ncol)) or 1
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.8 * nrow), squeeze=False, layout="constrained")
+    image = None
+    for ax, name in zip(axes.flat, names, strict=False):
+        ax.plot(ref_xy[:, 0], ref_xy[:, 1], color="0.8", lw=4, label="reference route")
+        ax.plot(gt_xy[:, 0], gt_xy[:, 1], "k--", lw=0.7, label="ground truth")
+        xy = np.asarray(estimates_xy[name], float)
+        err = np.asarray(errors_m[name], float)
+        ok = np.isfinite(xy).all(axis=1) & np.isfinite(err)
+        image = ax.scatter(xy[ok, 0], xy[ok, 1], c=np.maximum(err[ok], lo), s=5, cmap="plasma", norm=norm)
+        ax.set_title(f"{name} ({ok.mean() if len(ok) else 0:.0%} of frames localized)", fontsize=9)
+        if not ok.any():
+            ax.text(0.5, 0.5, "no estimate: nothing localized", ha="center", va="center", transform=ax.transAxes)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x (m)", fontsize=8)
+        ax.set_ylabel("y (m)", fontsize=8)
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(names) :]:
+        ax.axis("off")
+    if image is not None:
+        bar = fig.colorbar(image, ax=axes.ravel().tolist(), shrink=0.85)
+        bar.set_label("position error (m)" + (f"; tolerance {tolerance_m:g} m" if tolerance_m else ""))
+        if tolerance_m and lo < tolerance_m < hi:
+            bar.ax.axhline(tolerance_m, color="w", lw=1.5)
+    axes.flat[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.12), ncol=2, frameon=False)
     fig.suptitle(title)
     return _save(fig, path)
 

@@ -16,6 +16,11 @@ Topics (``<policy>`` is the policy name made a valid ROS name, :func:`ros_name`:
     ``std_msgs/Float32`` per query frame: the primary monitor's probability that the match is within tolerance.
 ``/vprfuse/reference/path``
     ``nav_msgs/Path`` of the reference route, one message at the first query stamp.
+``/vprfuse/ground_truth/pose``
+    ``geometry_msgs/PoseStamped`` per query frame with ground truth: the pose every policy is scored against
+    (``evo_ape bag2 run.mcap /vprfuse/ground_truth/pose /vprfuse/<policy>/odometry``); absent without ground truth.
+``/vprfuse/ground_truth/path``
+    ``nav_msgs/Path`` of the same poses, one message at the first query stamp.
 
 Receive and header stamps are the query image stamps (``VPRObservations.times_s``, integer ns). ``.bag`` gives
 ROS1, ``.mcap`` a ROS2 MCAP file (one file, as ``ros2 bag`` and evo read it).
@@ -35,7 +40,14 @@ from vprfuse.errors import ConfigError, VprfuseError
 from vprfuse.fileio import atomic_file
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 
-__all__ = ["BAG_SUFFIXES", "UNKNOWN_VARIANCE", "check_result_bag_path", "ros_name", "write_result_bag"]
+__all__ = [
+    "BAG_SUFFIXES",
+    "UNKNOWN_VARIANCE",
+    "accepted_fixes",
+    "check_result_bag_path",
+    "ros_name",
+    "write_result_bag",
+]
 
 #: Output suffix -> bag format.
 BAG_SUFFIXES = {".bag": "ros1", ".mcap": "ros2-mcap"}
@@ -115,7 +127,7 @@ def _covariances(est: Estimate) -> np.ndarray | None:
     return out
 
 
-def _accepted(obs: VPRObservations, est: Estimate) -> np.ndarray:
+def accepted_fixes(obs: VPRObservations, est: Estimate) -> np.ndarray:
     """Frames whose VPR fix the policy took: the EKF's ``used_fix``, else the verdicts of its gate."""
     used = est.info.get("used_fix")
     if used is not None:
@@ -129,6 +141,13 @@ def _write(w, obs: VPRObservations, estimates: Mapping[str, Estimate], stamps: l
     ref = w.add_topic("/vprfuse/reference/path", PATH)
     ref_stamps = [first] * len(obs.ref_xyyaw)  # the reference has its own times; the route is what matters here
     w.write(ref, first, b.path(0, first, FRAME, ref_stamps, obs.ref_xyyaw))
+    if obs.gt_xyyaw is not None:
+        gt_pose = w.add_topic("/vprfuse/ground_truth/pose", POSE_STAMPED)
+        gt_path = w.add_topic("/vprfuse/ground_truth/path", PATH)
+        has_gt = np.flatnonzero(np.isfinite(obs.gt_xyyaw).all(axis=1))
+        w.write(gt_path, first, b.path(0, first, FRAME, [stamps[i] for i in has_gt], obs.gt_xyyaw[has_gt]))
+        for i in has_gt.tolist():
+            w.write(gt_pose, stamps[i], b.pose_stamped(i, stamps[i], FRAME, obs.gt_xyyaw[i]))
     if obs.probability is not None:
         prob = w.add_topic("/vprfuse/monitor/probability", FLOAT32)
         for ns, p in zip(stamps, obs.probability.tolist(), strict=True):
@@ -143,7 +162,7 @@ def _write(w, obs: VPRObservations, estimates: Mapping[str, Estimate], stamps: l
         idx = np.flatnonzero(loc)
         w.write(path, first, b.path(0, first, FRAME, [stamps[i] for i in idx], est.xyyaw[idx]))
         cov = _covariances(est)
-        accepted = _accepted(obs, est)
+        accepted = accepted_fixes(obs, est)
         for i, ns in enumerate(stamps):
             if accepted[i]:
                 w.write(fix, ns, b.pose_stamped(i, ns, FRAME, match_xyyaw[i]))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -52,8 +53,12 @@ EXTRA_COLUMNS = (
     "fix_query_recall",
     "position_sigma_median_m",
     "within_3_sigma",
+    "rpe_10m_rmse_m",
+    "rpe_100m_rmse_m",
     "wall_s",
 )
+#: Path distances (m) of the relative pose error beside APE: ``rpe_<d>m_rmse_m`` (:func:`fm.rpe_per_distance`).
+RPE_DELTAS_M = (10.0, 100.0)
 
 
 #: Solver diagnostics of :attr:`Estimate.info` that ``metrics.json`` carries per policy (where the back end has them).
@@ -84,12 +89,16 @@ class PolicyResult:
     """One policy's estimate, its metrics and its per-frame along-track error (m, NaN where not localized).
 
     ``not_scored`` says why the metrics are empty (no ground truth, a query too short, nothing localized), or None.
+    ``evaluated`` marks the frames every statistic is over (the scoring window, shape (N,)), None without ground
+    truth; ``window`` describes it (:func:`scoring_window`).
     """
 
     estimate: Estimate
     metrics: dict[str, float]
     along_track_m: np.ndarray
     not_scored: str | None = None
+    evaluated: np.ndarray | None = None
+    window: dict[str, Any] | None = None
 
 
 @dataclass
@@ -108,22 +117,56 @@ class Comparison:
         return markdown_table(self.table(), columns)
 
 
+def scoring_window(obs: VPRObservations, evaluated: np.ndarray, all_frames: bool) -> dict[str, Any]:
+    """What ``metrics.json`` says of the frames scored: the rule, the first frame and its stamp, the count."""
+    first = int(np.argmax(evaluated)) if evaluated.any() else len(obs)
+    rule = (
+        "every frame (as evo's APE on ground_truth.tum and the policy's TUM file)"
+        if all_frames
+        else "from the first HoQ decision, after about 10 m of wheel odometry (as the paper; --score-all-frames "
+        "scores every frame)"
+    )
+    return {
+        "rule": rule,
+        "all_frames": bool(all_frames),
+        "first_frame": first,
+        "first_time_s": float(obs.times_s[first]) if first < len(obs) else None,
+        "n_frames": int(evaluated.sum()),
+    }
+
+
 def run_policy(
-    obs: VPRObservations, policy: str, mode: str = "smooth", config: LocalizerConfig | None = None
+    obs: VPRObservations,
+    policy: str,
+    mode: str = "smooth",
+    config: LocalizerConfig | None = None,
+    all_frames: bool = False,
 ) -> PolicyResult:
-    """Localize with one policy and evaluate it (metrics need the query's ground truth)."""
+    """Localize with one policy and evaluate it (metrics need the query's ground truth).
+
+    ``all_frames`` scores every frame instead of those from the first HoQ decision (the paper's window), so that
+    APE agrees with evo's on the written TUM files.
+    """
     est = localize(obs, policy, mode=mode, config=config)
     reason = fm.unscorable_reason(obs.odometer_m, obs.gt_xyyaw is not None)
     if obs.gt_xyyaw is None:
         m = {"localized_fraction": float(np.mean(est.localized)), "wall_s": est.info.get("wall_s", np.nan)}
         return PolicyResult(est, m, np.full(len(obs), np.nan), reason)
     # One along-track form for every policy, so HoQ's reference indices and graph poses compare like for like.
-    m = fm.evaluate(est, obs, along_track="polyline")
-    m["wall_s"] = float(est.info.get("wall_s", np.nan))
     frames = fm.evaluate_frames(est, obs, along_track="polyline")
+    if all_frames:
+        frames = dataclasses.replace(frames, evaluated=np.ones(len(obs), dtype=bool))
+        reason = None if len(obs) else reason
+    m = fm.summarize([frames])
+    scored = frames.evaluated & frames.localized
+    for delta in RPE_DELTAS_M:
+        rpe = fm.rpe_per_distance(est.xyyaw[scored], obs.gt_xyyaw[scored], delta)
+        m[f"rpe_{delta:g}m_rmse_m"] = rpe["rmse"]
+    m["wall_s"] = float(est.info.get("wall_s", np.nan))
     if reason is None and not m["n_localized"]:
         reason = f"policy {policy!r} localized none of the {int(m['n_frames'])} evaluated frames"
-    return PolicyResult(est, m, frames.along_track_m, reason)
+    window = scoring_window(obs, frames.evaluated, all_frames)
+    return PolicyResult(est, m, frames.along_track_m, reason, frames.evaluated, window)
 
 
 def compare(
@@ -132,8 +175,10 @@ def compare(
     mode: str = "smooth",
     config: LocalizerConfig | None = None,
     progress: bool = True,
+    all_frames: bool = False,
 ) -> Comparison:
-    """Run ``policies`` (default: the ``"compare"`` set that can run in ``mode``) on the same observations."""
+    """Run ``policies`` (default: the ``"compare"`` set that can run in ``mode``) on the same observations
+    (``all_frames``: score every frame, see :func:`run_policy`)."""
     if mode not in ("smooth", "causal"):
         raise ConfigError(f"compare: argument 'mode' must be 'smooth' or 'causal', got {mode!r}")
     if isinstance(policies, str):  # one name, not its letters
@@ -143,7 +188,7 @@ def compare(
         raise ConfigError("policies: give at least one policy")
     out = Comparison(obs)
     for p in tqdm(policies, desc="policies", unit="policy", disable=not progress, leave=False):
-        out.results[p] = run_policy(obs, p, mode=mode, config=config)
+        out.results[p] = run_policy(obs, p, mode=mode, config=config, all_frames=all_frames)
     return out
 
 
@@ -159,6 +204,7 @@ def compare_pair(
     allow_unrecorded: bool = False,
     standardise: bool = False,
     config: LocalizerConfig | None = None,
+    all_frames: bool = False,
 ) -> dict[str, Comparison]:
     """Match a query against a reference once, then :func:`compare` the policies in each mode.
 
@@ -183,6 +229,8 @@ def compare_pair(
         Standardised candidates for the topometric policies (see :func:`vprfuse.fusion.observe`).
     config : LocalizerConfig, optional
         The localizers' settings (default ``LocalizerConfig()``).
+    all_frames : bool
+        Score every frame instead of the paper's window (see :func:`run_policy`).
 
     Returns
     -------
@@ -213,7 +261,7 @@ def compare_pair(
             raise DataError(
                 f"{query.source}: policy 'oracle' needs the query's ground truth; extract it with --gt-topic"
             )
-        out[mode] = compare(obs, names, mode=mode, config=config, progress=progress)
+        out[mode] = compare(obs, names, mode=mode, config=config, progress=progress, all_frames=all_frames)
     return out
 
 

@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 from vprfuse.errors import VprfuseError
 from vprfuse.fusion.core.hoq import first_decision_index, hoq_windows
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
+from vprfuse.fusion.core.se2 import between
 from vprfuse.integrity.precision_recall import confusion
 
 __all__ = [
@@ -40,6 +41,7 @@ __all__ = [
     "history_possible",
     "nearest_index",
     "project_to_path",
+    "rpe_per_distance",
     "summarize",
     "unscorable_reason",
 ]
@@ -268,6 +270,55 @@ def ape_statistics(est_xy: np.ndarray, gt_xy: np.ndarray) -> dict[str, float]:
         "mean": float(err.mean()),
         "median": float(np.median(err)),
         "max": float(err.max()),
+    }
+
+
+def rpe_per_distance(est_xyyaw: np.ndarray, gt_xyyaw: np.ndarray, delta_m: float) -> dict[str, float]:
+    """Relative position error over ``delta_m`` of travel (translation part, planar), as evo's RPE computes it.
+
+    The frames given are the ones compared (pass only localized frames in the scoring window): pairs are consecutive
+    frames ``(i, j)`` where the ground-truth path walked from ``i`` first reaches ``delta_m`` (evo's
+    ``filter_pairs_by_path``, consecutive pairs, with ``pairs_from_reference``), and each pair's error is the
+    translation of ``(gt_i^-1 gt_j)^-1 (est_i^-1 est_j)``. ``evo_rpe tum ground_truth.tum est.tum --delta 10
+    --delta_unit m --pairs_from_reference`` gives the same figures on vprfuse's TUM files.
+
+    Parameters
+    ----------
+    est_xyyaw, gt_xyyaw : ndarray, shape (N, 3)
+        Estimated and true poses (x m, y m, yaw rad), finite, in time order.
+    delta_m : float
+        Path distance per pair, metres (> 0).
+
+    Returns
+    -------
+    dict of str to float
+        ``rmse``, ``mean``, ``max`` (m) and ``pairs`` (their number); NaN statistics with fewer than two frames or
+        a path shorter than ``delta_m``.
+    """
+    if not delta_m > 0:
+        raise VprfuseError(f"metrics: argument 'delta_m' must be a positive distance in metres, got {delta_m!r}")
+    e = np.asarray(est_xyyaw, dtype=np.float64)
+    g = np.asarray(gt_xyyaw, dtype=np.float64)
+    if e.shape != g.shape or e.ndim != 2 or e.shape[1] != 3:
+        raise VprfuseError(f"metrics: 'est_xyyaw' {e.shape} and 'gt_xyyaw' {g.shape} must both have shape (N, 3)")
+    ids = [0] if len(g) else []
+    walked = 0.0
+    steps = np.hypot(*np.diff(g[:, :2], axis=0).T) if len(g) > 1 else np.zeros(0)
+    for k, step in enumerate(steps.tolist(), start=1):  # evo's loop: the walk restarts at each chosen frame
+        walked += step
+        if walked >= delta_m:
+            ids.append(k)
+            walked = 0.0
+    if len(ids) < 2:
+        return {"rmse": np.nan, "mean": np.nan, "max": np.nan, "pairs": 0.0}
+    i, j = np.asarray(ids[:-1]), np.asarray(ids[1:])
+    err_pose = between(between(g[i], g[j]), between(e[i], e[j]))
+    err = np.hypot(err_pose[:, 0], err_pose[:, 1])
+    return {
+        "rmse": float(np.sqrt(np.mean(err**2))),
+        "mean": float(err.mean()),
+        "max": float(err.max()),
+        "pairs": float(err.size),
     }
 
 
