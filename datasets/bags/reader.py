@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import lru_cache
@@ -80,6 +80,13 @@ def open_bag(path: str | os.PathLike[str]) -> Iterator[OpenBag]:
         raise BagError(f"{p}: bag not found")
     storage = storage_of(p)
     if p.is_dir() and not (p / "metadata.yaml").exists():
+        ros1 = sorted(f.name for f in p.glob("*.bag") if f.is_file())
+        if ros1:
+            shown = ", ".join(ros1[:5]) + (f" and {len(ros1) - 5} more" if len(ros1) > 5 else "")
+            raise BagError(
+                f"{p}: a folder of {len(ros1)} ROS1 bag file(s) ({shown}), not a ROS2 bag folder; give one .bag "
+                "file (each ROS1 bag is read on its own)"
+            )
         raise BagError(f"{p}: not a ROS2 bag folder; expected a 'metadata.yaml' in it")
     folder = _folder_of(p)
     if folder is not None:
@@ -139,19 +146,41 @@ def _topic_list(reader: Any) -> str:
 
 def resolve_topic(bag: OpenBag, topic: str, allowed: Sequence[str], role: str) -> list[Any]:
     """The connections of ``topic``, checked to exist and to have one of the ``allowed`` types."""
-    if not isinstance(topic, str) or not topic:
-        raise ConfigError(f"argument '{role}_topic': expected a topic name, got {topic!r}")
-    conns = [c for c in bag.reader.connections if c.topic == topic]
-    if not conns:
-        raise BagError(
-            f"{bag.path}: {role} topic {topic!r} not in the bag; expected one of its topics: {_topic_list(bag.reader)}"
-        )
-    types = sorted({c.msgtype for c in conns})
-    if any(t not in allowed for t in types):
-        raise BagError(
-            f"{bag.path}: {role} topic {topic!r} has type {', '.join(types)}; expected {' or '.join(allowed)}"
-        )
-    return conns
+    return resolve_topics(bag, {role: (topic, allowed)})[role]
+
+
+def resolve_topics(bag: OpenBag, wanted: Mapping[str, tuple[str, Sequence[str]]]) -> dict[str, list[Any]]:
+    """The connections of every ``role: (topic, allowed types)``; every wrong topic is reported in one error, each
+    with the bag's closest topic name ("did you mean") and then the bag's topics.
+
+    Raises
+    ------
+    BagError
+        One or more topics missing from the bag or of a type not allowed.
+    """
+    import difflib
+
+    out: dict[str, list[Any]] = {}
+    problems: list[str] = []
+    names = sorted({c.topic for c in bag.reader.connections})
+    for role, (topic, allowed) in wanted.items():
+        if not isinstance(topic, str) or not topic:
+            raise ConfigError(f"argument '{role}_topic': expected a topic name, got {topic!r}")
+        conns = [c for c in bag.reader.connections if c.topic == topic]
+        if not conns:
+            typed = [n for n in names if any(c.msgtype in allowed for c in bag.reader.connections if c.topic == n)]
+            close = difflib.get_close_matches(topic, typed, n=1, cutoff=0.5) or typed[:1]
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            problems.append(f"{role} topic {topic!r} not in the bag{hint}")
+            continue
+        types = sorted({c.msgtype for c in conns})
+        if any(t not in allowed for t in types):
+            problems.append(f"{role} topic {topic!r} has type {', '.join(types)}; expected {' or '.join(allowed)}")
+            continue
+        out[role] = conns
+    if problems:
+        raise BagError(f"{bag.path}: {'; '.join(problems)}; the bag's topics: {_topic_list(bag.reader)}")
+    return out
 
 
 @dataclass(frozen=True)

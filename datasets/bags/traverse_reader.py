@@ -27,7 +27,7 @@ from vprfuse.datasets.bags.damage import PartialRead
 from vprfuse.datasets.bags.motion import MAX_SPEED_MPS, MAX_YAW_RATE_RPS, check_motion, check_motion_limits
 from vprfuse.datasets.bags.msgtypes import DESCRIPTOR_TYPES, GT_TYPES, IMAGE_TYPES, ODOM_TYPES
 from vprfuse.datasets.bags.poses import PoseCollector, PoseSeries
-from vprfuse.datasets.bags.reader import OpenBag, open_bag, resolve_topic
+from vprfuse.datasets.bags.reader import OpenBag, open_bag, resolve_topics
 from vprfuse.datasets.bags.sampling import SAMPLE_TOLERANCE, Sampler, check_rate
 from vprfuse.datasets.bags.stamps import check_increasing, ns_to_seconds
 from vprfuse.datasets.bags.stream import MessageStream
@@ -96,8 +96,8 @@ _ALLOWED = {"image": IMAGE_TYPES, "odom": ODOM_TYPES, "gt": GT_TYPES, "descripto
 
 
 def _resolve_roles(bag: OpenBag, req: _Request) -> dict[str, list[Any]]:
-    """role -> connections, each topic checked to exist with an allowed type."""
-    return {role: resolve_topic(bag, topic, _ALLOWED[role], role) for role, topic in req.topics.items()}
+    """role -> connections, each topic checked to exist with an allowed type (every wrong one in one error)."""
+    return resolve_topics(bag, {role: (topic, _ALLOWED[role]) for role, topic in req.topics.items()})
 
 
 # ---------------------------------------------------------------------------------------------------------------

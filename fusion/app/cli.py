@@ -496,6 +496,9 @@ def cmd_smooth(args: argparse.Namespace) -> int:
     _check_out_dir(args)
     _check_out_bag(args)
     _check_policies([args.policy], args.mode, args, "--policy")
+    from vprfuse.fusion.app.policy_choice import check_monitor_given
+
+    check_monitor_given([args.policy], args.monitor is not None, "--policy")
     obs = _observe(args)
     result = run_policy(
         obs, args.policy, mode=args.mode, config=_localizer_config(args), all_frames=args.score_all_frames
@@ -526,19 +529,23 @@ def _warn_fix_model(policy: str, est) -> None:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
+    from vprfuse.fusion.app import policy_choice
     from vprfuse.fusion.app.outputs import write_comparison
-    from vprfuse.fusion.core.policies import policy_set
     from vprfuse.fusion.evaluation.compare import compare_pair
 
     if args.policies:
         policies = [p.strip() for p in args.policies.split(",") if p.strip()]
-    else:  # the default set, less what cannot run in this mode
-        policies = list(policy_set("compare", args.mode))
+    else:  # the default set, less what cannot run in this mode or without a monitor
+        policies, note = policy_choice.default_policies(args.mode, args.monitor is not None)
+        _note(note)
     _check_out_dir(args)
     _check_out_bag(args)
     _check_policies(policies, args.mode, args, "--policies")
+    policy_choice.check_monitor_given(policies, args.monitor is not None, "--policies")
     ref = _load_traverse(args.reference, args, "reference")
     qry = _load_traverse(args.query, args, "query")
+    policies, note = policy_choice.adapt_to_query(policies, qry.gt_xyyaw is not None, bool(args.policies), args.query)
+    _note(note)
     tolerance = _tolerance(args, qry, ref)
     allow = args.allow_unrecorded_monitor
     comp = compare_pair(
@@ -561,6 +568,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
     print(comp.markdown())
     print(f"\nwrote {args.out}/metrics.json, comparison.csv, frames.csv, ground_truth.tum, trajectories/, figures/")
     return _report_unscored(args, {p: r.not_scored for p, r in comp.results.items()})
+
+
+def _note(note: str | None) -> None:
+    if note:
+        print(f"vprfuse: note: {note}", file=sys.stderr)
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -682,7 +694,9 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
 def _add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reference", required=True, help="reference traverse (.npz) or bag")
     p.add_argument("--query", required=True, help="query traverse (.npz) or bag")
-    p.add_argument("--monitor", required=True, help="monitor file from 'vprfuse train'")
+    p.add_argument(
+        "--monitor", help="monitor file from 'vprfuse train' (needed by the policies that read it: gated, soft, ...)"
+    )
     p.add_argument(
         "--baseline",
         action="append",

@@ -80,15 +80,18 @@ BASELINE_KINDS = {"svm": "svm", "np": "threshold", "nr": "threshold"}
 
 
 def load_monitors(
-    monitor: str | os.PathLike[str], baselines: Mapping[str, str | os.PathLike[str]] | None = None
+    monitor: str | os.PathLike[str] | None, baselines: Mapping[str, str | os.PathLike[str]] | None = None
 ) -> dict[str, Any]:
-    """The gates of a run: ``{"monitor": primary, "svm"/"np"/"nr": baseline, ...}`` loaded from their files."""
+    """The gates of a run: ``{"monitor": primary, "svm"/"np"/"nr": baseline, ...}`` loaded from their files (no
+    ``"monitor"`` where ``monitor`` is None: a run whose policies read none)."""
     from vprfuse.integrity.monitor import load_monitor
 
-    p = Path(monitor)
-    if not p.exists():
-        raise MonitorFileError(f"{p}: monitor file not found; train one with 'vprfuse train'")
-    out = {"monitor": load_monitor(p)}
+    out = {}
+    if monitor is not None:
+        p = Path(monitor)
+        if not p.exists():
+            raise MonitorFileError(f"{p}: monitor file not found; train one with 'vprfuse train'")
+        out["monitor"] = load_monitor(p)
     for name, path in (baselines or {}).items():
         if name not in BASELINE_KINDS:
             raise ConfigError(f"baseline {name!r}: expected one of {', '.join(BASELINE_KINDS)}")

@@ -136,6 +136,16 @@ class Policy:
         return self.needs_probability or self.gate in ("monitor", "svm", "np", "nr")
 
     @property
+    def needs_monitor(self) -> bool:
+        """True where the policy reads the primary integrity monitor (its gate or its probability): ``--monitor``."""
+        return self.needs_probability or self.gate == "monitor"
+
+    @property
+    def needs_query_ground_truth(self) -> bool:
+        """True where the policy's fixes are chosen by the query's ground truth (the oracles)."""
+        return self.gate == "oracle"
+
+    @property
     def gaussian_fixes(self) -> bool:
         """True where the fixes enter a plain least-squares graph (graph back end, no kernel, no weighting, LM): the
         policy whose answer :func:`~vprfuse.fusion.core.problem.fixes_outside_bound` checks."""
