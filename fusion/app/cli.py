@@ -506,16 +506,19 @@ def cmd_smooth(args: argparse.Namespace) -> int:
     _check_out_dir(args)
     _check_out_bag(args)
     _check_policies([args.policy], args.mode, args, "--policy")
+    from vprfuse.fusion.app.policy_choice import check_monitor_given
+
+    check_monitor_given([args.policy], args.monitor is not None, "--policy")
     obs = _observe(args)
     config = _localizer_config(args)
-    result = run_policy(obs, args.policy, mode=args.mode, config=config)
+    result = run_policy(obs, args.policy, mode=args.mode, config=config, all_frames=args.score_all_frames)
     write_smooth(args.out, obs, result, force=args.force, localizer=config)
     _write_out_bag(args, obs, {args.policy: result.estimate})
     print(f"{args.policy} ({result.estimate.mode or args.mode}):")
     for k in METRIC_COLUMNS:
         if k in result.metrics:
             print(f"  {k:22s} {result.metrics[k]:.3f}")
-    print(f"wrote {args.out}/trajectory.tum, frames.csv, metrics.json, figures/")
+    print(f"wrote {args.out}/trajectory.tum, ground_truth.tum, frames.csv, metrics.json, figures/")
     _warn_fix_model(args.policy, result.estimate)
     return _report_unscored(args, {args.policy: result.not_scored})
 
@@ -535,19 +538,23 @@ def _warn_fix_model(policy: str, est) -> None:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
+    from vprfuse.fusion.app import policy_choice
     from vprfuse.fusion.app.outputs import write_comparison
-    from vprfuse.fusion.core.policies import policy_set
     from vprfuse.fusion.evaluation.compare import compare_pair
 
     if args.policies:
         policies = [p.strip() for p in args.policies.split(",") if p.strip()]
-    else:  # the default set, less what cannot run in this mode
-        policies = list(policy_set("compare", args.mode))
+    else:  # the default set, less what cannot run in this mode or without a monitor
+        policies, note = policy_choice.default_policies(args.mode, args.monitor is not None)
+        _note(note)
     _check_out_dir(args)
     _check_out_bag(args)
     _check_policies(policies, args.mode, args, "--policies")
+    policy_choice.check_monitor_given(policies, args.monitor is not None, "--policies")
     ref = _load_traverse(args.reference, args, "reference")
     qry = _load_traverse(args.query, args, "query")
+    policies, note = policy_choice.adapt_to_query(policies, qry.gt_xyyaw is not None, bool(args.policies), args.query)
+    _note(note)
     tolerance = _tolerance(args, qry, ref)
     allow = args.allow_unrecorded_monitor
     config = _localizer_config(args)
@@ -562,13 +569,20 @@ def cmd_compare(args: argparse.Namespace) -> int:
         allow_unrecorded=allow,
         standardise=args.standardise_candidates,
         config=config,
+        all_frames=args.score_all_frames,
     )[args.mode]
     extra = {"policies": policies, "mode": args.mode, "odometry_bias": config.graph.odometry_bias}
+    extra["score_all_frames"] = args.score_all_frames
     write_comparison(args.out, comp, force=args.force, extra=extra, localizer=config)
     _write_out_bag(args, comp.obs, {p: r.estimate for p, r in comp.results.items()})
     print(comp.markdown())
-    print(f"\nwrote {args.out}/metrics.json, comparison.csv, trajectories/, figures/")
+    print(f"\nwrote {args.out}/metrics.json, comparison.csv, frames.csv, ground_truth.tum, trajectories/, figures/")
     return _report_unscored(args, {p: r.not_scored for p, r in comp.results.items()})
+
+
+def _note(note: str | None) -> None:
+    if note:
+        print(f"vprfuse: note: {note}", file=sys.stderr)
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -690,7 +704,9 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
 def _add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reference", required=True, help="reference traverse (.npz) or bag")
     p.add_argument("--query", required=True, help="query traverse (.npz) or bag")
-    p.add_argument("--monitor", required=True, help="monitor file from 'vprfuse train'")
+    p.add_argument(
+        "--monitor", help="monitor file from 'vprfuse train' (needed by the policies that read it: gated, soft, ...)"
+    )
     p.add_argument(
         "--baseline",
         action="append",
@@ -725,6 +741,12 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="topo policies: rank each frame's candidate references by distance standardised per reference over "
         "the earlier frames (docs/topometric.md)",
+    )
+    p.add_argument(
+        "--score-all-frames",
+        action="store_true",
+        help="score every frame (APE as evo's on ground_truth.tum) instead of from the first HoQ decision after "
+        "~10 m, the paper's window",
     )
     _add_topic_flags(p)
 
