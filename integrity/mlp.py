@@ -34,6 +34,7 @@ from vprfuse.integrity.monitor import (
     check_probability_threshold,
     fit_standard_scaler,
 )
+from vprfuse.integrity.self_calibration import sequence_thresholds, whole_log_threshold
 
 #: Fewer rows than this are refused by :meth:`MLPMonitor.fit` (as is data of one class).
 MIN_FIT_ROWS = 10
@@ -134,6 +135,10 @@ class MLPMonitor(Monitor):
         Epochs without validation improvement before early stopping.
     predict_batch_size : int
         Rows per forward pass in :meth:`predict_proba` (memory bound only; inference is in eval mode).
+    self_calibrate : bool
+        Judge each log by a threshold re-fitted on that log's own scores (:mod:`vprfuse.integrity.self_calibration`,
+        :meth:`log_thresholds`); :meth:`predict` keeps :attr:`threshold`. ``vprfuse train``'s default preset sets it;
+        the paper's does not.
 
     Attributes
     ----------
@@ -162,6 +167,7 @@ class MLPMonitor(Monitor):
         "batching",
         "patience",
         "predict_batch_size",
+        "self_calibrate",
     )
 
     def __init__(
@@ -182,6 +188,7 @@ class MLPMonitor(Monitor):
         batching: str = "authors",
         patience: int = 10,
         predict_batch_size: int = 4096,
+        self_calibrate: bool = False,
     ) -> None:
         self.layout = check_layout(layout)
         for name, value in (("hidden", hidden), ("n_layers", n_layers), ("batch_size", batch_size)):
@@ -217,6 +224,7 @@ class MLPMonitor(Monitor):
         self.batching = batching
         self.patience = int(patience)
         self.predict_batch_size = int(predict_batch_size)
+        self.self_calibrate = bool(self_calibrate)
         self.network_: nn.Sequential | None = None
         self.scaler_mean_: np.ndarray | None = None
         self.scaler_scale_: np.ndarray | None = None
@@ -368,6 +376,24 @@ class MLPMonitor(Monitor):
         (by :func:`vprfuse.integrity.training.train_monitor`), else the raw output (:meth:`raw_proba`)."""
         raw = self.raw_proba(X)
         return raw if self.calibration_ is None else self.calibration_(raw)
+
+    def log_thresholds(self, X: np.ndarray, causal: bool = False) -> np.ndarray:
+        """Per-row thresholds of one log in frame order, shape (N,) (see :class:`Monitor`)."""
+        if not self.self_calibrate:
+            return super().log_thresholds(X, causal)
+        return self._thresholds_of(self.predict_proba(X), causal)
+
+    def accept_log(self, X: np.ndarray, causal: bool = False) -> np.ndarray:
+        """Verdicts on one log's rows in frame order, shape (N,), bool (see :class:`Monitor`)."""
+        if not self.self_calibrate:
+            return self.predict(X)
+        scores = self.predict_proba(X)
+        return scores >= self._thresholds_of(scores, causal)
+
+    def _thresholds_of(self, scores: np.ndarray, causal: bool) -> np.ndarray:
+        if causal:
+            return sequence_thresholds(scores, self.threshold)
+        return np.full(scores.shape[0], whole_log_threshold(scores, self.threshold))
 
     # --- persistence ---------------------------------------------------------------------------------------------
     def _is_fitted(self) -> bool:

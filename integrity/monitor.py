@@ -225,6 +225,18 @@ class Monitor(ABC):
         t = self.threshold if threshold is None else check_probability_threshold(threshold)
         return self.predict_proba(X) >= t
 
+    def log_thresholds(self, X: np.ndarray, causal: bool = False) -> np.ndarray:
+        """The threshold on :meth:`predict_proba` that each row of one log (rows in frame order) is judged by,
+        shape (N,): :attr:`threshold` everywhere, unless the monitor self-calibrates
+        (:mod:`vprfuse.integrity.self_calibration`): then the log's own fit, over the whole log or, ``causal``,
+        over the frames before each one."""
+        return np.full(np.asarray(X).shape[0], float(self.threshold))
+
+    def accept_log(self, X: np.ndarray, causal: bool = False) -> np.ndarray:
+        """Verdicts on one log's rows in frame order, shape (N,), bool: :meth:`predict` unless the monitor
+        self-calibrates (see :meth:`log_thresholds`)."""
+        return self.predict(X)
+
     # --- persistence ---------------------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> Path:
         """Write the fitted monitor to one ``.npz`` file (atomically: temporary name, then rename).

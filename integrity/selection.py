@@ -18,6 +18,10 @@
    ``min_inlier_share`` (default :data:`DEFAULT_MIN_INLIER_SHARE`) of its matches were in tolerance where it holds
    more: an environment that was not trained on, with fewer good matches, must still get the target.
 
+6. **Self-calibration.** The monitor judges each log by a threshold re-fitted on that log's own scores, between the
+   paper's 0.5 and the threshold of step 5 (:mod:`vprfuse.integrity.self_calibration`): the ranking transfers to a
+   route it never saw, where the scores as a whole may sit lower than on the training routes.
+
 Held-out scores come from networks trained without the scored environment, so the calibration and the threshold
 describe the monitor on a world it has not seen, which is how it is used: more cautious than in-sample scores.
 """
@@ -97,8 +101,11 @@ def fit_mlp(
     mlp_params: dict[str, Any] | None = None,
     seed: int = 0,
     progress: bool = True,
+    self_calibrate: bool | None = None,
 ) -> tuple[MLPMonitor, Any]:
     """Fit the MLP on a :class:`~vprfuse.integrity.training.TrainingSet` (see the module docstring).
+
+    ``self_calibrate`` (``"auto"`` only; default on): step 6.
 
     Returns
     -------
@@ -119,9 +126,10 @@ def fit_mlp(
         if name not in ts.layouts:
             raise ConfigError(f"training: layout {name!r} was not computed for this training set")
     if preset == "paper":
-        if target_precision is not None or min_inlier_share is not None:
+        if target_precision is not None or min_inlier_share is not None or self_calibrate:
             raise ConfigError(
-                "training: --target-precision and --min-inlier-share need the auto preset (the paper accepts at 0.5)"
+                "training: --target-precision, --min-inlier-share and self-calibration need the auto preset "
+                "(the paper accepts at 0.5)"
             )
         params = dict(PAPER_MLP)
         for key, given in (("layout", layouts), ("alpha", alphas), ("epochs", epochs)):
@@ -165,6 +173,8 @@ def fit_mlp(
     monitor.calibration_ = fit_calibration(scores[have], labels[have], calibration)
     report.calibration = _operating_point(monitor, scores, labels, fold, calibration, target, share)
     monitor.threshold = report.calibration["threshold"]
+    monitor.self_calibrate = self_calibrate is not False
+    report.calibration["self_calibrate"] = monitor.self_calibrate
     return monitor, report
 
 

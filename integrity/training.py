@@ -54,6 +54,8 @@ __all__ = [
 KINDS = ("mlp", "svm", "threshold", "np", "nr")
 #: Training presets.
 PRESETS = ("auto", "paper")
+#: Held-out recall below which ``vprfuse train`` warns that the operating point keeps few good matches.
+LOW_HELD_OUT_RECALL = 0.3
 #: Every layout a training set can provide.
 ALL_LAYOUTS = ("192", "48", "svm", "distance", "48+odo", "odo")
 #: Fewer training samples than this, or fewer than :data:`MIN_PER_CLASS` of either class, are refused.
@@ -304,7 +306,25 @@ class TrainingReport:
                 f"{cal['min_inlier_share']:g} {reach}; threshold {cal['threshold']:.3f}; held-out precision "
                 f"{cal['held_out_precision']:.3f}, recall {cal['held_out_recall']:.3f}"
             )
+            if cal.get("self_calibrate"):
+                lines.append(
+                    f"self-calibration: on; each log is judged by a threshold re-fitted on its own scores, between "
+                    f"{min(0.5, cal['threshold']):.3f} and {cal['threshold']:.3f}"
+                )
         return "\n".join(lines)
+
+    def low_recall_warning(self, min_recall: float = LOW_HELD_OUT_RECALL) -> str | None:
+        """One line where the operating point keeps less than ``min_recall`` of the held-out good matches; else
+        None."""
+        cal = self.calibration
+        if not cal or not cal["held_out_recall"] < min_recall:
+            return None
+        then = "self-calibration may lower it on each log; " if cal.get("self_calibrate") else ""
+        return (
+            f"at threshold {cal['threshold']:.3f} the monitor keeps only {cal['held_out_recall']:.1%} of the "
+            f"held-out good matches (below {min_recall:.0%}): gated policies will get few fixes; {then}a lower "
+            "--target-precision or --min-inlier-share, or more training routes, raise it"
+        )
 
 
 def train_monitor(
@@ -323,6 +343,7 @@ def train_monitor(
     mlp_params: dict[str, Any] | None = None,
     seed: int = 0,
     progress: bool = True,
+    self_calibrate: bool | None = None,
 ) -> tuple[Any, TrainingReport]:
     """Fit one monitor of ``kind`` on training pairs; the one training entry point.
 
@@ -358,6 +379,9 @@ def train_monitor(
         Seeds every fit (and so the selection).
     progress : bool
         tqdm bars.
+    self_calibrate : bool, optional
+        ``"auto"``: judge each log by a threshold re-fitted on its own scores (default on,
+        :mod:`vprfuse.integrity.self_calibration`).
 
     Returns
     -------
@@ -380,7 +404,7 @@ def train_monitor(
     if reference is not None and not isinstance(reference, Monitor):
         raise ConfigError(f"training: 'reference' must be a fitted monitor, got {type(reference).__name__}")
     mlp_only = {"layout": layout, "alpha": alpha, "epochs": epochs, "target_precision": target_precision}
-    mlp_only |= {"min_inlier_share": min_inlier_share, "mlp_params": mlp_params}
+    mlp_only |= {"min_inlier_share": min_inlier_share, "mlp_params": mlp_params, "self_calibrate": self_calibrate}
     given = [k for k, v in mlp_only.items() if v is not None]
     if kind != "mlp" and given:
         raise ConfigError(f"training: {', '.join(given)} apply to kind 'mlp', not {kind!r}")
@@ -406,6 +430,7 @@ def train_monitor(
             mlp_params=mlp_params,
             seed=seed,
             progress=progress,
+            self_calibrate=self_calibrate,
         )
     else:
         monitor, report = _fit_baseline(ts, kind, reference)

@@ -1,5 +1,5 @@
-"""Appearance: the panorama painted along a route (corridor walls or a campus skyline) and its perceptual aliasing
-(segment pairs painted identically), softened by the camera's optics."""
+"""Appearance: the panorama painted along a route (corridor walls, a campus skyline or warehouse racking) and its
+perceptual aliasing (segment pairs painted identically), softened by the camera's optics."""
 
 from __future__ import annotations
 
@@ -111,6 +111,38 @@ def _campus_panorama(rng: np.random.Generator, n_cols: int, ppm: float) -> np.nd
     return img.astype(np.float32)
 
 
+def _warehouse_panorama(rng: np.random.Generator, n_cols: int, ppm: float) -> np.ndarray:
+    """Pallet racking seen across an aisle: dark roof, bays between uprights, beam levels holding boxes and pallets
+    of random size and shade (some bays empty), a concrete floor with a painted lane line."""
+    rows = _TEX_ROWS
+    img = np.zeros((rows, n_cols), dtype=np.float32)
+    roof, floor = int(0.12 * rows), int(0.82 * rows)
+    img[:roof] = 55 + 10 * _smooth_noise(rng, n_cols, 6 * ppm, periodic=True)
+    img[roof:floor] = 70 + 12 * _smooth_noise(rng, n_cols, 3 * ppm, periodic=True)  # shadowed back of the racks
+    img[floor:] = 150 + 8 * _smooth_noise(rng, n_cols, 5 * ppm, periodic=True)
+    img[floor + 3 : floor + 5] = 225  # lane line
+    levels = np.linspace(roof + 2, floor, 4).astype(int)  # beam heights, top to floor
+    pos = rng.uniform(0, 1.5) * ppm
+    while pos < n_cols:
+        bay = rng.uniform(2.2, 3.4) * ppm
+        for top, bottom in zip(levels[:-1], levels[1:], strict=True):
+            if rng.uniform() < 0.15:
+                continue  # an empty shelf
+            c = pos + 3
+            while c < pos + bay - 3:
+                w = rng.uniform(0.3, 1.2) * ppm
+                h = int(rng.uniform(0.4, 0.95) * (bottom - top - 1))
+                shade = rng.choice(np.array([110.0, 135.0, 160.0, 185.0, 210.0])) + rng.uniform(-12, 12)
+                _paint(img, bottom - h, bottom - 1, c, min(c + w, pos + bay - 3), shade)
+                if rng.uniform() < 0.3:  # a label on the box
+                    _paint(img, bottom - h + 1, bottom - h + 3, c + 2, c + 5, 245.0)
+                c += w + rng.uniform(0.05, 0.4) * ppm
+            _paint(img, bottom - 1, bottom + 1, pos, pos + bay, 200.0)  # beam
+        _paint(img, roof, floor + 1, pos - 2, pos + 2, 35.0)  # upright
+        pos += bay
+    return img
+
+
 def _alias_segments(rng: np.random.Generator, spec: PresetSpec, length_m: float) -> list[tuple[float, float, float]]:
     """Non-overlapping (source_m, dest_m, length_m) segment pairs to be painted identically."""
     seg = min(spec.alias_length_m, 0.4 * length_m)  # short routes (length_m override) get shorter copies
@@ -165,7 +197,7 @@ def _make_world(preset: str, seed: int, length_m: float | None) -> _World:
     route = make_route(preset, seed, length_m)
     rng = _rng(seed, preset, 1)
     n_cols = int(round(route.length_m * spec.px_per_m))
-    draw = _office_panorama if spec.kind == "office" else _campus_panorama
+    draw = {"office": _office_panorama, "campus": _campus_panorama, "warehouse": _warehouse_panorama}[spec.kind]
     pano = draw(rng, n_cols, spec.px_per_m)
     pano += 14.0 * _smooth_noise_2d(rng, pano.shape, (2.0, 2.0))  # fine surface texture
     # Optics: soften the painted edges so a 0.05 m step (about one pixel) changes the view only a little.

@@ -9,9 +9,12 @@ import numpy as np
 
 from vprfuse.errors import ConfigError
 
-__all__ = ["CONDITIONS", "IMAGE_HW", "PRESETS", "PresetSpec", "preset_spec"]
+__all__ = ["CONDITIONS", "HELD_OUT_PRESETS", "IMAGE_HW", "PRESETS", "PresetSpec", "preset_spec"]
 
+#: The demo's worlds: training and tuning material.
 PRESETS: tuple[str, ...] = ("office", "office-train", "campus", "campus-train", "corridor", "corridor-train")
+#: Worlds of a look no default was tuned on (a warehouse: racking, boxes, floor markings), for held-out evidence.
+HELD_OUT_PRESETS: tuple[str, ...] = ("warehouse",)
 CONDITIONS: tuple[str, ...] = ("normal", "adverse")
 
 #: Rendered image size (rows, columns): grey, 32 x 64 like the Nordland thumbnails.
@@ -26,7 +29,8 @@ class PresetSpec:
     ----------
     name : str
     kind : str
-        ``"office"`` (rectilinear corridor loop, indoor texture) or ``"campus"`` (smooth loop, outdoor texture).
+        ``"office"`` (rectilinear corridor loop, indoor texture), ``"campus"`` (smooth loop, outdoor texture) or
+        ``"warehouse"`` (rectilinear loop along racking).
     length_m : float
         Route length (one loop).
     tolerance_m : float
@@ -73,6 +77,7 @@ _SPECS: dict[str, PresetSpec] = {
     "corridor-train": PresetSpec(
         "corridor-train", "office", 110.0, 0.5, 24.0, 1.83, (0.03, 0.08), 0.67, 20.0, 30.0, alias_at_start=True
     ),
+    "warehouse": PresetSpec("warehouse", "warehouse", 90.0, 0.5, 24.0, 1.83, (0.03, 0.08), 0.25, 6.0, 12.0),
 }
 
 
@@ -81,13 +86,14 @@ def preset_spec(preset: str) -> PresetSpec:
     try:
         return _SPECS[preset]
     except (KeyError, TypeError):
-        expected = ", ".join(PRESETS)
+        expected = ", ".join(PRESETS + HELD_OUT_PRESETS)
         raise ConfigError(f"argument 'preset': unknown preset {preset!r}; expected one of {expected}") from None
 
 
 def _rng(seed: int, preset: str, *stream: int) -> np.random.Generator:
     # One independent stream per purpose, so changing one component never shifts another's draws.
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(PRESETS.index(preset), *stream)))
+    index = (PRESETS + HELD_OUT_PRESETS).index(preset)  # held-out worlds come last: the others' streams stay
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index, *stream)))
 
 
 def _check_seed(seed: Any) -> int:

@@ -61,9 +61,9 @@ def _resample_closed(poly: np.ndarray, step_m: float) -> np.ndarray:
 def make_route(preset: str, seed: int = 0, length_m: float | None = None) -> Route:
     """The closed route of ``preset`` for ``seed`` (start at arc length 0).
 
-    Office routes are rectilinear corridor loops (a rectangle with one corner notched out, corners rounded with
-    ~0.5 m radius); campus routes are smooth star-shaped loops. The shape is scaled so one loop is ``length_m``
-    (default: the preset's length).
+    Office and warehouse routes are rectilinear corridor loops (a rectangle with one corner notched out, corners
+    rounded with ~0.5 m radius); campus routes are smooth star-shaped loops. The shape is scaled so one loop is
+    ``length_m`` (default: the preset's length).
     """
     spec = preset_spec(preset)
     seed = _check_seed(seed)
@@ -71,7 +71,7 @@ def make_route(preset: str, seed: int = 0, length_m: float | None = None) -> Rou
     if not np.isfinite(length) or length < 10.0:
         raise ConfigError(f"argument 'length_m': expected a route length >= 10 m, got {length_m!r}")
     rng = _rng(seed, preset, 0)
-    if spec.kind == "office":
+    if spec.kind in ("office", "warehouse"):
         aspect = rng.uniform(1.2, 2.2)
         h = 1.0
         w = aspect

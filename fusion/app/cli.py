@@ -291,7 +291,17 @@ def _observe(args: argparse.Namespace):
         raise VprfuseError(f"{args.query}: {reason}; pass --allow-unscored to localize it anyway")
     allow = getattr(args, "allow_unrecorded_monitor", False)
     standardise = getattr(args, "standardise_candidates", False)
-    return observe(ref, qry, monitors, tol, progress=True, allow_unrecorded=allow, standardise=standardise)
+    obs = observe(ref, qry, monitors, tol, progress=True, allow_unrecorded=allow, standardise=standardise)
+    _warn_gates(obs)
+    return obs
+
+
+def _warn_gates(obs) -> None:
+    """One line per monitor that accepted (almost) none of the log's matches."""
+    from vprfuse.integrity.gate_report import empty_gate_lines
+
+    for line in empty_gate_lines(obs.metadata.get("gates", {})):
+        _warn(line)
 
 
 def _report_unscored(args: argparse.Namespace, reasons: dict[str, str | None]) -> int:
@@ -434,9 +444,14 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise ConfigError(f"--tolerance: give one value, or one per --pair ({len(args.pair)}), got {len(tols)}")
     if envs and len(envs) != len(args.pair):
         raise ConfigError(f"--env: give one environment per --pair ({len(args.pair)}), got {len(envs)}")
-    auto_only = (args.target_precision, args.min_inlier_share)
+    auto_only = (args.target_precision, args.min_inlier_share, args.no_self_calibration or None)
     if args.kind != "mlp" and (args.preset != "auto" or any(v is not None for v in auto_only)):
-        raise ConfigError(f"--preset, --target-precision and --min-inlier-share apply to --kind mlp, not {args.kind}")
+        raise ConfigError(
+            f"--preset, --target-precision, --min-inlier-share and --no-self-calibration apply to --kind mlp, "
+            f"not {args.kind}"
+        )
+    if args.preset == "paper" and args.no_self_calibration:
+        raise ConfigError("--no-self-calibration: the paper preset never self-calibrates; drop the flag")
     layouts, alphas, epochs = args.layout, args.alpha, args.epochs
     needed = layouts_read(args.kind, args.preset, layouts, None)  # an unknown layout is refused before any loading
     pairs = []
@@ -459,10 +474,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         min_inlier_share=args.min_inlier_share,
         calibration=args.calibration,
         seed=args.seed,
+        self_calibrate=False if args.no_self_calibration else None,
     )
     out.parent.mkdir(parents=True, exist_ok=True)  # Monitor.save writes only into an existing folder
     monitor.save(out)  # atomic: a pid-named temporary that a later run can sweep, then one rename
     print(report)
+    _warn(report.low_recall_warning())
     print(f"wrote {out}")
     return 0
 
@@ -574,6 +591,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     extra = {"policies": policies, "mode": args.mode, "odometry_bias": config.graph.odometry_bias}
     extra["score_all_frames"] = args.score_all_frames
     write_comparison(args.out, comp, force=args.force, extra=extra, localizer=config)
+    _warn_gates(comp.obs)
     _write_out_bag(args, comp.obs, {p: r.estimate for p, r in comp.results.items()})
     print(comp.markdown())
     print(f"\nwrote {args.out}/metrics.json, comparison.csv, frames.csv, ground_truth.tum, trajectories/, figures/")
@@ -583,6 +601,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def _note(note: str | None) -> None:
     if note:
         print(f"vprfuse: note: {note}", file=sys.stderr)
+
+
+def _warn(warning: str | None) -> None:
+    if warning:
+        print(f"vprfuse: warning: {warning}", file=sys.stderr)
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -845,6 +868,11 @@ def build_parser() -> argparse.ArgumentParser:
         "(default 0.25)",
     )
     p.add_argument("--calibration", choices=("platt", "isotonic"), default="platt", help="auto: calibration map")
+    p.add_argument(
+        "--no-self-calibration",
+        action="store_true",
+        help="auto: judge every log by the trained threshold alone, not by one re-fitted on the log's own scores",
+    )
     p.add_argument("--seed", type=_SEED, default=0)
     p.add_argument("--out", required=True, help="monitor file to write (.npz)")
     p.add_argument("--force", action="store_true", help="replace an existing monitor file that vprfuse wrote")

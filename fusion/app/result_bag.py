@@ -132,7 +132,7 @@ def accepted_fixes(obs: VPRObservations, est: Estimate) -> np.ndarray:
     used = est.info.get("used_fix")
     if used is not None:
         return np.asarray(used, dtype=bool)
-    return obs.gate(str(est.info.get("gate", "vpr")))
+    return obs.gate(str(est.info.get("gate", "vpr")), est.mode)
 
 
 def _write(w, obs: VPRObservations, estimates: Mapping[str, Estimate], stamps: list[int]) -> None:

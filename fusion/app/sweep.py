@@ -46,6 +46,7 @@ import math
 import os
 import shutil
 import signal
+import sys
 import threading
 import time
 import uuid
@@ -74,6 +75,7 @@ SWEEP_COLUMNS: tuple[str, ...] = (
     "policy",
     "mode",
     *METRIC_COLUMNS,
+    "gate_accepted_share",
     "wall_s",
     "status",
     "error",
@@ -88,7 +90,7 @@ _RECORD = "result.json"  # per pair
 #: libraries (hundreds of MB), so far more processes than cores only exhaust memory.
 MAX_WORKERS_PER_CORE = 4
 _RUN_RECORD = "sweep.json"  # per sweep folder (the folder itself is marked by vprfuse.fileio.MARKER)
-_NUMERIC = (*METRIC_COLUMNS, "wall_s")
+_NUMERIC = (*METRIC_COLUMNS, "gate_accepted_share", "wall_s")
 
 
 @dataclass(frozen=True)
@@ -190,7 +192,9 @@ def run_pair(
     dict
         ``rows`` (``{column: value}`` in policy x mode order, :data:`SWEEP_COLUMNS`), ``resumed`` (the record of an
         earlier run with the same key was reused), ``seconds`` (time in this task) and, when computed, its
-        ``compute_s`` (reading, matching, localizing) and ``write_s`` (outputs and figures).
+        ``compute_s`` (reading, matching, localizing) and ``write_s`` (outputs and figures), and ``gate_warnings``
+        (a line per monitor that accepted almost none of the query's matches,
+        :func:`~vprfuse.integrity.gate_report.empty_gate_lines`).
     """
     from vprfuse.fusion.app.outputs import write_comparison, write_json
     from vprfuse.fusion.evaluation.compare import compare_pair
@@ -201,8 +205,8 @@ def run_pair(
     if resume:
         rec = _read_record(folder)
         if rec is not None and rec.get("key") == key and isinstance(rec.get("rows"), list):
-            rows = [  # JSON wrote NaN as null; the labels are this manifest's
-                _row(pair, r["policy"], r["mode"]) | {k: math.nan if r[k] is None else float(r[k]) for k in _NUMERIC}
+            rows = [  # JSON wrote NaN as null (an older record may lack a column); the labels are this manifest's
+                _row(pair, r["policy"], r["mode"]) | {k: _number_or_nan(r.get(k)) for k in _NUMERIC}
                 for r in rec["rows"]
             ]
             return {"rows": rows, "resumed": True, "seconds": time.perf_counter() - t0}
@@ -221,6 +225,10 @@ def run_pair(
         config=config,
     )
     t_compute = time.perf_counter() - t0
+    from vprfuse.integrity.gate_report import empty_gate_lines
+
+    first = next(iter(comps.values()))  # every mode shares the observations
+    warnings = empty_gate_lines(first.obs.metadata.get("gates", {}))
     rows = []
     for mode, comp in comps.items():
         for policy, metrics in comp.table().items():
@@ -236,7 +244,8 @@ def run_pair(
             write_comparison(tmp / mode, comp, extra=extra, localizer=config)
         write_json(tmp / _RECORD, {"pair": pair.name, "key": key, "version": __version__, "rows": rows})
     seconds = time.perf_counter() - t0
-    return {"rows": rows, "resumed": False, "seconds": seconds, "compute_s": t_compute, "write_s": seconds - t_compute}
+    out = {"rows": rows, "resumed": False, "seconds": seconds, "compute_s": t_compute, "write_s": seconds - t_compute}
+    return out | {"gate_warnings": warnings}
 
 
 def _worker_threads() -> int | None:
@@ -247,6 +256,10 @@ def _worker_threads() -> int | None:
         return int(get_worker().state.nthreads)
     except (ImportError, ValueError, AttributeError):
         return None
+
+
+def _number_or_nan(value: Any) -> float:
+    return math.nan if value is None else float(value)
 
 
 def _row(pair: PairSpec, policy: str, mode: str, error: str = "") -> dict[str, Any]:
@@ -540,6 +553,8 @@ def _gather(client: Any, futures: Mapping[str, Any], progress: bool) -> dict[str
             try:
                 res = fut.result()
                 outcomes[name] = {"status": "ok", **res}
+                for line in res.get("gate_warnings", ()):
+                    tqdm.write(f"vprfuse: warning: pair {name}: {line}", file=sys.stderr)
             except Exception as exc:  # the pair's rows say what happened; the other pairs go on
                 failed += 1
                 outcomes[name] = {"status": "error", "error": _one_line(exc), "resumed": False, "seconds": None}

@@ -103,7 +103,7 @@ def localize(
         raise ConfigError(f"localize: argument 'config' must be a LocalizerConfig, got {type(config).__name__}")
     config.validate()
     t0 = time.perf_counter()
-    est = BACKENDS[pol.backend](obs, pol, run_mode, config)
+    est = BACKENDS[pol.backend](obs.for_mode(run_mode), pol, run_mode, config)
     est.info.setdefault("wall_s", time.perf_counter() - t0)
     # which verdicts the fixes went through, so fix precision/recall is scored against the right gate
     est.info.setdefault("gate", pol.verdict_key)

@@ -6,7 +6,7 @@ Every localizer in :mod:`fusion` (factor graph, Kalman filter, HoQ) reads a :cla
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -47,6 +47,10 @@ class VPRObservations:
         Free-form provenance (reference/query sources, monitor kind, descriptor).
     candidates : MatchCandidates, optional
         The nearest references of every frame with their distances (what the topometric filter reads).
+    causal_verdicts : dict of str to ndarray of bool, shape (N,)
+        Verdicts a causal run uses in place of ``verdicts`` of the same key: a self-calibrating monitor's verdicts
+        from its running fit over the frames seen so far (:mod:`vprfuse.integrity.self_calibration`); ``verdicts``
+        then hold the fit over the whole log.
     """
 
     times_s: np.ndarray
@@ -61,6 +65,7 @@ class VPRObservations:
     odom_covariance: np.ndarray | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
     candidates: MatchCandidates | None = None
+    causal_verdicts: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.times_s = np.asarray(self.times_s, dtype=np.float64)
@@ -74,6 +79,7 @@ class VPRObservations:
             self.gt_xyyaw = np.asarray(self.gt_xyyaw, dtype=np.float64)
         self.verdicts = {k: np.asarray(v, dtype=bool) for k, v in self.verdicts.items()}
         self.verdicts.setdefault("vpr", np.ones(len(self.times_s), dtype=bool))
+        self.causal_verdicts = {k: np.asarray(v, dtype=bool) for k, v in self.causal_verdicts.items()}
         self.validate()
 
     def __len__(self) -> int:
@@ -92,6 +98,7 @@ class VPRObservations:
             ("odom_covariance", self.odom_covariance, (n, 3, 3)),
         ]
         checks += [(f"verdicts[{k!r}]", v, (n,)) for k, v in self.verdicts.items()]
+        checks += [(f"causal_verdicts[{k!r}]", v, (n,)) for k, v in self.causal_verdicts.items()]
         for name, a, shape in checks:
             if a is None:
                 continue
@@ -159,12 +166,23 @@ class VPRObservations:
             odom_covariance=take(self.odom_covariance),
             metadata=dict(self.metadata),
             candidates=None if self.candidates is None else self.candidates.subset(index),
+            causal_verdicts={k: v[index] for k, v in self.causal_verdicts.items()},
         )
 
-    def gate(self, name: str) -> np.ndarray:
-        """Accept flags of gate ``name``, shape (N,); a clear error when that gate was not computed."""
+    def for_mode(self, mode: str) -> VPRObservations:
+        """These observations as a run in ``mode`` reads them: in ``"causal"``, :attr:`causal_verdicts` replace
+        the verdicts of their keys (no copy of the arrays; ``self`` where nothing changes)."""
+        if mode != "causal" or not self.causal_verdicts:
+            return self
+        return replace(self, verdicts={**self.verdicts, **self.causal_verdicts}, causal_verdicts={})
+
+    def gate(self, name: str, mode: str | None = None) -> np.ndarray:
+        """Accept flags of gate ``name`` (as a run in ``mode`` reads them, :meth:`for_mode`), shape (N,); a clear
+        error when that gate was not computed."""
         if name not in self.verdicts:
             raise VprfuseError(f"observations: no verdicts for gate {name!r}; available: {sorted(self.verdicts)}")
+        if mode == "causal" and name in self.causal_verdicts:
+            return self.causal_verdicts[name]
         return self.verdicts[name]
 
 

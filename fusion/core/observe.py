@@ -11,6 +11,7 @@ import numpy as np
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import ConfigError, DataError
 from vprfuse.fusion.core.observations import VPRObservations
+from vprfuse.integrity.gate_report import gate_summary
 from vprfuse.integrity.matching import ground_truth
 from vprfuse.integrity.monitor import Monitor
 from vprfuse.integrity.training import check_monitor_fits, check_pair, check_tolerance, pair_features
@@ -24,7 +25,11 @@ DEFAULT_CANDIDATES = 256
 
 
 def accept(
-    monitor: Monitor | None, features: Mapping[str, np.ndarray], match_distance: np.ndarray, comparison: str
+    monitor: Monitor | None,
+    features: Mapping[str, np.ndarray],
+    match_distance: np.ndarray,
+    comparison: str,
+    causal: bool = False,
 ) -> np.ndarray:
     """Verdicts of one monitor on one query set, shape (N,) bool.
 
@@ -39,8 +44,11 @@ def accept(
     comparison : {"strict", "inclusive", "monitor"}
         For distance-threshold monitors (``kind == "threshold"``): accept ``d < tau`` (the authors' Experiment 1),
         ``d <= tau`` (their Experiment 2) or the monitor's own rule. Other monitors always use their own
-        :meth:`~vprfuse.integrity.monitor.Monitor.predict` (an SVM decides by its decision function, not its
-        probability).
+        :meth:`~vprfuse.integrity.monitor.Monitor.accept_log` (an SVM decides by its decision function, not its
+        probability; a self-calibrating MLP by a threshold fitted on this log).
+    causal : bool
+        A self-calibrating monitor's verdicts from its running fit (frames before each one) instead of its fit over
+        the whole log.
     """
     n = match_distance.shape[0]
     if monitor is None:
@@ -52,7 +60,7 @@ def accept(
         return match_distance < tau if comparison == "strict" else match_distance <= tau
     if monitor.layout not in features:
         raise DataError(f"features of layout {monitor.layout!r} were not computed for this set")
-    return np.asarray(monitor.predict(features[monitor.layout]), dtype=bool)
+    return np.asarray(monitor.accept_log(features[monitor.layout], causal=causal), dtype=bool)
 
 
 #: Default lag of the standardised candidates, in tolerances of odometry (``observe(standardise=True)``).
@@ -173,8 +181,24 @@ def observe(
         standardise_lag=_lag_frames(query, tolerance_m, standardise_lag_m) if standardise else 0,
     )
     verdicts = {"vpr": np.ones(len(query), dtype=bool)}
+    causal_verdicts: dict[str, np.ndarray] = {}
+    gates: dict[str, Any] = {}
     for name, mon in monitors.items():
         verdicts[name] = accept(mon, m.features, m.match_distance, comparison)
+        if mon is None:
+            continue
+        X = m.features[mon.layout]
+        selfcal = bool(getattr(mon, "self_calibrate", False))
+        if selfcal:
+            causal_verdicts[name] = accept(mon, m.features, m.match_distance, comparison, causal=True)
+        gates[name] = gate_summary(
+            mon.predict_proba(X),
+            verdicts[name],
+            float(mon.threshold),
+            log_thresholds=mon.log_thresholds(X) if selfcal else None,
+            accepted_causal=causal_verdicts.get(name),
+            accepted_trained=mon.predict(X) if selfcal else None,
+        )
     if query.gt_xyyaw is not None:
         gt = ground_truth(query.gt_xyyaw[:, :2], reference.gt_xyyaw[:, :2], m.match_index, tolerance_m)
         verdicts.setdefault("oracle", gt.labels.astype(bool))
@@ -197,7 +221,9 @@ def observe(
             "descriptor": query.metadata.get("descriptor"),
             "monitors": {k: (None if v is None else v.kind) for k, v in monitors.items()},
             "candidates": "standardised" if standardise and candidates else "raw",
+            "gates": gates,
             **dict(metadata or {}),
         },
         candidates=m.candidates,
+        causal_verdicts=causal_verdicts,
     )

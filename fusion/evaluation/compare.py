@@ -17,7 +17,7 @@ from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.localize import localize
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.observe import observe
-from vprfuse.fusion.core.policies import policy_set
+from vprfuse.fusion.core.policies import get_policy, policy_set
 from vprfuse.fusion.evaluation import metrics as fm
 from vprfuse.integrity.monitor import Monitor
 
@@ -55,6 +55,7 @@ EXTRA_COLUMNS = (
     "within_3_sigma",
     "rpe_10m_rmse_m",
     "rpe_100m_rmse_m",
+    "gate_accepted_share",
     "wall_s",
 )
 #: Path distances (m) of the relative pose error beside APE: ``rpe_<d>m_rmse_m`` (:func:`fm.rpe_per_distance`).
@@ -149,9 +150,10 @@ def run_policy(
     """
     est = localize(obs, policy, mode=mode, config=config)
     reason = fm.unscorable_reason(obs.odometer_m, obs.gt_xyyaw is not None)
+    share = gate_accepted_share(obs, policy, est.mode or mode)
     if obs.gt_xyyaw is None:
         m = {"localized_fraction": float(np.mean(est.localized)), "wall_s": est.info.get("wall_s", np.nan)}
-        return PolicyResult(est, m, np.full(len(obs), np.nan), reason)
+        return PolicyResult(est, m | {"gate_accepted_share": share}, np.full(len(obs), np.nan), reason)
     # One along-track form for every policy, so HoQ's reference indices and graph poses compare like for like.
     frames = fm.evaluate_frames(est, obs, along_track="polyline")
     if all_frames:
@@ -162,11 +164,21 @@ def run_policy(
     for delta in RPE_DELTAS_M:
         rpe = fm.rpe_per_distance(est.xyyaw[scored], obs.gt_xyyaw[scored], delta)
         m[f"rpe_{delta:g}m_rmse_m"] = rpe["rmse"]
+    m["gate_accepted_share"] = share
     m["wall_s"] = float(est.info.get("wall_s", np.nan))
     if reason is None and not m["n_localized"]:
         reason = f"policy {policy!r} localized none of the {int(m['n_frames'])} evaluated frames"
     window = scoring_window(obs, frames.evaluated, all_frames)
     return PolicyResult(est, m, frames.along_track_m, reason, frames.evaluated, window)
+
+
+def gate_accepted_share(obs: VPRObservations, policy: str, mode: str) -> float:
+    """Share of the log's matches that ``policy``'s gate accepts as a run in ``mode`` reads it; NaN for a policy
+    that gates on nothing or on the ground truth."""
+    gate = get_policy(policy).gate
+    if gate is None or gate == "oracle" or gate not in obs.verdicts:
+        return float("nan")
+    return float(np.mean(obs.gate(gate, mode)))
 
 
 def compare(

@@ -611,7 +611,7 @@ def evaluate_frames(
         position_error_m=pos_err,
         position_sigma_m=sigma,
         possible=possible,
-        fix_accepted=obs.gate(_resolve_gate(estimate, obs, gate)).copy(),
+        fix_accepted=obs.gate(_resolve_gate(estimate, obs, gate), estimate.mode).copy(),
         fix_label=ref_error <= obs.tolerance_m,
         tolerance_m=float(obs.tolerance_m),
         along_track_form=form,
