@@ -919,6 +919,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
     p.set_defaults(func=cmd_demo)
+
+    from vprfuse.fusion.app.import_cmd import add_import_parser
+
+    add_import_parser(sub)
     return parser
 
 

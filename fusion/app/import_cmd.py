@@ -1,0 +1,73 @@
+"""``vprfuse import FORMAT INPUT... --out DIR``: another tool's log as a matched log
+(:mod:`vprfuse.datasets.importers`).
+
+Kept apart from the rest of the command line: it only parses the arguments, calls the importer and says what it
+wrote.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+__all__ = ["add_import_parser", "cmd_import"]
+
+
+def add_import_parser(sub: Any) -> None:
+    """Register ``import`` and one sub-command per importer on the command line's sub-parsers."""
+    from vprfuse.datasets.importers.tuc_slam import DEFAULT_MIN_GAP_S, DEFAULT_MIN_TRAVEL_M
+
+    p = sub.add_parser("import", help="another tool's log (TUC SLAM, ...) as a matched log (docs/matched_logs.md)")
+    formats = p.add_subparsers(dest="format", metavar="FORMAT", required=True)
+    t = formats.add_parser("tuc-slam", help="a TUC SLAM sequence, as localization against the robot's earlier path")
+    t.add_argument("input", metavar="INPUT", help="the sequence's *_Input.txt (odom2 and loop lines)")
+    t.add_argument("gt", metavar="GT", help="the sequence's *_GT.txt (point2 and angle lines)")
+    t.add_argument("--out", required=True, metavar="DIR", help="matched-log folder to write")
+    t.add_argument(
+        "--min-gap-s",
+        type=float,
+        default=DEFAULT_MIN_GAP_S,
+        help=f"exclude matches closer than this in time (default {DEFAULT_MIN_GAP_S:g} s)",
+    )
+    t.add_argument(
+        "--min-travel-m",
+        type=float,
+        default=DEFAULT_MIN_TRAVEL_M,
+        help=f"exclude matches with less wheel odometry travelled between them (default {DEFAULT_MIN_TRAVEL_M:g} m)",
+    )
+    t.add_argument(
+        "--noise",
+        choices=("rate", "per_sample"),
+        default="rate",
+        help="read the odometry's variances per second (rate, default) or per sample",
+    )
+    t.add_argument("--tolerance", type=float, default=1.0, help="localization tolerance recorded in the log (m)")
+    t.add_argument("--force", action="store_true", help="replace an existing output folder that vprfuse wrote")
+    t.set_defaults(func=cmd_import)
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    """Run the importer named by ``args.format`` and print a one-line summary."""
+    from vprfuse.datasets.importers import get_importer
+    from vprfuse.datasets.matched_log import META_NAME, read_matched_log
+
+    imp = get_importer(args.format)
+    out = imp(
+        args.input,
+        args.gt,
+        args.out,
+        min_gap_s=args.min_gap_s,
+        min_travel_m=args.min_travel_m,
+        noise=args.noise,
+        tolerance_m=args.tolerance,
+        replace=args.force,
+    )
+    log = read_matched_log(out)  # what was written reads back
+    ex = json.loads((out / META_NAME).read_text()).get("exclusion", {})
+    print(
+        f"{out}: {len(log)} query frames, {len(log.match_frame)} candidates (excluded: {ex.get('excluded_by_time', 0)}"
+        f" under {args.min_gap_s:g} s, {ex.get('excluded_by_travel', 0)} under {args.min_travel_m:g} m, "
+        f"{ex.get('excluded_outside_data', 0)} outside the data)"
+    )
+    return 0
