@@ -387,8 +387,16 @@ def _cover(path: Path, what: str, times: np.ndarray, frames: np.ndarray, rows: n
         )
 
 
-def read_matched_log(folder: str | os.PathLike[str]) -> MatchedLog:
+def read_matched_log(folder: str | os.PathLike[str], noise: str | None = None) -> MatchedLog:
     """Read and check a matched-log folder (see the module docstring).
+
+    Parameters
+    ----------
+    folder : path-like
+    noise : {"rate", "per_sample"}, optional
+        How the odometry's velocity variances are read, overriding ``odometry.noise`` of ``matched_log.json``
+        (``"rate"``: variance per second, white noise; ``"per_sample"``: each sample's error held over its
+        interval). Default: the file's.
 
     Raises
     ------
@@ -396,6 +404,8 @@ def read_matched_log(folder: str | os.PathLike[str]) -> MatchedLog:
         A missing or damaged file, a missing column or field, a non-number, NaN scores, unsorted stamps, a match to a
         reference stamp or id that is not in the reference, a query frame outside the odometry or the ground truth.
     """
+    if noise is not None and noise not in NOISE_KINDS:
+        raise ConfigError(f"matched log: odometry noise must be one of {', '.join(NOISE_KINDS)}, got {noise!r}")
     folder = Path(folder)
     mpath = folder / META_NAME
     if not mpath.is_file():
@@ -508,13 +518,13 @@ def read_matched_log(folder: str | os.PathLike[str]) -> MatchedLog:
             missing = [c for c, h in zip(_VARIANCE_COLUMNS, have, strict=True) if not h]
             raise DataError(f"{odo_path}: row 1: missing column '{missing[0]}' (give all of var_vx, var_vy, var_wz)")
         var = None
-        noise = "rate"
+        given_noise, noise = noise, "rate"
         if all(have):
             var = np.column_stack([vc[c] for c in _VARIANCE_COLUMNS])
             neg = np.flatnonzero((var < 0).any(axis=1))
             if neg.size:
                 raise DataError(f"{odo_path}: row {vrows[neg[0]]}: field 'var_*': variances must be >= 0")
-            noise = _meta_field(odo, mpath, "noise", str)
+            noise = _meta_field(odo, mpath, "noise", str) if given_noise is None else given_noise
             if noise not in NOISE_KINDS:
                 raise DataError(
                     f"{mpath}: field 'odometry.noise': expected one of {', '.join(NOISE_KINDS)}, got {noise!r}"
@@ -545,7 +555,7 @@ def read_matched_log(folder: str | os.PathLike[str]) -> MatchedLog:
         tolerance_m=tol,
         gt_xyyaw=gt,
         odom_covariance=cov,
-        metadata=dict(meta),
+        metadata={**meta, "odometry_noise_read": noise if cov is not None else None},
         source=str(folder),
     )
 

@@ -31,7 +31,16 @@ __all__ = [
 N_FEATURES = 48
 """Number of statistics per vector."""
 
-LAYOUTS: dict[str, int] = {"192": 192, "48": 48, "svm": 2, "distance": 1, "odo": 6, "48+odo": 54}
+LAYOUTS: dict[str, int] = {
+    "192": 192,
+    "48": 48,
+    "svm": 2,
+    "distance": 1,
+    "odo": 6,
+    "48+odo": 54,
+    "scores": 5,
+    "scores+odo": 15,
+}
 """Feature layouts monitors consume, with their widths.
 
 ``"192"``: :func:`monitor_features` (blocks D, R, Q, V); ``"48"``: :func:`distance_features` (the D block alone);
@@ -39,7 +48,8 @@ LAYOUTS: dict[str, int] = {"192": 192, "48": 48, "svm": 2, "distance": 1, "odo":
 Not in the paper: ``"odo"``, the odometry consistency of the match with earlier matches
 (:func:`vprfuse.integrity.consistency.odometry_consistency`), and ``"48+odo"``, the D block followed by it. These
 two need the query's odometry and the reference poses, so :func:`vprfuse.integrity.matching.match` leaves them to
-:func:`vprfuse.integrity.consistency.add_sequence_layouts`.
+:func:`vprfuse.integrity.consistency.add_sequence_layouts`. ``"scores"`` and ``"scores+odo"``: the layouts of a
+matched log, which has candidates' scores but no descriptors (:mod:`vprfuse.integrity.log_features`).
 """
 
 # Percentile fractions 0, 0.05, ..., 1 (numpy divides the percentages by 100 the same way).

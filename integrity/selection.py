@@ -113,8 +113,10 @@ def fit_mlp(
     for key in ("layout", "alpha", "epochs", "seed", "threshold"):
         if key in extra:
             raise ConfigError(f"training: give {key!r} as its own argument, not in mlp_params")
+    from vprfuse.integrity.log_features import LOG_LAYOUTS  # the score-only layouts of matched logs
+
     for name in layouts or ():
-        if name not in AUTO_LAYOUTS:
+        if name not in AUTO_LAYOUTS and name not in LOG_LAYOUTS:
             raise ConfigError(f"training: layout {name!r} is not an MLP layout; expected one of {AUTO_LAYOUTS}")
         if name not in ts.layouts:
             raise ConfigError(f"training: layout {name!r} was not computed for this training set")

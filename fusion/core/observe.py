@@ -11,7 +11,7 @@ import numpy as np
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import ConfigError, DataError
 from vprfuse.fusion.core.observations import VPRObservations
-from vprfuse.integrity.matching import ground_truth
+from vprfuse.integrity.matching import MatchCandidates, ground_truth
 from vprfuse.integrity.monitor import Monitor
 from vprfuse.integrity.training import check_monitor_fits, check_pair, check_tolerance, pair_features
 
@@ -200,4 +200,109 @@ def observe(
             **dict(metadata or {}),
         },
         candidates=m.candidates,
+    )
+
+
+#: Candidates per frame a matched log passes to the topometric policies (its best by goodness), besides the one
+#: background column every frame gets.
+LOG_CANDIDATES = 32
+
+
+def log_candidates(log: Any, k_max: int = LOG_CANDIDATES) -> MatchCandidates:
+    """A matched log's candidates as :class:`~vprfuse.integrity.matching.MatchCandidates`, shape (N, K + 1).
+
+    The distance of a candidate is its goodness negated (``-score`` for similarities, the score for distances).
+    Frames with fewer than ``K`` candidates are padded, and every frame ends with one background column standing for
+    the references the front end did not return: its distance is the frame's worst one plus the median spread of
+    the log's frames (so a frame with one candidate still points at its place), its reference the one farthest
+    along the reference's rows from the frame's best (a padded column is then neutral in the topometric
+    likelihood). ``row_median`` is that background distance.
+    """
+    n = len(log)
+    start = log.frame_start
+    count = np.diff(start)
+    k = int(min(k_max, count.max()))
+    order = np.lexsort((np.arange(len(log.match_frame)), -log.goodness, log.match_frame))
+    rank0 = np.arange(len(order)) - start[log.match_frame[order]]
+    keep = rank0 < k
+    rows, cols = log.match_frame[order][keep], rank0[keep]
+    dist = np.full((n, k + 1), np.nan)
+    index = np.zeros((n, k + 1), dtype=np.int64)
+    dist[rows, cols] = -log.goodness[order][keep]
+    index[rows, cols] = log.match_ref[order][keep]
+    d_min = dist[:, 0]
+    d_worst = np.nanmax(dist, axis=1)
+    spreads = d_worst - d_min
+    unit = float(np.median(spreads[spreads > 0])) if np.any(spreads > 0) else 1.0
+    background = d_worst + unit
+    n_ref = len(log.ref_xyyaw)
+    far = np.where(index[:, 0] < n_ref // 2, n_ref - 1, 0)
+    empty = np.isnan(dist)
+    dist[empty] = np.broadcast_to(background[:, None], dist.shape)[empty]
+    index[empty] = np.broadcast_to(far[:, None], index.shape)[empty]
+    return MatchCandidates(index, dist, background)
+
+
+def observe_log(
+    log: Any,
+    monitors: Mapping[str, Monitor | None] | None,
+    comparison: str = "monitor",
+    primary: str = PRIMARY,
+    metadata: Mapping[str, Any] | None = None,
+    candidates: int = LOG_CANDIDATES,
+) -> VPRObservations:
+    """A matched log (:class:`~vprfuse.datasets.matched_log.MatchedLog`) as observations: :func:`observe` for place
+    matches a front end made elsewhere.
+
+    Each frame's VPR fix is its best candidate (highest goodness, the front end's choice); ``match_distance`` is
+    its goodness negated; the monitors read the score-only layouts of :mod:`vprfuse.integrity.log_features`; the
+    query's ground truth, where the log has one, adds the ``"oracle"`` gate; the odometry's covariance, where the log
+    has one, becomes the observations'. ``candidates``: per frame for the topometric policies
+    (:func:`log_candidates`; 0 keeps none).
+    """
+    from vprfuse.datasets.matched_log import MatchedLog
+    from vprfuse.integrity.log_features import log_features, log_labels
+    from vprfuse.integrity.log_training import check_log_monitor
+
+    if not isinstance(log, MatchedLog):
+        raise ConfigError(f"observe_log: argument 'log' must be a MatchedLog, got {type(log).__name__}")
+    monitors, tolerance_m = _check_arguments(monitors, log.tolerance_m, primary, candidates, None, metadata)
+    for name, mon in monitors.items():
+        if mon is not None:
+            check_log_monitor(mon, log, name=f"{name} monitor")
+    features = log_features(log, sorted({m.layout for m in monitors.values() if m is not None}))
+    best = log.best
+    match_index = log.match_ref[best]
+    match_distance = -log.goodness[best]
+    verdicts = {"vpr": np.ones(len(log), dtype=bool)}
+    for name, mon in monitors.items():
+        verdicts[name] = accept(mon, features, match_distance, comparison)
+    if log.gt_xyyaw is not None:
+        verdicts.setdefault("oracle", log_labels(log).astype(bool))
+    prim = monitors.get(primary)
+    probability = None if prim is None else prim.predict_proba(features[prim.layout])
+    return VPRObservations(
+        times_s=log.times_s,
+        odom_xyyaw=log.odom_xyyaw,
+        match_index=match_index,
+        match_distance=match_distance,
+        ref_xyyaw=log.ref_xyyaw,
+        tolerance_m=tolerance_m,
+        probability=probability,
+        verdicts=verdicts,
+        gt_xyyaw=log.gt_xyyaw,
+        odom_covariance=log.odom_covariance,
+        metadata={
+            "reference": log.source,
+            "query": log.source,
+            "matched_log": log.source,
+            "window_s": log.metadata.get("window_s"),
+            "descriptor": "matched-log scores",
+            "score_direction": log.score_direction,
+            "odometry_noise": log.metadata.get("odometry_noise_read"),
+            "monitors": {k: (None if v is None else v.kind) for k, v in monitors.items()},
+            "candidates": "matched log",
+            **dict(metadata or {}),
+        },
+        candidates=log_candidates(log, candidates) if candidates else None,
     )
