@@ -39,7 +39,7 @@ LAYOUTS: dict[str, int] = {
     "odo": 6,
     "48+odo": 54,
     "scores": 5,
-    "scores+odo": 15,
+    "scores+odo": 17,
 }
 """Feature layouts monitors consume, with their widths.
 

@@ -9,13 +9,15 @@ choice) from:
     the best goodness; its margin over the second candidate (0 with one candidate); ``log(1 + K)`` for ``K``
     candidates; the mean goodness of the others (the best's where there are none); the share of the other candidates
     whose reference position lies within two tolerances of the best's (candidates that agree among themselves).
-``"scores+odo"`` (15 columns)
+``"scores+odo"`` (17 columns)
     those, then the odometry consistency of the best candidate with the earlier frames' best candidates at the six
     look-backs of :data:`~vprfuse.integrity.consistency.CONSISTENCY_LAGS`
     (:func:`~vprfuse.integrity.consistency.odometry_consistency`), then its *support* at the look-backs of
     :data:`SUPPORT_LAGS`: the smallest residual over *every* candidate of the earlier frame, not only its best. On a
     log where most best matches are wrong the earlier best is rarely right, but one of the earlier frame's candidates
-    often is; a correct fix is then confirmed by it and odometry, a wrong one is not.
+    often is; a correct fix is then confirmed by it and odometry, a wrong one is not. Last, the support of the
+    frame's rival places (:func:`rival_support`): in an aliased corridor the best-scoring place may be consistent
+    with earlier wrong candidates, but the true place is then often a candidate too, and better supported.
 
 Every feature uses the current and earlier frames only (causal), in tolerances where it is a length, and no ground
 truth. The goodness is the score as given, oriented so that larger is better (``MatchedLog.goodness``); its scale is
@@ -33,14 +35,22 @@ from vprfuse.errors import ConfigError
 from vprfuse.integrity.consistency import _CAP, _rotate, odometry_consistency
 from vprfuse.integrity.matching import ground_truth
 
-__all__ = ["LOG_LAYOUTS", "SUPPORT_LAGS", "candidate_support", "log_features", "log_labels", "score_features"]
+__all__ = [
+    "LOG_LAYOUTS",
+    "SUPPORT_LAGS",
+    "candidate_support",
+    "log_features",
+    "log_labels",
+    "rival_support",
+    "score_features",
+]
 
 #: Look-backs of the support features, in tolerances of odometry path length.
 SUPPORT_LAGS: tuple[float, ...] = (2.0, 5.0, 10.0, 20.0)
 #: Other candidates within this many tolerances of the best one agree with it.
 _AGREE_TOLERANCES = 2.0
 #: The layouts a matched log provides, with their widths (also in :data:`vprfuse.integrity.features.LAYOUTS`).
-LOG_LAYOUTS: dict[str, int] = {"scores": 5, "scores+odo": 5 + 6 + len(SUPPORT_LAGS)}
+LOG_LAYOUTS: dict[str, int] = {"scores": 5, "scores+odo": 5 + 6 + len(SUPPORT_LAGS) + 2}
 
 
 def score_features(log: MatchedLog) -> np.ndarray:
@@ -66,6 +76,36 @@ def score_features(log: MatchedLog) -> np.ndarray:
     return out.reshape(n, 5)
 
 
+def _support(log: MatchedLog, ref_rows: np.ndarray, frames: np.ndarray, lag: float) -> np.ndarray:
+    """Smallest residual (tolerances) of the fixes at reference rows ``ref_rows`` of frames ``frames`` (both (R,))
+    to any candidate of the earlier frame ``lag`` tolerances of odometry behind, moved on by odometry; inf where
+    no frame lies that far back."""
+    tol = float(log.tolerance_m)
+    ref, odom, start = log.ref_xyyaw, log.odom_xyyaw, log.frame_start
+    path = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(odom[:, :2], axis=0).T))])
+    j_of_frame = np.searchsorted(path, path - lag * tol, side="right") - 1
+    out = np.full(len(ref_rows), np.inf)
+    rows = np.flatnonzero(j_of_frame[frames] >= 0)
+    if rows.size == 0:
+        return out
+    i, j = frames[rows], j_of_frame[frames[rows]]
+    counts = start[j + 1] - start[j]
+    # the candidates of each row's earlier frame, laid out flat (one run per row)
+    owner = np.repeat(np.arange(rows.size), counts)
+    offset = np.arange(owner.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    cand = log.match_ref[start[j][owner] + offset]
+    i_of, j_of = i[owner], j[owner]
+    body = _rotate(odom[i_of, :2] - odom[j_of, :2], -odom[j_of, 2])
+    pred = ref[cand, :2] + _rotate(body, ref[cand, 2])
+    res = np.hypot(*(ref[ref_rows[rows[owner]], :2] - pred).T) / tol
+    out[rows] = np.minimum.reduceat(res, np.cumsum(counts) - counts)
+    return out
+
+
+def _feature(residual: np.ndarray) -> np.ndarray:
+    return np.log1p(np.minimum(residual, _CAP))
+
+
 def candidate_support(
     log: MatchedLog, lags: Sequence[float] = SUPPORT_LAGS, match_index: np.ndarray | None = None
 ) -> np.ndarray:
@@ -84,32 +124,30 @@ def candidate_support(
     match_index : ndarray of int, shape (N,), optional
         The reference row judged per frame (default: each frame's best candidate).
     """
+    judged = log.match_ref[log.best] if match_index is None else np.asarray(match_index, dtype=np.int64)
+    frames = np.arange(len(log))
+    return np.column_stack([_feature(_support(log, judged, frames, lag)) for lag in lags]).reshape(len(log), -1)
+
+
+def rival_support(log: MatchedLog, lags: Sequence[float] = SUPPORT_LAGS) -> np.ndarray:
+    """How well the frame's *other* places are supported, shape (N, 2).
+
+    Every candidate farther than two tolerances from the frame's best is a rival place; its support is the smallest
+    residual over the look-backs (as :func:`candidate_support`). Columns: ``log(1 + min(r, 50))`` of the best
+    supported rival (the cap where there is none), and ``log(1 + n)`` of the rivals supported within one tolerance.
+    A best candidate that scores highest while another place is the one odometry and earlier candidates confirm
+    (an aliased corridor) is then told apart from one that has no such rival.
+    """
     n = len(log)
-    tol = float(log.tolerance_m)
-    ref = log.ref_xyyaw
-    odom = log.odom_xyyaw
-    judged = ref[log.match_ref[log.best] if match_index is None else np.asarray(match_index, dtype=np.int64)]
-    start = log.frame_start
-    path = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(odom[:, :2], axis=0).T))])
-    out = np.full((n, len(lags)), np.log1p(_CAP))
-    for c, lag in enumerate(lags):
-        j = np.searchsorted(path, path - lag * tol, side="right") - 1
-        frames = np.flatnonzero(j >= 0)
-        if frames.size == 0:
-            continue
-        jj = j[frames]
-        counts = start[jj + 1] - start[jj]
-        # the candidates of each frame's earlier frame, laid out flat (one run per frame)
-        owner = np.repeat(np.arange(frames.size), counts)
-        offset = np.arange(owner.size) - np.repeat(np.cumsum(counts) - counts, counts)
-        cand = log.match_ref[start[jj][owner] + offset]
-        i_of, j_of = frames[owner], jj[owner]
-        body = _rotate(odom[i_of, :2] - odom[j_of, :2], -odom[j_of, 2])
-        pred = ref[cand, :2] + _rotate(body, ref[cand, 2])
-        res = np.hypot(*(judged[i_of, :2] - pred).T) / tol
-        runs = np.cumsum(counts) - counts
-        out[frames, c] = np.log1p(np.minimum(np.minimum.reduceat(res, runs), _CAP))
-    return out
+    frames = log.match_frame
+    res = np.min([_support(log, log.match_ref, frames, lag) for lag in lags], axis=0)
+    ref_xy = log.ref_xyyaw[:, :2]
+    d = np.hypot(*(ref_xy[log.match_ref] - ref_xy[log.match_ref[log.best]][frames]).T)
+    rival = d > _AGREE_TOLERANCES * log.tolerance_m
+    best_rival = np.full(n, np.inf)
+    np.minimum.at(best_rival, frames[rival], res[rival])
+    supported = np.bincount(frames[rival & (res <= 1.0)], minlength=n)
+    return np.column_stack([_feature(best_rival), np.log1p(supported)])
 
 
 def log_features(log: MatchedLog, layouts: Sequence[str]) -> dict[str, np.ndarray]:
@@ -127,7 +165,7 @@ def log_features(log: MatchedLog, layouts: Sequence[str]) -> dict[str, np.ndarra
     if "scores+odo" in layouts:
         best = log.match_ref[log.best]
         odo = odometry_consistency(best, log.ref_xyyaw, log.odom_xyyaw, log.tolerance_m)
-        out["scores+odo"] = np.hstack([scores, odo, candidate_support(log)])
+        out["scores+odo"] = np.hstack([scores, odo, candidate_support(log), rival_support(log)])
     return out
 
 

@@ -212,6 +212,8 @@ def _inputs(args: argparse.Namespace) -> list[str]:
     keys = ("bag", "reference", "query", "monitor", "config", "descriptors_from", "whiten_from")
     paths = [getattr(args, k, None) for k in keys]
     paths += list(_baselines(args).values())
+    matches = getattr(args, "matches", None)
+    paths += matches if isinstance(matches, list) else [matches]
     for group in (getattr(args, "pair", None) or []) + (getattr(args, "set", None) or []):
         paths += list(group[:2])
     return [str(p) for p in paths if p]
@@ -276,10 +278,49 @@ def _check_policies(policies: Sequence[str], mode: str, args: argparse.Namespace
             )
 
 
+def _check_pair_or_log(args: argparse.Namespace) -> None:
+    """Exactly one input: ``--reference`` and ``--query``, or ``--matches``; the log-only flags only with a log."""
+    pair = args.reference is not None or args.query is not None
+    if args.matches is not None:
+        if pair:
+            raise ConfigError("give --reference/--query or --matches DIR (a matched log), not both")
+        if _baselines(args):
+            raise ConfigError("--baseline: the svm/np/nr baselines need descriptor distances; a matched log has none")
+        return
+    if args.reference is None or args.query is None:
+        raise ConfigError("give --reference REF and --query QRY, or --matches DIR (a matched log)")
+    for flag, value in (("--odometry-noise", args.odometry_noise), ("--window", args.window)):
+        if value is not None:
+            raise ConfigError(f"{flag} applies to a matched log (--matches DIR)")
+
+
+def _read_log(path: str, args: argparse.Namespace):
+    """The matched log of ``--matches`` with ``--odometry-noise``, ``--window`` and ``--tolerance``."""
+    from vprfuse.fusion.app.inputs import parse_window, read_log
+
+    tol = getattr(args, "tolerance", None)
+    tol = tol[0] if isinstance(tol, list) and len(tol) == 1 else tol
+    return read_log(path, args.odometry_noise, parse_window(args.window), tol if not isinstance(tol, list) else None)
+
+
+def _observe_log(args: argparse.Namespace):
+    from vprfuse.datasets.traverse import path_length_m
+    from vprfuse.fusion.core.observe import observe_log
+    from vprfuse.fusion.evaluation.metrics import unscorable_reason
+
+    log = _read_log(args.matches, args)
+    reason = unscorable_reason(path_length_m(log.odom_xyyaw), log.gt_xyyaw is not None)
+    if reason and not args.allow_unscored:
+        raise VprfuseError(f"{args.matches}: {reason}; pass --allow-unscored to localize it anyway")
+    return observe_log(log, _monitors(args))
+
+
 def _observe(args: argparse.Namespace):
     from vprfuse.fusion.core.observe import observe
     from vprfuse.fusion.evaluation.metrics import unscorable_reason
 
+    if args.matches is not None:
+        return _observe_log(args)
     ref = _load_traverse(args.reference, args, "reference")
     qry = _load_traverse(args.query, args, "query")
     if ref.gt_xyyaw is None:
@@ -429,6 +470,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     from vprfuse.integrity.training import layouts_read, train_monitor, training_set
 
     out = _check_out_file(args, "monitor")
+    if args.matches:
+        return _train_on_logs(args, out)
+    if not args.pair:
+        raise ConfigError("give --pair REF QRY (repeatable) or --matches DIR (a matched log, repeatable)")
+    for flag, value in (("--odometry-noise", args.odometry_noise), ("--window", args.window)):
+        if value is not None:
+            raise ConfigError(f"{flag} applies to matched logs (--matches DIR)")
     tols, envs = args.tolerance or [], args.env or []
     if tols and len(tols) not in (1, len(args.pair)):
         raise ConfigError(f"--tolerance: give one value, or one per --pair ({len(args.pair)}), got {len(tols)}")
@@ -462,6 +510,45 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     out.parent.mkdir(parents=True, exist_ok=True)  # Monitor.save writes only into an existing folder
     monitor.save(out)  # atomic: a pid-named temporary that a later run can sweep, then one rename
+    print(report)
+    print(f"wrote {out}")
+    return 0
+
+
+def _train_on_logs(args: argparse.Namespace, out: Path) -> int:
+    """``vprfuse train --matches DIR ...``: the score-only MLP monitor (vprfuse.integrity.log_training)."""
+    from vprfuse.fusion.app.inputs import parse_window, read_log
+    from vprfuse.integrity.log_training import train_log_monitor
+
+    if args.pair:
+        raise ConfigError("give --pair or --matches, not both (a monitor verifies one kind of input)")
+    if args.kind != "mlp" or args.preset != "auto":
+        raise ConfigError("--matches trains --kind mlp with --preset auto (svm and thresholds need descriptors)")
+    n = len(args.matches)
+    tols, envs = args.tolerance or [], args.env or []
+    if tols and len(tols) not in (1, n):
+        raise ConfigError(f"--tolerance: give one value, or one per --matches ({n}), got {len(tols)}")
+    if envs and len(envs) != n:
+        raise ConfigError(f"--env: give one environment per --matches ({n}), got {len(envs)}")
+    window = parse_window(args.window)
+    logs = [
+        read_log(path, args.odometry_noise, window, (tols[i if len(tols) > 1 else 0] if tols else None))
+        for i, path in enumerate(args.matches)
+    ]
+    monitor, report = train_log_monitor(
+        logs,
+        environments=envs or None,
+        layout=args.layout,
+        alpha=args.alpha,
+        epochs=args.epochs,
+        target_precision=args.target_precision,
+        min_inlier_share=args.min_inlier_share,
+        calibration=args.calibration,
+        seed=args.seed,
+        progress=True,
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    monitor.save(out)
     print(report)
     print(f"wrote {out}")
     return 0
@@ -503,6 +590,7 @@ def cmd_smooth(args: argparse.Namespace) -> int:
     from vprfuse.fusion.app.outputs import write_smooth
     from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, run_policy
 
+    _check_pair_or_log(args)
     _check_out_dir(args)
     _check_out_bag(args)
     _check_policies([args.policy], args.mode, args, "--policy")
@@ -547,10 +635,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
     else:  # the default set, less what cannot run in this mode or without a monitor
         policies, note = policy_choice.default_policies(args.mode, args.monitor is not None)
         _note(note)
+    _check_pair_or_log(args)
     _check_out_dir(args)
     _check_out_bag(args)
     _check_policies(policies, args.mode, args, "--policies")
     policy_choice.check_monitor_given(policies, args.monitor is not None, "--policies")
+    if args.matches is not None:
+        return _compare_log(args, policies)
     ref = _load_traverse(args.reference, args, "reference")
     qry = _load_traverse(args.query, args, "query")
     policies, note = policy_choice.adapt_to_query(policies, qry.gt_xyyaw is not None, bool(args.policies), args.query)
@@ -573,6 +664,26 @@ def cmd_compare(args: argparse.Namespace) -> int:
     )[args.mode]
     extra = {"policies": policies, "mode": args.mode, "odometry_bias": config.graph.odometry_bias}
     extra["score_all_frames"] = args.score_all_frames
+    write_comparison(args.out, comp, force=args.force, extra=extra, localizer=config)
+    _write_out_bag(args, comp.obs, {p: r.estimate for p, r in comp.results.items()})
+    print(comp.markdown())
+    print(f"\nwrote {args.out}/metrics.json, comparison.csv, frames.csv, ground_truth.tum, trajectories/, figures/")
+    return _report_unscored(args, {p: r.not_scored for p, r in comp.results.items()})
+
+
+def _compare_log(args: argparse.Namespace, policies: list[str]) -> int:
+    """``vprfuse compare --matches DIR``: the same comparison on a matched log's observations."""
+    from vprfuse.fusion.app import policy_choice
+    from vprfuse.fusion.app.outputs import write_comparison
+    from vprfuse.fusion.evaluation.compare import compare
+
+    obs = _observe(args)
+    policies, note = policy_choice.adapt_to_query(policies, obs.gt_xyyaw is not None, bool(args.policies), args.matches)
+    _note(note)
+    config = _localizer_config(args)
+    comp = compare(obs, policies, mode=args.mode, config=config, progress=True, all_frames=args.score_all_frames)
+    extra = {"policies": policies, "mode": args.mode, "odometry_bias": config.graph.odometry_bias}
+    extra |= {"score_all_frames": args.score_all_frames, "matched_log": args.matches, "window": args.window}
     write_comparison(args.out, comp, force=args.force, extra=extra, localizer=config)
     _write_out_bag(args, comp.obs, {p: r.estimate for p, r in comp.results.items()})
     print(comp.markdown())
@@ -701,9 +812,31 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_log_flags(p: argparse.ArgumentParser) -> None:
+    """The flags that read a matched log: odometry noise and a time window."""
+    p.add_argument(
+        "--odometry-noise",
+        choices=("rate", "per_sample"),
+        help="matched log: read the odometry's velocity variances per second (rate) or per sample, instead of as "
+        "its matched_log.json says",
+    )
+    p.add_argument(
+        "--window",
+        metavar="START:END",
+        help="matched log: only the query frames with START <= t < END (s; either side may be empty)",
+    )
+
+
 def _add_run_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--reference", required=True, help="reference traverse (.npz) or bag")
-    p.add_argument("--query", required=True, help="query traverse (.npz) or bag")
+    p.add_argument("--reference", help="reference traverse (.npz) or bag (with --query; or give --matches)")
+    p.add_argument("--query", help="query traverse (.npz) or bag")
+    p.add_argument(
+        "--matches",
+        metavar="DIR",
+        help="a matched log (place matches and odometry from another front end, docs/matched_logs.md) in place "
+        "of --reference/--query",
+    )
+    _add_log_flags(p)
     p.add_argument(
         "--monitor", help="monitor file from 'vprfuse train' (needed by the policies that read it: gated, soft, ...)"
     )
@@ -796,10 +929,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--pair",
         nargs=2,
         action="append",
-        required=True,
         metavar=("REF", "QRY"),
         help="reference and query traverse (.npz) or bags; repeat to fuse several pairs",
     )
+    p.add_argument(
+        "--matches",
+        action="append",
+        metavar="DIR",
+        help="a matched log (docs/matched_logs.md) in place of --pair: the score-only monitor; repeatable",
+    )
+    _add_log_flags(p)
     p.add_argument(
         "--tolerance",
         type=_tolerance_type,

@@ -14,7 +14,16 @@ from typing import Any, Literal
 
 from vprfuse.errors import ConfigError, DataError, MonitorFileError
 
-__all__ = ["BAG_SUFFIXES", "bag_settings", "content_digest", "input_kind", "load_monitors", "read_bag"]
+__all__ = [
+    "BAG_SUFFIXES",
+    "bag_settings",
+    "content_digest",
+    "input_kind",
+    "load_monitors",
+    "parse_window",
+    "read_bag",
+    "read_log",
+]
 
 #: File endings of bag logs (a ROS2 bag may also be a folder).
 BAG_SUFFIXES: tuple[str, ...] = (".bag", ".mcap", ".db3")
@@ -73,6 +82,46 @@ def read_bag(
     from vprfuse.datasets.bags import read_traverse
 
     return read_traverse(path, **settings, keep_images=keep_images, progress=progress)
+
+
+def parse_window(text: str | None, where: str = "--window") -> tuple[float, float] | None:
+    """``"START:END"`` in seconds (either side may be empty: from the start, to the end) as ``(start, end)``."""
+    import math
+
+    if text is None:
+        return None
+    start, sep, end = str(text).partition(":")
+    if not sep:
+        raise ConfigError(f"{where}: expected START:END in seconds (e.g. 600:1390, or 1390: to the end), got {text!r}")
+    try:
+        lo = float(start) if start.strip() else -math.inf
+        hi = float(end) if end.strip() else math.inf
+    except ValueError:
+        raise ConfigError(f"{where}: expected START:END in seconds, got {text!r}") from None
+    if math.isnan(lo) or math.isnan(hi) or not lo < hi:
+        raise ConfigError(f"{where}: expected START < END, got {text!r}")
+    return lo, hi
+
+
+def read_log(
+    path: str | os.PathLike[str],
+    noise: str | None = None,
+    window: tuple[float, float] | None = None,
+    tolerance_m: float | None = None,
+):
+    """A matched-log folder (:func:`vprfuse.datasets.matched_log.read_matched_log`), its odometry variances read
+    per ``noise`` (None: as the log says), cut to the query frames in ``window`` (s), with ``tolerance_m`` (m) in
+    place of the log's where given."""
+    import dataclasses
+
+    from vprfuse.datasets.matched_log import read_matched_log
+
+    log = read_matched_log(path, noise=noise)
+    if window is not None:
+        log = log.window(*window)
+    if tolerance_m is not None:
+        log = dataclasses.replace(log, tolerance_m=float(tolerance_m))
+    return log
 
 
 #: The monitor kind each baseline gate needs.
