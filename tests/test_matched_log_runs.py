@@ -175,3 +175,33 @@ def test_cli_a_damaged_log_is_one_line_naming_file_row_and_field(tmp_path: Path,
     assert "matches.csv: row 6: field 'reference_stamp_s': expected a finite number" in err
     rc = main(["train", "--matches", str(folder), "--pair", "a", "b", "--out", str(tmp_path / "m.npz")])
     assert rc == 2 and "not both" in capsys.readouterr().err
+
+
+def test_a_sweep_manifest_takes_a_matched_log(loop_log: Path, tmp_path: Path) -> None:
+    from vprfuse.fusion.app.manifest import load_manifest
+    from vprfuse.fusion.app.sweep import prepare_input, run_pair
+
+    mon = tmp_path / "mon.npz"
+    monitor, _ = train_log_monitor([read_matched_log(loop_log)], epochs=(20,), layout="scores+odo")
+    monitor.save(mon)
+    path = tmp_path / "sweep.toml"
+    path.write_text(
+        f'policies = ["ungated", "oracle"]\nmodes = ["smooth", "causal"]\nmonitor = "{mon}"\n'
+        f'[[pairs]]\nname = "loop"\nmatches = "{loop_log}"\n'
+    )
+    m = load_manifest(path)
+    (pair,) = m.pairs
+    assert pair.matches and pair.tolerance_m == 1.0 and pair.reference.path == pair.query.path
+    prep = prepare_input(pair.reference, str(tmp_path / "cache"))
+    out = run_pair(pair, prep, prep, m.policies, m.modes, str(tmp_path / "pairs"), resume=False)
+    rows = {(r["policy"], r["mode"]): r for r in out["rows"]}
+    assert set(rows) == {(p, md) for p in ("ungated", "oracle") for md in ("smooth", "causal")}
+    assert rows[("oracle", "smooth")]["ape_rmse_m"] < rows[("ungated", "smooth")]["ape_rmse_m"]
+    assert (tmp_path / "pairs" / "loop" / "smooth" / "metrics.json").exists()
+    # a pair cannot be a log and a traverse pair at once, and a folder without matched_log.json is refused
+    path.write_text(f'monitor = "{mon}"\n[[pairs]]\nmatches = "{tmp_path}"\nquery = "q.npz"\n')
+    with pytest.raises(ConfigError, match="not both"):
+        load_manifest(path)
+    path.write_text(f'monitor = "{mon}"\n[[pairs]]\nname = "x"\nmatches = "{tmp_path}"\n')
+    with pytest.raises(ConfigError, match="not a matched log"):
+        load_manifest(path)

@@ -26,6 +26,8 @@ A TOML file; paths are relative to the file::
     name = "route1-2026-03-02"              # default: the query's file name without its suffix
     reference = "logs/route1_ref.bag"       # a bag or a traverse .npz
     query = "logs/route1_2026-03-02.mcap"
+    # or, in place of reference and query: matches = "logs/corridor"  (a matched log, docs/matched_logs.md; its
+    # tolerance is the log's unless given; the svm/np/nr baselines do not apply)
     tolerance = 0.5                         # also monitor, baselines, topics = {...} and the bag settings
     [pairs.localizer.graph]                 # this pair's own settings, laid over the top-level [localizer]
     causal_lag_s = 10.0
@@ -39,6 +41,7 @@ one value.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import re
@@ -61,7 +64,17 @@ _EXTRACT_KEYS = set(SCHEMA["extract"])
 _RUN_KEYS = ("odometry_bias", "standardise_candidates")
 _TOP_KEYS = {"policies", "modes", "monitor", "baselines", "tolerance", "topics", "pairs", ROOT, *_RUN_KEYS}
 _TOP_KEYS |= _EXTRACT_KEYS
-_PAIR_KEYS = {"name", "reference", "query", "monitor", "baselines", "tolerance", "topics", ROOT} | _EXTRACT_KEYS
+_PAIR_KEYS = {
+    "name",
+    "reference",
+    "query",
+    "matches",
+    "monitor",
+    "baselines",
+    "tolerance",
+    "topics",
+    ROOT,
+} | _EXTRACT_KEYS
 _TOPIC_KEYS = tuple(SCHEMA["topics"])
 _BASELINES = tuple(BASELINE_KINDS)
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
@@ -89,7 +102,8 @@ class PairSpec:
     """One (reference, query) pair with its own monitor files and tolerance (m).
 
     ``localizer``: the settings the manifest gives this pair (its ``[pairs.localizer]`` laid over the top-level
-    ``[localizer]``), as written; :func:`localizer_config` builds them.
+    ``[localizer]``), as written; :func:`localizer_config` builds them. ``matches``: the pair is one matched log
+    (``matches = "DIR"``; ``reference`` and ``query`` are then both its folder).
     """
 
     name: str
@@ -99,6 +113,7 @@ class PairSpec:
     monitor: str
     baselines: Mapping[str, str] = field(default_factory=dict)
     localizer: Mapping[str, Any] = field(default_factory=dict)
+    matches: bool = False
 
 
 @dataclass(frozen=True)
@@ -205,7 +220,18 @@ def load_manifest(path: str | os.PathLike[str]) -> SweepManifest:
         for k in sorted(set(pd) - _PAIR_KEYS):
             bad.add(f"{where}.{k}", f"unknown key; expected one of {', '.join(sorted(_PAIR_KEYS))}")
         inputs = {}
-        for role in ("reference", "query"):
+        log_tol = None
+        if "matches" in pd:
+            label = pd["matches"]
+            if "reference" in pd or "query" in pd:
+                bad.add(f"{where}.matches", "give reference and query, or matches (a matched log), not both")
+            elif not isinstance(label, str) or not label:
+                bad.add(f"{where}.matches", "expected the path of a matched-log folder")
+            else:
+                full = (base / label).resolve()
+                log_tol = _log_tolerance(full, f"{where}.matches", bad)
+                inputs = {role: (label, full, "matches") for role in ("reference", "query")}
+        for role in () if "matches" in pd else ("reference", "query"):
             label = pd.get(role)
             if not isinstance(label, str) or not label:
                 bad.add(f"{where}.{role}", "expected the path of a bag or a traverse .npz")
@@ -215,7 +241,7 @@ def load_manifest(path: str | os.PathLike[str]) -> SweepManifest:
                 inputs[role] = (label, full, input_kind(full, role))
             except VprfuseError as exc:
                 bad.add(f"{where}.{role}", str(exc))
-        query = pd.get("query")
+        query = pd.get("query", pd.get("matches"))
         name = pd.get("name", Path(query).stem if isinstance(query, str) and query else None)
         if not isinstance(name, str) or not _NAME.fullmatch(name):
             bad.add(f"{where}.name", f"{name!r}: expected letters, digits, '.', '_', '+', '-' (a folder name)")
@@ -224,7 +250,7 @@ def load_manifest(path: str | os.PathLike[str]) -> SweepManifest:
         names.add(str(name))
         where = f"pairs[{i}] ({name})"
 
-        tol = pd.get("tolerance", doc.get("tolerance"))
+        tol = pd.get("tolerance", doc.get("tolerance", log_tol))
         if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not math.isfinite(tol) or tol <= 0:
             bad.add(f"{where}.tolerance", f"expected a positive number of metres (here or at the top), got {tol!r}")
         monitor = pd.get("monitor", doc.get("monitor"))
@@ -255,9 +281,11 @@ def load_manifest(path: str | os.PathLike[str]) -> SweepManifest:
                 _check_bag(settings, role, "oracle" in gates and role == "query", descriptors, f"{where}", bad)
             specs[role] = InputSpec(str(full), label, settings)
         pair_settings = _settings(pd.get(ROOT, {}), top_settings, where, f"pairs.{ROOT}", doc.get("odometry_bias"), bad)
+        if log_tol is not None and baselines:
+            bad.add(f"{where}.baselines", "the svm/np/nr baselines need descriptor distances; a matched log has none")
         if len(specs) == 2 and monitor_path and not bad.items:
             pair = PairSpec(str(name), specs["reference"], specs["query"], float(tol), monitor_path, baselines)
-            pairs.append(dataclasses.replace(pair, localizer=pair_settings))
+            pairs.append(dataclasses.replace(pair, localizer=pair_settings, matches=log_tol is not None))
     bad.raise_any()
     return SweepManifest(
         p,
@@ -338,6 +366,22 @@ def _table(value: Any, where: str, bad: _Problems) -> dict[str, Any]:
         bad.add(where, f"expected a table, got {value!r}")
         return {}
     return dict(value)
+
+
+def _log_tolerance(folder: Path, where: str, bad: _Problems) -> float | None:
+    """The tolerance (m) a matched-log folder records (1 m where it gives none); None after a problem."""
+    from vprfuse.datasets.matched_log import META_NAME
+
+    meta = folder / META_NAME
+    if not meta.is_file():
+        bad.add(where, f"{folder}: not a matched log (no {META_NAME}; docs/matched_logs.md)")
+        return None
+    try:
+        tol = json.loads(meta.read_text(encoding="utf-8")).get("tolerance_m", 1.0)
+    except (OSError, ValueError, AttributeError) as exc:
+        bad.add(where, f"{meta}: not a readable matched-log description ({exc})")
+        return None
+    return tol
 
 
 def _file(base: Path, value: Any, where: str, what: str, bad: _Problems) -> str:

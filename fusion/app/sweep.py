@@ -209,17 +209,24 @@ def run_pair(
     monitors = load_monitors(pair.monitor, pair.baselines)
     threads = _worker_threads()  # one core per task: the cluster runs pairs side by side
     config = localizer_config(pair.localizer, odometry_bias)
-    comps = compare_pair(
-        _load(reference),
-        _load(query),
-        monitors,
-        pair.tolerance_m,
-        policies,
-        modes,
-        workers=threads,
-        standardise=standardise,
-        config=config,
-    )
+    if pair.matches:
+        from vprfuse.fusion.app.inputs import read_log
+        from vprfuse.fusion.evaluation.compare import compare_log
+
+        log = read_log(reference.path, tolerance_m=pair.tolerance_m)
+        comps = compare_log(log, monitors, policies, modes, config=config)
+    else:
+        comps = compare_pair(
+            _load(reference),
+            _load(query),
+            monitors,
+            pair.tolerance_m,
+            policies,
+            modes,
+            workers=threads,
+            standardise=standardise,
+            config=config,
+        )
     t_compute = time.perf_counter() - t0
     rows = []
     for mode, comp in comps.items():

@@ -16,7 +16,7 @@ from vprfuse.errors import ConfigError, DataError
 from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.localize import localize
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
-from vprfuse.fusion.core.observe import observe
+from vprfuse.fusion.core.observe import observe, observe_log
 from vprfuse.fusion.core.policies import policy_set
 from vprfuse.fusion.evaluation import metrics as fm
 from vprfuse.integrity.monitor import Monitor
@@ -261,6 +261,27 @@ def compare_pair(
             raise DataError(
                 f"{query.source}: policy 'oracle' needs the query's ground truth; extract it with --gt-topic"
             )
+        out[mode] = compare(obs, names, mode=mode, config=config, progress=progress, all_frames=all_frames)
+    return out
+
+
+def compare_log(
+    log: Any,
+    monitors: Mapping[str, Monitor | None],
+    policies: Sequence[str] | None = None,
+    modes: Sequence[str] = ("smooth",),
+    progress: bool = False,
+    config: LocalizerConfig | None = None,
+    all_frames: bool = False,
+) -> dict[str, Comparison]:
+    """:func:`compare_pair` for a matched log (:class:`~vprfuse.datasets.matched_log.MatchedLog`): its
+    observations once (:func:`~vprfuse.fusion.core.observe.observe_log`), then the policies in each mode."""
+    obs = observe_log(log, monitors)
+    out = {}
+    for mode in modes:
+        names = policy_set("compare", mode) if policies is None else tuple(policies)
+        if "oracle" in names and "oracle" not in obs.verdicts:
+            raise DataError(f"{log.source}: policy 'oracle' needs the log's ground truth (ground_truth.tum)")
         out[mode] = compare(obs, names, mode=mode, config=config, progress=progress, all_frames=all_frames)
     return out
 
