@@ -107,6 +107,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--target-precision", type=float, default=0.9, help="the monitor's operating point")
     ap.add_argument("--min-inlier-share", type=float, default=None, help="the operating point's design share")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--seed-spread", type=int, default=0, metavar="N", help="also the held-out gate of the monitors of seeds 0..N-1"
+    )
     args = ap.parse_args(argv)
     logging.getLogger("vprfuse").setLevel(logging.ERROR)
     root = shared_data_root() / "tuc-slam"
@@ -133,6 +136,16 @@ def main(argv: list[str] | None = None) -> int:
         f"held-out gate: precision {g['precision']:.3f}, recall {g['recall']:.3f}, AP {g['ap']:.3f} "
         f"(in-tolerance share {g['share']:.3f})"
     )
+    for seed in range(args.seed_spread):
+        m_s, r_s = train_log_monitor(
+            [train], target_precision=args.target_precision, min_inlier_share=args.min_inlier_share, seed=seed
+        )
+        gs = gate_quality(m_s, test)
+        print(
+            f"seed {seed}: {m_s.layout}, threshold {r_s.calibration['threshold']:.3f}; held-out precision "
+            f"{gs['precision']:.3f}, recall {gs['recall']:.3f}, AP {gs['ap']:.3f}",
+            flush=True,
+        )
     first = log.window(-math.inf, args.split)
     m_first, _ = train_log_monitor([first], target_precision=args.target_precision, seed=args.seed)
     g1 = gate_quality(m_first, test)

@@ -123,3 +123,31 @@ def test_corridor_imports_with_the_published_facts(shared_data: Path, tmp_path: 
     assert 0.15 < float(np.mean(err < 1.0)) < 0.3  # "only 22 % of the matches lie within 1 m"
     # the odometry turns about -7.4 rad where the robot turned about -3.2 rad
     assert log.odom_xyyaw[-1, 2] - log.odom_xyyaw[0, 2] == pytest.approx(-7.45, abs=0.2)
+
+
+@pytest.mark.slow
+def test_corridor_end_to_end_import_train_compare_every_policy_both_modes(
+    shared_data: Path, tmp_path: Path, capsys
+) -> None:
+    root = shared_data / "tuc-slam"
+    if not (root / "Corridor_Input.txt").exists():
+        pytest.skip(f"TUC SLAM Corridor not found under {root}")
+    from vprfuse.fusion.core.policies import POLICIES
+
+    log = tmp_path / "corridor"
+    assert main(["import", "tuc-slam", str(root / "Corridor_Input.txt"), str(root / "Corridor_GT.txt"), "--out",
+                 str(log)]) == 0  # fmt: skip
+    mon = tmp_path / "mon.npz"
+    train = ["train", "--matches", str(log), "--window", "600:1387", "--layout", "scores+odo", "--alpha", "1"]
+    assert main([*train, "--epochs", "50", "--target-precision", "0.9", "--out", str(mon)]) == 0
+    baselines = ("svm", "np", "nr")  # need descriptor distances
+    for mode in ("smooth", "causal"):
+        names = [p.name for p in POLICIES.values() if mode in p.modes and p.gate not in baselines]
+        out = tmp_path / f"cmp_{mode}"
+        rc = main(["compare", "--matches", str(log), "--window", "1387:", "--monitor", str(mon), "--mode", mode,
+                   "--policies", ",".join(names), "--out", str(out)])  # fmt: skip
+        assert rc == 0
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert set(metrics) == set(names)
+        assert metrics["oracle"]["ape_rmse_m"] < metrics["ungated"]["ape_rmse_m"]
+    assert "Traceback" not in capsys.readouterr().err
