@@ -7,6 +7,10 @@ from vprfuse._lazy import lazy_exports
 _EXPORTS = {
     "Traverse": "vprfuse.datasets.traverse",
     "path_length_m": "vprfuse.datasets.traverse",
+    "MatchedLog": "vprfuse.datasets.matched_log",
+    "read_matched_log": "vprfuse.datasets.matched_log",
+    "write_matched_log": "vprfuse.datasets.matched_log",
+    "IMPORTERS": "vprfuse.datasets.importers",
     "BagInfo": "vprfuse.datasets.bags",
     "inspect": "vprfuse.datasets.bags",
     "iter_messages": "vprfuse.datasets.bags",

@@ -9,6 +9,7 @@ _EXPORTS = {
     "VPRObservations": "vprfuse.fusion.core.observations",
     "Estimate": "vprfuse.fusion.core.observations",
     "observe": "vprfuse.fusion.core.observe",
+    "observe_log": "vprfuse.fusion.core.observe",
     "localize": "vprfuse.fusion.core.localize",
     "LocalizerConfig": "vprfuse.fusion.core.config",
     "GraphConfig": "vprfuse.fusion.core.config",

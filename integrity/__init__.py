@@ -30,6 +30,8 @@ _EXPORTS = {
     "expected_calibration_error": "vprfuse.integrity.calibration",
     "label_pair": "vprfuse.integrity.training",
     "train_monitor": "vprfuse.integrity.training",
+    "train_log_monitor": "vprfuse.integrity.log_training",
+    "log_features": "vprfuse.integrity.log_features",
     "acceptance_metrics": "vprfuse.integrity.precision_recall",
     "average_precision": "vprfuse.integrity.precision_recall",
     "confusion": "vprfuse.integrity.precision_recall",

@@ -9,6 +9,7 @@ The names a notebook needs, in the order of the work::
     monitor, summary = vprfuse.train_monitor([(train_ref, train_qry, 1.0)])
     obs = vprfuse.observe(ref, qry, {"monitor": monitor}, tolerance_m=1.0)
     est = vprfuse.localize(obs, "gated+cauchy", mode="smooth")
+    log_obs = vprfuse.observe_log(vprfuse.read_matched_log("corridor"), {"monitor": log_monitor})  # a matched log
     table = vprfuse.compare(obs, ["ungated", "gated", "soft"]).table()
 
 Subpackages, each with its own public face: :mod:`vprfuse.datasets` (bags, traverses, descriptors, synthetic and
@@ -29,11 +30,14 @@ _EXPORTS = {
     "inspect_bag": "vprfuse.datasets.bags:inspect",
     "get_descriptor": "vprfuse.datasets.descriptors",
     "make_pair": "vprfuse.datasets.synthetic",
+    "read_matched_log": "vprfuse.datasets.matched_log",
     # the integrity monitor
     "train_monitor": "vprfuse.integrity.training",
     "load_monitor": "vprfuse.integrity.monitor",
+    "train_log_monitor": "vprfuse.integrity.log_training",
     # localization
     "observe": "vprfuse.fusion.core.observe",
+    "observe_log": "vprfuse.fusion.core.observe",
     "VPRObservations": "vprfuse.fusion.core.observations",
     "Estimate": "vprfuse.fusion.core.observations",
     "localize": "vprfuse.fusion.core.localize",

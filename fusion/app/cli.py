@@ -962,7 +962,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--layout",
         type=_list_of(str),
-        help="MLP input layout(s) to consider, comma-separated: 192, 48, 48+odo, odo (default: all with auto)",
+        help="MLP input layout(s) to consider, comma-separated: 192, 48, 48+odo, odo; with --matches scores, "
+        "scores+odo (default: all with auto)",
     )
     p.add_argument(
         "--alpha",
