@@ -286,6 +286,10 @@ def _check_pair_or_log(args: argparse.Namespace) -> None:
             raise ConfigError("give --reference/--query or --matches DIR (a matched log), not both")
         if _baselines(args):
             raise ConfigError("--baseline: the svm/np/nr baselines need descriptor distances; a matched log has none")
+        if args.standardise_candidates:
+            raise ConfigError(
+                "--standardise-candidates needs descriptor distances; a matched log's candidates are its own"
+            )
         return
     if args.reference is None or args.query is None:
         raise ConfigError("give --reference REF and --query QRY, or --matches DIR (a matched log)")
@@ -298,9 +302,7 @@ def _read_log(path: str, args: argparse.Namespace):
     """The matched log of ``--matches`` with ``--odometry-noise``, ``--window`` and ``--tolerance``."""
     from vprfuse.fusion.app.inputs import parse_window, read_log
 
-    tol = getattr(args, "tolerance", None)
-    tol = tol[0] if isinstance(tol, list) and len(tol) == 1 else tol
-    return read_log(path, args.odometry_noise, parse_window(args.window), tol if not isinstance(tol, list) else None)
+    return read_log(path, args.odometry_noise, parse_window(args.window), args.tolerance)
 
 
 def _observe_log(args: argparse.Namespace):
