@@ -21,13 +21,16 @@ __all__ = ["IMPORTERS", "Importer", "get_importer"]
 
 @dataclass(frozen=True)
 class Importer:
-    """One importer: its name, the module and function that run it, its inputs and a one-line description."""
+    """One importer: its name, the module and function that run it, its inputs (positional, in order), a one-line
+    description, and the keyword options its command line passes on (``vprfuse import NAME --option``; each also
+    an argument of the function)."""
 
     name: str
     module: str
     function: str
     inputs: tuple[str, ...]
     description: str
+    options: tuple[str, ...] = ()
 
     def load(self) -> Callable[..., Path]:
         """The import function (its module is imported on first use)."""
@@ -48,6 +51,7 @@ IMPORTERS: dict[str, Importer] = {
             ("INPUT", "GT"),
             "a TUC SLAM sequence (odom2/loop input and point2/angle ground truth) as localization against the "
             "robot's own earlier path",
+            ("min_gap_s", "min_travel_m", "noise", "tolerance_m"),
         ),
     )
 }

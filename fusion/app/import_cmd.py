@@ -42,7 +42,7 @@ def add_import_parser(sub: Any) -> None:
         default="rate",
         help="read the odometry's variances per second (rate, default) or per sample",
     )
-    t.add_argument("--tolerance", type=float, default=1.0, help="localization tolerance recorded in the log (m)")
+    t.add_argument("--tolerance", dest="tolerance_m", type=float, default=1.0, help="tolerance recorded in the log (m)")
     t.add_argument("--force", action="store_true", help="replace an existing output folder that vprfuse wrote")
     t.set_defaults(func=cmd_import)
 
@@ -53,21 +53,15 @@ def cmd_import(args: argparse.Namespace) -> int:
     from vprfuse.datasets.matched_log import META_NAME, read_matched_log
 
     imp = get_importer(args.format)
-    out = imp(
-        args.input,
-        args.gt,
-        args.out,
-        min_gap_s=args.min_gap_s,
-        min_travel_m=args.min_travel_m,
-        noise=args.noise,
-        tolerance_m=args.tolerance,
-        replace=args.force,
-    )
+    inputs = [getattr(args, name.lower()) for name in imp.inputs]
+    out = imp(*inputs, args.out, replace=args.force, **{k: getattr(args, k) for k in imp.options})
     log = read_matched_log(out)  # what was written reads back
     ex = json.loads((out / META_NAME).read_text()).get("exclusion", {})
+    excluded = ", ".join(
+        f"{v} {k.removeprefix('excluded_').replace('_', ' ')}" for k, v in ex.items() if k.startswith("excluded_")
+    )
     print(
-        f"{out}: {len(log)} query frames, {len(log.match_frame)} candidates (excluded: {ex.get('excluded_by_time', 0)}"
-        f" under {args.min_gap_s:g} s, {ex.get('excluded_by_travel', 0)} under {args.min_travel_m:g} m, "
-        f"{ex.get('excluded_outside_data', 0)} outside the data)"
+        f"{out}: {len(log)} query frames, {len(log.match_frame)} candidates"
+        + (f"; excluded {excluded}" * bool(excluded))
     )
     return 0
