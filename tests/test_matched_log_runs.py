@@ -205,3 +205,31 @@ def test_a_sweep_manifest_takes_a_matched_log(loop_log: Path, tmp_path: Path) ->
     path.write_text(f'monitor = "{mon}"\n[[pairs]]\nname = "x"\nmatches = "{tmp_path}"\n')
     with pytest.raises(ConfigError, match="not a matched log"):
         load_manifest(path)
+
+
+def test_a_distance_scored_log_with_reference_rows_gives_the_same_observations(loop_log: Path, tmp_path: Path) -> None:
+    log = read_matched_log(loop_log)
+    rows = log.match_frame
+    other = write_matched_log(
+        tmp_path / "dist",
+        reference=(log.ref_times_s, log.ref_xyyaw),
+        matches={
+            "query_stamp_s": log.times_s[rows],
+            "reference_id": log.match_ref,
+            "score": 1.0 - log.match_score,  # a distance: smaller is better
+            "rank": log.match_rank,
+        },
+        odometry_poses=(log.times_s, log.odom_xyyaw),
+        ground_truth=(log.times_s, log.gt_xyyaw),
+        score="distance",
+        tolerance_m=1.0,
+    )
+    a, b = observe_log(log, {}), observe_log(read_matched_log(other), {})
+    np.testing.assert_array_equal(a.match_index, b.match_index)
+    np.testing.assert_array_equal(a.verdicts["oracle"], b.verdicts["oracle"])
+    np.testing.assert_array_equal(a.candidates.index[:, 0], b.candidates.index[:, 0])
+    assert b.odom_covariance is None and b.metadata["score_direction"] == "distance"
+    fa, fb = log_features(log, ["scores+odo"]), log_features(read_matched_log(other), ["scores+odo"])
+    # the same candidates in the same order: everything but the score's own level agrees
+    np.testing.assert_allclose(fa["scores+odo"][:, 1:3], fb["scores+odo"][:, 1:3], atol=1e-6)
+    np.testing.assert_allclose(fa["scores+odo"][:, 4:], fb["scores+odo"][:, 4:], atol=1e-4)  # TUM keeps 6 decimals
