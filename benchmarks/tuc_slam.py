@@ -38,7 +38,7 @@ from vprfuse.integrity.precision_recall import acceptance_metrics, average_preci
 
 #: Policies that need a baseline monitor file (svm, np, nr) are left out: a matched log has no descriptors.
 SKIP = ("svm", "np", "nr", "soft:mixture")
-#: The must-show targets of the real-data issue.
+#: The targets this benchmark checks (docs/real_data.md §4).
 ORACLE_SMOOTH_APE_M = 0.6
 WITHIN_ORACLE = 1.2
 GATE_PRECISION, GATE_RECALL = 0.9, 0.3
