@@ -47,7 +47,8 @@ class GraphConfig:
     Parameters
     ----------
     fix_factor : {"position", "pose"}
-        ``PoseTranslationPrior2D`` (default) or ``PriorFactorPose2`` with ``fix_yaw_sigma_rad``.
+        The factor of a VPR fix: ``"position"``, ``PoseTranslationPrior2D`` (default); ``"pose"``,
+        ``PriorFactorPose2`` with ``fix_yaw_sigma_rad``.
     fix_yaw_sigma_rad : float
         Yaw sigma of a full-pose fix (and of HoQ's fix prior), rad.
     heading_prior_sigma_rad : float
