@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-from vprfuse._lazy import lazy_exports
+import os
+
+from vprfuse._lazy import lazy_exports, refuse_bare_import
+
+refuse_bare_import(__name__, "vprfuse.datasets", os.path.dirname(__file__))
 
 _EXPORTS = {
     "Traverse": "vprfuse.datasets.traverse",

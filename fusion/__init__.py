@@ -3,7 +3,11 @@ paper's experiments) and the application (command line, demo, outputs, figures).
 
 from __future__ import annotations
 
-from vprfuse._lazy import lazy_exports
+import os
+
+from vprfuse._lazy import lazy_exports, refuse_bare_import
+
+refuse_bare_import(__name__, "vprfuse.fusion", os.path.dirname(__file__))
 
 _EXPORTS = {
     "VPRObservations": "vprfuse.fusion.core.observations",

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import importlib
+import importlib.metadata
 import json
 import os
 import shutil
@@ -91,7 +92,7 @@ def _purelib(python: str | Path) -> str:
 def test_installs_beside_huggingface_datasets(tmp_path: Path) -> None:
     """A fresh virtual environment holding the vprfuse wheel, with HuggingFace ``datasets`` (a dev dependency)
     beside it: ``import datasets`` is HuggingFace's, ``import vprfuse`` and ``vprfuse --help`` work."""
-    pytest.importorskip("datasets", reason="HuggingFace datasets is not installed (pip install -e '.[dev]')")
+    _require_huggingface_datasets()
     # build from a copy of the tracked files: setuptools writes build/ and *.egg-info into the source folder
     src = tmp_path / "src"
     listed = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True)
@@ -143,3 +144,51 @@ def test_installs_beside_huggingface_datasets(tmp_path: Path) -> None:
     assert run.returncode == 0, run.stderr
     cli = subprocess.run([env_dir / "bin" / "vprfuse", "--help"], capture_output=True, text=True, cwd=tmp_path, env=env)
     assert cli.returncode == 0 and "usage: vprfuse" in cli.stdout, cli.stderr
+
+
+def _require_huggingface_datasets() -> None:
+    # not importorskip: from the repository root (pytest's sys.path[0]) "datasets" is this project's folder
+    try:
+        importlib.metadata.version("datasets")
+    except importlib.metadata.PackageNotFoundError:
+        pytest.skip("HuggingFace datasets is not installed (pip install -e '.[dev]')")
+
+
+def _python(code: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=cwd, env=env)
+
+
+@pytest.mark.parametrize("name", ["datasets", "integrity.monitor", "fusion.core.observe"])
+def test_a_bare_import_of_a_source_folder_fails_with_one_line(name: str) -> None:
+    run = _python(f"import {name}", cwd=ROOT)  # python -c puts the current folder first on sys.path
+    assert run.returncode != 0
+    top = name.partition(".")[0]
+    last = run.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"ImportError: '{top}' here is vprfuse's source folder {ROOT / top}"), run.stderr
+    assert f"import 'vprfuse.{top}' instead" in last, last
+
+
+def test_the_package_names_work_from_the_repository_root() -> None:
+    code = (
+        "import sys, vprfuse.datasets, vprfuse.integrity, vprfuse.fusion;"
+        "from vprfuse.integrity.monitor import Monitor;"
+        "assert vprfuse.integrity.Monitor is Monitor;"
+        "assert vprfuse.datasets.Traverse.__module__ == 'vprfuse.datasets.traverse';"
+        "assert vprfuse.fusion.localize.__module__ == 'vprfuse.fusion.core.localize';"
+        "assert not {'datasets', 'integrity', 'fusion'} & set(sys.modules), 'a second copy was loaded'"
+    )
+    run = _python(code, cwd=ROOT)
+    assert run.returncode == 0, run.stderr
+
+
+@pytest.mark.slow
+def test_huggingface_datasets_imports_where_the_root_is_not_first(tmp_path: Path) -> None:
+    _require_huggingface_datasets()
+    code = (
+        f"import sys; sys.path.append({str(ROOT)!r}); import datasets;"
+        "assert hasattr(datasets, 'load_dataset'), datasets.__file__; print(datasets.__file__)"
+    )
+    run = _python(code, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert Path(run.stdout.strip()) != ROOT / "datasets" / "__init__.py", run.stdout
