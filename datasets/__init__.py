@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
 
 from vprfuse._lazy import lazy_exports, refuse_bare_import
 
@@ -43,6 +44,41 @@ _EXPORTS = {
     "shared_data_root": "vprfuse.datasets.public",
     "spedtest_techniques": "vprfuse.datasets.public",
 }
+
+if TYPE_CHECKING:  # the names for type checkers and IDEs; at run time they load on first use
+    from vprfuse.datasets.bags import BagInfo as BagInfo
+    from vprfuse.datasets.bags import BagTopics as BagTopics
+    from vprfuse.datasets.bags import PartialReadWarning as PartialReadWarning
+    from vprfuse.datasets.bags import inspect as inspect
+    from vprfuse.datasets.bags import iter_messages as iter_messages
+    from vprfuse.datasets.bags import open_writer as open_writer
+    from vprfuse.datasets.bags import read_poses as read_poses
+    from vprfuse.datasets.bags import read_traverse as read_traverse
+    from vprfuse.datasets.bags import write_bag as write_bag
+    from vprfuse.datasets.cnn import CNNDescriptor as CNNDescriptor
+    from vprfuse.datasets.descriptors import ImageDescriptor as ImageDescriptor
+    from vprfuse.datasets.descriptors import TorchDescriptor as TorchDescriptor
+    from vprfuse.datasets.descriptors import available_descriptors as available_descriptors
+    from vprfuse.datasets.descriptors import get_descriptor as get_descriptor
+    from vprfuse.datasets.descriptors import register_descriptor as register_descriptor
+    from vprfuse.datasets.external import attach_descriptors as attach_descriptors
+    from vprfuse.datasets.external import read_descriptors as read_descriptors
+    from vprfuse.datasets.external import write_frames as write_frames
+    from vprfuse.datasets.public import load_nordland_pair as load_nordland_pair
+    from vprfuse.datasets.public import load_spedtest as load_spedtest
+    from vprfuse.datasets.public import shared_data_root as shared_data_root
+    from vprfuse.datasets.public import spedtest_techniques as spedtest_techniques
+    from vprfuse.datasets.synthetic import PRESETS as PRESETS
+    from vprfuse.datasets.synthetic import TraversePair as TraversePair
+    from vprfuse.datasets.synthetic import make_pair as make_pair
+    from vprfuse.datasets.synthetic import make_route as make_route
+    from vprfuse.datasets.synthetic import preset_spec as preset_spec
+    from vprfuse.datasets.synthetic import simulate_wheel_odometry as simulate_wheel_odometry
+    from vprfuse.datasets.synthetic import write_world as write_world
+    from vprfuse.datasets.traverse import Traverse as Traverse
+    from vprfuse.datasets.traverse import path_length_m as path_length_m
+    from vprfuse.datasets.whitening import PCAWhitening as PCAWhitening
+    from vprfuse.datasets.whitening import whiten as whiten
 
 __all__ = list(_EXPORTS)
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -109,7 +109,7 @@ def _trunk_module(layer: str | int) -> Any:
             return x if self.head is None else self.head(x)
 
         def taps(self, x: torch.Tensor, layers: list[str | int]) -> dict[str | int, torch.Tensor]:
-            out = {}
+            out: dict[str | int, torch.Tensor] = {}
             x = self.stem(x)
             for i, block in enumerate(self.blocks):
                 x = block(x)
@@ -232,7 +232,8 @@ class CNNDescriptor(TorchDescriptor):
             raise ConfigError(f"argument 'layers': {bad} are not layers at or before {self.layer!r}")
         self.module.eval()
         with torch.no_grad():
-            return self.module.trunk.taps(self.preprocess(check_images(images)), list(layers))
+            trunk: Any = self.module.trunk  # torch types a submodule attribute as Tensor | Module
+            return trunk.taps(self.preprocess(check_images(images)), list(layers))
 
     def _preprocess(self, images: np.ndarray) -> Any:
         import torch

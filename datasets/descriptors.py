@@ -315,7 +315,7 @@ class HOGDescriptor(ImageDescriptor):
         small = _resize(to_grey(images), (self.width, self.height))
         out = np.empty((small.shape[0], self.dim), dtype=np.float32)
         for i, im in enumerate(small):
-            out[i] = self._hog.compute(np.ascontiguousarray(im)).reshape(-1)
+            out[i] = np.asarray(self._hog.compute(np.ascontiguousarray(im))).reshape(-1)
         return out
 
 

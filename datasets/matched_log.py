@@ -638,6 +638,7 @@ def write_matched_log(
             lines = [",".join(vcols)] + [",".join(repr(float(a[i])) for a in arrays) for i in range(len(arrays[0]))]
             (tmp / "odometry.csv").write_text("\n".join(lines) + "\n")
         else:
+            assert odometry_poses is not None  # exactly one of the two, checked above
             (tmp / "odometry.tum").write_text(_tum_lines(*odometry_poses))
         if ground_truth is not None:
             (tmp / "ground_truth.tum").write_text(_tum_lines(*ground_truth))

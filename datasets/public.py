@@ -195,8 +195,8 @@ def load_nordland_pair(
     n = len(names)
     gt = np.column_stack([np.arange(n) * float(spacing_m), np.zeros(n), np.zeros(n)])
     times = np.arange(n) / float(rate_hz)
-    rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(7,)))
-    ref_rng, qry_rng = (np.random.default_rng(s) for s in rng.bit_generator.seed_seq.spawn(2))
+    seed_seq = np.random.SeedSequence(int(seed), spawn_key=(7,))
+    ref_rng, qry_rng = (np.random.default_rng(s) for s in seed_seq.spawn(2))
     tolerance_m = 1.5 * float(spacing_m)
     traverses = []
     for k, (season, r) in enumerate(((reference, ref_rng), (query, qry_rng))):
@@ -224,7 +224,7 @@ def load_nordland_pair(
                 metadata=meta,
             )
         )
-    shapes = {t.images.shape[1:] for t in traverses}
+    shapes = {im.shape[1:] for t in traverses if (im := t.images) is not None}
     if len(shapes) != 1:
         raise DataError(f"{folder}: seasons {reference!r} and {query!r} have different image sizes {sorted(shapes)}")
     return TraversePair(

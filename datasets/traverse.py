@@ -227,7 +227,7 @@ class Traverse:
             arrays["whitening_mean"] = self.whitening.mean
             arrays["whitening_projection"] = self.whitening.projection
         with atomic_file(path) as tmp, open(tmp, "wb") as fh:  # a handle: savez would append ".npz" to a name
-            np.savez_compressed(fh, **arrays)
+            np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]  # numpy's stub takes them for allow_pickle
         return path
 
     @classmethod

@@ -4,6 +4,7 @@ paper's experiments) and the application (command line, demo, outputs, figures).
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
 
 from vprfuse._lazy import lazy_exports, refuse_bare_import
 
@@ -59,6 +60,56 @@ _EXPORTS = {
     "load_manifest": "vprfuse.fusion.app.manifest",
     "SWEEP_COLUMNS": "vprfuse.fusion.app.sweep",
 }
+
+if TYPE_CHECKING:  # the names for type checkers and IDEs; at run time they load on first use
+    from vprfuse.fusion.app import plots as plots
+    from vprfuse.fusion.app.manifest import load_manifest as load_manifest
+    from vprfuse.fusion.app.outputs import write_comparison as write_comparison
+    from vprfuse.fusion.app.outputs import write_smooth as write_smooth
+    from vprfuse.fusion.app.outputs import write_tum as write_tum
+    from vprfuse.fusion.app.result_bag import write_result_bag as write_result_bag
+    from vprfuse.fusion.app.sweep import SWEEP_COLUMNS as SWEEP_COLUMNS
+    from vprfuse.fusion.app.sweep import sweep as sweep
+    from vprfuse.fusion.core.config import EKFConfig as EKFConfig
+    from vprfuse.fusion.core.config import GraphConfig as GraphConfig
+    from vprfuse.fusion.core.config import HoQConfig as HoQConfig
+    from vprfuse.fusion.core.config import LocalizerConfig as LocalizerConfig
+    from vprfuse.fusion.core.config import TopoConfig as TopoConfig
+    from vprfuse.fusion.core.hoq import first_decision_index as first_decision_index
+    from vprfuse.fusion.core.hoq import hoq_reference as hoq_reference
+    from vprfuse.fusion.core.localize import localize as localize
+    from vprfuse.fusion.core.noise import OdometryNoise as OdometryNoise
+    from vprfuse.fusion.core.observations import Estimate as Estimate
+    from vprfuse.fusion.core.observations import VPRObservations as VPRObservations
+    from vprfuse.fusion.core.observe import observe as observe
+    from vprfuse.fusion.core.policies import POLICIES as POLICIES
+    from vprfuse.fusion.core.policies import Policy as Policy
+    from vprfuse.fusion.core.policies import available_policies as available_policies
+    from vprfuse.fusion.core.policies import get_policy as get_policy
+    from vprfuse.fusion.core.policies import policy_set as policy_set
+    from vprfuse.fusion.evaluation import experiments as experiments
+    from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS as METRIC_COLUMNS
+    from vprfuse.fusion.evaluation.compare import Comparison as Comparison
+    from vprfuse.fusion.evaluation.compare import PolicyResult as PolicyResult
+    from vprfuse.fusion.evaluation.compare import compare as compare
+    from vprfuse.fusion.evaluation.compare import compare_pair as compare_pair
+    from vprfuse.fusion.evaluation.compare import markdown_table as markdown_table
+    from vprfuse.fusion.evaluation.compare import run_policy as run_policy
+    from vprfuse.fusion.evaluation.metrics import evaluate as evaluate
+    from vprfuse.fusion.evaluation.metrics import evaluate_frames as evaluate_frames
+    from vprfuse.fusion.evaluation.routes import image_gap as image_gap
+    from vprfuse.fusion.evaluation.routes import kidnap as kidnap
+    from vprfuse.fusion.evaluation.routes import nordland_route as nordland_route
+    from vprfuse.fusion.evaluation.routes import relocalization_distance_m as relocalization_distance_m
+    from vprfuse.fusion.evaluation.routes import start_midway as start_midway
+    from vprfuse.fusion.evaluation.routes import synthetic_route as synthetic_route
+    from vprfuse.fusion.evaluation.simulation import SimulatedOdometry as SimulatedOdometry
+    from vprfuse.fusion.evaluation.simulation import simulate_log as simulate_log
+    from vprfuse.fusion.evaluation.stress import StressCell as StressCell
+    from vprfuse.fusion.evaluation.stress import at_rate as at_rate
+    from vprfuse.fusion.evaluation.stress import stress_matrix as stress_matrix
+    from vprfuse.fusion.evaluation.stress import stress_table as stress_table
+    from vprfuse.fusion.evaluation.stress import with_odometry as with_odometry
 
 __all__ = list(_EXPORTS)
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

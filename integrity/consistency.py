@@ -111,17 +111,20 @@ def add_sequence_layouts(
     features: dict[str, np.ndarray],
     layouts: tuple[str, ...] | list[str],
     match_index: np.ndarray,
-    ref_xyyaw: np.ndarray,
+    ref_xyyaw: np.ndarray | None,
     odom_xyyaw: np.ndarray,
     tolerance_m: float,
 ) -> dict[str, np.ndarray]:
     """Add the sequence layouts among ``layouts`` to ``features`` (in place; also returned).
 
-    ``features`` must hold the descriptor layouts they extend (:func:`descriptor_layouts`).
+    ``features`` must hold the descriptor layouts they extend (:func:`descriptor_layouts`); ``ref_xyyaw`` (the
+    reference's poses, shape (M, 3)) may be None only where no sequence layout is wanted.
     """
     wanted = [name for name in layouts if name in SEQUENCE_LAYOUTS]
     if not wanted:
         return features
+    if ref_xyyaw is None:
+        raise DataError(f"layouts {wanted} need the reference traverse's poses (field 'gt_xyyaw')")
     odo = odometry_consistency(match_index, ref_xyyaw, odom_xyyaw, tolerance_m)
     for name in wanted:
         base = SEQUENCE_LAYOUTS[name]

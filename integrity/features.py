@@ -344,7 +344,7 @@ class _Minima(NamedTuple):
     mean_weighted: np.ndarray  # mean of (x_i - min) |i - k| over the minima (pos 43 before / (R n))
     rel_std_weighted: np.ndarray  # std / (max - min) of those products (pos 44; scale-free)
     va_gap: np.ndarray  # second-smallest minus smallest minimum value (pos 48 before / R)
-    count: np.ndarray  # number of minima
+    n_minima: np.ndarray  # number of minima (not 'count', which would hide tuple.count)
 
 
 def _minima(x: np.ndarray, x_min: np.ndarray, k: np.ndarray) -> _Minima:

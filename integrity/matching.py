@@ -408,7 +408,7 @@ class _MatchJob:
         # The statistics are many short numpy calls, which threads slow down by contending for the GIL: one thread
         # at a time computes them while the others run their matrix products, which hold no GIL.
         self.feature_lock = threading.Lock() if self.n_workers > 1 and self.want_d_block else nullcontext()
-        self.ref_sq_job = None
+        self.ref_sq_job: Future[np.ndarray] | None = None
 
     def _split_work(self, n_q: int, n_ref: int, rows: int, workers: int | None) -> None:
         """Workers, queries per task (tasks in flight together hold at most ``rows`` queries' products), blocks."""
@@ -477,6 +477,7 @@ class _MatchJob:
         features = self.features
         dist = np.empty(gram.shape)
         q = self.qry[rows_q]
+        assert self.ref_sq_job is not None  # submitted before the first task
         _finish_distances(gram, _squared_norms(q), self.ref_sq_job.result(), dist)
         best = np.argmin(dist, axis=1)
         self.match_index[rows_q] = best
@@ -656,6 +657,7 @@ def _products(
             np.matmul(block, ref_t, out=partial.products)
             partial.start = lo
         keep = slice(max(lo, rows.start), min(hi, rows.stop, n_q))
+        assert partial.products is not None  # filled when partial.start was set to lo
         out[keep.start - rows.start : keep.stop - rows.start] = partial.products[keep.start - lo : keep.stop - lo]
     return out
 

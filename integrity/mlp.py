@@ -356,11 +356,13 @@ class MLPMonitor(Monitor):
         X = self._check_X(X)
         xs = torch.from_numpy(self._scale(X))
         out = np.empty(X.shape[0], dtype=np.float64)
-        self.network_.eval()
+        net = self.network_
+        assert net is not None  # fitted
+        net.eval()
         with _TorchThreads(), torch.no_grad():
             for start in range(0, X.shape[0], self.predict_batch_size):
                 stop = start + self.predict_batch_size
-                out[start:stop] = self.network_(xs[start:stop]).squeeze(1).numpy()
+                out[start:stop] = net(xs[start:stop]).squeeze(1).numpy()
         return out
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
@@ -374,7 +376,8 @@ class MLPMonitor(Monitor):
         return self.network_ is not None
 
     def _state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-        arrays = {"scaler_mean": self.scaler_mean_, "scaler_scale": self.scaler_scale_}
+        assert self.network_ is not None and self.scaler_mean_ is not None and self.scaler_scale_ is not None
+        arrays: dict[str, np.ndarray] = {"scaler_mean": self.scaler_mean_, "scaler_scale": self.scaler_scale_}
         names = []
         for name, tensor in self.network_.state_dict().items():
             arrays[f"param__{name}"] = tensor.detach().cpu().numpy().copy()

@@ -19,6 +19,7 @@ import json
 import os
 import platform
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, ClassVar, Self
 
@@ -225,6 +226,26 @@ class Monitor(ABC):
         t = self.threshold if threshold is None else check_probability_threshold(threshold)
         return self.predict_proba(X) >= t
 
+    def accept(
+        self, features: Mapping[str, np.ndarray], match_distance: np.ndarray, comparison: str = "monitor"
+    ) -> np.ndarray:
+        """This monitor's verdict on each query of a set, shape (N,) bool: by default :meth:`predict` on
+        ``features[self.layout]`` (so an SVM decides by its decision function, not its probability).
+
+        Parameters
+        ----------
+        features : dict of str to ndarray
+            The set's features per layout (``VPRMatches.features``), each shape (N, n_features).
+        match_distance : ndarray, shape (N,)
+            Best-match distances, for a monitor whose rule compares them.
+        comparison : {"strict", "inclusive", "monitor"}
+            How a distance-threshold monitor compares (:meth:`ThresholdMonitor.accept`); other monitors use their
+            own rule whatever it says.
+        """
+        if self.layout not in features:
+            raise DataError(f"features of layout {self.layout!r} were not computed for this set")
+        return np.asarray(self.predict(features[self.layout]), dtype=bool)
+
     # --- persistence ---------------------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> Path:
         """Write the fitted monitor to one ``.npz`` file (atomically: temporary name, then rename).
@@ -258,7 +279,7 @@ class Monitor(ABC):
         for name, arr in arrays.items():
             payload[_ARRAY_PREFIX + name] = np.asarray(arr)
         with atomic_file(path) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, **payload)  # atomic_file fsyncs the finished file before the rename
+            np.savez(fh, **payload)  # type: ignore[arg-type]  # numpy's stub takes the arrays for allow_pickle; atomic_file fsyncs the finished file before the rename
         return path
 
     @classmethod

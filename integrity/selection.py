@@ -39,6 +39,7 @@ from vprfuse.integrity.calibration import (
 )
 from vprfuse.integrity.mlp import MLPMonitor
 from vprfuse.integrity.precision_recall import acceptance_metrics, average_precision
+from vprfuse.integrity.report import TrainingReport
 
 __all__ = [
     "AUTO_ALPHAS",
@@ -105,7 +106,6 @@ def fit_mlp(
     monitor : MLPMonitor
     report : TrainingReport
     """
-    from vprfuse.integrity.training import TrainingReport
 
     labels = ts.labels
     report = TrainingReport(kind="mlp", preset=preset, samples=int(labels.size), in_tolerance_share=labels.mean())

@@ -88,8 +88,8 @@ class SVMMonitor(Monitor):
         self.class_weight = class_weight
         self.cv = int(cv)
         self._user_threshold = None if threshold is None else check_probability_threshold(threshold)
-        self.threshold = 0.5 if threshold is None else self._user_threshold
-        self.svc_ = None
+        self.threshold = 0.5 if self._user_threshold is None else self._user_threshold
+        self.svc_: Any = None
         self.calibrated_ = None
         self.support_vectors_: np.ndarray | None = None
         self.dual_coef_: np.ndarray | None = None
@@ -141,6 +141,7 @@ class SVMMonitor(Monitor):
         self._require_fitted()
         xs = (self._check_X(X) - self.scaler_mean_) / self.scaler_scale_
         out = np.empty(xs.shape[0], dtype=np.float64)
+        assert self.support_vectors_ is not None  # fitted
         for start in range(0, xs.shape[0], _BLOCK_ROWS):
             block = xs[start : start + _BLOCK_ROWS]
             sq = np.sum((block[:, None, :] - self.support_vectors_[None, :, :]) ** 2, axis=2)
@@ -165,6 +166,8 @@ class SVMMonitor(Monitor):
         return self.support_vectors_ is not None
 
     def _state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        assert self.support_vectors_ is not None and self.dual_coef_ is not None  # fitted
+        assert self.scaler_mean_ is not None and self.scaler_scale_ is not None
         meta = {
             "params": self.get_params(),
             "intercept": self.intercept_,

@@ -8,6 +8,7 @@ Which comparison to use follows the authors: Experiment 1 accepts ``d < N`` (str
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal, Self
 
@@ -124,6 +125,7 @@ class ThresholdMonitor(Monitor):
         self._require_fitted()
         d = self._check_X(X)[:, 0]
         tau = self.threshold_distance
+        assert tau is not None  # fitted
         if np.isnan(tau):
             return np.zeros_like(d)
         with np.errstate(invalid="ignore"):
@@ -141,6 +143,18 @@ class ThresholdMonitor(Monitor):
         return d < self.threshold_distance if self.strict else d <= self.threshold_distance
 
     # --- persistence ---------------------------------------------------------------------------------------------
+    def accept(
+        self, features: Mapping[str, np.ndarray], match_distance: np.ndarray, comparison: str = "monitor"
+    ) -> np.ndarray:
+        """Verdict per query, shape (N,) bool, on the best-match distances ``d``: ``d < tau`` for ``comparison =
+        "strict"`` (the authors' Experiment 1), ``d <= tau`` for ``"inclusive"`` (their Experiment 2), else
+        :meth:`predict` on ``features["distance"]`` (which honours :attr:`strict`)."""
+        if comparison == "monitor":
+            return super().accept(features, match_distance, comparison)
+        self._require_fitted()
+        tau = float(self.threshold_distance)  # type: ignore[arg-type]  # fitted: not None
+        return match_distance < tau if comparison == "strict" else match_distance <= tau
+
     def _is_fitted(self) -> bool:
         return self.threshold_distance is not None
 

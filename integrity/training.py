@@ -19,7 +19,6 @@ saved with the monitor.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -27,10 +26,15 @@ from typing import Any
 import numpy as np
 
 from vprfuse.datasets.traverse import Traverse
-from vprfuse.errors import ConfigError, DataError, MonitorFileError
-from vprfuse.integrity.consistency import add_sequence_layouts, descriptor_layouts
-from vprfuse.integrity.matching import VPRMatches, ground_truth, match
+from vprfuse.errors import ConfigError, DataError
+
+# the checks, the features and the report live in their own modules (inference uses the first two, model selection
+# fills the report); their names stay importable from here
+from vprfuse.integrity.checks import check_monitor_fits, check_pair, check_tolerance
+from vprfuse.integrity.matching import VPRMatches, ground_truth
+from vprfuse.integrity.pair_features import pair_features
 from vprfuse.integrity.precision_recall import acceptance_metrics
+from vprfuse.integrity.report import TrainingReport
 
 __all__ = [
     "KINDS",
@@ -46,6 +50,7 @@ __all__ = [
     "check_tolerance",
     "descriptor_context",
     "label_pair",
+    "pair_features",
     "train_monitor",
     "training_set",
 ]
@@ -92,80 +97,6 @@ def _training_pair(i: int, item: Any) -> tuple[Traverse, Traverse, float]:
     r, q, t = item
     check_pair(r, q)
     return r, q, check_tolerance(t, f"training: pair {i}: tolerance_m")
-
-
-def check_tolerance(tolerance_m: Any, where: str) -> float:
-    """``tolerance_m`` as a float, metres; a :class:`ConfigError` naming ``where`` unless it is a positive number."""
-    try:
-        tol = math.nan if isinstance(tolerance_m, (str, bytes, bool)) else float(tolerance_m)
-    except (TypeError, ValueError):
-        tol = math.nan
-    if not (math.isfinite(tol) and tol > 0):
-        raise ConfigError(f"{where} must be a positive number of metres, got {tolerance_m!r}")
-    return tol
-
-
-def check_pair(reference: Traverse, query: Traverse, need_query_gt: bool = True) -> None:
-    """Raise :class:`DataError` unless both traverses carry compatible descriptors and the needed ground truth
-    (:class:`ConfigError` where they are not traverses at all)."""
-    for role, tr in (("reference", reference), ("query", query)):
-        if not isinstance(tr, Traverse):
-            raise ConfigError(
-                f"argument '{role}' must be a Traverse (vprfuse.read_traverse, Traverse.load, make_pair), "
-                f"got {type(tr).__name__}"
-            )
-        if tr.descriptors is None:
-            raise DataError(f"{tr.source}: {role} traverse has no field 'descriptors'; extract it with --descriptor")
-    ref_w, qry_w = (getattr(t, "whitening", None) for t in (reference, query))
-    if (ref_w is None) != (qry_w is None) or (ref_w is not None and ref_w.fingerprint != qry_w.fingerprint):
-        raise DataError(
-            f"{query.source}: the query must be whitened with the reference's own whitening "
-            f"(extract it with --whiten-from {reference.source})"
-        )
-    if reference.descriptors.shape[1] != query.descriptors.shape[1]:
-        raise DataError(
-            f"{query.source}: query descriptors have dimension {query.descriptors.shape[1]}, "
-            f"the reference {reference.source} has {reference.descriptors.shape[1]}; use the same descriptor for both"
-        )
-    if reference.gt_xyyaw is None:
-        raise DataError(f"{reference.source}: reference traverse has no ground-truth poses (field 'gt_xyyaw')")
-    if need_query_gt and query.gt_xyyaw is None:
-        raise DataError(f"{query.source}: query traverse has no ground-truth poses (field 'gt_xyyaw'), needed here")
-
-
-def pair_features(
-    reference: Traverse,
-    query: Traverse,
-    tolerance_m: float,
-    layouts: Sequence[str],
-    max_elements: int = 2**24,
-    progress: bool = False,
-    workers: int | None = None,
-    candidates: int = 0,
-    standardise: bool = False,
-    standardise_lag: int = 0,
-) -> VPRMatches:
-    """Match ``query`` against ``reference`` and compute ``layouts``, the odometry-consistency ones included.
-
-    ``workers`` matching threads (default: every CPU this process may use); the result does not depend on it.
-    ``candidates``, ``standardise``, ``standardise_lag``: also keep each query's nearest references
-    (:func:`~vprfuse.integrity.matching.match`).
-    """
-    layouts = tuple(dict.fromkeys(layouts))
-    m = match(
-        query.descriptors,
-        reference.descriptors,
-        layouts=descriptor_layouts(layouts),
-        max_elements=max_elements,
-        progress=progress,
-        workers=workers,
-        candidates=candidates,
-        standardise=standardise,
-        standardise_lag=standardise_lag,
-    )
-    add_sequence_layouts(m.features, layouts, m.match_index, reference.gt_xyyaw, query.odom_xyyaw, tolerance_m)
-    m.features = {k: m.features[k] for k in layouts}
-    return m
 
 
 def label_pair(
@@ -253,58 +184,6 @@ def training_set(
         raise ConfigError(f"training: {len(environments)} environment tags for {len(pairs)} pairs; give one per pair")
     per_pair = [label_pair(r, q, tol, layouts, max_elements, progress) for r, q, tol in pairs]
     return TrainingSet(pairs, per_pair, [None if e is None else str(e) for e in environments])
-
-
-@dataclass
-class TrainingReport:
-    """What :func:`train_monitor` did: data, candidates and their validation scores, choice, calibration.
-
-    ``str(report)`` is the summary ``vprfuse train`` prints; :meth:`to_dict` is what the monitor file keeps.
-    """
-
-    kind: str
-    preset: str
-    samples: int
-    in_tolerance_share: float
-    folds: str = ""
-    candidates: list[dict[str, Any]] = field(default_factory=list)
-    chosen: dict[str, Any] = field(default_factory=dict)
-    calibration: dict[str, Any] = field(default_factory=dict)
-    in_sample: dict[str, float] = field(default_factory=dict)
-    naive: Any = None
-
-    def to_dict(self) -> dict[str, Any]:
-        keys = ("kind", "preset", "samples", "in_tolerance_share", "folds", "candidates", "chosen", "calibration")
-        return {k: getattr(self, k) for k in (*keys, "in_sample")}
-
-    def __str__(self) -> str:
-        lines = [
-            f"{self.kind} monitor ({self.preset}) on {self.samples} samples ({self.in_tolerance_share:.1%} in "
-            f"tolerance); in-sample precision {self.in_sample.get('precision', float('nan')):.3f}, "
-            f"recall {self.in_sample.get('recall', float('nan')):.3f}"
-        ]
-        if self.candidates:
-            lines.append(f"model selection, {self.folds}: mean held-out average precision per candidate")
-            for c in self.candidates:
-                mark = "*" if all(c[k] == self.chosen.get(k) for k in ("layout", "alpha", "epochs")) else " "
-                folds = " ".join(f"{a:.3f}" for a in c["ap_folds"])
-                lines.append(
-                    f" {mark} layout {c['layout']:>6s}  alpha {c['alpha']:<4g} epochs {c['epochs']:<3d} "
-                    f"AP {c['ap_mean']:.3f}  ({folds})"
-                )
-        cal = self.calibration
-        if cal:
-            lines.append(
-                f"calibration ({cal['method']}, held-out): ECE {cal['ece_before']:.3f} raw -> "
-                f"{cal['ece_after']:.3f} calibrated (cross-fitted over folds)"
-            )
-            reach = "reached" if cal["reached"] else "NOT reached on every held-out fold (most precise threshold kept)"
-            lines.append(
-                f"operating point: target precision {cal['target_precision']:g} at in-tolerance shares down to "
-                f"{cal['min_inlier_share']:g} {reach}; threshold {cal['threshold']:.3f}; held-out precision "
-                f"{cal['held_out_precision']:.3f}, recall {cal['held_out_recall']:.3f}"
-            )
-        return "\n".join(lines)
 
 
 def train_monitor(
@@ -511,32 +390,3 @@ def descriptor_context(
         "environments": list(environments) if environments is not None else [None] * len(pairs),
         "samples": int(sum(len(q) for _, q, _ in pairs)),
     }
-
-
-def check_monitor_fits(monitor: Any, traverse: Traverse, name: str = "monitor", allow_unrecorded: bool = False) -> None:
-    """Raise :class:`MonitorFileError` when ``traverse``'s descriptors are not what ``monitor`` was trained on.
-
-    The 192 statistics have the same width for any descriptor, so a mismatch would otherwise pass silently and give
-    meaningless verdicts. A monitor without a record of its descriptor is refused where the traverse names its
-    descriptor, unless ``allow_unrecorded``.
-    """
-    ctx = getattr(monitor, "training_context", None) or {}
-    want, dim = ctx.get("descriptor"), ctx.get("descriptor_dim")
-    have = traverse.metadata.get("descriptor")
-    have_dim = None if traverse.descriptors is None else int(traverse.descriptors.shape[1])
-    if want is None and dim is None:
-        if have is not None and not allow_unrecorded:
-            raise MonitorFileError(
-                f"{name}: no record of the descriptor it was trained on, and {traverse.source} has {have!r} "
-                "descriptors; train it with 'vprfuse train' (or vprfuse.train_monitor), or accept the risk with "
-                "--allow-unrecorded-monitor"
-            )
-        return
-    if (want and have and want != have) or (dim and have_dim and dim != have_dim):
-        raise MonitorFileError(
-            f"{name}: trained on {want!r} descriptors ({dim}-d) but {traverse.source} has {have!r} ({have_dim}-d); "
-            f"extract the traverses with --descriptor {want} or train a monitor on {have!r} features"
-        )
-    recorded = ctx.get("layout")
-    if recorded and recorded != monitor.layout:
-        raise MonitorFileError(f"{name}: reads layout {monitor.layout!r} but records training on {recorded!r}")

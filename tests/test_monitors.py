@@ -328,3 +328,26 @@ def test_a_monitor_with_non_finite_weights_is_damaged(tmp_path):
         np.savez(tmp_path / "bad.npz", **arrays)
         with pytest.raises(MonitorFileError, match="bad.npz: field .* has NaN or infinite values"):
             load_monitor(tmp_path / "bad.npz")
+
+
+def test_each_monitor_owns_its_acceptance_rule():
+    from vprfuse.fusion.core.observe import accept
+
+    d = np.array([0.5, 1.0, 1.5])
+    feats = {"distance": d[:, None]}
+    thr = ThresholdMonitor(threshold_distance=1.0)
+    assert thr.accept(feats, d, "strict").tolist() == [True, False, False]  # the authors' Experiment 1
+    assert thr.accept(feats, d, "inclusive").tolist() == [True, True, False]  # their Experiment 2
+    assert thr.accept(feats, d).tolist() == [True, True, False]  # its own rule ...
+    assert ThresholdMonitor(threshold_distance=1.0, strict=True).accept(feats, d).tolist() == [True, False, False]
+    # a learned monitor decides by predict whatever the comparison (an SVM by its decision function)
+    svm, X = _fitted("svm")
+    d_svm = np.zeros(X.shape[0])  # distances it must not read
+    own = svm.predict(X)
+    assert 0 < own.sum() < own.size
+    for comparison in ("strict", "inclusive", "monitor"):
+        assert np.array_equal(svm.accept({"svm": X}, d_svm, comparison), own)
+        assert np.array_equal(accept(svm, {"svm": X}, d_svm, comparison), own)  # the core only delegates
+    assert accept(thr, feats, d, "strict").tolist() == [True, False, False]
+    with pytest.raises(VprfuseError, match="layout 'svm' were not computed"):
+        svm.accept(feats, d)

@@ -192,3 +192,50 @@ def test_huggingface_datasets_imports_where_the_root_is_not_first(tmp_path: Path
     run = _python(code, cwd=tmp_path)
     assert run.returncode == 0, run.stderr
     assert Path(run.stdout.strip()) != ROOT / "datasets" / "__init__.py", run.stdout
+
+
+@pytest.mark.parametrize("face", FACES)
+def test_type_checking_imports_and_the_lazy_exports_agree(face: str) -> None:
+    """Each public face names, under ``if TYPE_CHECKING:``, exactly what it loads lazily, from the same place."""
+    mod = importlib.import_module(face)
+    tree = ast.parse(Path(mod.__file__).read_text())
+    blocks = [n for n in tree.body if isinstance(n, ast.If) and ast.unparse(n.test) == "TYPE_CHECKING"]
+    assert len(blocks) == 1, f"{face}: one 'if TYPE_CHECKING:' block expected"
+    seen: dict[str, str] = {}
+    for node in ast.walk(blocks[0]):
+        if isinstance(node, ast.ImportFrom):
+            for alias in node.names:
+                name = alias.asname or alias.name
+                assert name not in seen, f"{face}: {name} imported twice"
+                seen[name] = f"{node.module}.{alias.name}"
+    expected = {}
+    for name, target in mod._EXPORTS.items():
+        module, _, attr = target.partition(":")
+        expected[name] = module if target.endswith(":") else f"{module}.{attr or name}"
+    assert seen == expected
+    assert set(mod.__all__) - {"__version__"} == set(seen)
+    for name, dotted in seen.items():  # and what a checker is shown is the object the run time gives
+        parent, _, leaf = dotted.rpartition(".")
+        assert getattr(mod, name) is getattr(importlib.import_module(parent), leaf), f"{face}.{name}"
+
+
+def test_inference_loads_no_training_code() -> None:
+    """The localization core reaches the checks and the features through their own modules: loading it (and
+    running the checks) imports neither training nor model selection, and selection does not import training."""
+    code = (
+        "import sys, vprfuse.fusion.core.observe, vprfuse.fusion.core.localize, vprfuse.integrity.checks;"
+        "import vprfuse.integrity.pair_features;"
+        "loaded = sorted(m for m in sys.modules if m.startswith('vprfuse.integrity.'));"
+        "bad = [m for m in loaded if m.endswith(('.training', '.selection'))];"
+        "assert not bad, bad;"
+        "import vprfuse.integrity.selection;"
+        "assert 'vprfuse.integrity.training' not in sys.modules, 'selection imports training'"
+    )
+    run = _python(code, cwd=ROOT.parent)
+    assert run.returncode == 0, run.stderr
+    from vprfuse.integrity import checks, pair_features, report, training
+
+    for name in ("check_pair", "check_tolerance", "check_monitor_fits"):  # still importable from training
+        assert getattr(training, name) is getattr(checks, name)
+    assert training.pair_features is pair_features.pair_features
+    assert training.TrainingReport is report.TrainingReport

@@ -18,6 +18,8 @@ policies, metrics, experiments, outputs). Names are imported on first use, so ``
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from vprfuse._lazy import lazy_exports
 
 __version__ = "0.2.0"
@@ -47,6 +49,26 @@ _EXPORTS = {
     # errors
     "VprfuseError": "vprfuse.errors",
 }
+
+if TYPE_CHECKING:  # the names for type checkers and IDEs; at run time they load on first use
+    from vprfuse.datasets.bags import inspect as inspect_bag  # noqa: F401  (exported lazily under this name)
+    from vprfuse.datasets.bags import read_traverse as read_traverse
+    from vprfuse.datasets.descriptors import get_descriptor as get_descriptor
+    from vprfuse.datasets.synthetic import make_pair as make_pair
+    from vprfuse.datasets.traverse import Traverse as Traverse
+    from vprfuse.errors import VprfuseError as VprfuseError
+    from vprfuse.fusion.app.outputs import write_comparison as write_comparison
+    from vprfuse.fusion.core.config import LocalizerConfig as LocalizerConfig
+    from vprfuse.fusion.core.localize import localize as localize
+    from vprfuse.fusion.core.observations import Estimate as Estimate
+    from vprfuse.fusion.core.observations import VPRObservations as VPRObservations
+    from vprfuse.fusion.core.observe import observe as observe
+    from vprfuse.fusion.core.policies import available_policies as available_policies
+    from vprfuse.fusion.core.policies import get_policy as get_policy
+    from vprfuse.fusion.evaluation.compare import compare as compare
+    from vprfuse.fusion.evaluation.metrics import evaluate as evaluate
+    from vprfuse.integrity.monitor import load_monitor as load_monitor
+    from vprfuse.integrity.training import train_monitor as train_monitor
 
 __all__ = ["__version__", *_EXPORTS]
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

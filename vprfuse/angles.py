@@ -8,6 +8,7 @@ It lives at the package root, below :mod:`vprfuse.datasets`, because data only f
 from __future__ import annotations
 
 import math
+from typing import overload
 
 import numpy as np
 
@@ -16,6 +17,10 @@ __all__ = ["wrap_angle"]
 _TWO_PI = 2.0 * math.pi
 
 
+@overload
+def wrap_angle(a: float) -> float: ...
+@overload
+def wrap_angle(a: np.ndarray) -> np.ndarray: ...
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Angles (rad) wrapped into [-pi, pi); a float in gives a float out.
 

@@ -110,7 +110,7 @@ def sweep_stale(folder: str | os.PathLike[str]) -> list[Path]:
     Only names of the form written by :func:`temp_prefix` whose pid is no longer running are touched; symbolic
     links never. Returns the removed paths.
     """
-    removed = []
+    removed: list[Path] = []
     try:
         entries = list(os.scandir(folder))
     except OSError:

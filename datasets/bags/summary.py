@@ -217,7 +217,7 @@ def inspect(path: str | os.PathLike[str], allow_partial: bool = False) -> BagInf
             recv = stream.recv_ns.get(name, [])
             n = len(recv)
             t0, t1 = (recv[0], recv[-1]) if recv else (None, None)
-            rate = (n - 1) / ((t1 - t0) / 1e9) if n >= 2 and t1 > t0 else None
+            rate = (n - 1) / ((t1 - t0) / 1e9) if t0 is not None and t1 is not None and n >= 2 and t1 > t0 else None
             topics[name] = TopicInfo(
                 name=name,
                 msgtype=str(info.msgtype),

@@ -6,6 +6,7 @@ import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Literal, cast
 
 from tqdm import tqdm
 
@@ -67,6 +68,9 @@ def write_world(
         raise ConfigError(f"argument 'format': expected one of {', '.join(_BAG_SUFFIX)}, got {format!r}")
     if image_format not in ("raw", "compressed"):
         raise ConfigError(f"argument 'image_format': expected 'raw' or 'compressed', got {image_format!r}")
+    # both checked just above, so they are the literals write_bag declares
+    bag_format = cast(Literal["ros1", "ros2-sqlite", "ros2-mcap"], format)
+    image_kind = cast(Literal["raw", "compressed"], image_format)
     presets = [presets] if isinstance(presets, str) else list(presets)
     conditions = [conditions] if isinstance(conditions, str) else list(conditions)
     for p in presets:
@@ -91,18 +95,18 @@ def write_world(
                 write_bag(
                     pair.reference,
                     ref_path,
-                    format=format,
+                    format=bag_format,
                     topics=topics,
-                    image_format=image_format,
+                    image_format=image_kind,
                     overwrite=overwrite,
                 )
             )
         q_path = write_bag(
             pair.query,
             out / f"{preset}_{condition}_query{suffix}",
-            format=format,
+            format=bag_format,
             topics=topics,
-            image_format=image_format,
+            image_format=image_kind,
             overwrite=overwrite,
         )
         written.append(q_path)

@@ -165,7 +165,7 @@ def train_monitors(
 
     train = [pairs[k] for k in TRAIN_SETS]
     ts = training_set(train, environments=[preset.split("-")[0] for preset, _ in TRAIN_SETS], progress=progress)
-    quick_kw = {"epochs": epochs, "alpha": 1.0} if epochs else {}
+    quick_kw: dict[str, Any] = {"epochs": epochs, "alpha": 1.0} if epochs else {}
     mlp, report = train_monitor(ts, "mlp", seed=seed, progress=progress, **quick_kw)
     _log(str(report))
     svm, _ = train_monitor(ts, "svm", progress=progress)

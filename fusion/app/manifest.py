@@ -129,7 +129,8 @@ class _Problems:
     """Every problem of a manifest, reported as one line: the first, and how many more."""
 
     def __init__(self, path: Path) -> None:
-        self.path, self.items = path, []
+        self.path = path
+        self.items: list[str] = []
 
     def add(self, where: str, text: str) -> None:
         self.items.append(f"{where}: {text}")
@@ -238,7 +239,7 @@ def load_manifest(path: str | os.PathLike[str]) -> SweepManifest:
                 bad.add(f"{where}.baselines", f"unknown gate {k!r}; expected svm, np or nr")
             else:
                 baselines[k] = _file(base, v, f"{where}.baselines.{k}", "baseline monitor file", bad)
-        for g in sorted(gates & set(_BASELINES) - set(baselines)):
+        for g in sorted((set(_BASELINES) - set(baselines)) & gates):
             bad.add(f"{where}.baselines", f"a policy gates on {g!r}; name its monitor file in baselines")
 
         pair_topics = topics | _table(pd.get("topics", {}), f"{where}.topics", bad)

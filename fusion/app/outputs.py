@@ -366,6 +366,7 @@ def write_smooth(
 def _plot_error_trajectories(path: Path, obs: VPRObservations, results: Mapping[str, PolicyResult]) -> None:
     """The error-coloured trajectory figure: each policy's estimate coloured by its position error (m)."""
     errs = {p: frames_columns(obs, r)["position_error_m"] for p, r in results.items()}
+    assert obs.gt_xyyaw is not None  # drawn only where there is ground truth
     plots.plot_error_trajectories(
         path,
         obs.ref_xyyaw[:, :2],

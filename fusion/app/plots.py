@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -233,7 +233,7 @@ def plot_heatmap(
     h = min(max(2.0, 0.32 * n_r + 1.4), 12.0)
     fig, axes = plt.subplots(len(arrays), 1, figsize=(w, h * len(arrays)), squeeze=False, layout="constrained")
     cmap = plt.get_cmap("viridis").with_extremes(bad="0.85")
-    im = None
+    im: Any = None  # the last axes' image, for the shared colour bar
     for ax, (name, a) in zip(axes[:, 0], arrays.items(), strict=True):
         im = ax.imshow(np.where(a > 0, a, np.nan), cmap=cmap, norm=norm, aspect="auto", interpolation="nearest")
         ax.set_yticks(range(n_r), row_labels, fontsize=7)
@@ -319,7 +319,7 @@ def plot_stress_matrix(
         len(modes), 1, figsize=(2.0 * len(cols) + 2.5, 1.0 * len(rows) * len(modes) + 1.6), squeeze=False
     )
     limit = 2.0  # colour saturates at a factor of 100
-    image = None
+    image: Any = None  # the last axes' image, for the shared colour bar
     for ax, mode in zip(axes[:, 0], modes, strict=True):
         grid = np.full((len(rows), len(cols)), np.nan)
         for c in cells:

@@ -121,6 +121,7 @@ def prepare_input(spec: InputSpec, cache_dir: str) -> Prepared:
     out = Path(cache_dir) / f"{_safe(Path(spec.path).stem)}-{key[:16]}.npz"
     cached = out.exists()
     if not cached:
+        assert spec.settings is not None  # a bag input carries its extraction settings
         read_bag(spec.path, spec.settings).save(out)  # atomic: a killed task leaves no partial file
     return Prepared(str(out), key, spec.path, time.perf_counter() - t0, cached)
 

@@ -106,7 +106,7 @@ class _Smoother:
                 # default, else the default. A lost smoother's marginal (sigma of hundreds of metres against
                 # centimetre odometry steps) is what makes iSAM2's system indeterminate in the first place.
                 tight = cov is not None and np.all(np.linalg.eigvalsh(4.0 * cov) <= np.diag(self.fallback).min())
-                c = 4.0 * cov + 1e-9 * np.eye(3) if tight else self.fallback
+                c = 4.0 * cov + 1e-9 * np.eye(3) if cov is not None and tight else self.fallback
                 g.add(gtsam.PriorFactorPose2(X(frame), gtsam.Pose2(*pose), gtsam.noiseModel.Gaussian.Covariance(c)))
                 vals.insert(X(frame), gtsam.Pose2(*pose))
                 st.insert((X(frame), t_last))
@@ -201,6 +201,7 @@ def solve_causal(
         else:
             a = int(kf[m - 1])
             if bias_on:
+                assert steps is not None and odometer is not None  # made where the bias is estimated
                 pred = prev.compose(gtsam.Pose2(*corrected_relative(steps[a:c], bias)[-1]))
                 factors.append((None, bias_factor(a, c, steps[a:c], covariance_model(rel_cov[m - 1]))))
                 factors.append((None, bias_walk_factor(a, c, odometer[c] - odometer[a], noise.bias_walk)))
@@ -269,6 +270,7 @@ def solve_causal(
             odom, pb.cum, a, frames
         )
         if bias_on:
+            assert steps is not None
             cov[:, :2, :2] += _bias_covariance(steps, run_frames, last, t_ak, upd_bias, upd_bias_cov)
         sigma[pb.f0 :] = position_sigma(cov)
     # Per-frame latency, s: a keyframe's update; other frames' share of the vectorised composition.

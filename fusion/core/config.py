@@ -31,9 +31,9 @@ def _number(
     high_open: bool = False,
 ) -> None:
     """Raise :class:`~vprfuse.errors.ConfigError` unless ``v`` is a finite number in the given range."""
-    ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
-    if ok:
-        ok = (v > low if low_open else v >= low) and (v < high if high_open else v <= high)
+    ok = False
+    if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(v):
+        ok = bool((v > low if low_open else v >= low) and (v < high if high_open else v <= high))
     if not ok:
         left, right = "(" if low_open else "[", ")" if high_open else "]"
         hi = "inf)" if math.isinf(high) else f"{high:g}{right}"

@@ -81,7 +81,8 @@ def regularising_prior(values: gtsam.Values, sigmas: tuple[float, float, float])
     return g
 
 
-_ESTIMATORS = {
+# the classes' stubs do not declare their static Create
+_ESTIMATORS: dict[str, Any] = {
     "huber": gtsam.noiseModel.mEstimator.Huber,
     "cauchy": gtsam.noiseModel.mEstimator.Cauchy,
     "dcs": gtsam.noiseModel.mEstimator.DCS,

@@ -9,11 +9,12 @@ from typing import Any
 import numpy as np
 
 from vprfuse.datasets.traverse import Traverse
-from vprfuse.errors import ConfigError, DataError
+from vprfuse.errors import ConfigError
 from vprfuse.fusion.core.observations import VPRObservations
+from vprfuse.integrity.checks import check_monitor_fits, check_pair, check_tolerance
 from vprfuse.integrity.matching import ground_truth
 from vprfuse.integrity.monitor import Monitor
-from vprfuse.integrity.training import check_monitor_fits, check_pair, check_tolerance, pair_features
+from vprfuse.integrity.pair_features import pair_features
 
 #: The verdict key of the primary monitor (the one whose probability drives the soft policies).
 PRIMARY = "monitor"
@@ -37,22 +38,16 @@ def accept(
     match_distance : ndarray, shape (N,)
         Best-match distances.
     comparison : {"strict", "inclusive", "monitor"}
-        For distance-threshold monitors (``kind == "threshold"``): accept ``d < tau`` (the authors' Experiment 1),
-        ``d <= tau`` (their Experiment 2) or the monitor's own rule. Other monitors always use their own
-        :meth:`~vprfuse.integrity.monitor.Monitor.predict` (an SVM decides by its decision function, not its
-        probability).
+        For distance-threshold monitors: accept ``d < tau`` (the authors' Experiment 1), ``d <= tau`` (their
+        Experiment 2) or the monitor's own rule. Each monitor applies its rule itself
+        (:meth:`~vprfuse.integrity.monitor.Monitor.accept`); learned ones ignore ``comparison``.
     """
     n = match_distance.shape[0]
     if monitor is None:
         return np.ones(n, dtype=bool)
     if comparison not in ("strict", "inclusive", "monitor"):
         raise ConfigError(f"argument 'comparison' must be strict, inclusive or monitor, got {comparison!r}")
-    if getattr(monitor, "kind", None) == "threshold" and comparison != "monitor":
-        tau = float(monitor.threshold_distance)
-        return match_distance < tau if comparison == "strict" else match_distance <= tau
-    if monitor.layout not in features:
-        raise DataError(f"features of layout {monitor.layout!r} were not computed for this set")
-    return np.asarray(monitor.predict(features[monitor.layout]), dtype=bool)
+    return monitor.accept(features, match_distance, comparison)
 
 
 #: Default lag of the standardised candidates, in tolerances of odometry (``observe(standardise=True)``).
@@ -172,11 +167,13 @@ def observe(
         standardise=standardise,
         standardise_lag=_lag_frames(query, tolerance_m, standardise_lag_m) if standardise else 0,
     )
+    ref_xyyaw = reference.gt_xyyaw
+    assert ref_xyyaw is not None  # check_pair refused a reference without it
     verdicts = {"vpr": np.ones(len(query), dtype=bool)}
     for name, mon in monitors.items():
         verdicts[name] = accept(mon, m.features, m.match_distance, comparison)
     if query.gt_xyyaw is not None:
-        gt = ground_truth(query.gt_xyyaw[:, :2], reference.gt_xyyaw[:, :2], m.match_index, tolerance_m)
+        gt = ground_truth(query.gt_xyyaw[:, :2], ref_xyyaw[:, :2], m.match_index, tolerance_m)
         verdicts.setdefault("oracle", gt.labels.astype(bool))
     prim = monitors.get(primary)
     probability = None if prim is None else prim.predict_proba(m.features[prim.layout])
@@ -185,7 +182,7 @@ def observe(
         odom_xyyaw=query.odom_xyyaw,
         match_index=m.match_index,
         match_distance=m.match_distance,
-        ref_xyyaw=reference.gt_xyyaw,
+        ref_xyyaw=ref_xyyaw,
         tolerance_m=tolerance_m,
         probability=probability,
         verdicts=verdicts,

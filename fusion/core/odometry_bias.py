@@ -111,7 +111,7 @@ def corrected_odometry(odom_xyyaw: np.ndarray, bias_frames: np.ndarray, bias: np
     return out
 
 
-def bias_walk_factor(a: int, c: int, distance_m: float, walk: np.ndarray) -> Any:
+def bias_walk_factor(a: int, c: int, distance_m: float, walk: np.ndarray | tuple[float, float]) -> Any:
     """The random walk of the bias from keyframe ``a`` to ``c``, ``distance_m`` apart along the odometry; ``walk``
     (2,): sigma per square-root metre of the scale and of the heading rate."""
     sigmas = np.maximum(np.asarray(walk, dtype=np.float64) * np.sqrt(max(distance_m, 0.0)), 1e-9)

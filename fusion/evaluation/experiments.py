@@ -35,7 +35,7 @@ from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.observe import accept, observe
 from vprfuse.fusion.core.policies import GATE_LABELS
 from vprfuse.fusion.evaluation.metrics import FrameEvaluation, evaluate_frames, nearest_index, summarize
-from vprfuse.integrity.training import check_pair
+from vprfuse.integrity.checks import check_pair
 
 __all__ = [
     "METHODS",
@@ -151,17 +151,20 @@ def truncate_sets(reference: Traverse, query: Traverse, truncate_m: float = 5.0)
     """
     if truncate_m < 0 or not np.isfinite(truncate_m):
         raise VprfuseError(f"experiments: argument 'truncate_m' must be a non-negative length in m, got {truncate_m}")
+    if reference.gt_xyyaw is None or query.gt_xyyaw is None:
+        raise VprfuseError("experiments: truncating a pair needs the ground truth of both traverses")
     s_ref = path_length_m(reference.gt_xyyaw)
     r = int(np.argmin(np.abs(s_ref - (s_ref[-1] - truncate_m))))
     ref_t = reference.subset(slice(0, r + 1))
     half = len(query) // 2
     q_xy = query.gt_xyyaw[half:, :2]
-    nearest = nearest_index(q_xy, ref_t.gt_xyyaw[:, :2])
+    ref_gt = reference.gt_xyyaw[: r + 1]  # ref_t's ground truth
+    nearest = nearest_index(q_xy, ref_gt[:, :2])
     hits = np.flatnonzero(nearest == r)
     if hits.size:
         q = half + int(hits[0])
     else:
-        q = half + int(np.argmin(np.hypot(*(q_xy - ref_t.gt_xyyaw[r, :2]).T)))
+        q = half + int(np.argmin(np.hypot(*(q_xy - ref_gt[r, :2]).T)))
     return ref_t, query.subset(slice(0, q + 1))
 
 
@@ -492,11 +495,14 @@ def exp1_table(result: Experiment1Result, by: str = "aggregate") -> list[dict[st
     if by not in keys:
         raise VprfuseError(f"experiments: argument 'by' must be one of {sorted(keys)}, got {by!r}")
     recs = result.records
-    groups = ["aggregate"] if keys[by] is None else list(dict.fromkeys(r[keys[by]] for r in recs))
+    key = keys[by]
+    groups = ["aggregate"] if key is None else list(dict.fromkeys(r[key] for r in recs))
     rows: list[dict[str, Any]] = []
     for g in groups:
-        sel = recs if keys[by] is None else [r for r in recs if r[keys[by]] == g]
-        block = {metric: {"group": str(g), "metric": metric} for metric in ("M.C. (%)", "Mean (m)", "Median (m)")}
+        sel = recs if key is None else [r for r in recs if r[key] == g]
+        block: dict[str, dict[str, Any]] = {
+            metric: {"group": str(g), "metric": metric} for metric in ("M.C. (%)", "Mean (m)", "Median (m)")
+        }
         block["Maximum (m)"] = {"group": str(g), "metric": "Maximum (m)"}
         for method in result.methods:
             mine = [r for r in sel if r["method"] == method]

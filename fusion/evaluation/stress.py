@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -203,10 +204,10 @@ class StressCell:
         }
 
 
-def cell_from_dict(d: Mapping[str, object]) -> StressCell:
+def cell_from_dict(d: Mapping[str, Any]) -> StressCell:
     """A cell back from its :meth:`StressCell.summary` plus ``"metrics"`` (what the benchmark's JSON holds)."""
     names = ("row", "inlier_share", "tolerance_m", "rate_hz", "odometry", "mode", "best_free", "best_aware")
-    return StressCell(**{k: d[k] for k in names}, metrics=dict(d["metrics"]))  # type: ignore[arg-type]
+    return StressCell(**{k: d[k] for k in names}, metrics=dict(d["metrics"]))
 
 
 def best_pair(metrics: Mapping[str, Mapping[str, float]], free: Sequence[str], aware: Sequence[str]) -> tuple[str, str]:

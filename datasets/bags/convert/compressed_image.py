@@ -27,7 +27,7 @@ def read(msg: Any, where: str) -> np.ndarray:
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
     if img.dtype == np.uint16:
-        img = (img >> 8).astype(np.uint8)
+        img = np.right_shift(img, 8).astype(np.uint8)
     if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (3, 4)):
         raise DataError(f"{where} field 'data': expected an 8/16-bit mono or colour image, got {img.dtype} {img.shape}")
     if img.ndim == 3 and img.shape[2] == 4:
