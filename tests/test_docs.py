@@ -87,3 +87,16 @@ def test_nothing_cites_the_notes_outside_the_repository(name: str) -> None:
         in _text(p).replace("shared/spec/reference_examples.json", "").replace('"spec" / "reference_examples', "")
     ]
     assert not hits, f"{name!r} cited in {hits}; cite docs/paper.md or docs/libraries.md instead"
+
+
+def test_architecture_names_only_functions_that_exist() -> None:
+    """docs/architecture.md follows settings through the code as `file.py` `function`: each must still be there."""
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    pairs = re.findall(r"`((?:[\w-]+/)+[\w-]+\.py)` `(\w+)`", text)
+    assert len(pairs) > 15, pairs
+    missing = []
+    for rel, name in pairs:
+        src = (ROOT / rel).read_text() if (ROOT / rel).exists() else ""
+        if not re.search(rf"^\s*(?:def|class) {name}\b|^{name}\s*[:=]", src, re.M):
+            missing.append(f"{rel} {name}")
+    assert not missing, missing
