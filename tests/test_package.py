@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import importlib
+import importlib.metadata
 import json
 import os
 import shutil
@@ -91,7 +92,7 @@ def _purelib(python: str | Path) -> str:
 def test_installs_beside_huggingface_datasets(tmp_path: Path) -> None:
     """A fresh virtual environment holding the vprfuse wheel, with HuggingFace ``datasets`` (a dev dependency)
     beside it: ``import datasets`` is HuggingFace's, ``import vprfuse`` and ``vprfuse --help`` work."""
-    pytest.importorskip("datasets", reason="HuggingFace datasets is not installed (pip install -e '.[dev]')")
+    _require_huggingface_datasets()
     # build from a copy of the tracked files: setuptools writes build/ and *.egg-info into the source folder
     src = tmp_path / "src"
     listed = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True)
@@ -143,3 +144,98 @@ def test_installs_beside_huggingface_datasets(tmp_path: Path) -> None:
     assert run.returncode == 0, run.stderr
     cli = subprocess.run([env_dir / "bin" / "vprfuse", "--help"], capture_output=True, text=True, cwd=tmp_path, env=env)
     assert cli.returncode == 0 and "usage: vprfuse" in cli.stdout, cli.stderr
+
+
+def _require_huggingface_datasets() -> None:
+    # not importorskip: from the repository root (pytest's sys.path[0]) "datasets" is this project's folder
+    try:
+        importlib.metadata.version("datasets")
+    except importlib.metadata.PackageNotFoundError:
+        pytest.skip("HuggingFace datasets is not installed (pip install -e '.[dev]')")
+
+
+def _python(code: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=cwd, env=env)
+
+
+@pytest.mark.parametrize("name", ["datasets", "integrity.monitor", "fusion.core.observe"])
+def test_a_bare_import_of_a_source_folder_fails_with_one_line(name: str) -> None:
+    run = _python(f"import {name}", cwd=ROOT)  # python -c puts the current folder first on sys.path
+    assert run.returncode != 0
+    top = name.partition(".")[0]
+    last = run.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"ImportError: '{top}' here is vprfuse's source folder {ROOT / top}"), run.stderr
+    assert f"import 'vprfuse.{top}' instead" in last, last
+
+
+def test_the_package_names_work_from_the_repository_root() -> None:
+    code = (
+        "import sys, vprfuse.datasets, vprfuse.integrity, vprfuse.fusion;"
+        "from vprfuse.integrity.monitor import Monitor;"
+        "assert vprfuse.integrity.Monitor is Monitor;"
+        "assert vprfuse.datasets.Traverse.__module__ == 'vprfuse.datasets.traverse';"
+        "assert vprfuse.fusion.localize.__module__ == 'vprfuse.fusion.core.localize';"
+        "assert not {'datasets', 'integrity', 'fusion'} & set(sys.modules), 'a second copy was loaded'"
+    )
+    run = _python(code, cwd=ROOT)
+    assert run.returncode == 0, run.stderr
+
+
+@pytest.mark.slow
+def test_huggingface_datasets_imports_where_the_root_is_not_first(tmp_path: Path) -> None:
+    _require_huggingface_datasets()
+    code = (
+        f"import sys; sys.path.append({str(ROOT)!r}); import datasets;"
+        "assert hasattr(datasets, 'load_dataset'), datasets.__file__; print(datasets.__file__)"
+    )
+    run = _python(code, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert Path(run.stdout.strip()) != ROOT / "datasets" / "__init__.py", run.stdout
+
+
+@pytest.mark.parametrize("face", FACES)
+def test_type_checking_imports_and_the_lazy_exports_agree(face: str) -> None:
+    """Each public face names, under ``if TYPE_CHECKING:``, exactly what it loads lazily, from the same place."""
+    mod = importlib.import_module(face)
+    tree = ast.parse(Path(mod.__file__).read_text())
+    blocks = [n for n in tree.body if isinstance(n, ast.If) and ast.unparse(n.test) == "TYPE_CHECKING"]
+    assert len(blocks) == 1, f"{face}: one 'if TYPE_CHECKING:' block expected"
+    seen: dict[str, str] = {}
+    for node in ast.walk(blocks[0]):
+        if isinstance(node, ast.ImportFrom):
+            for alias in node.names:
+                name = alias.asname or alias.name
+                assert name not in seen, f"{face}: {name} imported twice"
+                seen[name] = f"{node.module}.{alias.name}"
+    expected = {}
+    for name, target in mod._EXPORTS.items():
+        module, _, attr = target.partition(":")
+        expected[name] = module if target.endswith(":") else f"{module}.{attr or name}"
+    assert seen == expected
+    assert set(mod.__all__) - {"__version__"} == set(seen)
+    for name, dotted in seen.items():  # and what a checker is shown is the object the run time gives
+        parent, _, leaf = dotted.rpartition(".")
+        assert getattr(mod, name) is getattr(importlib.import_module(parent), leaf), f"{face}.{name}"
+
+
+def test_inference_loads_no_training_code() -> None:
+    """The localization core reaches the checks and the features through their own modules: loading it (and
+    running the checks) imports neither training nor model selection, and selection does not import training."""
+    code = (
+        "import sys, vprfuse.fusion.core.observe, vprfuse.fusion.core.localize, vprfuse.integrity.checks;"
+        "import vprfuse.integrity.pair_features;"
+        "loaded = sorted(m for m in sys.modules if m.startswith('vprfuse.integrity.'));"
+        "bad = [m for m in loaded if m.endswith(('.training', '.selection'))];"
+        "assert not bad, bad;"
+        "import vprfuse.integrity.selection;"
+        "assert 'vprfuse.integrity.training' not in sys.modules, 'selection imports training'"
+    )
+    run = _python(code, cwd=ROOT.parent)
+    assert run.returncode == 0, run.stderr
+    from vprfuse.integrity import checks, pair_features, report, training
+
+    for name in ("check_pair", "check_tolerance", "check_monitor_fits"):  # still importable from training
+        assert getattr(training, name) is getattr(checks, name)
+    assert training.pair_features is pair_features.pair_features
+    assert training.TrainingReport is report.TrainingReport
