@@ -86,7 +86,9 @@ def log_training_set(
     directions = {log.score_direction for log in logs}
     if len(directions) > 1:
         raise ConfigError("training: the logs mix similarity and distance scores; a monitor verifies one front end")
-    envs = [None] * len(logs) if environments is None else [None if e is None else str(e) for e in environments]
+    envs: list[str | None] = [None] * len(logs)
+    if environments is not None:
+        envs = [None if e is None else str(e) for e in environments]
     if len(envs) != len(logs):
         raise ConfigError(f"training: {len(envs)} environment tags for {len(logs)} logs; give one per log")
     return LogTrainingSet(logs, [log_features(log, layouts) for log in logs], [log_labels(log) for log in logs], envs)
