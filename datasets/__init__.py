@@ -68,6 +68,10 @@ if TYPE_CHECKING:  # the names for type checkers and IDEs; at run time they load
     from vprfuse.datasets.external import attach_descriptors as attach_descriptors
     from vprfuse.datasets.external import read_descriptors as read_descriptors
     from vprfuse.datasets.external import write_frames as write_frames
+    from vprfuse.datasets.importers import IMPORTERS as IMPORTERS
+    from vprfuse.datasets.matched_log import MatchedLog as MatchedLog
+    from vprfuse.datasets.matched_log import read_matched_log as read_matched_log
+    from vprfuse.datasets.matched_log import write_matched_log as write_matched_log
     from vprfuse.datasets.public import load_nordland_pair as load_nordland_pair
     from vprfuse.datasets.public import load_spedtest as load_spedtest
     from vprfuse.datasets.public import shared_data_root as shared_data_root

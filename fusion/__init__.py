@@ -83,6 +83,7 @@ if TYPE_CHECKING:  # the names for type checkers and IDEs; at run time they load
     from vprfuse.fusion.core.observations import Estimate as Estimate
     from vprfuse.fusion.core.observations import VPRObservations as VPRObservations
     from vprfuse.fusion.core.observe import observe as observe
+    from vprfuse.fusion.core.observe import observe_log as observe_log
     from vprfuse.fusion.core.policies import POLICIES as POLICIES
     from vprfuse.fusion.core.policies import Policy as Policy
     from vprfuse.fusion.core.policies import available_policies as available_policies

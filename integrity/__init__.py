@@ -36,7 +36,6 @@ _EXPORTS = {
     "label_pair": "vprfuse.integrity.training",
     "train_monitor": "vprfuse.integrity.training",
     "train_log_monitor": "vprfuse.integrity.log_training",
-    "log_features": "vprfuse.integrity.log_features",
     "acceptance_metrics": "vprfuse.integrity.precision_recall",
     "average_precision": "vprfuse.integrity.precision_recall",
     "confusion": "vprfuse.integrity.precision_recall",
@@ -51,6 +50,7 @@ if TYPE_CHECKING:  # the names for type checkers and IDEs; at run time they load
     from vprfuse.integrity.features import monitor_features as monitor_features
     from vprfuse.integrity.features import statistical_features as statistical_features
     from vprfuse.integrity.features import svm_factors as svm_factors
+    from vprfuse.integrity.log_training import train_log_monitor as train_log_monitor
     from vprfuse.integrity.matching import GroundTruth as GroundTruth
     from vprfuse.integrity.matching import VPRMatches as VPRMatches
     from vprfuse.integrity.matching import distance_matrix as distance_matrix

@@ -149,8 +149,17 @@ def test_svm_factors_are_grad_and_va_of_spec_section4(reference_examples: dict) 
 
 
 def test_layouts_contract() -> None:
-    # the paper's layouts, unchanged, plus vprfuse's odometry-consistency layouts
-    assert LAYOUTS == {"192": 192, "48": 48, "svm": 2, "distance": 1, "odo": 6, "48+odo": 54}
+    # the paper's layouts, unchanged, plus vprfuse's odometry-consistency and matched-log (score-only) layouts
+    assert LAYOUTS == {
+        "192": 192,
+        "48": 48,
+        "svm": 2,
+        "distance": 1,
+        "odo": 6,
+        "48+odo": 54,
+        "scores": 5,
+        "scores+odo": 17,
+    }
 
 
 # ---------------------------------------------------------------------------------------------------------------

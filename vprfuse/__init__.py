@@ -58,6 +58,7 @@ if TYPE_CHECKING:  # the names for type checkers and IDEs; at run time they load
     from vprfuse.datasets.bags import inspect as inspect_bag  # noqa: F401  (exported lazily under this name)
     from vprfuse.datasets.bags import read_traverse as read_traverse
     from vprfuse.datasets.descriptors import get_descriptor as get_descriptor
+    from vprfuse.datasets.matched_log import read_matched_log as read_matched_log
     from vprfuse.datasets.synthetic import make_pair as make_pair
     from vprfuse.datasets.traverse import Traverse as Traverse
     from vprfuse.errors import VprfuseError as VprfuseError
@@ -67,10 +68,12 @@ if TYPE_CHECKING:  # the names for type checkers and IDEs; at run time they load
     from vprfuse.fusion.core.observations import Estimate as Estimate
     from vprfuse.fusion.core.observations import VPRObservations as VPRObservations
     from vprfuse.fusion.core.observe import observe as observe
+    from vprfuse.fusion.core.observe import observe_log as observe_log
     from vprfuse.fusion.core.policies import available_policies as available_policies
     from vprfuse.fusion.core.policies import get_policy as get_policy
     from vprfuse.fusion.evaluation.compare import compare as compare
     from vprfuse.fusion.evaluation.metrics import evaluate as evaluate
+    from vprfuse.integrity.log_training import train_log_monitor as train_log_monitor
     from vprfuse.integrity.monitor import load_monitor as load_monitor
     from vprfuse.integrity.training import train_monitor as train_monitor
 
