@@ -20,7 +20,9 @@ scores of frames ``< c <= k``):
    saturated network) stay out of the fit. A second, independent bound: the threshold keeps at most ``share`` of
    the good matches the monitor itself expects on this log (the mean of its calibrated scores, times the log's
    length); of the two the higher holds. A mixture can split one group in two; a calibration trained on a world with
-   mostly good matches overcounts them on a harder one; each catches the other's mistake.
+   mostly good matches overcounts them on a harder one; each catches the other's mistake. Where the mixture finds
+   no upper run (one mode: a log of almost only good, or only wrong, matches), the share bound alone lowers the
+   threshold if the monitor rates the log as mostly good (mean probability at least 0.5), else nothing changes.
 4. It only ever *lowers* the trained threshold, and never below ``floor`` (the paper's 0.5: the monitor still
    calls an accepted match more likely right than wrong), nor below the trained threshold where that is lower.
 
@@ -133,9 +135,23 @@ def log_threshold(
     None where the mixture gives none."""
     s = np.asarray(scores, dtype=np.float64)
     s = s[np.isfinite(s)]
+    if s.size < _MIN_FIT or np.ptp(s) == 0:
+        return None
+    expected_good = float(np.mean(s))  # the monitor's own count of good matches, as a share of the log
+    by_share = float(np.quantile(s, 1.0 - share * expected_good))
+    by_mixture = _mixture_threshold(s, posterior)
+    if by_mixture is None:
+        # one mode only: all good or all wrong, and the scores cannot say which; the monitor's own verdict on the
+        # log can: mostly good (mean probability >= 0.5) lets the share bound alone lower the threshold
+        return by_share if expected_good >= 0.5 else None
+    return max(by_mixture, by_share)
+
+
+def _mixture_threshold(s: np.ndarray, posterior: float) -> float | None:
+    """The lowest score of the run, from the top, that the upper mixture component claims at ``posterior``."""
     # A saturated network puts many scores on exactly the lowest (or highest) value the calibration gives: a point
     # mass EM would spend a component on. Those scores are plainly in the lower (upper) group; fit the rest.
-    inner = s[(s > s.min()) & (s < s.max())] if s.size else s
+    inner = s[(s > s.min()) & (s < s.max())]
     if inner.size < _MIN_FIT or np.ptp(inner) == 0:
         return None
     mix = fit_mixture(_logit(inner))
@@ -148,9 +164,7 @@ def log_threshold(
     run = int(np.argmin(ok[first:])) if not ok[first:].all() else ok.size - first  # ... and the run below it
     if run < _MIN_RUN:
         return None
-    by_mixture = float(1.0 / (1.0 + np.exp(-z[first + run - 1])))
-    by_share = float(np.quantile(s, 1.0 - share * float(np.mean(s))))
-    return max(by_mixture, by_share)
+    return float(1.0 / (1.0 + np.exp(-z[first + run - 1])))
 
 
 def whole_log_threshold(
