@@ -6,13 +6,18 @@ a probability: alpha > 1 pushes it down, and on a world unlike the training data
 cross-validation predictions of :func:`vprfuse.integrity.training.train_monitor`), never on the rows the network
 was trained on:
 
-* ``"platt"``: ``P = 1 / (1 + exp(-(a * logit(s) + b)))`` (scikit-learn ``LogisticRegression`` on the logit of the
-  score); strictly increasing, so the ranking (and the average precision) is the raw score's.
+* ``"platt"``: ``P = 1 / (1 + exp(-(a * logit(s) + b)))``, the logistic regression of the labels on the logit of the
+  score (scikit-learn ``LogisticRegression(C=1e6)``'s objective); strictly increasing, so the ranking (and the
+  average precision) is the raw score's.
 * ``"isotonic"``: scikit-learn ``IsotonicRegression`` (non-decreasing, linear between its knots, clipped at the
   ends); more flexible, but flat stretches tie matches the raw score told apart.
 
-Both are stored as plain arrays (no pickle). :func:`expected_calibration_error` and :func:`reliability_curve` measure
-the fit; :func:`threshold_for_precision` picks the acceptance threshold that reaches a target precision.
+Both are stored as plain arrays (no pickle). The same scores give the same map on every machine: the Platt fit is a
+Newton solve run to convergence in float64 (an iterative solver stopped at a tolerance, such as scikit-learn's
+L-BFGS, ends wherever the BLAS kernels' rounding led it, 1e-8 apart between CPU kinds) and its two parameters are
+then rounded to :data:`PARAMETER_GRID`, far coarser than what rounding can still move.
+:func:`expected_calibration_error` and :func:`reliability_curve` measure the fit; :func:`threshold_for_precision`
+picks the acceptance threshold that reaches a target precision.
 """
 
 from __future__ import annotations
@@ -39,6 +44,12 @@ __all__ = [
 CALIBRATION_METHODS = ("platt", "isotonic")
 # Raw scores are clipped this far from 0 and 1 before the logit (a sigmoid saturates in float32 near 1e-7).
 _EPS = 1e-6
+#: The Platt parameters are rounded to multiples of this: a converged float64 solve differs between machines by
+#: about 1e-15, so rounding lands on the same value unless a parameter falls within that distance of a midpoint.
+PARAMETER_GRID = 1e-9
+#: scikit-learn's ``C`` for the Platt fit: an L2 penalty ``a**2 / (2 C)`` on the slope only, which keeps the slope
+#: finite where the held-out scores separate the classes.
+_PLATT_C = 1e6
 
 
 @dataclass(frozen=True)
@@ -103,15 +114,59 @@ def fit_calibration(scores: np.ndarray, labels: np.ndarray, method: str = "platt
             "at least 2 of each are needed"
         )
     if method == "platt":
-        from sklearn.linear_model import LogisticRegression
-
-        z = logit(np.clip(s, _EPS, 1 - _EPS))[:, None]
-        lr = LogisticRegression(C=1e6, max_iter=1000).fit(z, y)
-        return Calibration("platt", np.array([float(lr.coef_[0, 0]), float(lr.intercept_[0])]), np.zeros(0))
+        z = logit(np.clip(s, _EPS, 1 - _EPS))
+        a, b = _platt_newton(z, y.astype(np.float64))
+        params = np.round(np.array([a, b]) / PARAMETER_GRID) * PARAMETER_GRID
+        return Calibration("platt", params, np.zeros(0))
     from sklearn.isotonic import IsotonicRegression
 
     iso = IsotonicRegression(y_min=0.0, y_max=1.0, out_of_bounds="clip").fit(s, y)
     return Calibration("isotonic", np.asarray(iso.X_thresholds_, float), np.asarray(iso.y_thresholds_, float))
+
+
+def _platt_newton(z: np.ndarray, y: np.ndarray, max_iter: int = 200) -> tuple[float, float]:
+    """Slope and intercept minimising ``sum(logloss(y, expit(a z + b))) + a**2 / (2 C)``: damped Newton to convergence.
+
+    The objective is strictly convex, so Newton with a halving line search converges quadratically; it stops when a
+    step no longer changes the parameters in float64, so where it ends does not depend on the rounding of the
+    steps before (as a tolerance-stopped solver's does). Sums are taken over sorted rows, so that the order of
+    the rows does not matter either.
+    """
+    order = np.lexsort((y, z))
+    z, y = z[order], y[order]
+    lam = 1.0 / _PLATT_C
+
+    def loss(a: float, b: float) -> float:
+        t = a * z + b
+        # log(1 + exp(t)) - y t, stably
+        return float(np.sum(np.logaddexp(0.0, t) - y * t) + 0.5 * lam * a * a)
+
+    a, b = 0.0, float(logit(np.clip(y.mean(), _EPS, 1 - _EPS)))
+    f = loss(a, b)
+    for _ in range(max_iter):
+        p = expit(a * z + b)
+        r, w = p - y, p * (1.0 - p)
+        g = np.array([np.sum(r * z) + lam * a, np.sum(r)])
+        h = np.array([[np.sum(w * z * z) + lam, np.sum(w * z)], [np.sum(w * z), np.sum(w)]])
+        det = h[0, 0] * h[1, 1] - h[0, 1] * h[1, 0]  # 2 x 2 in closed form: no LAPACK kernel to differ
+        if det > 0:
+            step = np.array([h[1, 1] * g[0] - h[0, 1] * g[1], h[0, 0] * g[1] - h[1, 0] * g[0]]) / det
+        else:
+            step = g / max(float(h[0, 0] + h[1, 1]), 1e-12)
+        t = 1.0
+        while True:
+            a_new, b_new = a - t * step[0], b - t * step[1]
+            f_new = loss(a_new, b_new)
+            if f_new <= f or t < 1e-12:
+                break
+            t *= 0.5
+        if f_new > f:
+            break
+        small = abs(a_new - a) <= 1e-14 * (1.0 + abs(a)) and abs(b_new - b) <= 1e-14 * (1.0 + abs(b))
+        a, b, f = a_new, b_new, f_new
+        if small:
+            break
+    return a, b
 
 
 def reliability_curve(

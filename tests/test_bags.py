@@ -373,7 +373,7 @@ def test_sampling_decimates_faster_cameras_and_none_keeps_all():
 
 
 @pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap"])
-def test_rows_take_latest_message_at_or_before_the_image(tmp_path, fmt):
+def test_rows_interpolate_the_messages_around_the_image(tmp_path, fmt):
     kit = Kit(fmt == "ros1")
     base = 100 * NS
     img = np.zeros((4, 6), np.uint8)
@@ -396,9 +396,12 @@ def test_rows_take_latest_message_at_or_before_the_image(tmp_path, fmt):
     sampled = np.array(image_ns[::2])
     want_rows = [s for s in sampled if s >= odom_ns[0] and s >= gt_ns[0]]
     np.testing.assert_array_equal(bags.seconds_to_ns(tr.times_s), want_rows)
-    for s, o, g, im in zip(want_rows, tr.odom_xyyaw[:, 0], tr.gt_xyyaw[:, 1], tr.images[:, 0, 0], strict=True):
-        assert o == 0.01 * max(k for k, os_ in enumerate(odom_ns) if os_ <= s)
-        assert g == max(k for k, gs in enumerate(gt_ns) if gs <= s)
+    # both neighbours lie within the 0.5 s age limit: linear between them, by stamp (not by receive time)
+    np.testing.assert_allclose(tr.odom_xyyaw[:, 0], np.interp(want_rows, odom_ns, 0.01 * np.arange(len(odom_ns))))
+    np.testing.assert_allclose(tr.gt_xyyaw[:, 1], np.interp(want_rows, gt_ns, np.arange(len(gt_ns), dtype=float)))
+    at_image = want_rows.index(image_ns[20])  # a message exactly at the image stamp is taken as it is
+    assert tr.odom_xyyaw[at_image, 0] == 0.01 * odom_ns.index(image_ns[20])
+    for s, im in zip(want_rows, tr.images[:, 0, 0], strict=True):
         assert im == image_ns.index(s)
     assert tr.metadata["n_sampled"] == len(sampled)
     assert tr.metadata["n_dropped"] == len(sampled) - len(want_rows)
@@ -641,14 +644,26 @@ def test_real_turtlebot_mcap_with_amcl_ground_truth(shared_data):
     info = bags.inspect(p)
     assert info.storage == "ros2-mcap"
     assert info.suggest_topics()["odom_topic"] == "/odom" and info.suggest_topics()["gt_topic"] == "/amcl_pose"
-    tr = bags.read_traverse(p, None, "/odom", gt_topic="/amcl_pose")
+    # AMCL publishes only while the robot moves: a 9.3 s silence is a gap of the ground truth, refused by default
+    with pytest.raises(BagError, match=r"'/amcl_pose' has no message within 0.5 s .* a gap of 9.300 s"):
+        bags.read_traverse(p, None, "/odom", gt_topic="/amcl_pose")
+    tr = bags.read_traverse(p, None, "/odom", gt_topic="/amcl_pose", allow_gaps=True)
     amcl = bags.read_poses(p, "/amcl_pose")
     odom = bags.read_poses(p, "/odom")
     assert len(amcl) == 135 and amcl.covariance.shape == (135, 3, 3) and len(odom) == 2639
     assert len(tr) > 500 and tr.metadata["topics"]["gt"]["type"] == "geometry_msgs/msg/PoseWithCovarianceStamped"
+    gaps = tr.metadata["gaps"]
+    assert set(gaps) == {"gt"} and gaps["gt"]["frames"] == tr.metadata["n_gap_frames"] > 0
     rows = bags.seconds_to_ns(tr.times_s)
     assert rows[0] >= amcl.stamps_ns[0]
-    np.testing.assert_array_equal(tr.gt_xyyaw, amcl.xyyaw[np.searchsorted(amcl.stamps_ns, rows, side="right") - 1])
+    # every kept row has an AMCL message within 0.5 s; its ground truth lies between the neighbours' (or is one)
+    nearest = np.abs(rows[:, None] - amcl.stamps_ns[None, :]).min(axis=1)
+    assert nearest.max() <= NS // 2
+    b = np.searchsorted(amcl.stamps_ns, rows, side="right") - 1
+    a = np.minimum(b + 1, len(amcl) - 1)
+    lo = np.minimum(amcl.xyyaw[b, 0], amcl.xyyaw[a, 0]) - 1e-12
+    hi = np.maximum(amcl.xyyaw[b, 0], amcl.xyyaw[a, 0]) + 1e-12
+    assert ((tr.gt_xyyaw[:, 0] >= lo) & (tr.gt_xyyaw[:, 0] <= hi)).all()
     np.testing.assert_array_equal(tr.odom_xyyaw, odom.xyyaw[np.searchsorted(odom.stamps_ns, rows)])
     # distance from the start by odometry and by AMCL (frames differ by a rotation) agree over a 15 m run
     from_start = [np.linalg.norm(a[:, :2] - a[0, :2], axis=1) for a in (tr.odom_xyyaw, tr.gt_xyyaw)]

@@ -338,3 +338,113 @@ def test_sqlite_rows_missing_here_and_there_are_not_placed_at_the_end(intact, tm
     rc, _, err = _cli("extract", str(bag), *TOPICS, *EXTRACT, "--out", str(tmp_path / "o.npz"))
     (line,) = _lines(err, "vprfuse: error:")
     assert rc == 2 and "missing here and there" in line, line
+
+
+# ---- time: a frame's odometry and ground truth come from messages near its stamp ---------------------------------
+
+N_TIMED = 150
+
+
+def _timed_log(path: Path, odom_missing: range = range(0), gt_until: int = N_TIMED) -> Path:
+    """150 frames at 10 Hz, robot at 0.5 m/s; odometry and ground truth 20 ms before each image.
+
+    ``odom_missing``: frames whose odometry message is not written (a stall of the topic); ``gt_until``: the ground
+    truth stops after this many frames.
+    """
+    rng = np.random.default_rng(3)
+    images = rng.integers(0, 256, (N_TIMED, 12, 16), dtype=np.uint8)
+    with bags.open_writer(path, "ros1") as w:
+        cam = w.add_topic("/cam", bags.IMAGE)
+        odom, gt = w.add_topic("/odom", bags.ODOMETRY), w.add_topic("/gt", bags.ODOMETRY)
+        for i in range(N_TIMED):
+            ns = T0_NS + i * 100_000_000
+            pose = (0.05 * i, 0.0, 0.0)
+            if i not in odom_missing:
+                w.write(odom, ns - 20_000_000, w.build.odometry(i, ns - 20_000_000, "odom", pose))
+            if i < gt_until:
+                w.write(gt, ns - 20_000_000, w.build.odometry(i, ns - 20_000_000, "map", (pose[0], 1.0, 0.0)))
+            w.write(cam, ns, w.build.image(i, ns, images[i]))
+    return path
+
+
+def _frames_without_message(present: list[int], max_age_s: float = 0.5) -> int:
+    """Frames with no message of a topic (stamped 20 ms before the frames ``present``) within ``max_age_s``."""
+    msg = np.array(present) * 0.1 - 0.02
+    frames = np.arange(N_TIMED) * 0.1
+    return int((np.abs(frames[:, None] - msg[None, :]).min(axis=1) > max_age_s + 1e-9).sum())
+
+
+def test_an_odometry_stall_is_refused_or_its_frames_left_out_and_counted(tmp_path):
+    """Reported: /odom silent for 10 s gave 100 frames one stale pose, then one 3.2 m step, exit 0."""
+    missing = range(30, 130)
+    bag = _timed_log(tmp_path / "stall.bag", odom_missing=missing)
+    out = tmp_path / "s.npz"
+    rc, _, err = _cli("extract", str(bag), *TOPICS, *EXTRACT, "--out", str(out))
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and not out.exists() and "Traceback" not in err
+    first_gap = T0_NS / 1e9 + 3.4  # frame 34 is the first more than 0.5 s from message 29
+    assert "topic '/odom' has no message within 0.5 s" in line and f"stamp {first_gap:.9f} s" in line
+    assert "a gap of 10.100 s" in line and "--allow-gaps" in line
+
+    rc, _, err = _cli("extract", str(bag), *TOPICS, *EXTRACT, "--allow-gaps", "--out", str(out))
+    assert rc == 0, err
+    tr = Traverse.load(out)
+    n_gap = _frames_without_message([i for i in range(N_TIMED) if i not in missing])
+    assert n_gap == 91 and len(tr) == N_TIMED - n_gap
+    assert tr.metadata["gaps"] == {"odom": {"topic": "/odom", "frames": n_gap, "first_stamp_s": first_gap}}
+    assert tr.metadata["n_gap_frames"] == n_gap
+    # no stale pose: every kept frame's odometry is within 0.5 s of travel (0.25 m) of where the robot was
+    truth = 0.5 * (tr.times_s - T0_NS / 1e9 + 0.02)  # the poses written are those of the message stamps
+    assert np.abs(tr.odom_xyyaw[:, 0] - truth).max() <= 0.25 + 1e-9
+    # frames between two close messages get the pose interpolated to their stamp, on the line here; the 11 with
+    # one close message (29-33 and 125-129 at the stall's ends, 149 after the last message) hold that message's
+    on_line = np.abs(tr.odom_xyyaw[:, 0] - truth) < 1e-6  # float64 seconds at epoch scale: 0.24 us steps
+    assert on_line.sum() == len(tr) - 11
+
+
+def test_ground_truth_that_ends_early_is_refused_or_the_rest_left_unscored(tmp_path):
+    """Reported: the frames after the ground truth ended were scored against its last pose (4.7 m, precision 0)."""
+    bag = _timed_log(tmp_path / "gt.bag", gt_until=75)
+    out = tmp_path / "g.npz"
+    rc, _, err = _cli("extract", str(bag), *TOPICS, *EXTRACT, "--out", str(out))
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and not out.exists()
+    assert "topic '/gt' has no message within 0.5 s" in line and "its last message is at" in line
+
+    rc, _, err = _cli("extract", str(bag), *TOPICS, *EXTRACT, "--allow-gaps", "--out", str(out))
+    assert rc == 0, err
+    tr = Traverse.load(out)
+    n_gap = _frames_without_message(list(range(75)))
+    # frames 74-78 lie within 0.5 s of the last message and hold it; the 71 after them are left out and counted
+    assert tr.metadata["gaps"]["gt"]["frames"] == n_gap == N_TIMED - 79 and len(tr) == 79
+    # every frame left is scored against a ground truth of its own time, never the last pose held on
+    np.testing.assert_allclose(tr.gt_xyyaw[:74, 0], 0.5 * (tr.times_s[:74] - T0_NS / 1e9 + 0.02), atol=1e-6)
+    np.testing.assert_array_equal(tr.gt_xyyaw[74:, 0], 0.05 * 74)
+
+
+def test_the_same_topic_for_odometry_and_ground_truth_is_refused(tmp_path):
+    bag = _timed_log(tmp_path / "same.bag")
+    flags = ["--image-topic", "/cam", "--odom-topic", "/odom", "--gt-topic", "/odom", *EXTRACT]
+    rc, _, err = _cli("extract", str(bag), *flags, "--out", str(tmp_path / "o.npz"))
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and "'odom_topic' and 'gt_topic' are both '/odom'" in line and "Traceback" not in err
+    assert not (tmp_path / "o.npz").exists()
+
+
+def test_an_odometry_spike_in_a_traverse_file_is_refused_where_it_is_loaded(tmp_path):
+    """Reported: a traverse file (written outside vprfuse) with a 1 km one-frame spike passed ``smooth``."""
+    from vprfuse.datasets.synthetic import make_pair
+
+    pair = make_pair("office", "normal", seed=6, length_m=15.0, descriptor="sad")
+    ref, qry = tmp_path / "ref.npz", tmp_path / "qry.npz"
+    pair.reference.save(ref)
+    odom = pair.query.odom_xyyaw.copy()
+    odom[40, 0] += 1000.0
+    spiked = Traverse(pair.query.times_s, odom, pair.query.gt_xyyaw, descriptors=pair.query.descriptors)
+    spiked.save(qry)
+    args = ["smooth", "--policy", "robust:cauchy", "--reference", str(ref), "--query", str(qry)]
+    rc, _, err = _cli(*args, "--out", str(tmp_path / "out"))
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and not (tmp_path / "out").exists()
+    assert f"{qry}: field 'odom_xyyaw' at row 40" in line and "max_speed = 5" in line
+    assert _cli(*args, "--max-speed", "1e5", "--tolerance", "3", "--out", str(tmp_path / "out"))[0] == 0

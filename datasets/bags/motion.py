@@ -18,6 +18,10 @@ message and its stamp, so the log can be split there and each part used as its o
 automatically because the motion during the reset is unknown: bridging it with zero (or constant-velocity) motion
 would hand the localizers a made-up step with a confident noise model. Where the robot really moves faster (a car,
 a drone, a hand-held camera), raise the limit.
+
+The same limits hold between consecutive rows of a traverse (:func:`check_row_motion`), over the time between the
+samples the rows actually got, wherever odometry enters: at extraction, and for a traverse read from a file
+(:func:`check_traverse_motion`, with the limits its extraction recorded), as a pipeline outside vprfuse may write one.
 """
 
 from __future__ import annotations
@@ -31,7 +35,15 @@ from vprfuse.datasets.bags.poses import PoseSeries
 from vprfuse.datasets.bags.stamps import NS
 from vprfuse.errors import ConfigError, DataError
 
-__all__ = ["MAX_SPEED_MPS", "MAX_YAW_RATE_RPS", "MIN_STEP_S", "check_motion", "check_motion_limits"]
+__all__ = [
+    "MAX_SPEED_MPS",
+    "MAX_YAW_RATE_RPS",
+    "MIN_STEP_S",
+    "check_motion",
+    "check_motion_limits",
+    "check_row_motion",
+    "check_traverse_motion",
+]
 
 #: Default maximum odometry speed, m/s: generous for ground robots (the real Jackal log in the shared data peaks
 #: at 2.0 m/s, the TurtleBot log at 0.5 m/s); a car or a drone log needs a higher limit.
@@ -103,3 +115,71 @@ def check_motion(path: object, series: PoseSeries, max_speed: float, max_yaw_rat
         f"message {j}; a glitch or a reset of the odometry frame? Split the log there, or raise the limit if "
         f"the robot really moves this fast"
     )
+
+
+def check_row_motion(
+    source: object,
+    what: str,
+    used_ns: np.ndarray,
+    xyyaw: np.ndarray,
+    max_speed: float,
+    max_yaw_rate: float,
+) -> None:
+    """Raise a DataError naming the first row whose odometry moves faster than either limit since the row before.
+
+    Parameters
+    ----------
+    source : path-like
+        The bag or traverse file, for the message.
+    what : str
+        The odometry topic or field, for the message.
+    used_ns : ndarray, shape (N,), int64
+        Stamp of the sample each row's pose comes from, ns, non-decreasing (rows holding one message share it).
+    xyyaw : ndarray, shape (N, 3)
+        The rows' odometry poses (x m, y m, yaw rad).
+    max_speed, max_yaw_rate : float
+        m/s and rad/s; ``inf`` disables that check.
+    """
+    if len(xyyaw) < 2 or (math.isinf(max_speed) and math.isinf(max_yaw_rate)):
+        return
+    t = np.asarray(used_ns, dtype=np.int64)
+    dt = np.diff(t) / NS
+    span = np.maximum(dt, MIN_STEP_S)
+    d = np.diff(xyyaw, axis=0)
+    dist = np.hypot(d[:, 0], d[:, 1])
+    turn = np.abs(np.angle(np.exp(1j * d[:, 2])))
+    fast = (dist / span > max_speed) | (turn / span > max_yaw_rate)
+    if not fast.any():
+        return
+    i = int(np.argmax(fast))
+    if dist[i] / span[i] > max_speed:
+        rate = f"{dist[i] / span[i]:.4g} m/s; limit max_speed = {max_speed:g}"
+        what_moves = f"moves {dist[i]:.3f} m in {dt[i]:.3f} s ({rate})"
+    else:
+        rate = f"{turn[i] / span[i]:.4g} rad/s; limit max_yaw_rate = {max_yaw_rate:g}"
+        what_moves = f"turns {turn[i]:.3f} rad in {dt[i]:.3f} s ({rate})"
+    raise DataError(
+        f"{source}: {what} at row {i + 1} (stamp {int(t[i + 1]) / NS:.9f} s) {what_moves} since row {i}; a glitch, a "
+        "reset of the odometry frame or a gap? Split the log there, or raise the limit if the robot really moves "
+        "this fast"
+    )
+
+
+def check_traverse_motion(traverse: object, max_speed: float | None = None, max_yaw_rate: float | None = None) -> None:
+    """:func:`check_row_motion` on a traverse's ``odom_xyyaw`` over its ``times_s``.
+
+    A limit left None is the one the traverse's extraction recorded (``metadata["max_speed"]``,
+    ``["max_yaw_rate"]``), else the default.
+    """
+    from vprfuse.datasets.bags.stamps import seconds_to_ns
+
+    meta = getattr(traverse, "metadata", {}) or {}
+    speed = max_speed if max_speed is not None else meta.get("max_speed", MAX_SPEED_MPS)
+    yaw = max_yaw_rate if max_yaw_rate is not None else meta.get("max_yaw_rate", MAX_YAW_RATE_RPS)
+    try:
+        limits = check_motion_limits(speed, yaw)
+    except ConfigError as exc:
+        raise DataError(f"{traverse.source}: field 'metadata_json' records a bad odometry limit ({exc})") from None
+    t = np.asarray(traverse.times_s, dtype=np.float64)
+    used = seconds_to_ns(t - t[0]) if t.size else np.zeros(0, dtype=np.int64)  # relative: stamps may be negative
+    check_row_motion(traverse.source, "field 'odom_xyyaw'", used, traverse.odom_xyyaw, *limits)

@@ -2,12 +2,18 @@
 sample rows on the image stamps, associate every other stream with each row, and assemble.
 
 Rows follow the authors' frame sampling (``ros_tools.rip_bag``, docs/paper.md §10): a row is emitted when an
-image stamp is more than ``1/rate`` after the last emitted row (less :data:`SAMPLE_TOLERANCE`), holding the latest
-message of every other topic at or before that stamp; rows that lack a required topic are dropped. The spacing test
-looks at image stamps alone, so a row later dropped for lacking a topic still counts as emitted. Where the
-authors' code takes the latest message *since the previous row* (and drops rows without one), this takes the
-latest at or before the image: the two agree for topics faster than the sampling rate, and a slower topic (AMCL
-at ~1.5 Hz) repeats its last value instead of emptying rows.
+image stamp is more than ``1/rate`` after the last emitted row (less :data:`SAMPLE_TOLERANCE`). A row's odometry
+and ground truth come from messages within ``max_age`` of its stamp (:func:`~vprfuse.datasets.bags.sampling.associate`:
+interpolated between the neighbours where both are that close, else the nearer one); a descriptor topic gives the
+latest message at or before the row. Rows before a required topic's first message are dropped. A row after it with
+no odometry or ground-truth message within ``max_age`` lies in a *gap* of that topic: a
+:class:`~vprfuse.errors.BagError` naming the topic, the row's stamp and the gap, or with ``allow_gaps`` the row is
+left out and counted (``metadata["gaps"]``): the odometry step across a gap then spans its whole length (its noise
+grows with the distance), and no frame is scored against a ground truth that had stopped. The spacing test looks
+at image stamps alone, so a row later dropped still counts as emitted. Where the authors' code takes the latest
+message *since the previous row* (and drops rows without one), this takes messages near the image: the two agree for
+topics faster than the sampling rate, and a slower topic (AMCL at ~1.5 Hz) gives the nearer of its messages instead
+of emptying rows.
 
 Stamps are header stamps in integer nanoseconds, falling back to the receive time where the header stamp is zero
 (or the message has no header, as ``std_msgs/Float32MultiArray``).
@@ -15,6 +21,7 @@ Stamps are header stamps in integer nanoseconds, falling back to the receive tim
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,17 +31,32 @@ import numpy as np
 
 from vprfuse.datasets.bags.convert import ArrayConverter, ImageConverter, get_converter
 from vprfuse.datasets.bags.damage import PartialRead
-from vprfuse.datasets.bags.motion import MAX_SPEED_MPS, MAX_YAW_RATE_RPS, check_motion, check_motion_limits
+from vprfuse.datasets.bags.motion import (
+    MAX_SPEED_MPS,
+    MAX_YAW_RATE_RPS,
+    check_motion,
+    check_motion_limits,
+    check_row_motion,
+)
 from vprfuse.datasets.bags.msgtypes import DESCRIPTOR_TYPES, GT_TYPES, IMAGE_TYPES, ODOM_TYPES
 from vprfuse.datasets.bags.poses import PoseCollector, PoseSeries
 from vprfuse.datasets.bags.reader import OpenBag, open_bag, resolve_topics
-from vprfuse.datasets.bags.sampling import SAMPLE_TOLERANCE, Sampler, check_rate
-from vprfuse.datasets.bags.stamps import check_increasing, ns_to_seconds
+from vprfuse.datasets.bags.sampling import (
+    MAX_AGE_S,
+    SAMPLE_TOLERANCE,
+    Association,
+    Sampler,
+    associate,
+    check_max_age,
+    check_rate,
+    interpolate_poses,
+)
+from vprfuse.datasets.bags.stamps import NS, check_increasing, ns_to_seconds
 from vprfuse.datasets.bags.stream import MessageStream
 from vprfuse.datasets.traverse import Traverse, covariance_problem
 from vprfuse.errors import BagError, ConfigError, DataError
 
-__all__ = ["DESCRIPTOR_BATCH", "SAMPLE_TOLERANCE", "read_traverse"]
+__all__ = ["DESCRIPTOR_BATCH", "MAX_AGE_S", "SAMPLE_TOLERANCE", "read_traverse"]
 
 #: Images decoded and described together when ``read_traverse`` computes descriptors.
 DESCRIPTOR_BATCH = 256
@@ -54,6 +76,8 @@ class _Request:
     read_covariance: bool
     max_speed: float
     max_yaw_rate: float
+    max_age_s: float = MAX_AGE_S
+    allow_gaps: bool = False
 
     @property
     def sample_role(self) -> str:
@@ -71,9 +95,17 @@ def _request(
     read_covariance: bool,
     max_speed: float | None,
     max_yaw_rate: float | None,
+    max_age: float = MAX_AGE_S,
+    allow_gaps: bool = False,
 ) -> _Request:
     rate = check_rate(rate_hz)
     limits = check_motion_limits(max_speed, max_yaw_rate)
+    age = check_max_age(max_age)
+    if odom_topic is not None and odom_topic == gt_topic:
+        raise ConfigError(
+            f"arguments 'odom_topic' and 'gt_topic' are both {odom_topic!r}: the odometry would be scored as its own "
+            "ground truth; give the ground-truth topic"
+        )
     if descriptor is not None and descriptor_topic is not None:
         raise ConfigError("arguments 'descriptor' and 'descriptor_topic': give one source of descriptors, not both")
     if image_topic is None and descriptor is not None:
@@ -89,7 +121,9 @@ def _request(
         model = get_descriptor(descriptor)
     topics = {"image": image_topic, "odom": odom_topic, "gt": gt_topic, "descriptor": descriptor_topic}
     asked = {r: t for r, t in topics.items() if t is not None}
-    return _Request(asked, rate, model, descriptor, bool(keep_images), bool(read_covariance), *limits)
+    return _Request(
+        asked, rate, model, descriptor, bool(keep_images), bool(read_covariance), *limits, age, bool(allow_gaps)
+    )
 
 
 _ALLOWED = {"image": IMAGE_TYPES, "odom": ODOM_TYPES, "gt": GT_TYPES, "descriptor": DESCRIPTOR_TYPES}
@@ -248,21 +282,55 @@ def _read_stream(
 # step 3: rows and the latest message of every stream at or before each
 
 
-def _associate(path: Path, rows: np.ndarray, series: dict[str, np.ndarray], sample_topic: str) -> tuple:
-    """Index into each stream per row (latest at or before it) and which rows have every stream."""
+def _associate(
+    path: Path, rows: np.ndarray, series: dict[str, np.ndarray], sample_topic: str, max_age_s: float
+) -> tuple[np.ndarray, dict[str, Association]]:
+    """Each stream's association with the rows (poses within ``max_age_s``; descriptors the latest at or before)
+    and which rows have every stream."""
     keep = np.ones(len(rows), dtype=bool)
-    lookups: dict[str, np.ndarray] = {}
+    lookups: dict[str, Association] = {}
     for role, stamps in series.items():
-        idx = np.searchsorted(stamps, rows, side="right") - 1
-        lookups[role] = idx
-        keep &= idx >= 0
+        lookups[role] = associate(rows, stamps, math.inf if role == "descriptor" else max_age_s * NS)
+        keep &= lookups[role].ok | lookups[role].gap  # gaps are refused or counted by the caller
     if not keep.any():
-        lacking = [r for r, idx in lookups.items() if not (idx >= 0).any()] or list(lookups)
+        lacking = [r for r, a in lookups.items() if a.leading.all()] or list(lookups)
         raise DataError(
             f"{path}: none of the {len(rows)} sampled rows of {sample_topic!r} has a {'/'.join(lacking)} message "
             f"at or before it; expected those topics to overlap in time"
         )
     return keep, lookups
+
+
+def _gaps(
+    path: Path, req: _Request, rows: np.ndarray, keep: np.ndarray, lookups: dict[str, Association], series: dict
+) -> dict[str, Any]:
+    """Refuse the rows in a gap of the odometry or ground truth, or (``allow_gaps``) count them; ``keep`` updated."""
+    found: dict[str, Any] = {}
+    for role in ("odom", "gt"):
+        if role not in lookups:
+            continue
+        gap = lookups[role].gap & keep
+        if not gap.any():
+            continue
+        stamps, topic = series[role], req.topics[role]
+        i = int(np.flatnonzero(gap)[0])
+        b = int(np.searchsorted(stamps, rows[i], side="right") - 1)
+        if b + 1 < len(stamps):
+            span = f"its messages jump from {stamps[b] / NS:.3f} s to {stamps[b + 1] / NS:.3f} s, a gap of "
+            span += f"{(stamps[b + 1] - stamps[b]) / NS:.3f} s"
+        else:
+            span = f"its last message is at {stamps[b] / NS:.3f} s, {(rows[i] - stamps[b]) / NS:.3f} s before"
+        if not req.allow_gaps:
+            raise BagError(
+                f"{path}: topic {topic!r} has no message within {req.max_age_s:g} s of the frame at stamp "
+                f"{rows[i] / NS:.9f} s ({span}; {int(gap.sum())} frame(s) affected); allow_gaps (--allow-gaps) leaves "
+                "such frames out and counts them, or raise max_age"
+            )
+        found[role] = {"topic": topic, "frames": int(gap.sum()), "first_stamp_s": float(rows[i] / NS)}
+        keep &= ~gap
+    if not keep.any():
+        raise BagError(f"{path}: every sampled row lies in a gap of the odometry or ground truth; nothing is left")
+    return found
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -283,6 +351,8 @@ def read_traverse(
     allow_partial: bool = False,
     max_speed: float | None = MAX_SPEED_MPS,
     max_yaw_rate: float | None = MAX_YAW_RATE_RPS,
+    max_age: float = MAX_AGE_S,
+    allow_gaps: bool = False,
 ) -> Traverse:
     """Read a bag log as a :class:`Traverse` by the authors' frame sampling (module docstring).
 
@@ -323,7 +393,14 @@ def read_traverse(
         of the odometry frame: split the log there, see :mod:`vprfuse.datasets.bags.motion`). ``None`` or ``inf``:
         no limit.
     max_yaw_rate : float or None
-        rad/s (default :data:`~vprfuse.datasets.bags.motion.MAX_YAW_RATE_RPS`), the same for the heading.
+        rad/s (default :data:`~vprfuse.datasets.bags.motion.MAX_YAW_RATE_RPS`), the same for the heading. Both are
+        also checked between consecutive rows, over the time between the samples the rows got.
+    max_age : float
+        s (default :data:`~vprfuse.datasets.bags.sampling.MAX_AGE_S`): a row's odometry and ground truth come from
+        messages at most this far from its stamp (module docstring); ``inf``: any age.
+    allow_gaps : bool
+        Leave out (and count in ``metadata["gaps"]``) the rows with no odometry or ground-truth message within
+        ``max_age`` instead of raising :class:`~vprfuse.errors.BagError`.
 
     Returns
     -------
@@ -332,19 +409,22 @@ def read_traverse(
         0.24 µs resolution at epoch-scale stamps; a traverse written by ``write_bag`` reads back bitwise).
         ``metadata``: ``source``, ``storage``, ``topics`` (role -> ``{"name", "type"}``), ``rate_hz``,
         ``descriptor`` (the registry name, or for a descriptor topic the label its writer stored, else the topic),
-        ``sampled_on``, ``n_sampled``, ``n_dropped`` (rows lacking a required topic) and ``partial_read`` (None,
+        ``sampled_on``, ``n_sampled``, ``n_dropped`` (rows lacking a required topic, gaps included),
+        ``max_age_s``, ``gaps`` (role -> ``{"topic", "frames", "first_stamp_s"}`` of the rows left out in gaps),
+        ``n_gap_frames``, ``max_speed``, ``max_yaw_rate`` and ``partial_read`` (None,
         or ``{"message", "topics": {topic: {"expected", "read"}}}`` after a partial read). ``odom_covariance`` is
         the (x, y, yaw) block of the odometry message at each row.
 
     Raises
     ------
     BagError
-        Missing file, missing topic or one of the wrong type, corrupt, truncated or damaged bag.
+        Missing file, missing topic or one of the wrong type, corrupt, truncated or damaged bag; a gap of the
+        odometry or ground truth (without ``allow_gaps``).
     DataError
         Implausible odometry (a step over ``max_speed`` or ``max_yaw_rate``), undecodable image, unsorted or
         duplicate stamps, inconsistent image sizes or descriptor lengths, or no row left.
     ConfigError
-        A bad argument value.
+        A bad argument value, or the same topic for odometry and ground truth.
     """
     req = _request(
         image_topic,
@@ -357,6 +437,8 @@ def read_traverse(
         read_covariance,
         max_speed,
         max_yaw_rate,
+        max_age,
+        allow_gaps,
     )
     with open_bag(path) as bag:
         roles = _resolve_roles(bag, req)
@@ -380,7 +462,8 @@ def _assemble(bag: OpenBag, req: _Request, roles: dict[str, list[Any]], streams:
     desc_arr: np.ndarray | None = None
     if streams.descriptors is not None:
         series["descriptor"], desc_arr = streams.descriptors.finish(p)
-    keep, lookups = _associate(p, rows, series, sample_topic)
+    keep, lookups = _associate(p, rows, series, sample_topic, req.max_age_s)
+    gaps = _gaps(p, req, rows, keep, lookups, series)
 
     im = streams.images
     images = np.concatenate(im.kept)[keep] if im is not None and im.keep and im.kept else None
@@ -388,7 +471,7 @@ def _assemble(bag: OpenBag, req: _Request, roles: dict[str, list[Any]], streams:
         descriptors = np.concatenate(im.computed)[keep]  # type: ignore[union-attr]
         desc_name: str | None = req.descriptor
     elif desc_arr is not None:
-        descriptors = desc_arr[lookups["descriptor"][keep]]
+        descriptors = desc_arr[lookups["descriptor"].before[keep]]
         desc_name = streams.descriptors.label or req.topics["descriptor"]  # type: ignore[union-attr]
     else:
         descriptors, desc_name = None, None
@@ -404,16 +487,38 @@ def _assemble(bag: OpenBag, req: _Request, roles: dict[str, list[Any]], streams:
         "sampled_on": req.sample_role,
         "n_sampled": int(len(rows)),
         "n_dropped": int((~keep).sum()),
+        "max_age_s": req.max_age_s,
+        "gaps": gaps,
+        "n_gap_frames": int(sum(g["frames"] for g in gaps.values())),
+        "max_speed": req.max_speed,
+        "max_yaw_rate": req.max_yaw_rate,
     }
+    odom = _take(lookups["odom"], keep)
+    odom_xyyaw = interpolate_poses(pose_series["odom"].xyyaw, odom)
+    # the step between rows is measured over the time between the samples they got (a held message keeps its own)
+    check_row_motion(p, req.topics["odom"], odom.used_ns, odom_xyyaw, req.max_speed, req.max_yaw_rate)
     return Traverse(
         times_s=ns_to_seconds(rows[keep]),
-        odom_xyyaw=pose_series["odom"].xyyaw[lookups["odom"][keep]],
-        gt_xyyaw=None if gt is None else gt.xyyaw[lookups["gt"][keep]],
+        odom_xyyaw=odom_xyyaw,
+        gt_xyyaw=None if gt is None else interpolate_poses(gt.xyyaw, _take(lookups["gt"], keep)),
         descriptors=descriptors,
         images=images,
         metadata=metadata,
-        odom_covariance=None if odom_cov is None else odom_cov[lookups["odom"][keep]],
+        odom_covariance=None if odom_cov is None else _interpolate_covariance(odom_cov, odom),
     )
+
+
+def _take(a: Association, keep: np.ndarray) -> Association:
+    return Association(*(getattr(a, f)[keep] for f in ("before", "after", "weight", "used_ns", "ok", "leading", "gap")))
+
+
+def _interpolate_covariance(cov: np.ndarray, a: Association) -> np.ndarray:
+    """Covariances (K, 3, 3) at the rows: the convex combination of the neighbours' (positive semi-definite too)."""
+    w = a.weight[:, None, None]
+    out = cov[a.before].copy()
+    mid = a.weight > 0
+    out[mid] = (1.0 - w[mid]) * cov[a.before[mid]] + w[mid] * cov[a.after[mid]]
+    return out
 
 
 def _odometry_covariance(path: Path, topic: str, series: PoseSeries) -> np.ndarray | None:

@@ -145,6 +145,8 @@ def _topics(args: argparse.Namespace) -> dict[str, Any]:
             ext[key] = getattr(args, key)
     if getattr(args, "allow_partial", False):
         ext["allow_partial"] = True
+    if getattr(args, "allow_gaps", False):
+        ext["allow_gaps"] = True
     return {"topics": topics, "extract": ext}
 
 
@@ -172,7 +174,12 @@ def _load_traverse(path: str, args: argparse.Namespace, role: str):
     from vprfuse.fusion.app.inputs import input_kind
 
     if input_kind(path, role) == "traverse":
-        return Traverse.load(path)
+        from vprfuse.datasets.bags.motion import check_traverse_motion
+
+        tr = Traverse.load(path)
+        ext = _topics(args)["extract"]  # odometry enters here too: the same plausibility limits as at extraction
+        check_traverse_motion(tr, ext.get("max_speed"), ext.get("max_yaw_rate"))
+        return tr
     return _read_bag(path, args, role)
 
 
@@ -686,6 +693,11 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
         "--allow-partial",
         action="store_true",
         help="read what a damaged bag still holds (says so on stderr and in the traverse) instead of refusing it",
+    )
+    g.add_argument(
+        "--allow-gaps",
+        action="store_true",
+        help="leave out (and count) frames with no odometry or ground truth within 0.5 s instead of refusing the bag",
     )
     g.add_argument(
         "--max-speed",

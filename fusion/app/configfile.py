@@ -61,6 +61,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "max_speed": number_in(0.0, math.inf),  # m/s, read by datasets.bags (odometry plausibility)
         "max_yaw_rate": number_in(0.0, math.inf),  # rad/s
         "allow_partial": _boolean,
+        "allow_gaps": _boolean,  # frames in a gap of the odometry or ground truth left out and counted
     },
 }
 

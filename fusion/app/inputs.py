@@ -47,7 +47,7 @@ def bag_settings(topics: Mapping[str, Any], extract: Mapping[str, Any]) -> dict[
         ``image``, ``odom``, ``gt``, ``descriptor`` topic names (missing ones are None).
     extract : mapping
         ``descriptor`` (image descriptor, default ``"hog"``; used only for an image topic without a descriptor
-        topic), ``rate_hz`` (default 10), ``allow_partial`` (default False), ``max_speed`` (m/s) and
+        topic), ``rate_hz`` (default 10), ``allow_partial`` and ``allow_gaps`` (default False), ``max_speed`` (m/s) and
         ``max_yaw_rate`` (rad/s) (defaults of :mod:`vprfuse.datasets.bags.motion`).
     """
     from vprfuse.datasets.bags.motion import MAX_SPEED_MPS, MAX_YAW_RATE_RPS
@@ -61,6 +61,7 @@ def bag_settings(topics: Mapping[str, Any], extract: Mapping[str, Any]) -> dict[
         "rate_hz": extract.get("rate_hz", 10.0),
         "descriptor": extract.get("descriptor", "hog") if image and not desc_topic else None,
         "allow_partial": bool(extract.get("allow_partial", False)),
+        "allow_gaps": bool(extract.get("allow_gaps", False)),
         "max_speed": extract.get("max_speed", MAX_SPEED_MPS),
         "max_yaw_rate": extract.get("max_yaw_rate", MAX_YAW_RATE_RPS),
     }
