@@ -56,9 +56,14 @@ __all__ = [
     "available_descriptors",
     "check_images",
     "l2_normalise",
+    "MIN_ROW_NORM",
+    "normalise_rows",
 ]
 
 _EPS = 1e-12
+#: Descriptor rows of a smaller Euclidean norm are refused by :func:`normalise_rows`: float32 holds such a row's
+#: values only as subnormals (with few significant bits), so its direction is no longer what was computed.
+MIN_ROW_NORM = 1e-35
 
 
 def check_images(images: Any, what: str = "images") -> np.ndarray:
@@ -99,6 +104,52 @@ def l2_normalise(x: np.ndarray) -> np.ndarray:
     x = np.asarray(x, dtype=np.float32)
     norm = np.linalg.norm(x, axis=1, keepdims=True)
     return (x / np.maximum(norm, _EPS)).astype(np.float32, copy=False)
+
+
+def normalise_rows(d: np.ndarray, source: object, field: str) -> np.ndarray:
+    """Descriptors ``d`` (shape (N, dim), finite) with every row of unit Euclidean norm, float32, checked.
+
+    Rows of any scale are normalised in float64 (a row scaled by 1e-30 gets the direction it had); rows already of
+    unit norm within 1e-6 are kept bit for bit. A zero row, a row below :data:`MIN_ROW_NORM` and a set of two or
+    more rows that are all the same (it cannot tell one place from another) are refused.
+
+    Parameters
+    ----------
+    d : ndarray, shape (N, dim)
+    source : path-like
+        The file, for the message.
+    field : str
+        The field or topic, for the message.
+
+    Raises
+    ------
+    DataError
+        Naming ``source``, ``field`` and the first bad row.
+    """
+    from vprfuse.errors import DataError
+
+    d = np.asarray(d, dtype=np.float32)
+    x = d.astype(np.float64)
+    peak = np.abs(x).max(axis=1, keepdims=True) if x.size else np.zeros((d.shape[0], 1))
+    # norm of the row scaled by its largest value first: no underflow of the squares at any scale
+    norm = peak[:, 0] * np.linalg.norm(x / np.where(peak > 0, peak, 1.0), axis=1)
+    low = np.flatnonzero(norm < MIN_ROW_NORM)
+    if low.size:
+        i = int(low[0])
+        what = "is all zeros" if norm[i] == 0 else f"has Euclidean norm {norm[i]:.3g}"
+        raise DataError(
+            f"{source}: {field} row {i} {what} ({low.size} of {len(d)} rows below {MIN_ROW_NORM:g}); expected "
+            "descriptors with a direction (a failed or empty computation?)"
+        )
+    unit = np.abs(norm - 1.0) <= 1e-6
+    out = d.copy()
+    out[~unit] = (x[~unit] / norm[~unit, None]).astype(np.float32)
+    if len(out) >= 2 and not (out != out[0]).any():
+        raise DataError(
+            f"{source}: {field}: all {len(out)} rows are the same descriptor; expected one per image that tells "
+            "places apart (a constant or placeholder output?)"
+        )
+    return out
 
 
 def _resize(images: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:

@@ -9,8 +9,9 @@ In (:func:`read_descriptors`, :func:`attach_descriptors`): a ``.npz`` or ``.h5``
 order (also a bare ``.npy`` array). An optional ``name`` (npz entry or HDF5 root attribute) names the descriptor.
 Every frame must have a descriptor: stamps match when within :data:`STAMP_TOLERANCE_NS` (exact for the stamps of
 ``frames.csv``; the margin absorbs the ~0.24 µs resolution of float64 seconds at epoch-scale stamps, so a bag's own
-header stamps match too). Rows are L2-normalised like every vprfuse descriptor; rows already of unit norm within
-1e-6 are kept bit for bit. HDF5 needs ``h5py`` (``pip install 'vprfuse[h5]'``).
+header stamps match too). Rows are L2-normalised like every vprfuse descriptor, whatever their scale; rows already of
+unit norm within 1e-6 are kept bit for bit; a zero row and a file whose rows are all the same are refused
+(:func:`~vprfuse.datasets.descriptors.normalise_rows`). HDF5 needs ``h5py`` (``pip install 'vprfuse[h5]'``).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from vprfuse.datasets.descriptors import l2_normalise
+from vprfuse.datasets.descriptors import normalise_rows
 from vprfuse.errors import ConfigError, DataError
 from vprfuse.fileio import NPZ_ERRORS, atomic_dir, npz_problem
 
@@ -180,16 +181,6 @@ def read_descriptors(path: str | os.PathLike[str]) -> ExternalDescriptors:
     return ExternalDescriptors(p, d, stamps, name or None)
 
 
-def _normalise_rows(d: np.ndarray) -> np.ndarray:
-    norm = np.linalg.norm(d.astype(np.float64), axis=1)
-    unit = np.abs(norm - 1.0) <= 1e-6
-    if unit.all():
-        return d
-    out = d.copy()
-    out[~unit] = l2_normalise(d[~unit])
-    return out
-
-
 def attach_descriptors(
     traverse: Traverse, external: ExternalDescriptors, name: str | None = None, tolerance_ns: int = STAMP_TOLERANCE_NS
 ) -> Traverse:
@@ -239,7 +230,7 @@ def attach_descriptors(
                 f"{missing.size} of {n} frames lack one); field 'stamps_ns' must cover every sampled frame"
             )
         rows = order[nearest]
-    desc = _normalise_rows(d[rows])
+    desc = normalise_rows(d[rows], p, "field 'descriptors'")
     meta = dict(traverse.metadata)
     meta["descriptor"] = name or external.name or "external"
     meta["descriptor_dim"] = int(desc.shape[1])

@@ -263,6 +263,16 @@ class Traverse:
             raise DataError(f"{path}: cannot read traverse file ({npz_problem(exc)})") from None
 
 
+#: What a bag's reading records about rows it could not give (metadata keys of ``read_traverse``).
+READ_CAVEATS = ("partial_read", "gaps", "n_gap_frames")
+
+
+def read_caveats(traverse: Traverse) -> dict[str, Any]:
+    """What the reading of ``traverse`` left out: its partial read and gaps (:data:`READ_CAVEATS`), for the record
+    of every output computed from it; keys absent where the traverse records none (an in-memory one)."""
+    return {k: traverse.metadata[k] for k in READ_CAVEATS if k in traverse.metadata}
+
+
 def _bad_rows(a: np.ndarray, limit: int = 5) -> str:
     finite = np.isfinite(a) if a.ndim == 1 else np.isfinite(a).all(axis=tuple(range(1, a.ndim)))
     return _row_list(np.flatnonzero(~finite), limit)

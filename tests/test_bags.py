@@ -16,6 +16,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from vprfuse.datasets import bags
 from vprfuse.datasets.bags import traverse_reader
+from vprfuse.datasets.descriptors import l2_normalise
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import BagError, ConfigError, DataError, VprfuseError
 
@@ -40,7 +41,7 @@ def _traverse(n: int = 30, colour: bool = False, seed: int = 0) -> Traverse:
         times_s=times,
         odom_xyyaw=np.c_[walk, heading],
         gt_xyyaw=np.c_[rng.normal(0, 50, (n, 2)), rng.uniform(-math.pi, math.pi, n)],
-        descriptors=rng.normal(size=(n, 16)).astype(np.float32),
+        descriptors=l2_normalise(rng.normal(size=(n, 16))),  # descriptors read from a bag are of unit norm
         images=rng.integers(0, 256, shape, dtype=np.uint8),
         metadata={"descriptor": "testdesc"},
     )

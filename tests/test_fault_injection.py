@@ -420,6 +420,12 @@ def test_ground_truth_that_ends_early_is_refused_or_the_rest_left_unscored(tmp_p
     # every frame left is scored against a ground truth of its own time, never the last pose held on
     np.testing.assert_allclose(tr.gt_xyyaw[:74, 0], 0.5 * (tr.times_s[:74] - T0_NS / 1e9 + 0.02), atol=1e-6)
     np.testing.assert_array_equal(tr.gt_xyyaw[74:, 0], 0.05 * 74)
+    # and what was left out stays on record in what is computed from it
+    args = ["smooth", "--policy", "robust:cauchy", "--reference", str(out), "--query", str(out), "--tolerance", "3"]
+    rc, _, err = _cli(*args, "--allow-unscored", "--out", str(tmp_path / "s"))  # 3.9 m: shorter than the warm-up
+    assert rc == 0, err
+    record = json.loads((tmp_path / "s" / "metrics.json").read_text())["metadata"]["inputs"]
+    assert record["query"]["gaps"]["gt"]["frames"] == n_gap and record["query"]["partial_read"] is None
 
 
 def test_the_same_topic_for_odometry_and_ground_truth_is_refused(tmp_path):
@@ -448,3 +454,161 @@ def test_an_odometry_spike_in_a_traverse_file_is_refused_where_it_is_loaded(tmp_
     assert rc == 2 and not (tmp_path / "out").exists()
     assert f"{qry}: field 'odom_xyyaw' at row 40" in line and "max_speed = 5" in line
     assert _cli(*args, "--max-speed", "1e5", "--tolerance", "3", "--out", str(tmp_path / "out"))[0] == 0
+
+
+# ---- descriptors checked for what they claim ------------------------------------------------------------------
+
+
+def test_user_descriptors_of_any_scale_are_normalised_and_empty_or_constant_ones_refused(tmp_path):
+    """Reported: rows scaled by 1e-30 kept at norm 1e-18; an all-zero row and identical rows passed."""
+    bag = _timed_log(tmp_path / "d.bag")
+    rng = np.random.default_rng(4)
+    d = rng.normal(size=(N_TIMED, 32)).astype(np.float32)
+    flags = ["--image-topic", "/cam", "--odom-topic", "/odom", "--gt-topic", "/gt", "--rate", "1000"]
+
+    def extract(desc: np.ndarray, name: str) -> tuple[int, str, Path]:
+        np.save(tmp_path / f"{name}.npy", desc)
+        out = tmp_path / f"{name}.npz"
+        rc, _, err = _cli(
+            "extract", str(bag), *flags, "--descriptors-from", str(tmp_path / f"{name}.npy"), "--out", str(out)
+        )
+        return rc, err, out
+
+    rc, err, out = extract(d, "plain")
+    assert rc == 0, err
+    plain = Traverse.load(out).descriptors
+    np.testing.assert_allclose(np.linalg.norm(plain, axis=1), 1.0, rtol=1e-6)
+    rc, err, out = extract(d * np.float32(1e-30), "tiny")
+    assert rc == 0, err
+    np.testing.assert_allclose(Traverse.load(out).descriptors, plain, atol=1e-6)  # the same directions
+    zero = d.copy()
+    zero[17] = 0.0
+    rc, err, out = extract(zero, "zero")
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and not out.exists() and "zero.npy: field 'descriptors' row 17 is all zeros" in line
+    rc, err, out = extract(np.tile(d[:1], (N_TIMED, 1)), "constant")
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and not out.exists() and f"all {N_TIMED} rows are the same descriptor" in line
+
+
+# ---- output folders that cannot be mixed ------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def sweep_world(tmp_path_factory) -> dict[str, Path]:
+    """A 20 m office world as bags, a one-pair sweep manifest (cheap Cauchy policy) and a finished sweep of it."""
+    pytest.importorskip("distributed")
+    from vprfuse.datasets.synthetic import write_world
+
+    root = tmp_path_factory.mktemp("sweep_world")
+    from vprfuse.datasets.synthetic import make_pair
+    from vprfuse.integrity.training import train_monitor
+
+    write_world(root, presets=["office"], conditions=["normal"], length_m=20.0)
+    train = [make_pair("office-train", c, seed=3, length_m=20.0, descriptor="sad") for c in ("normal", "adverse")]
+    monitor, _ = train_monitor([(t.reference, t.query, 1.0) for t in train], kind="threshold", progress=False)
+    monitor.save(root / "thr.npz")  # every sweep needs a monitor file; a threshold one is cheap to fit
+    topics = {"image": "/camera/image_raw", "odom": "/odom", "gt": "/ground_truth/odom"}
+    manifest = root / "m.toml"
+    manifest.write_text(
+        "\n".join(
+            [
+                'policies = ["robust:cauchy"]',
+                'modes = ["smooth"]',
+                'descriptor = "sad"',
+                'monitor = "thr.npz"',
+                "[topics]",
+                *(f'{k} = "{v}"' for k, v in topics.items()),
+                "[[pairs]]",
+                'name = "a"',
+                'reference = "office_reference.bag"',
+                'query = "office_normal_query.bag"',
+                "tolerance = 1.0",
+            ]
+        )
+        + "\n"
+    )
+    out = root / "sweep"
+    rc, _, err = _cli("sweep", str(manifest), "--out", str(out), "--workers", "1")
+    assert rc == 0, err
+    return {"root": root, "manifest": manifest, "out": out}
+
+
+def test_a_second_writer_of_a_sweep_folder_is_refused_naming_the_first(sweep_world, tmp_path):
+    """Reported: two sweeps into one folder at once both exited 0 with a mixed folder."""
+    out = tmp_path / "busy"
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time\nfrom vprfuse.fileio import folder_lock\nwith folder_lock(sys.argv[1]):\n"
+            "    print('held', flush=True)\n    time.sleep(120)\n",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        rc, _, err = _cli("sweep", str(sweep_world["manifest"]), "--out", str(out), "--workers", "1")
+        (line,) = _lines(err, "vprfuse: error:")
+        assert rc == 2 and f"another vprfuse run (process {holder.pid}) is writing this folder" in line
+        assert [p.name for p in out.iterdir()] == [".vprfuse-lock.json"]  # nothing else was written
+    finally:
+        holder.kill()
+        holder.wait()
+    # the lock of a writer that is gone is taken over
+    from vprfuse.fileio import folder_lock
+
+    with folder_lock(out):
+        assert json.loads((out / ".vprfuse-lock.json").read_text())["pid"] == os.getpid()
+    assert not (out / ".vprfuse-lock.json").exists()
+
+
+def test_force_keeps_user_files_and_refuses_another_subcommands_folder(sweep_world, tmp_path):
+    """Reported: --force deleted the user's notes.txt and pairs/a/my_analysis.txt; a compare folder was accepted."""
+    out = tmp_path / "sweep"
+    shutil.copytree(sweep_world["out"], out)
+    manifest = str(sweep_world["manifest"])
+    (out / "notes.txt").write_text("mine")
+    (out / "pairs" / "a" / "my_analysis.txt").write_text("mine too")
+    for flag in ("--force", "--resume"):
+        rc, _, err = _cli("sweep", manifest, "--out", str(out), flag, "--workers", "1")
+        (line,) = _lines(err, "vprfuse: error:")
+        assert rc == 2 and "2 file(s) the sweep did not write (notes.txt, pairs/a/my_analysis.txt)" in line
+    assert (out / "notes.txt").read_text() == "mine" and (out / "pairs" / "a" / "my_analysis.txt").exists()
+
+    # a folder of another subcommand: neither replaced by a sweep nor the other way round
+    tr = tmp_path / "q.npz"
+    flags = ["--image-topic", "/camera/image_raw", "--odom-topic", "/odom", "--gt-topic", "/ground_truth/odom"]
+    bag = sweep_world["root"] / "office_normal_query.bag"
+    assert _cli("extract", str(bag), *flags, "--descriptor", "sad", "--out", str(tr))[0] == 0
+    smooth = tmp_path / "smooth"
+    args = ["smooth", "--policy", "robust:cauchy", "--reference", str(tr), "--query", str(tr), "--tolerance", "1"]
+    assert _cli(*args, "--out", str(smooth))[0] == 0
+    rc, _, err = _cli("sweep", manifest, "--out", str(smooth), "--force", "--workers", "1")
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and "written by 'vprfuse smooth', not by a sweep" in line
+    rc, _, err = _cli(*args, "--out", str(sweep_world["out"]), "--force")
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and "was written by 'vprfuse sweep', not 'vprfuse smooth'" in line
+    # a user file in a smooth folder is not deleted by --force either
+    (smooth / "notes.txt").write_text("mine")
+    rc, _, err = _cli(*args, "--out", str(smooth), "--force")
+    (line,) = _lines(err, "vprfuse: error:")
+    assert rc == 2 and "1 file(s) vprfuse did not write (notes.txt)" in line and (smooth / "notes.txt").exists()
+    (smooth / "notes.txt").unlink()
+    assert _cli(*args, "--out", str(smooth), "--force")[0] == 0
+
+
+def test_a_damaged_sweep_cache_entry_is_rebuilt(sweep_world, tmp_path):
+    """Reported: a damaged file in traverses/ failed its pair on every rerun, --force included."""
+    out = tmp_path / "sweep"
+    shutil.copytree(sweep_world["out"], out)
+    (cached,) = [p for p in (out / "traverses").iterdir() if p.name.startswith("office_normal_query")]
+    cached.write_bytes(cached.read_bytes()[:100])
+    rc, _, err = _cli("sweep", str(sweep_world["manifest"]), "--out", str(out), "--force", "--workers", "1")
+    assert rc == 0, err
+    assert len(Traverse.load(cached)) > 0
+    record = json.loads((out / "sweep.json").read_text())
+    assert record["pairs"]["a"]["status"] == "ok"

@@ -38,6 +38,7 @@ from vprfuse.errors import ConfigError
 
 __all__ = [
     "INTERRUPT_SIGNALS",
+    "LOCK",
     "MARKER",
     "NPZ_ERRORS",
     "atomic_dir",
@@ -48,10 +49,14 @@ __all__ = [
     "cleanup",
     "commit_mark",
     "committed",
+    "folder_lock",
+    "foreign_files",
     "is_output_dir",
+    "marker_info",
     "not_output_reason",
     "npz_problem",
     "protected_reason",
+    "set_command",
     "sweep_stale",
     "temp_prefix",
     "write_marker",
@@ -59,6 +64,8 @@ __all__ = [
 
 #: Marker file written into every output folder; only folders holding one are ever replaced.
 MARKER = ".vprfuse-output.json"
+#: Lock file of a folder being written in place (a sweep): it holds the writer's pid and host.
+LOCK = ".vprfuse-lock.json"
 #: Bytes of the output name kept in a temporary's name (so that the temporary stays within NAME_MAX).
 _NAME_BYTES = 180
 _HOST = hashlib.sha1(socket.gethostname().encode()).hexdigest()[:6]
@@ -69,6 +76,13 @@ INTERRUPT_SIGNALS = tuple(getattr(signal, s) for s in ("SIGINT", "SIGTERM", "SIG
 
 _live: set[Path] = set()  # temporaries of this process not yet removed
 _committed: list[Path] = []  # outputs this process put in place
+_command: list[str | None] = [None]  # the subcommand this process runs, recorded in every marker it writes
+
+
+def set_command(name: str | None) -> None:
+    """Record the subcommand (``"compare"``, ``"sweep"``, ...) this process runs: its markers name it, and a folder
+    another subcommand wrote is not replaced (a ``sweep --force`` must not mix its files into a ``compare`` folder)."""
+    _command[0] = name
 
 
 def temp_prefix(name: str) -> str:
@@ -287,6 +301,44 @@ def not_output_reason(path: str | os.PathLike[str]) -> str | None:
     return None if isinstance(meta, dict) and meta.get("tool") == "vprfuse" else why
 
 
+def marker_info(path: str | os.PathLike[str]) -> dict:
+    """What the :data:`MARKER` in ``path`` records (empty where it is missing or unreadable)."""
+    p = Path(path)
+    try:
+        meta = json.loads((p / MARKER).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return {}
+    return meta if isinstance(meta, dict) else {}
+
+
+def _tree(folder: Path) -> list[str]:
+    """Every file and link under ``folder`` as a sorted relative POSIX path, the marker and the lock left out."""
+    out = []
+    for root, dirs, files in os.walk(folder):
+        base = Path(root).relative_to(folder)
+        for name in files + [d for d in dirs if os.path.islink(os.path.join(root, d))]:
+            rel = (base / name).as_posix()
+            if rel not in (MARKER, LOCK):
+                out.append(rel)
+    return sorted(out)
+
+
+def foreign_files(path: str | os.PathLike[str]) -> list[str] | None:
+    """Files inside the output folder ``path`` that vprfuse did not write (not in its marker's ``files``), sorted;
+    None where the marker lists no files (written by an older release, or a run that did not finish)."""
+    p = Path(path)
+    listed = marker_info(p).get("files")
+    if not isinstance(listed, list):
+        return None
+    known = set(listed)
+    # temporaries of vprfuse's own writes are swept, not the user's
+    return [f for f in _tree(p) if f not in known and not any(_TEMP_RE.match(part) for part in f.split("/"))]
+
+
+def _short_list(names: list[str], limit: int = 5) -> str:
+    return ", ".join(names[:limit]) + (f" and {len(names) - limit} more" if len(names) > limit else "")
+
+
 def check_replaceable_dir(
     path: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str]] = (), need_marker: bool = True
 ) -> None:
@@ -303,6 +355,16 @@ def check_replaceable_dir(
         reason = "is a file, not an output folder"
     elif reason is None and need_marker and not is_output_dir(p):
         reason = f"was not written by vprfuse ({not_output_reason(p)})"
+    elif reason is None and need_marker:
+        wrote, now = marker_info(p).get("subcommand"), _command[0]
+        foreign = foreign_files(p)
+        if wrote and now and wrote != now:
+            reason = f"was written by 'vprfuse {wrote}', not 'vprfuse {now}'"
+        elif foreign:
+            reason = (
+                f"holds {len(foreign)} file(s) vprfuse did not write ({_short_list(foreign)}), which replacing it "
+                "would delete; move them out first"
+            )
     if reason:
         raise ConfigError(f"{p}: {reason}; --force replaces only an output folder vprfuse wrote; choose another --out")
 
@@ -338,18 +400,71 @@ def atomic_file(path: str | os.PathLike[str]) -> Iterator[Path]:
         _drop(tmpdir)
 
 
-def write_marker(folder: str | os.PathLike[str]) -> None:
-    """Write :data:`MARKER` into ``folder``: vprfuse wrote it, and may replace or continue it."""
+def write_marker(folder: str | os.PathLike[str], files: bool = False, subcommand: str | None = None) -> None:
+    """Write :data:`MARKER` into ``folder``: vprfuse wrote it, and may replace or continue it.
+
+    It records the subcommand (``subcommand``, else the one :func:`set_command` set) and, with ``files``, every
+    file now in the folder: what is there later and not listed is the user's (:func:`foreign_files`), never
+    deleted.
+    """
     from vprfuse import __version__
 
     meta = {
         "tool": "vprfuse",
         "version": __version__,
         "command": list(sys.argv),
+        "subcommand": subcommand or _command[0],
         "pid": os.getpid(),
         "written_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    (Path(folder) / MARKER).write_text(json.dumps(meta, indent=2) + "\n")
+    if files:
+        meta["files"] = _tree(Path(folder))
+    # replaced in one rename: a folder written in place (a sweep) must not lose its marker half-way
+    tmp = Path(folder) / f"{temp_prefix(MARKER)}{secrets.token_hex(4)}.tmp"
+    tmp.write_text(json.dumps(meta, indent=2) + "\n")
+    os.replace(tmp, Path(folder) / MARKER)
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | os.PathLike[str]) -> Iterator[None]:
+    """Hold :data:`LOCK` in ``folder`` (created if missing) while the block writes there in place.
+
+    A second writer is refused with a :class:`~vprfuse.errors.ConfigError` naming the first one's pid; the lock of
+    a process that is gone (killed) is taken over.
+    """
+    p = Path(folder)
+    p.mkdir(parents=True, exist_ok=True)
+    lock = p / LOCK
+    me = json.dumps({"pid": os.getpid(), "host": _HOST}).encode()
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
+        except FileExistsError:
+            try:
+                held = json.loads(lock.read_text())
+                pid, host = int(held["pid"]), str(held["host"])
+            except (OSError, ValueError, KeyError, TypeError):
+                pid, host = 0, _HOST  # being written this instant, or damaged: treated as held
+            if host == _HOST and pid > 0 and not _alive(pid):
+                with contextlib.suppress(FileNotFoundError):
+                    lock.unlink()  # a killed writer's: taken over
+                continue
+            who = f"process {pid}" + ("" if host == _HOST else " on another host")
+            raise ConfigError(
+                f"{p}: another vprfuse run ({who}) is writing this folder (its lock {LOCK}); wait for it to end, "
+                "or choose another --out"
+            ) from None
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(me)
+        break
+    else:
+        raise ConfigError(f"{p}: cannot take the lock {LOCK}; choose another --out")
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            if lock.read_bytes() == me:
+                lock.unlink()
 
 
 @contextlib.contextmanager
@@ -377,7 +492,7 @@ def atomic_dir(path: str | os.PathLike[str], replace: bool = False, marker: bool
     try:
         yield tmp
         if marker:
-            write_marker(tmp)
+            write_marker(tmp, files=True)
         os.chmod(tmp, 0o777 & ~_umask())
         _fsync_dir(tmp)
         if os.path.lexists(out):

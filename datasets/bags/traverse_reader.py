@@ -230,7 +230,11 @@ class _Descriptors:
                 f"{path}: topic {self.topic!r} field 'data': descriptors of lengths {sorted(lengths)}; "
                 f"expected one length"
             )
-        return ds, (np.stack(self.rows) if self.rows else np.zeros((0, 0), dtype=np.float32))
+        if not self.rows:
+            return ds, np.zeros((0, 0), dtype=np.float32)
+        from vprfuse.datasets.descriptors import normalise_rows  # lazy, as get_descriptor above
+
+        return ds, normalise_rows(np.stack(self.rows), path, f"topic {self.topic!r} field 'data' message")
 
 
 class _Streams:

@@ -1016,7 +1016,7 @@ def _report_interrupt(signum: int, state: str) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from vprfuse.fileio import commit_mark
+    from vprfuse.fileio import commit_mark, set_command
 
     streams = sys.stdout, sys.stderr
     sys.stdout, sys.stderr = (None if s is None else _PipeGuard(s) for s in streams)
@@ -1030,6 +1030,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.print_help()
             return 0
         mark = commit_mark()
+        set_command(args.command)
         handlers = {}
         if threading.current_thread() is threading.main_thread():
             for s in INTERRUPT_SIGNALS:
@@ -1051,6 +1052,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if blocked is not None:
                 signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
     finally:
+        set_command(None)
         if sys.stdout is not None:  # flushed while guarded: a reader that left after the last write is no error
             sys.stdout.flush()
         sys.stdout, sys.stderr = streams

@@ -59,7 +59,18 @@ from tqdm import tqdm
 
 from vprfuse import __version__
 from vprfuse.errors import ConfigError, VprfuseError
-from vprfuse.fileio import INTERRUPT_SIGNALS, atomic_dir, atomic_file, is_output_dir, not_output_reason, write_marker
+from vprfuse.fileio import (
+    INTERRUPT_SIGNALS,
+    LOCK,
+    atomic_dir,
+    atomic_file,
+    folder_lock,
+    foreign_files,
+    is_output_dir,
+    marker_info,
+    not_output_reason,
+    write_marker,
+)
 from vprfuse.fusion.app.inputs import content_digest, load_monitors, read_bag
 from vprfuse.fusion.app.manifest import InputSpec, PairSpec, SweepManifest, load_manifest, localizer_config
 from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, markdown_table
@@ -119,10 +130,22 @@ def prepare_input(spec: InputSpec, cache_dir: str) -> Prepared:
     if not spec.is_bag:
         return Prepared(spec.path, key, spec.path, time.perf_counter() - t0, cached=False)
     out = Path(cache_dir) / f"{_safe(Path(spec.path).stem)}-{key[:16]}.npz"
-    cached = out.exists()
-    if not cached:
+    cached = out.exists() and _loads(out)
+    if not cached:  # a damaged cache entry (a disk error, a copy cut short) is rebuilt, not failed on every rerun
         read_bag(spec.path, spec.settings).save(out)  # atomic: a killed task leaves no partial file
     return Prepared(str(out), key, spec.path, time.perf_counter() - t0, cached)
+
+
+def _loads(path: Path) -> bool:
+    """Whether the cached traverse ``path`` reads back whole."""
+    from vprfuse.datasets.traverse import Traverse
+    from vprfuse.errors import DataError
+
+    try:
+        Traverse.load(path).validate()
+    except DataError:
+        return False
+    return True
 
 
 def _pair_key(
@@ -376,13 +399,22 @@ def _check_out(out: Path, resume: bool, force: bool) -> None:
         return
     if not out.is_dir():
         raise ConfigError(f"{out}: --out exists and is not a folder")
-    if not any(out.iterdir()):
+    if not any(e.name != LOCK for e in out.iterdir()):
         return
     if not (is_output_dir(out) or _earlier_sweep_record(out)):
         why = not_output_reason(out)
         raise ConfigError(f"{out}: --out is a folder vprfuse sweep did not write ({why}); choose another --out")
+    wrote = marker_info(out).get("subcommand")
+    if wrote not in (None, "sweep"):
+        raise ConfigError(f"{out}: --out was written by 'vprfuse {wrote}', not by a sweep; choose another --out")
     if not (resume or force):
         raise ConfigError(f"{out}: holds an earlier sweep; pass --resume to continue it or --force to redo it")
+    foreign = foreign_files(out) or []
+    if foreign:  # a pair folder redone, or the cache, would take them with it
+        listed = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
+        raise ConfigError(
+            f"{out}: holds {len(foreign)} file(s) the sweep did not write ({listed}); move them out first"
+        )
 
 
 def _earlier_sweep_record(out: Path) -> bool:
@@ -451,7 +483,30 @@ def sweep(
     """
     m = manifest if isinstance(manifest, SweepManifest) else load_manifest(manifest)
     out = Path(out_dir)
-    _check_out(out, resume, force)
+    if os.path.lexists(out) and not out.is_dir():
+        raise ConfigError(f"{out}: --out exists and is not a folder")
+    created = not os.path.lexists(out)
+    try:
+        with folder_lock(out):  # the sweep writes in place: a second one into the same folder is refused
+            _check_out(out, resume, force)
+            return _sweep(m, out, scheduler, workers, resume, force, progress, allowed_failures, pair_task)
+    finally:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # refused before any work: the folder it made for its lock goes too
+
+
+def _sweep(
+    m: SweepManifest,
+    out: Path,
+    scheduler: str | None,
+    workers: int | None,
+    resume: bool,
+    force: bool,
+    progress: bool,
+    allowed_failures: int,
+    pair_task: Callable[..., dict[str, Any]],
+) -> list[dict[str, Any]]:
+    """:func:`sweep` in its locked and checked folder."""
     if (out / _RUN_RECORD).exists():
         _remove_leftovers(out)
     t_start = time.perf_counter()
@@ -461,7 +516,7 @@ def sweep(
             t_cluster = time.perf_counter() - t_start
             out.mkdir(parents=True, exist_ok=True)
             if not is_output_dir(out):
-                write_marker(out)
+                write_marker(out, subcommand="sweep")
             cache.mkdir(parents=True, exist_ok=True)
             pairs_dir.mkdir(exist_ok=True)
             _write_run_record(out, m, {"status": "running"})
@@ -524,6 +579,7 @@ def sweep(
             },
         },
     )
+    write_marker(out, files=True, subcommand="sweep")  # what is here now is the sweep's; anything added later is not
     return rows
 
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from vprfuse.datasets.traverse import Traverse
+from vprfuse.datasets.traverse import Traverse, read_caveats
 from vprfuse.errors import ConfigError, DataError
 from vprfuse.fusion.core.observations import VPRObservations
 from vprfuse.integrity.matching import ground_truth
@@ -197,6 +197,8 @@ def observe(
             "descriptor": query.metadata.get("descriptor"),
             "monitors": {k: (None if v is None else v.kind) for k, v in monitors.items()},
             "candidates": "standardised" if standardise and candidates else "raw",
+            # a partial read or a gap of either input stays on record in every output made from these
+            "inputs": {"reference": read_caveats(reference), "query": read_caveats(query)},
             **dict(metadata or {}),
         },
         candidates=m.candidates,
