@@ -8,15 +8,14 @@ ground-truth position and the matched reference.
 Distances come from one BLAS matrix product, ``||q||^2 + ||r||^2 - 2 q.r`` clamped at 0, then square-rooted,
 computed a chunk of queries at a time so that the full query x reference matrix never exists at once.
 
-GEMM precision: the product ``q.r`` runs in the descriptors' common dtype -- float32 for float32 descriptors (what
-makes thousands of queries per second reachable: float32 GEMM is twice as fast and the matrices half the size),
-float64 otherwise. The squared norms, the sum and the square root are float64. For L2-normalised float32
-descriptors the squared distance is then accurate to about 1e-6 absolute (``d = 4096``), so a distance ``D`` is
-accurate to about ``1e-6 / D`` (``tests/test_matching.py`` checks the bound against a float64 computation); two
-references closer than that to a tie may swap as best match relative to an exact computation, and the distance
-of a query to an identical reference comes out near 1e-3 rather than 0. Cast the descriptors to float64 for an
-exact computation (at about half the speed). :func:`match` runs BLAS on one thread; :func:`distance_matrix` and
-:func:`iter_distance_chunks` on BLAS's own threads, so their products may differ from :func:`match`'s in the last bit.
+GEMM precision: the products ``q.r`` run in float64 whatever the descriptors' dtype (float32 descriptors are cast a
+block at a time, so no float64 copy of a large matrix exists). Float32 products would be twice as fast, but their
+rounding depends on the BLAS kernel (OpenBLAS's Haswell and SkylakeX SGEMM kernels give distances 1e-6 apart), and
+the monitor features and so every trained monitor would move between machines; float64 kernels differ by about
+1e-16, below what the features and the monitor's float32-rounded output can show. The squared norms, the sum and
+the square root are float64 too; the best match's distance is recomputed directly (exact where the GEMM form
+cancels). :func:`match` runs BLAS on one thread; :func:`distance_matrix` and :func:`iter_distance_chunks` on BLAS's
+own threads, so their products may differ from :func:`match`'s in the last bit.
 """
 
 from __future__ import annotations
@@ -70,6 +69,8 @@ _GEMM_ROWS = 1024
 # multiplies the same number of rows, aligned at multiples of it, so a query's products are the same bits however
 # the queries are split into tasks or chunks. Calls of 256 rows run near the speed of one call of 1024.
 _GEMM_BLOCK = 256
+# References per float64 product call: the float32 references are cast this many at a time (32 MiB at d = 4096).
+_REF_BLOCK = 1024
 # Rows x references per block of the ground-truth nearest-reference search.
 _GT_BLOCK_ELEMENTS = 1 << 22
 
@@ -208,7 +209,7 @@ def iter_distance_chunks(
         Reference descriptors, ``Nr >= 1``.
     max_elements : int
         Bound on the elements of each yielded chunk: chunks hold ``max(1, max_elements // Nr)`` queries. The
-        matrix product behind a chunk uses one scratch buffer of the same shape in the descriptor dtype, and one
+        matrix product behind a chunk uses one float64 scratch buffer of the same shape, and one
         of 256 queries where the chunk does not start and end on a multiple of 256.
 
     Yields
@@ -322,7 +323,7 @@ def match(
         (:func:`~vprfuse.integrity.features.svm_factors`), ``"distance"`` (the best-match distance, shape (N, 1)).
     max_elements : int
         Bound on the query x reference elements held at once: the tasks in flight together multiply at most
-        ``max(256, max_elements // Nr)`` queries (products in the descriptor dtype; BLAS is called 256 queries
+        ``max(256, max_elements // Nr)`` queries (products in float64; BLAS is called 256 queries
         at a time, so that a query's products do not depend on how the queries are split), and float64 distances exist
         for one block of about 2**18 elements per worker. The R statistics of the distinct matched references
         (48 float64 each, at most ``min(Nq, Nr)``) are kept for the whole call.
@@ -457,9 +458,7 @@ class _MatchJob:
         """One matrix product for some queries, then the rest a cache-sized block of queries at a time.
 
         Returns the number of queries and, where the candidates are standardised, their distances (float32)."""
-        gram = _products(
-            self.qry, self.ref_t, task, np.empty((task.stop - task.start, self.ref.shape[0]), self.qry.dtype)
-        )
+        gram = _products(self.qry, self.ref_t, task, np.empty((task.stop - task.start, self.ref.shape[0])))
         keep = np.empty(gram.shape, dtype=np.float32) if self.standardise else None
         with self.feature_lock:
             for sub in range(0, gram.shape[0], self.block_rows):
@@ -618,7 +617,7 @@ def _squared_norms(desc: np.ndarray) -> np.ndarray:
 
 def _gram_chunks(qry: np.ndarray, ref: np.ndarray, rows: int) -> Iterator[tuple[slice, np.ndarray]]:
     """Yield (query rows, q.r products) per chunk; the product buffer is reused, so consume it before the next."""
-    buffer = np.empty((min(rows, qry.shape[0]), ref.shape[0]), dtype=qry.dtype)
+    buffer = np.empty((min(rows, qry.shape[0]), ref.shape[0]))
     ref_t = ref.T
     partial = _PartialBlock()  # a block two chunks share is multiplied once
     for start in range(0, qry.shape[0], rows):
@@ -645,19 +644,28 @@ def _products(
     for lo in range(rows.start - rows.start % b, rows.stop, b):
         hi = lo + b
         if lo >= rows.start and hi <= rows.stop:
-            np.matmul(qry[lo:hi], ref_t, out=out[lo - rows.start : hi - rows.start])
+            _matmul64(qry[lo:hi], ref_t, out[lo - rows.start : hi - rows.start])
             continue
         if partial.start != lo:
             if partial.products is None:
-                partial.products = np.empty((b, ref_t.shape[1]), dtype=out.dtype)
+                partial.products = np.empty((b, ref_t.shape[1]))
             block = qry[lo:hi]
             if block.shape[0] < b:
                 block = np.concatenate([block, np.zeros((b - block.shape[0], qry.shape[1]), dtype=qry.dtype)])
-            np.matmul(block, ref_t, out=partial.products)
+            _matmul64(block, ref_t, partial.products)
             partial.start = lo
         keep = slice(max(lo, rows.start), min(hi, rows.stop, n_q))
         out[keep.start - rows.start : keep.stop - rows.start] = partial.products[keep.start - lo : keep.stop - lo]
     return out
+
+
+def _matmul64(block: np.ndarray, ref_t: np.ndarray, out: np.ndarray) -> None:
+    """``out = block @ ref_t`` in float64, shape (b, Nr): the references cast :data:`_REF_BLOCK` at a time, at
+    fixed offsets (so that a product's bits do not depend on how the queries were split)."""
+    q = block.astype(np.float64, copy=False)
+    for c in range(0, ref_t.shape[1], _REF_BLOCK):
+        r = ref_t[:, c : c + _REF_BLOCK].astype(np.float64, copy=False)
+        np.matmul(q, r, out=out[:, c : c + _REF_BLOCK])
 
 
 def _finish_distances(gram: np.ndarray, qry_sq: np.ndarray, ref_sq: np.ndarray, out: np.ndarray) -> np.ndarray:

@@ -23,6 +23,7 @@ from typing import Any, Self
 
 import numpy as np
 import torch
+from scipy.special import expit
 from torch import nn
 from tqdm.auto import tqdm
 
@@ -286,8 +287,11 @@ class MLPMonitor(Monitor):
             if groups.shape != (X.shape[0],):
                 raise DataError(f"groups: expected one block id per row of X ({X.shape[0]},), got {groups.shape}")
         self.scaler_mean_, self.scaler_scale_ = fit_standard_scaler(X)
+        # float64 throughout training: float32 kernels (AVX2, AVX-512, thread counts) round differently and a few
+        # epochs amplify that into other weights; float64 ones differ by ~1e-16, and the weights are rounded to
+        # float32 at the end, which hides that (the same file on every machine)
         xs = torch.from_numpy(self._scale(X))
-        ys = torch.from_numpy(y.astype(np.float32))
+        ys = torch.from_numpy(y.astype(np.float64))
         rng = np.random.default_rng(self.seed)
         batches, val_rows = self._batches(X.shape[0], groups, rng)
         n_train = int(sum(b.size for b in batches)) if isinstance(batches, list) else int(batches.size)
@@ -295,7 +299,7 @@ class MLPMonitor(Monitor):
         history["n_val"] = int(val_rows.size)
         with _TorchThreads(), torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.seed)
-            net = build_network(self.n_features, self.hidden, self.n_layers, self.dropout)
+            net = build_network(self.n_features, self.hidden, self.n_layers, self.dropout).double()
             opt = torch.optim.Adam(net.parameters(), lr=self.lr)
             x_val, y_val = xs[val_rows], ys[val_rows]
             best_loss, best_state, stale = np.inf, None, 0
@@ -315,13 +319,13 @@ class MLPMonitor(Monitor):
                     loss.backward()
                     opt.step()
                     total += loss.item() * rows.size
-                history["loss"].append(total / n_train)
+                history["loss"].append(_recorded(total / n_train))
                 postfix = {"loss": f"{history['loss'][-1]:.4f}"}
                 if val_rows.size:
                     net.eval()
                     with torch.no_grad():
                         val_loss = float(weighted_mse(net(x_val).squeeze(1), y_val, self.alpha))
-                    history["val_loss"].append(val_loss)
+                    history["val_loss"].append(_recorded(val_loss))
                     postfix["val"] = f"{val_loss:.4f}"
                     if self.early_stopping:
                         if val_loss < best_loss:
@@ -342,26 +346,54 @@ class MLPMonitor(Monitor):
             else:
                 history["best_epoch"] = len(history["loss"]) - 1
         net.eval()
-        self.network_ = net
+        self.network_ = net.float()  # the learned parameters rounded to float32, as they are saved
         self.history_ = history
         return self
 
     # --- inference -----------------------------------------------------------------------------------------------
     def _scale(self, X: np.ndarray) -> np.ndarray:
-        return ((X - self.scaler_mean_) / self.scaler_scale_).astype(np.float32)
+        return (np.asarray(X, dtype=np.float64) - self.scaler_mean_) / self.scaler_scale_
 
     def raw_proba(self, X: np.ndarray) -> np.ndarray:
-        """Network output (eval mode: no dropout) per row, shape (N,), float64 in [0, 1]: the uncalibrated score."""
+        """Network output (eval mode: no dropout) per row, shape (N,), float64 in [0, 1]: the uncalibrated score.
+
+        The same bits on every machine for the same weights: the forward pass runs in float64 and its output is
+        rounded to float32. A float32 pass gives results that differ in the last bits between CPU kernels (AVX2,
+        AVX-512) and thread counts, and a threshold in the tail of the scores turns such crumbs into other
+        accepted matches; float64 kernels differ by ~1e-16, which the rounding to float32 (6e-8) absorbs.
+        """
         self._require_fitted()
         X = self._check_X(X)
-        xs = torch.from_numpy(self._scale(X))
+        layers = self._layers64()
         out = np.empty(X.shape[0], dtype=np.float64)
-        self.network_.eval()
-        with _TorchThreads(), torch.no_grad():
-            for start in range(0, X.shape[0], self.predict_batch_size):
-                stop = start + self.predict_batch_size
-                out[start:stop] = self.network_(xs[start:stop]).squeeze(1).numpy()
+        for start in range(0, X.shape[0], self.predict_batch_size):
+            stop = start + self.predict_batch_size
+            h = self._scale(X[start:stop])
+            for kind, w, b in layers:
+                if kind == "linear":
+                    h = h @ w.T + b
+                elif kind == "relu":
+                    h = np.maximum(h, 0.0)
+                elif kind == "sigmoid":
+                    h = expit(h)
+            out[start:stop] = h[:, 0].astype(np.float32)
         return out
+
+    def _layers64(self) -> list[tuple[str, np.ndarray | None, np.ndarray | None]]:
+        """The network in eval mode as float64 arrays: ``(kind, weight, bias)`` per layer (dropout left out)."""
+        layers: list[tuple[str, np.ndarray | None, np.ndarray | None]] = []
+        for layer in self.network_:
+            if isinstance(layer, nn.Linear):
+                w = layer.weight.detach().cpu().numpy().astype(np.float64)
+                b = layer.bias.detach().cpu().numpy().astype(np.float64)
+                layers.append(("linear", w, b))
+            elif isinstance(layer, nn.ReLU):
+                layers.append(("relu", None, None))
+            elif isinstance(layer, nn.Sigmoid):
+                layers.append(("sigmoid", None, None))
+            elif not isinstance(layer, nn.Dropout):  # identity in eval mode
+                raise TypeError(f"MLPMonitor: no float64 pass for layer {type(layer).__name__}")
+        return layers
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """``P(in tolerance)`` per row, shape (N,): the calibrated network output where :attr:`calibration_` is set
@@ -405,6 +437,11 @@ class MLPMonitor(Monitor):
         if meta.get("calibration") is not None:
             mon.calibration_ = Calibration.from_state(meta["calibration"], arrays)
         return mon
+
+
+def _recorded(loss: float) -> float:
+    """A loss as the monitor file records it: rounded to float32, like the weights (the same on every machine)."""
+    return float(np.float32(loss))
 
 
 def _ordered_unique(values: np.ndarray) -> list[Any]:

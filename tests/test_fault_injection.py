@@ -529,8 +529,9 @@ def sweep_world(tmp_path_factory) -> dict[str, Path]:
         + "\n"
     )
     out = root / "sweep"
-    rc, _, err = _cli("sweep", str(manifest), "--out", str(out), "--workers", "1")
+    rc, stdout, err = _cli("sweep", str(manifest), "--out", str(out), "--workers", "1")
     assert rc == 0, err
+    assert stdout.splitlines()[0] == "sweep: 1 pair(s) x 1 policies x 1 mode(s) = 1 run(s)"  # said before it starts
     return {"root": root, "manifest": manifest, "out": out}
 
 
@@ -612,3 +613,46 @@ def test_a_damaged_sweep_cache_entry_is_rebuilt(sweep_world, tmp_path):
     assert len(Traverse.load(cached)) > 0
     record = json.loads((out / "sweep.json").read_text())
     assert record["pairs"]["a"]["status"] == "ok"
+
+
+# ---- every check before the work ----------------------------------------------------------------------------------
+
+
+def test_out_bag_checked_before_the_work(sweep_world, tmp_path):
+    """Reported: an unwritable --out-bag gave a traceback after the run with --out written; --out X --out-bag X
+    exited 2 after writing --out."""
+    tr = tmp_path / "q.npz"
+    flags = ["--image-topic", "/camera/image_raw", "--odom-topic", "/odom", "--gt-topic", "/ground_truth/odom"]
+    bag = sweep_world["root"] / "office_normal_query.bag"
+    assert _cli("extract", str(bag), *flags, "--descriptor", "sad", "--out", str(tr))[0] == 0
+    args = ["smooth", "--policy", "robust:cauchy", "--reference", str(tr), "--query", str(tr), "--tolerance", "1"]
+    (tmp_path / "a_file").write_text("")
+    out = tmp_path / "out.bag"
+    cases = [
+        (tmp_path / "a_file" / "r.bag", "--out-bag"),  # its folder is a file: no one can write there
+        (out, "is --out or inside it"),
+        (out / "r.bag", "is --out or inside it"),
+    ]
+    if os.geteuid() != 0:  # root writes into a read-only folder
+        ro = tmp_path / "ro"
+        ro.mkdir(mode=0o555)
+        cases.append((ro / "r.bag", "cannot write in"))
+    for out_bag, want in cases:
+        rc, _, err = _cli(*args, "--out", str(out), "--out-bag", str(out_bag))
+        (line,) = _lines(err, "vprfuse: error:")
+        assert rc == 2 and line.startswith("vprfuse: error: --out-bag") and want in line, line
+        assert "Traceback" not in err and not out.exists() and not out_bag.exists()
+
+
+def test_a_bad_scheduler_address_is_one_line_before_anything(sweep_world, tmp_path):
+    """Reported: ``sweep --scheduler "not a url"`` gave a ValueError traceback."""
+    out = tmp_path / "s"
+    for address, want in (
+        ("not a url", "missing port number"),
+        ("http://host:1", "unknown protocol 'http'"),
+        ("tcp://host:99999", "a port from 1 to 65535"),
+    ):
+        rc, _, err = _cli("sweep", str(sweep_world["manifest"]), "--out", str(out), "--scheduler", address)
+        (line,) = _lines(err, "vprfuse: error:")
+        assert rc == 2 and f"--scheduler {address!r}" in line and want in line and "Traceback" not in err
+        assert not out.exists()

@@ -48,8 +48,9 @@ def test_float64_descriptors_match_explicit_differences() -> None:
     np.testing.assert_allclose(distance_matrix(q, r), _exact_distances(q, r), rtol=0, atol=1e-7)
 
 
-def test_float32_gemm_error_is_bounded_against_float64() -> None:
-    """The documented precision: squared distances within 4e-6 absolute for L2-normalised float32 (d = 4096)."""
+def test_gemm_error_on_float32_descriptors_is_bounded_against_exact() -> None:
+    """The documented precision: float64 products of float32 descriptors, squared distances within 1e-12 absolute
+    for L2-normalised rows (d = 4096), so that no BLAS kernel's rounding reaches the features."""
     rng = np.random.default_rng(1)
     q, r = _unit_rows(rng, 40, 4096), _unit_rows(rng, 120, 4096)
     r[:3] = q[:3]  # identical descriptors: the worst case for the GEMM form
@@ -57,8 +58,8 @@ def test_float32_gemm_error_is_bounded_against_float64() -> None:
     got = distance_matrix(q, r)
     exact = _exact_distances(q, r)
     assert got.dtype == np.float64
-    assert np.abs(got**2 - exact**2).max() <= 4e-6
-    assert np.abs(got - exact)[exact > 0.5].max() <= 4e-6
+    assert np.abs(got**2 - exact**2).max() <= 1e-12
+    assert np.abs(got - exact)[exact > 0.5].max() <= 1e-12
     # The best-match distance from match() is recomputed directly: exact even for identical descriptors.
     result = match(q, r, layouts=("distance",))
     np.testing.assert_allclose(result.match_distance, exact.min(axis=1), rtol=0, atol=1e-12)

@@ -209,3 +209,47 @@ def test_odometry_consistency_is_zero_for_consistent_matches_large_for_a_wrong_o
     g = odometry_consistency(wrong, ref, rot, tolerance_m=0.5)
     assert np.all(g[80] > np.log1p(10.0))
     assert np.array_equal(g[:80], f[:80])  # causal: a later match never changes earlier features
+
+
+# --- the same monitor on every machine -----------------------------------------------------------------------------
+_TRAIN_SCRIPT = """
+import sys
+from vprfuse.datasets.synthetic import make_pair
+from vprfuse.integrity.training import train_monitor, training_set
+
+pairs, envs = [], []
+for preset in ("office-train", "campus-train"):
+    for cond in ("normal", "adverse"):
+        p = make_pair(preset, cond, seed=1, length_m=40.0, descriptor="hog")
+        pairs.append((p.reference, p.query, p.tolerance_m))
+        envs.append(preset.split("-")[0])
+ts = training_set(pairs, envs)
+mon, _ = train_monitor(
+    ts, layout=("48", "odo"), alpha=(1.0,), epochs=(1, 3), target_precision=0.9, seed=0, progress=False
+)
+mon.save(sys.argv[1])
+"""
+
+
+def test_training_gives_the_same_file_with_avx2_kernels_on_one_thread(tmp_path):
+    """The default kernels (AVX-512 where the CPU has it, every core) and AVX2-only torch and OpenBLAS kernels on
+    one thread: the saved monitors are identical byte for byte (weights, calibration, threshold, history)."""
+    import os
+    import subprocess
+    import sys
+
+    files = []
+    for name, env in (
+        ("default", {}),
+        ("avx2", {"ATEN_CPU_CAPABILITY": "avx2", "OPENBLAS_CORETYPE": "Haswell", "OMP_NUM_THREADS": "1"}),
+    ):
+        base = {k: v for k, v in os.environ.items() if k not in ("ATEN_CPU_CAPABILITY", "OPENBLAS_CORETYPE")}
+        out = tmp_path / f"{name}.npz"
+        proc = subprocess.run(
+            [sys.executable, "-c", _TRAIN_SCRIPT, str(out)], env=base | env, capture_output=True, text=True, timeout=600
+        )
+        assert proc.returncode == 0, proc.stderr
+        files.append(out.read_bytes())
+    assert files[0] == files[1]
+    mon = load_monitor(tmp_path / "default.npz")
+    assert mon.calibration_ is not None and 0.0 < mon.threshold < 1.0  # a calibrated monitor, not a trivial one

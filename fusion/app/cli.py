@@ -476,9 +476,19 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def _check_out_bag(args: argparse.Namespace) -> None:
     if args.out_bag:
+        from vprfuse.fileio import check_writable
         from vprfuse.fusion.app.result_bag import check_result_bag_path
 
+        bag, out = Path(os.path.abspath(args.out_bag)), Path(os.path.abspath(args.out))
+        if bag == out or out in bag.parents:
+            raise ConfigError(
+                f"--out-bag {args.out_bag}: is --out or inside it ({args.out}); the bag needs a path of its own"
+            )
         check_result_bag_path(args.out_bag, args.force, inputs=_inputs(args))
+        try:
+            check_writable(args.out_bag)  # its folder, before the work: not a traceback after --out is written
+        except ConfigError as exc:
+            raise ConfigError(f"--out-bag {str(exc).replace('--out', '--out-bag')}") from None
 
 
 def _write_out_bag(args: argparse.Namespace, obs, estimates) -> None:

@@ -359,6 +359,45 @@ def _client(scheduler: str | None, workers: int | None, allowed_failures: int) -
             yield client
 
 
+def _announce(m: SweepManifest, progress: bool) -> None:
+    """Say the sweep's size before it starts: a grid of 100,000 runs should not be a surprise an hour later."""
+    n = len(m.pairs) * len(m.policies) * len(m.modes)
+    if progress:
+        print(
+            f"sweep: {len(m.pairs)} pair(s) x {len(m.policies)} policies x {len(m.modes)} mode(s) = {n} run(s)",
+            flush=True,
+        )
+
+
+def check_scheduler(address: str) -> str:
+    """``address`` if it is a Dask scheduler address (``tcp://host:port``, ``host:port``, ``tls://``, ``ws://``,
+    ...) with a host and a port from 1 to 65535; else a :class:`~vprfuse.errors.ConfigError` in one line.
+
+    Parsed by Dask's own functions, before the sweep locks its folder or starts anything.
+    """
+    try:
+        from distributed.comm.addressing import parse_address, parse_host_port
+        from distributed.comm.registry import backends
+    except ImportError:
+        raise ConfigError(INSTALL_HINT) from None
+    want = "expected a Dask scheduler address such as tcp://host:8786"
+    try:
+        scheme, loc = parse_address(str(address))
+    except ValueError as exc:
+        raise ConfigError(f"--scheduler {address!r}: {exc}; {want}") from None
+    if scheme not in backends:
+        raise ConfigError(f"--scheduler {address!r}: unknown protocol {scheme!r} (Dask knows {', '.join(backends)})")
+    if scheme in ("inproc", "ucx"):
+        return str(address)
+    try:
+        host, port = parse_host_port(loc)
+    except ValueError as exc:
+        raise ConfigError(f"--scheduler {address!r}: {exc}; {want}") from None
+    if not host or not isinstance(port, int) or not 1 <= port <= 65535:
+        raise ConfigError(f"--scheduler {address!r}: host and a port from 1 to 65535 needed; {want}")
+    return str(address)
+
+
 @contextlib.contextmanager
 def _quiet_on_interrupt() -> Iterator[None]:
     """On an interrupt, silence Dask's logging in this process before the client and cluster close.
@@ -483,8 +522,11 @@ def sweep(
     """
     m = manifest if isinstance(manifest, SweepManifest) else load_manifest(manifest)
     out = Path(out_dir)
+    if scheduler:
+        check_scheduler(scheduler)
     if os.path.lexists(out) and not out.is_dir():
         raise ConfigError(f"{out}: --out exists and is not a folder")
+    _announce(m, progress)
     created = not os.path.lexists(out)
     try:
         with folder_lock(out):  # the sweep writes in place: a second one into the same folder is refused
