@@ -178,10 +178,13 @@ def _pair_key(
 
 
 def _load(prep: Prepared):
+    from vprfuse.datasets.bags.motion import check_traverse_motion
     from vprfuse.datasets.traverse import Traverse
 
     tr = Traverse.load(prep.path)
     tr.metadata["source"] = prep.source  # name the bag, not the cache file
+    if not prep.cached and prep.path == prep.source:  # a traverse file given as it is: its odometry unchecked yet
+        check_traverse_motion(tr)
     return tr
 
 
