@@ -524,6 +524,19 @@ def read_matched_log(folder: str | os.PathLike[str]) -> MatchedLog:
         odom, cov = integrate_velocities(vc["stamp_s"], vel, times, var, noise)
     else:
         raise DataError(f"{mpath}: field 'odometry.kind': expected 'poses' or 'velocities', got {kind!r}")
+    # odometry enters here as it does from a bag: the same plausibility limits between frames, which the
+    # matched_log.json may raise ('odometry.max_speed', m/s; 'odometry.max_yaw_rate', rad/s)
+    from vprfuse.datasets.bags.motion import MAX_SPEED_MPS, MAX_YAW_RATE_RPS, check_row_motion
+    from vprfuse.datasets.bags.stamps import seconds_to_ns
+
+    limits = [
+        float(_meta_field(odo, mpath, k, (int, float), d))
+        for k, d in (("max_speed", MAX_SPEED_MPS), ("max_yaw_rate", MAX_YAW_RATE_RPS))
+    ]
+    if not all(v > 0 for v in limits):
+        raise DataError(f"{mpath}: fields 'odometry.max_speed' and 'odometry.max_yaw_rate' must be positive")
+    base = 0.0 if times.size == 0 or times[0] >= 0 else float(times[0])  # stamps may be negative
+    check_row_motion(odo_path, "odometry", seconds_to_ns(times - base), odom, *limits)
 
     gt = None
     if gt_name is not None:

@@ -179,3 +179,20 @@ def test_tum_reader_reads_yaw_and_refuses_short_lines(tmp_path: Path) -> None:
     p.write_text("0 1 2 0 0 0 1\n")
     with pytest.raises(DataError, match=r"a\.tum: row 1: expected 8 values"):
         read_tum(p)
+
+
+def test_an_odometry_spike_in_a_matched_log_is_refused_unless_its_limit_is_raised(tmp_path):
+    """Odometry enters here as from a bag: a 1 km step between two frames is refused naming the file and row."""
+    folder = _write(tmp_path)
+    odo = folder / "odometry.tum"
+    rows = [line.split() for line in odo.read_text().splitlines()]
+    for r in rows:
+        if float(r[0]) >= 8.0:  # between the frames at 7.25 s and 11 s
+            r[1] = repr(float(r[1]) + 1000.0)
+    odo.write_text("\n".join(" ".join(r) for r in rows) + "\n")
+    with pytest.raises(DataError, match=r"odometry.tum: odometry at row \d+ .* max_speed = 5"):
+        read_matched_log(folder)
+    meta = json.loads((folder / "matched_log.json").read_text())
+    meta["odometry"]["max_speed"] = 1e6
+    (folder / "matched_log.json").write_text(json.dumps(meta))
+    assert len(read_matched_log(folder).times_s) > 0

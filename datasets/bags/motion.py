@@ -181,5 +181,6 @@ def check_traverse_motion(traverse: object, max_speed: float | None = None, max_
     except ConfigError as exc:
         raise DataError(f"{traverse.source}: field 'metadata_json' records a bad odometry limit ({exc})") from None
     t = np.asarray(traverse.times_s, dtype=np.float64)
-    used = seconds_to_ns(t - t[0]) if t.size else np.zeros(0, dtype=np.int64)  # relative: stamps may be negative
+    base = 0.0 if t.size == 0 or t[0] >= 0 else float(t[0])  # stamps may be negative: then relative to the first
+    used = seconds_to_ns(t - base)
     check_row_motion(traverse.source, "field 'odom_xyyaw'", used, traverse.odom_xyyaw, *limits)
