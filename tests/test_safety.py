@@ -129,9 +129,14 @@ def test_force_onto_a_folder_holding_an_input_or_not_written_by_vprfuse_is_refus
 def test_force_replaces_a_vprfuse_output_whole(data, tmp_path, capsys):
     out = tmp_path / "run"
     assert main(_run_args(data, out)) == 0
-    (out / "stale.txt").write_text("from the old run")
+    (out / "notes.txt").write_text("the user's, added later")  # not vprfuse's: never deleted, the run refused
+    assert main(_run_args(data, out, "--policy", "ungated", "--force")) == 2
+    _one_error(capsys.readouterr().err, "holds 1 file(s) vprfuse did not write (notes.txt)")
+    assert (out / "notes.txt").read_text() == "the user's, added later"
+    (out / "notes.txt").unlink()
+    (out / "frames.csv").write_text("stale")  # a file vprfuse wrote, changed since: replaced with the rest
     assert main(_run_args(data, out, "--policy", "ungated", "--force")) == 0
-    assert not (out / "stale.txt").exists()
+    assert (out / "frames.csv").read_text() != "stale"
     assert json.loads((out / "metrics.json").read_text())["policy"] == "ungated"
     assert json.loads((out / MARKER).read_text())["tool"] == "vprfuse"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
