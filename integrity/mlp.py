@@ -35,6 +35,7 @@ from vprfuse.integrity.monitor import (
     check_probability_threshold,
     fit_standard_scaler,
 )
+from vprfuse.integrity.self_calibration import sequence_thresholds, whole_log_threshold
 
 #: Fewer rows than this are refused by :meth:`MLPMonitor.fit` (as is data of one class).
 MIN_FIT_ROWS = 10
@@ -135,6 +136,10 @@ class MLPMonitor(Monitor):
         Epochs without validation improvement before early stopping.
     predict_batch_size : int
         Rows per forward pass in :meth:`predict_proba` (memory bound only; inference is in eval mode).
+    self_calibrate : bool
+        Judge each log by a threshold re-fitted on that log's own scores (:mod:`vprfuse.integrity.self_calibration`,
+        :meth:`log_thresholds`); :meth:`predict` keeps :attr:`threshold`. ``vprfuse train``'s default preset sets it;
+        the paper's does not.
 
     Attributes
     ----------
@@ -163,6 +168,7 @@ class MLPMonitor(Monitor):
         "batching",
         "patience",
         "predict_batch_size",
+        "self_calibrate",
     )
 
     def __init__(
@@ -183,6 +189,7 @@ class MLPMonitor(Monitor):
         batching: str = "authors",
         patience: int = 10,
         predict_batch_size: int = 4096,
+        self_calibrate: bool = False,
     ) -> None:
         self.layout = check_layout(layout)
         for name, value in (("hidden", hidden), ("n_layers", n_layers), ("batch_size", batch_size)):
@@ -218,6 +225,7 @@ class MLPMonitor(Monitor):
         self.batching = batching
         self.patience = int(patience)
         self.predict_batch_size = int(predict_batch_size)
+        self.self_calibrate = bool(self_calibrate)
         self.network_: nn.Sequential | None = None
         self.scaler_mean_: np.ndarray | None = None
         self.scaler_scale_: np.ndarray | None = None
@@ -382,7 +390,9 @@ class MLPMonitor(Monitor):
     def _layers64(self) -> list[tuple[str, np.ndarray | None, np.ndarray | None]]:
         """The network in eval mode as float64 arrays: ``(kind, weight, bias)`` per layer (dropout left out)."""
         layers: list[tuple[str, np.ndarray | None, np.ndarray | None]] = []
-        for layer in self.network_:
+        net = self.network_
+        assert net is not None  # fitted
+        for layer in net:
             if isinstance(layer, nn.Linear):
                 w = layer.weight.detach().cpu().numpy().astype(np.float64)
                 b = layer.bias.detach().cpu().numpy().astype(np.float64)
@@ -401,12 +411,31 @@ class MLPMonitor(Monitor):
         raw = self.raw_proba(X)
         return raw if self.calibration_ is None else self.calibration_(raw)
 
+    def log_thresholds(self, X: np.ndarray, causal: bool = False) -> np.ndarray:
+        """Per-row thresholds of one log in frame order, shape (N,) (see :class:`Monitor`)."""
+        if not self.self_calibrate:
+            return super().log_thresholds(X, causal)
+        return self._thresholds_of(self.predict_proba(X), causal)
+
+    def accept_log(self, X: np.ndarray, causal: bool = False) -> np.ndarray:
+        """Verdicts on one log's rows in frame order, shape (N,), bool (see :class:`Monitor`)."""
+        if not self.self_calibrate:
+            return self.predict(X)
+        scores = self.predict_proba(X)
+        return scores >= self._thresholds_of(scores, causal)
+
+    def _thresholds_of(self, scores: np.ndarray, causal: bool) -> np.ndarray:
+        if causal:
+            return sequence_thresholds(scores, self.threshold)
+        return np.full(scores.shape[0], whole_log_threshold(scores, self.threshold))
+
     # --- persistence ---------------------------------------------------------------------------------------------
     def _is_fitted(self) -> bool:
         return self.network_ is not None
 
     def _state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-        arrays = {"scaler_mean": self.scaler_mean_, "scaler_scale": self.scaler_scale_}
+        assert self.network_ is not None and self.scaler_mean_ is not None and self.scaler_scale_ is not None
+        arrays: dict[str, np.ndarray] = {"scaler_mean": self.scaler_mean_, "scaler_scale": self.scaler_scale_}
         names = []
         for name, tensor in self.network_.state_dict().items():
             arrays[f"param__{name}"] = tensor.detach().cpu().numpy().copy()

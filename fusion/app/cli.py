@@ -219,6 +219,8 @@ def _inputs(args: argparse.Namespace) -> list[str]:
     keys = ("bag", "reference", "query", "monitor", "config", "descriptors_from", "whiten_from")
     paths = [getattr(args, k, None) for k in keys]
     paths += list(_baselines(args).values())
+    matches = getattr(args, "matches", None)
+    paths += matches if isinstance(matches, list) else [matches]
     for group in (getattr(args, "pair", None) or []) + (getattr(args, "set", None) or []):
         paths += list(group[:2])
     return [str(p) for p in paths if p]
@@ -283,10 +285,53 @@ def _check_policies(policies: Sequence[str], mode: str, args: argparse.Namespace
             )
 
 
+def _check_pair_or_log(args: argparse.Namespace) -> None:
+    """Exactly one input: ``--reference`` and ``--query``, or ``--matches``; the log-only flags only with a log."""
+    pair = args.reference is not None or args.query is not None
+    if args.matches is not None:
+        if pair:
+            raise ConfigError("give --reference/--query or --matches DIR (a matched log), not both")
+        if _baselines(args):
+            raise ConfigError("--baseline: the svm/np/nr baselines need descriptor distances; a matched log has none")
+        if args.standardise_candidates:
+            raise ConfigError(
+                "--standardise-candidates needs descriptor distances; a matched log's candidates are its own"
+            )
+        return
+    if args.reference is None or args.query is None:
+        raise ConfigError("give --reference REF and --query QRY, or --matches DIR (a matched log)")
+    for flag, value in (("--odometry-noise", args.odometry_noise), ("--window", args.window)):
+        if value is not None:
+            raise ConfigError(f"{flag} applies to a matched log (--matches DIR)")
+
+
+def _read_log(path: str, args: argparse.Namespace):
+    """The matched log of ``--matches`` with ``--odometry-noise``, ``--window`` and ``--tolerance``."""
+    from vprfuse.fusion.app.inputs import parse_window, read_log
+
+    return read_log(path, args.odometry_noise, parse_window(args.window), args.tolerance)
+
+
+def _observe_log(args: argparse.Namespace):
+    from vprfuse.datasets.traverse import path_length_m
+    from vprfuse.fusion.core.observe import observe_log
+    from vprfuse.fusion.evaluation.metrics import unscorable_reason
+
+    log = _read_log(args.matches, args)
+    reason = unscorable_reason(path_length_m(log.odom_xyyaw), log.gt_xyyaw is not None)
+    if reason and not args.allow_unscored:
+        raise VprfuseError(f"{args.matches}: {reason}; pass --allow-unscored to localize it anyway")
+    obs = observe_log(log, _monitors(args))
+    _warn_gates(obs)
+    return obs
+
+
 def _observe(args: argparse.Namespace):
     from vprfuse.fusion.core.observe import observe
     from vprfuse.fusion.evaluation.metrics import unscorable_reason
 
+    if args.matches is not None:
+        return _observe_log(args)
     ref = _load_traverse(args.reference, args, "reference")
     qry = _load_traverse(args.query, args, "query")
     if ref.gt_xyyaw is None:
@@ -298,7 +343,17 @@ def _observe(args: argparse.Namespace):
         raise VprfuseError(f"{args.query}: {reason}; pass --allow-unscored to localize it anyway")
     allow = getattr(args, "allow_unrecorded_monitor", False)
     standardise = getattr(args, "standardise_candidates", False)
-    return observe(ref, qry, monitors, tol, progress=True, allow_unrecorded=allow, standardise=standardise)
+    obs = observe(ref, qry, monitors, tol, progress=True, allow_unrecorded=allow, standardise=standardise)
+    _warn_gates(obs)
+    return obs
+
+
+def _warn_gates(obs) -> None:
+    """One line per monitor that accepted (almost) none of the log's matches."""
+    from vprfuse.integrity.gate_report import empty_gate_lines
+
+    for line in empty_gate_lines(obs.metadata.get("gates", {})):
+        _warn(line)
 
 
 def _report_unscored(args: argparse.Namespace, reasons: dict[str, str | None]) -> int:
@@ -436,14 +491,26 @@ def cmd_train(args: argparse.Namespace) -> int:
     from vprfuse.integrity.training import layouts_read, train_monitor, training_set
 
     out = _check_out_file(args, "monitor")
+    if args.matches:
+        return _train_on_logs(args, out)
+    if not args.pair:
+        raise ConfigError("give --pair REF QRY (repeatable) or --matches DIR (a matched log, repeatable)")
+    for flag, value in (("--odometry-noise", args.odometry_noise), ("--window", args.window)):
+        if value is not None:
+            raise ConfigError(f"{flag} applies to matched logs (--matches DIR)")
     tols, envs = args.tolerance or [], args.env or []
     if tols and len(tols) not in (1, len(args.pair)):
         raise ConfigError(f"--tolerance: give one value, or one per --pair ({len(args.pair)}), got {len(tols)}")
     if envs and len(envs) != len(args.pair):
         raise ConfigError(f"--env: give one environment per --pair ({len(args.pair)}), got {len(envs)}")
-    auto_only = (args.target_precision, args.min_inlier_share)
+    auto_only = (args.target_precision, args.min_inlier_share, args.no_self_calibration or None)
     if args.kind != "mlp" and (args.preset != "auto" or any(v is not None for v in auto_only)):
-        raise ConfigError(f"--preset, --target-precision and --min-inlier-share apply to --kind mlp, not {args.kind}")
+        raise ConfigError(
+            f"--preset, --target-precision, --min-inlier-share and --no-self-calibration apply to --kind mlp, "
+            f"not {args.kind}"
+        )
+    if args.preset == "paper" and args.no_self_calibration:
+        raise ConfigError("--no-self-calibration: the paper preset never self-calibrates; drop the flag")
     layouts, alphas, epochs = args.layout, args.alpha, args.epochs
     needed = layouts_read(args.kind, args.preset, layouts, None)  # an unknown layout is refused before any loading
     pairs = []
@@ -466,9 +533,50 @@ def cmd_train(args: argparse.Namespace) -> int:
         min_inlier_share=args.min_inlier_share,
         calibration=args.calibration,
         seed=args.seed,
+        self_calibrate=False if args.no_self_calibration else None,
     )
     out.parent.mkdir(parents=True, exist_ok=True)  # Monitor.save writes only into an existing folder
     monitor.save(out)  # atomic: a pid-named temporary that a later run can sweep, then one rename
+    print(report)
+    _warn(report.low_recall_warning())
+    print(f"wrote {out}")
+    return 0
+
+
+def _train_on_logs(args: argparse.Namespace, out: Path) -> int:
+    """``vprfuse train --matches DIR ...``: the score-only MLP monitor (vprfuse.integrity.log_training)."""
+    from vprfuse.fusion.app.inputs import parse_window, read_log
+    from vprfuse.integrity.log_training import train_log_monitor
+
+    if args.pair:
+        raise ConfigError("give --pair or --matches, not both (a monitor verifies one kind of input)")
+    if args.kind != "mlp" or args.preset != "auto":
+        raise ConfigError("--matches trains --kind mlp with --preset auto (svm and thresholds need descriptors)")
+    n = len(args.matches)
+    tols, envs = args.tolerance or [], args.env or []
+    if tols and len(tols) not in (1, n):
+        raise ConfigError(f"--tolerance: give one value, or one per --matches ({n}), got {len(tols)}")
+    if envs and len(envs) != n:
+        raise ConfigError(f"--env: give one environment per --matches ({n}), got {len(envs)}")
+    window = parse_window(args.window)
+    logs = [
+        read_log(path, args.odometry_noise, window, (tols[i if len(tols) > 1 else 0] if tols else None))
+        for i, path in enumerate(args.matches)
+    ]
+    monitor, report = train_log_monitor(
+        logs,
+        environments=envs or None,
+        layout=args.layout,
+        alpha=args.alpha,
+        epochs=args.epochs,
+        target_precision=args.target_precision,
+        min_inlier_share=args.min_inlier_share,
+        calibration=args.calibration,
+        seed=args.seed,
+        progress=True,
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    monitor.save(out)
     print(report)
     print(f"wrote {out}")
     return 0
@@ -520,6 +628,7 @@ def cmd_smooth(args: argparse.Namespace) -> int:
     from vprfuse.fusion.app.outputs import write_smooth
     from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, run_policy
 
+    _check_pair_or_log(args)
     _check_out_dir(args)
     _check_out_bag(args)
     _check_policies([args.policy], args.mode, args, "--policy")
@@ -564,10 +673,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
     else:  # the default set, less what cannot run in this mode or without a monitor
         policies, note = policy_choice.default_policies(args.mode, args.monitor is not None)
         _note(note)
+    _check_pair_or_log(args)
     _check_out_dir(args)
     _check_out_bag(args)
     _check_policies(policies, args.mode, args, "--policies")
     policy_choice.check_monitor_given(policies, args.monitor is not None, "--policies")
+    if args.matches is not None:
+        return _compare_log(args, policies)
     ref = _load_traverse(args.reference, args, "reference")
     qry = _load_traverse(args.query, args, "query")
     policies, note = policy_choice.adapt_to_query(policies, qry.gt_xyyaw is not None, bool(args.policies), args.query)
@@ -591,6 +703,27 @@ def cmd_compare(args: argparse.Namespace) -> int:
     extra = {"policies": policies, "mode": args.mode, "odometry_bias": config.graph.odometry_bias}
     extra["score_all_frames"] = args.score_all_frames
     write_comparison(args.out, comp, force=args.force, extra=extra, localizer=config)
+    _warn_gates(comp.obs)
+    _write_out_bag(args, comp.obs, {p: r.estimate for p, r in comp.results.items()})
+    print(comp.markdown())
+    print(f"\nwrote {args.out}/metrics.json, comparison.csv, frames.csv, ground_truth.tum, trajectories/, figures/")
+    return _report_unscored(args, {p: r.not_scored for p, r in comp.results.items()})
+
+
+def _compare_log(args: argparse.Namespace, policies: list[str]) -> int:
+    """``vprfuse compare --matches DIR``: the same comparison on a matched log's observations."""
+    from vprfuse.fusion.app import policy_choice
+    from vprfuse.fusion.app.outputs import write_comparison
+    from vprfuse.fusion.evaluation.compare import compare
+
+    obs = _observe(args)
+    policies, note = policy_choice.adapt_to_query(policies, obs.gt_xyyaw is not None, bool(args.policies), args.matches)
+    _note(note)
+    config = _localizer_config(args)
+    comp = compare(obs, policies, mode=args.mode, config=config, progress=True, all_frames=args.score_all_frames)
+    extra = {"policies": policies, "mode": args.mode, "odometry_bias": config.graph.odometry_bias}
+    extra |= {"score_all_frames": args.score_all_frames, "matched_log": args.matches, "window": args.window}
+    write_comparison(args.out, comp, force=args.force, extra=extra, localizer=config)
     _write_out_bag(args, comp.obs, {p: r.estimate for p, r in comp.results.items()})
     print(comp.markdown())
     print(f"\nwrote {args.out}/metrics.json, comparison.csv, frames.csv, ground_truth.tum, trajectories/, figures/")
@@ -600,6 +733,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def _note(note: str | None) -> None:
     if note:
         print(f"vprfuse: note: {note}", file=sys.stderr)
+
+
+def _warn(warning: str | None) -> None:
+    if warning:
+        print(f"vprfuse: warning: {warning}", file=sys.stderr)
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -723,9 +861,31 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_log_flags(p: argparse.ArgumentParser) -> None:
+    """The flags that read a matched log: odometry noise and a time window."""
+    p.add_argument(
+        "--odometry-noise",
+        choices=("rate", "per_sample"),
+        help="matched log: read the odometry's velocity variances per second (rate) or per sample, instead of as "
+        "its matched_log.json says",
+    )
+    p.add_argument(
+        "--window",
+        metavar="START:END",
+        help="matched log: only the query frames with START <= t < END (s; either side may be empty)",
+    )
+
+
 def _add_run_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--reference", required=True, help="reference traverse (.npz) or bag")
-    p.add_argument("--query", required=True, help="query traverse (.npz) or bag")
+    p.add_argument("--reference", help="reference traverse (.npz) or bag (with --query; or give --matches)")
+    p.add_argument("--query", help="query traverse (.npz) or bag")
+    p.add_argument(
+        "--matches",
+        metavar="DIR",
+        help="a matched log (place matches and odometry from another front end, docs/matched_logs.md) in place "
+        "of --reference/--query",
+    )
+    _add_log_flags(p)
     p.add_argument(
         "--monitor", help="monitor file from 'vprfuse train' (needed by the policies that read it: gated, soft, ...)"
     )
@@ -818,10 +978,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--pair",
         nargs=2,
         action="append",
-        required=True,
         metavar=("REF", "QRY"),
         help="reference and query traverse (.npz) or bags; repeat to fuse several pairs",
     )
+    p.add_argument(
+        "--matches",
+        action="append",
+        metavar="DIR",
+        help="a matched log (docs/matched_logs.md) in place of --pair: the score-only monitor; repeatable",
+    )
+    _add_log_flags(p)
     p.add_argument(
         "--tolerance",
         type=_tolerance_type,
@@ -845,7 +1011,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--layout",
         type=_list_of(str),
-        help="MLP input layout(s) to consider, comma-separated: 192, 48, 48+odo, odo (default: all with auto)",
+        help="MLP input layout(s) to consider, comma-separated: 192, 48, 48+odo, odo; with --matches scores, "
+        "scores+odo (default: all with auto)",
     )
     p.add_argument(
         "--alpha",
@@ -867,6 +1034,11 @@ def build_parser() -> argparse.ArgumentParser:
         "(default 0.25)",
     )
     p.add_argument("--calibration", choices=("platt", "isotonic"), default="platt", help="auto: calibration map")
+    p.add_argument(
+        "--no-self-calibration",
+        action="store_true",
+        help="auto: judge every log by the trained threshold alone, not by one re-fitted on the log's own scores",
+    )
     p.add_argument("--seed", type=_SEED, default=0)
     p.add_argument("--out", required=True, help="monitor file to write (.npz)")
     p.add_argument("--force", action="store_true", help="replace an existing monitor file that vprfuse wrote")
@@ -941,6 +1113,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
     p.set_defaults(func=cmd_demo)
+
+    from vprfuse.fusion.app.import_cmd import add_import_parser
+
+    add_import_parser(sub)
     return parser
 
 
