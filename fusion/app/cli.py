@@ -145,6 +145,8 @@ def _topics(args: argparse.Namespace) -> dict[str, Any]:
             ext[key] = getattr(args, key)
     if getattr(args, "allow_partial", False):
         ext["allow_partial"] = True
+    if getattr(args, "allow_gaps", False):
+        ext["allow_gaps"] = True
     return {"topics": topics, "extract": ext}
 
 
@@ -172,7 +174,12 @@ def _load_traverse(path: str, args: argparse.Namespace, role: str):
     from vprfuse.fusion.app.inputs import input_kind
 
     if input_kind(path, role) == "traverse":
-        return Traverse.load(path)
+        from vprfuse.datasets.bags.motion import check_traverse_motion
+
+        tr = Traverse.load(path)
+        ext = _topics(args)["extract"]  # odometry enters here too: the same plausibility limits as at extraction
+        check_traverse_motion(tr, ext.get("max_speed"), ext.get("max_yaw_rate"))
+        return tr
     return _read_bag(path, args, role)
 
 
@@ -577,9 +584,19 @@ def _train_on_logs(args: argparse.Namespace, out: Path) -> int:
 
 def _check_out_bag(args: argparse.Namespace) -> None:
     if args.out_bag:
+        from vprfuse.fileio import check_writable
         from vprfuse.fusion.app.result_bag import check_result_bag_path
 
+        bag, out = Path(os.path.abspath(args.out_bag)), Path(os.path.abspath(args.out))
+        if bag == out or out in bag.parents:
+            raise ConfigError(
+                f"--out-bag {args.out_bag}: is --out or inside it ({args.out}); the bag needs a path of its own"
+            )
         check_result_bag_path(args.out_bag, args.force, inputs=_inputs(args))
+        try:
+            check_writable(args.out_bag)  # its folder, before the work: not a traceback after --out is written
+        except ConfigError as exc:
+            raise ConfigError(f"--out-bag {str(exc).replace('--out', '--out-bag')}") from None
 
 
 def _write_out_bag(args: argparse.Namespace, obs, estimates) -> None:
@@ -824,6 +841,11 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
         "--allow-partial",
         action="store_true",
         help="read what a damaged bag still holds (says so on stderr and in the traverse) instead of refusing it",
+    )
+    g.add_argument(
+        "--allow-gaps",
+        action="store_true",
+        help="leave out (and count) frames with no odometry or ground truth within 0.5 s instead of refusing the bag",
     )
     g.add_argument(
         "--max-speed",
@@ -1180,7 +1202,7 @@ def _report_interrupt(signum: int, state: str) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from vprfuse.fileio import commit_mark
+    from vprfuse.fileio import commit_mark, set_command
 
     streams = sys.stdout, sys.stderr
     sys.stdout, sys.stderr = (None if s is None else _PipeGuard(s) for s in streams)
@@ -1194,6 +1216,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.print_help()
             return 0
         mark = commit_mark()
+        set_command(args.command)
         handlers = {}
         if threading.current_thread() is threading.main_thread():
             for s in INTERRUPT_SIGNALS:
@@ -1215,6 +1238,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if blocked is not None:
                 signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
     finally:
+        set_command(None)
         if sys.stdout is not None:  # flushed while guarded: a reader that left after the last write is no error
             sys.stdout.flush()
         sys.stdout, sys.stderr = streams
