@@ -360,6 +360,7 @@ class MLPMonitor(Monitor):
 
     # --- inference -----------------------------------------------------------------------------------------------
     def _scale(self, X: np.ndarray) -> np.ndarray:
+        assert self.scaler_mean_ is not None and self.scaler_scale_ is not None  # fitted
         return (np.asarray(X, dtype=np.float64) - self.scaler_mean_) / self.scaler_scale_
 
     def raw_proba(self, X: np.ndarray) -> np.ndarray:
@@ -379,6 +380,7 @@ class MLPMonitor(Monitor):
             h = self._scale(X[start:stop])
             for kind, w, b in layers:
                 if kind == "linear":
+                    assert w is not None and b is not None
                     h = h @ w.T + b
                 elif kind == "relu":
                     h = np.maximum(h, 0.0)

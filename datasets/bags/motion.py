@@ -27,6 +27,7 @@ samples the rows actually got, wherever odometry enters: at extraction, and for 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -165,7 +166,7 @@ def check_row_motion(
     )
 
 
-def check_traverse_motion(traverse: object, max_speed: float | None = None, max_yaw_rate: float | None = None) -> None:
+def check_traverse_motion(traverse: Any, max_speed: float | None = None, max_yaw_rate: float | None = None) -> None:
     """:func:`check_row_motion` on a traverse's ``odom_xyyaw`` over its ``times_s``.
 
     A limit left None is the one the traverse's extraction recorded (``metadata["max_speed"]``,
