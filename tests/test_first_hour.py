@@ -92,3 +92,101 @@ def test_every_wrong_topic_flag_is_reported_at_once_with_did_you_mean(tmp_path, 
     assert "image topic '/camera/image_raw' not in the bag (did you mean '/camera/image_raw/compressed'?)" in err
     assert "odom topic '/odometry' not in the bag (did you mean '/odom'?)" in err
     assert "ground_truth" not in err.split("the bag's topics")[0]  # the right flag is not blamed
+
+
+# ---- NavSatFix ground truth: one datum for a reference and its query ----------------------------------------------
+
+DATUM = (-27.47, 153.03, 40.0)  # (lat deg, lon deg, alt m) of the synthetic map frame's origin
+GNSS_TOPICS = BagTopics(image=None, odom="/odom", gt="/gps/fix", descriptor="/vpr/descriptor")
+GNSS_FLAGS = ["--odom-topic", "/odom", "--gt-topic", "/gps/fix", "--descriptor-topic", "/vpr/descriptor"]
+
+
+@pytest.fixture(scope="module")
+def gnss_drives(tmp_path_factory) -> dict:
+    """Two drives of one route with NavSatFix ground truth, the query starting 30 m along it, each extracted on its
+    own (so each is metres about its own first fix), with the pose-truth pair they came from."""
+    root = tmp_path_factory.mktemp("gnss")
+    pair = make_pair("office", "normal", seed=3, length_m=70.0, descriptor="hog")
+    start = int(np.searchsorted(pair.query.gt_arclength_m, 30.0))
+    query = pair.query.subset(slice(start, None))
+    out = {"ref_truth": pair.reference, "qry_truth": query}
+    for name, tr in (("ref", pair.reference), ("qry", query)):
+        bag = write_bag(tr, root / f"{name}.bag", format="ros1", topics=GNSS_TOPICS, gt_datum=DATUM)
+        assert main(["extract", str(bag), *GNSS_FLAGS, "--out", str(root / f"{name}.npz")]) == 0
+        out[name], out[f"{name}_bag"] = root / f"{name}.npz", bag
+    return out
+
+
+def test_navsatfix_drives_starting_30_m_apart_share_the_reference_datum_and_get_the_right_labels(gnss_drives):
+    from vprfuse.datasets.gt_frame import datum_of, share_ground_truth_frame
+    from vprfuse.datasets.traverse import Traverse
+    from vprfuse.integrity.training import label_pair
+
+    ref, qry = Traverse.load(gnss_drives["ref"]), Traverse.load(gnss_drives["qry"])
+    assert ref.metadata["gt_datum"]["source"] == qry.metadata["gt_datum"]["source"] == "first fix"
+    # each about its own first fix: the query's frame starts ~30 m from the reference's
+    offset = gnss_drives["qry_truth"].gt_xyyaw[0, :2] - gnss_drives["ref_truth"].gt_xyyaw[0, :2]
+    assert np.linalg.norm(offset) > 20.0
+    np.testing.assert_allclose(qry.gt_xyyaw[0, :2], 0.0, atol=1e-6)
+
+    shared = share_ground_truth_frame(ref, qry)
+    assert shared.metadata["gt_datum"]["source"] == "reference"
+    assert datum_of(shared) == datum_of(ref)
+    np.testing.assert_allclose(shared.gt_xyyaw[0, :2], offset, atol=2e-3)
+
+    tol = 1.0
+    want = label_pair(gnss_drives["ref_truth"], gnss_drives["qry_truth"], tol, layouts=("distance",)).labels
+    got = label_pair(ref, shared, tol, layouts=("distance",)).labels
+    trap = label_pair(ref, qry, tol, layouts=("distance",)).labels
+    assert want.mean() > 0.5  # the drives are matchable at all
+    np.testing.assert_array_equal(got, want)
+    assert (trap != want).mean() > 0.5  # each about its own first fix, most labels would be wrong
+
+    # a query bag read about the reference's datum gives the same frame as re-expressing the extracted one
+    from vprfuse.datasets.bags import read_traverse
+
+    direct = read_traverse(
+        gnss_drives["qry_bag"],
+        None,
+        "/odom",
+        gt_topic="/gps/fix",
+        descriptor_topic="/vpr/descriptor",
+        datum=datum_of(ref),
+    )
+    assert direct.metadata["gt_datum"]["source"] == "given"
+    np.testing.assert_allclose(direct.gt_xyyaw[:, :2], shared.gt_xyyaw[:, :2], atol=2e-3)
+
+
+def test_oracle_on_navsatfix_drives_30_m_apart_localizes_every_frame(gnss_drives, tmp_path):
+    out = tmp_path / "oracle"
+    argv = ["smooth", "--reference", str(gnss_drives["ref_bag"]), "--query", str(gnss_drives["qry_bag"])]
+    assert main([*argv, *GNSS_FLAGS, "--policy", "oracle", "--tolerance", "1.0", "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())["metrics"]
+    assert metrics["ape_rmse_m"] < 0.5  # each about its own first fix, it was tens of metres
+    assert metrics["localized_fraction"] == 1.0
+
+
+def test_navsatfix_reference_with_pose_truth_query_is_refused_in_one_line(gnss_drives, tmp_path, capsys):
+    bag = write_bag(gnss_drives["qry_truth"], tmp_path / "q.bag", format="ros1", topics=GNSS_TOPICS)  # Odometry GT
+    argv = ["compare", "--reference", str(gnss_drives["ref"]), "--query", str(bag), *GNSS_FLAGS]
+    rc = main([*argv, "--policies", "ungated", "--tolerance", "1.0", "--out", str(tmp_path / "x")])
+    lines = [ln for ln in capsys.readouterr().err.split("\n") if "vprfuse" in ln]  # not the reading bars
+    assert rc == 2 and len(lines) == 1 and lines[0].startswith("vprfuse: error: ")
+    err = lines[0]
+    assert "cannot share one frame" in err and "NavSatFix" in err and "Odometry" in err
+    assert not (tmp_path / "x").exists()
+
+
+def test_datum_flag_sets_the_frame_and_a_bad_one_is_one_line(gnss_drives, tmp_path, capsys):
+    from vprfuse.datasets.traverse import Traverse
+
+    out = tmp_path / "q.npz"
+    argv = ["extract", str(gnss_drives["qry_bag"]), *GNSS_FLAGS, "--out", str(out)]
+    assert main([*argv, "--datum", f"{DATUM[0]},{DATUM[1]}"]) == 0
+    tr = Traverse.load(out)
+    assert tr.metadata["gt_datum"]["source"] == "given"
+    np.testing.assert_allclose(tr.gt_xyyaw[:, :2], gnss_drives["qry_truth"].gt_xyyaw[:, :2], atol=2e-3)
+    capsys.readouterr()
+    assert main([*argv, "--datum", "91,0", "--force"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--datum: expected latitude in [-90, 90]" in err

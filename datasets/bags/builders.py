@@ -15,7 +15,15 @@ import cv2
 import numpy as np
 
 from vprfuse.datasets.bags.convert.base import PLANAR_COVARIANCE_INDEX
-from vprfuse.datasets.bags.msgtypes import COMPRESSED_IMAGE, FLOAT32_ARRAY, IMAGE, ODOMETRY, PATH, POSE_STAMPED
+from vprfuse.datasets.bags.msgtypes import (
+    COMPRESSED_IMAGE,
+    FLOAT32_ARRAY,
+    IMAGE,
+    NAVSATFIX,
+    ODOMETRY,
+    PATH,
+    POSE_STAMPED,
+)
 from vprfuse.datasets.bags.reader import typestore
 from vprfuse.datasets.bags.stamps import NS
 from vprfuse.errors import DataError
@@ -116,6 +124,19 @@ class MessageBuilder:
         fmt = "mono8; png compressed" if img.ndim == 2 else "bgr8; png compressed bgr8"
         return self.types[COMPRESSED_IMAGE](
             header=self.header(seq, stamp_ns, frame), format=fmt, data=buf.reshape(-1).astype(np.uint8)
+        )
+
+    def navsat_fix(self, seq: int, stamp_ns: int, frame: str, lat_deg: float, lon_deg: float, alt_m: float) -> Any:
+        """``sensor_msgs/NavSatFix`` of one GNSS fix (status FIX, GPS service, covariance unknown)."""
+        t = self.types
+        return t[NAVSATFIX](
+            header=self.header(seq, stamp_ns, frame),
+            status=t["sensor_msgs/msg/NavSatStatus"](status=0, service=1),
+            latitude=float(lat_deg),
+            longitude=float(lon_deg),
+            altitude=float(alt_m),
+            position_covariance=np.zeros(9),
+            position_covariance_type=0,
         )
 
     def float32_array(self, vec: np.ndarray, label: str) -> Any:

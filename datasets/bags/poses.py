@@ -27,7 +27,7 @@ class PoseSeries:
     times_s : ndarray, shape (N,)
         Stamps, s (header stamps; receive time where a stamp is zero).
     xyyaw : ndarray, shape (N, 3)
-        x m, y m, yaw rad. For ``NavSatFix``: east and north metres about the first fix (ENU on WGS84) and the
+        x m, y m, yaw rad. For ``NavSatFix``: east and north metres about ``datum`` (ENU on WGS84) and the
         heading of travel (see :func:`read_poses`).
     covariance : ndarray, shape (N, 3, 3) or None
         The 6x6 pose covariance reduced to (x, y, yaw) rows/columns (m², m·rad, rad²); ``None`` for types without
@@ -37,6 +37,8 @@ class PoseSeries:
     stamps_ns : ndarray, shape (N,), int64
         The same stamps in integer nanoseconds (exact).
     topic : str
+    datum : (lat deg, lon deg, alt m) or None
+        For a geodetic type (``NavSatFix``): the origin of the local frame; None for the others.
     """
 
     times_s: np.ndarray
@@ -45,6 +47,7 @@ class PoseSeries:
     msgtype: str
     stamps_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     topic: str = ""
+    datum: tuple[float, float, float] | None = None
 
     def __len__(self) -> int:
         return int(self.times_s.shape[0])
@@ -74,19 +77,27 @@ class PoseCollector:
         if reading.covariance is not None:
             self.covs.append(reading.covariance)
 
-    def finish(self, path: Path) -> PoseSeries:
-        """The series; stamps must be strictly increasing."""
+    def finish(self, path: Path, datum: tuple[float, float, float] | None = None) -> PoseSeries:
+        """The series; stamps must be strictly increasing. ``datum`` (lat deg, lon deg, alt m): the origin a geodetic
+        type's fixes become metres about (default its first fix); ignored by the other types."""
         stamps = np.array(self.stamps, dtype=np.int64)
         check_increasing(stamps, path, self.topic)
         values = np.array(self.values, dtype=np.float64)  # (N, k); each converter reshapes its own k
         cov3 = planar_covariance(np.array(self.covs)) if self.converter.has_covariance else None
+        conv = self.converter
+        if conv.geodetic:
+            datum = conv.datum_of(values) if datum is None else tuple(float(v) for v in datum)  # type: ignore[misc]
+            xyyaw = conv.to_xyyaw(values, datum)
+        else:
+            datum, xyyaw = None, conv.to_xyyaw(values)
         return PoseSeries(
             times_s=ns_to_seconds(stamps),
-            xyyaw=self.converter.to_xyyaw(values),
+            xyyaw=xyyaw,
             covariance=cov3,
             msgtype=self.msgtype,
             stamps_ns=stamps,
             topic=self.topic,
+            datum=datum,
         )
 
 

@@ -283,6 +283,7 @@ def read_traverse(
     allow_partial: bool = False,
     max_speed: float | None = MAX_SPEED_MPS,
     max_yaw_rate: float | None = MAX_YAW_RATE_RPS,
+    datum: tuple[float, float, float] | None = None,
 ) -> Traverse:
     """Read a bag log as a :class:`Traverse` by the authors' frame sampling (module docstring).
 
@@ -324,6 +325,10 @@ def read_traverse(
         no limit.
     max_yaw_rate : float or None
         rad/s (default :data:`~vprfuse.datasets.bags.motion.MAX_YAW_RATE_RPS`), the same for the heading.
+    datum : (lat deg, lon deg, alt m), optional
+        A ``NavSatFix`` ground truth becomes metres about this origin (default the log's first fix); give the
+        reference's (``metadata["gt_datum"]``) so that its query shares the reference's frame. Recorded as
+        ``metadata["gt_datum"]`` (``lat_deg``, ``lon_deg``, ``alt_m``, ``source``: ``"first fix"`` or ``"given"``).
 
     Returns
     -------
@@ -362,19 +367,23 @@ def read_traverse(
         roles = _resolve_roles(bag, req)
         streams = _Streams(bag, req, roles)
         partial = _read_stream(bag, roles, streams, progress, allow_partial)
-        tr = _assemble(bag, req, roles, streams)
+        tr = _assemble(bag, req, roles, streams, datum)
         tr.metadata["partial_read"] = None if partial is None else partial.as_metadata()
         return tr
 
 
-def _assemble(bag: OpenBag, req: _Request, roles: dict[str, list[Any]], streams: _Streams) -> Traverse:
+def _assemble(
+    bag: OpenBag, req: _Request, roles: dict[str, list[Any]], streams: _Streams, datum: tuple | None = None
+) -> Traverse:
     """The traverse from what one pass collected: rows that have every stream, each stream at its row."""
     p = bag.path
     sample_topic = req.topics[req.sample_role]
     if not streams.rows.rows_ns:
         raise BagError(f"{p}: topic {sample_topic!r} has no messages; expected at least one to sample rows on")
     rows = np.array(streams.rows.rows_ns, dtype=np.int64)
-    pose_series: dict[str, PoseSeries] = {role: coll.finish(p) for role, coll in streams.poses.items()}
+    pose_series: dict[str, PoseSeries] = {
+        role: coll.finish(p, datum if role == "gt" else None) for role, coll in streams.poses.items()
+    }
     check_motion(p, pose_series["odom"], req.max_speed, req.max_yaw_rate)
     series = {role: s.stamps_ns for role, s in pose_series.items()}
     desc_arr: np.ndarray | None = None
@@ -405,6 +414,10 @@ def _assemble(bag: OpenBag, req: _Request, roles: dict[str, list[Any]], streams:
         "n_sampled": int(len(rows)),
         "n_dropped": int((~keep).sum()),
     }
+    if gt is not None and gt.datum is not None:  # the frame of a geodetic ground truth: what a pair must share
+        lat, lon, alt = gt.datum
+        source = "first fix" if datum is None else "given"
+        metadata["gt_datum"] = {"lat_deg": lat, "lon_deg": lon, "alt_m": alt, "source": source}
     return Traverse(
         times_s=ns_to_seconds(rows[keep]),
         odom_xyyaw=pose_series["odom"].xyyaw[lookups["odom"][keep]],

@@ -7,10 +7,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
 from tqdm import tqdm
 
 from vprfuse.datasets.bags.builders import MessageBuilder
-from vprfuse.datasets.bags.msgtypes import COMPRESSED_IMAGE, FLOAT32_ARRAY, IMAGE, IMAGE_FORMATS, ODOMETRY
+from vprfuse.datasets.bags.convert.navsatfix import local_enu_to_geodetic
+from vprfuse.datasets.bags.msgtypes import COMPRESSED_IMAGE, FLOAT32_ARRAY, IMAGE, IMAGE_FORMATS, NAVSATFIX, ODOMETRY
 from vprfuse.datasets.bags.stamps import seconds_to_ns
 from vprfuse.datasets.bags.writer import check_bag_path, open_writer
 from vprfuse.datasets.traverse import Traverse
@@ -30,7 +32,8 @@ class BagTopics:
     odom : str
         Wheel odometry (``nav_msgs/Odometry``, frame ``odom``); required.
     gt : str or None
-        Ground truth (``nav_msgs/Odometry``, frame ``map``).
+        Ground truth (``nav_msgs/Odometry``, frame ``map``; ``sensor_msgs/NavSatFix`` where :func:`write_bag` is
+        given a ``gt_datum``).
     descriptor : str or None
         Precomputed descriptors (``std_msgs/Float32MultiArray``); left out by default.
     """
@@ -60,7 +63,7 @@ def _check(traverse: Traverse, image_format: str, topics: BagTopics) -> None:
         raise ConfigError("argument 'topics': field 'odom' must be a topic name; odometry is always written")
 
 
-def _streams(traverse: Traverse, topics: BagTopics, image_format: str) -> list[_Stream]:
+def _streams(traverse: Traverse, topics: BagTopics, image_format: str, geodetic: bool) -> list[_Stream]:
     """The streams to write: those with a topic that the traverse has, checked to have distinct topics."""
     t_s = traverse.times_s
     if len(t_s) and (t_s[0] < 0 or t_s[-1] >= 2**31):
@@ -73,7 +76,7 @@ def _streams(traverse: Traverse, topics: BagTopics, image_format: str) -> list[_
         streams.append(_Stream("image", topics.image, COMPRESSED_IMAGE if image_format == "compressed" else IMAGE))
     streams.append(_Stream("odom", topics.odom, ODOMETRY))
     if topics.gt is not None and traverse.gt_xyyaw is not None:
-        streams.append(_Stream("gt", topics.gt, ODOMETRY))
+        streams.append(_Stream("gt", topics.gt, NAVSATFIX if geodetic else ODOMETRY))
     if topics.descriptor is not None and traverse.descriptors is not None:
         streams.append(_Stream("descriptor", topics.descriptor, FLOAT32_ARRAY))
     names = [s.topic for s in streams]
@@ -82,14 +85,18 @@ def _streams(traverse: Traverse, topics: BagTopics, image_format: str) -> list[_
     return streams
 
 
-def _message(build: MessageBuilder, stream: _Stream, traverse: Traverse, i: int, ns: int) -> Any:
-    """Row ``i`` of one stream as a message stamped ``ns``."""
+def _message(
+    build: MessageBuilder, stream: _Stream, traverse: Traverse, i: int, ns: int, fixes: np.ndarray | None
+) -> Any:
+    """Row ``i`` of one stream as a message stamped ``ns`` (``fixes``: the ground truth as (lat, lon, alt), (N, 3))."""
     if stream.role == "image":
         img = traverse.images[i]  # type: ignore[index]
         return build.compressed_image(i, ns, img) if stream.msgtype == COMPRESSED_IMAGE else build.image(i, ns, img)
     if stream.role == "odom":
         cov = None if traverse.odom_covariance is None else traverse.odom_covariance[i]
         return build.odometry(i, ns, "odom", traverse.odom_xyyaw[i], cov)
+    if stream.role == "gt" and fixes is not None:
+        return build.navsat_fix(i, ns, "gps", *fixes[i])
     if stream.role == "gt":
         return build.odometry(i, ns, "map", traverse.gt_xyyaw[i])  # type: ignore[index]
     return build.float32_array(traverse.descriptors[i], str(traverse.metadata.get("descriptor") or ""))  # type: ignore[index]
@@ -103,6 +110,7 @@ def write_bag(
     image_format: Literal["raw", "compressed"] = "raw",
     overwrite: bool = False,
     progress: bool = False,
+    gt_datum: tuple[float, float, float] | None = None,
 ) -> Path:
     """Write a traverse as a real bag log that ``read_traverse`` reads back unchanged.
 
@@ -127,6 +135,10 @@ def write_bag(
         Replace an existing ``path``; otherwise an existing path is an error.
     progress : bool
         Show a tqdm bar over rows.
+    gt_datum : (lat deg, lon deg, alt m), optional
+        Write the ground truth as GNSS fixes instead: ``sensor_msgs/NavSatFix`` (frame ``gps``), its x/y taken as
+        east/north metres about this datum at the datum's height (its yaw is not written; a reader takes the
+        heading of travel).
 
     Returns
     -------
@@ -136,12 +148,16 @@ def write_bag(
     """
     _check(traverse, image_format, topics)
     check_bag_path(path, format, overwrite)
-    streams = _streams(traverse, topics, image_format)
+    streams = _streams(traverse, topics, image_format, gt_datum is not None)
+    fixes = None
+    if gt_datum is not None and traverse.gt_xyyaw is not None:
+        gt = traverse.gt_xyyaw
+        fixes = local_enu_to_geodetic(gt[:, 0], gt[:, 1], tuple(float(v) for v in gt_datum))  # type: ignore[arg-type]
     stamps = seconds_to_ns(traverse.times_s).tolist()
     p = Path(path)
     with open_writer(p, format, overwrite=overwrite) as w:
         conns = [(s, w.add_topic(s.topic, s.msgtype)) for s in streams]
         for i in tqdm(range(len(stamps)), disable=not progress, desc=f"writing {p.name}", unit="row"):
             for s, conn in conns:
-                w.write(conn, stamps[i], _message(w.build, s, traverse, i, stamps[i]))
+                w.write(conn, stamps[i], _message(w.build, s, traverse, i, stamps[i], fixes))
     return p

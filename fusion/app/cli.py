@@ -105,6 +105,16 @@ def _descriptor_name(text: str) -> str:
     return text
 
 
+def _datum(text: str) -> tuple[float, float, float]:
+    """An argparse ``type`` for ``--datum LAT,LON[,ALT]``."""
+    from vprfuse.datasets.gt_frame import parse_datum
+
+    try:
+        return parse_datum(text, where="")
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix(": ")) from None
+
+
 _tolerance_type = _number(float, *TOLERANCE_RANGE_M, " m")
 _SEED = _number(int, 0, 2**32 - 1)
 
@@ -145,6 +155,8 @@ def _topics(args: argparse.Namespace) -> dict[str, Any]:
             ext[key] = getattr(args, key)
     if getattr(args, "allow_partial", False):
         ext["allow_partial"] = True
+    if getattr(args, "datum", None) is not None:
+        ext["datum"] = args.datum
     return {"topics": topics, "extract": ext}
 
 
@@ -166,14 +178,27 @@ def _warnings_to_stderr(fn, *args, **kwargs):
     return out
 
 
-def _load_traverse(path: str, args: argparse.Namespace, role: str):
-    """A traverse file (.npz) or a bag read with the topic flags/config."""
+def _load_traverse(path: str, args: argparse.Namespace, role: str, datum: tuple | None = None):
+    """A traverse file (.npz) or a bag read with the topic flags/config (a NavSatFix ground truth about ``datum``,
+    default ``--datum`` or the bag's first fix)."""
     from vprfuse.datasets.traverse import Traverse
     from vprfuse.fusion.app.inputs import input_kind
 
     if input_kind(path, role) == "traverse":
         return Traverse.load(path)
-    return _read_bag(path, args, role)
+    return _read_bag(path, args, role, datum=datum)
+
+
+def _load_pair(ref_path: str, qry_path: str, args: argparse.Namespace):
+    """A reference and its query, the query's ground truth in the reference's frame: a query bag's NavSatFix fixes
+    become metres about the reference's datum (or ``--datum``), a traverse's are re-expressed about it; a pair whose
+    ground truths cannot share a frame is refused."""
+    from vprfuse.datasets.gt_frame import datum_of, share_ground_truth_frame
+
+    ref = _load_traverse(ref_path, args, "reference")
+    datum = datum_of(ref) or _topics(args)["extract"].get("datum")
+    qry = _load_traverse(qry_path, args, "query", datum=datum)
+    return ref, share_ground_truth_frame(ref, qry)
 
 
 def _read_bag(
@@ -182,6 +207,7 @@ def _read_bag(
     role: str = "bag",
     keep_images: bool | None = None,
     compute_descriptors: bool = True,
+    datum: tuple | None = None,
 ):
     """Read a bag into a traverse with the topic flags / config; images become descriptors (HOG by default)."""
     from vprfuse.fusion.app.inputs import bag_settings, read_bag
@@ -197,6 +223,8 @@ def _read_bag(
             "see 'vprfuse inspect'"
         )
     settings = bag_settings(t, e)
+    if datum is not None:
+        settings["datum"] = datum
     if not compute_descriptors:
         settings["descriptor"] = None
         keep_images = bool(keep_images) if t.get("image") else keep_images
@@ -280,8 +308,7 @@ def _observe(args: argparse.Namespace):
     from vprfuse.fusion.core.observe import observe
     from vprfuse.fusion.evaluation.metrics import unscorable_reason
 
-    ref = _load_traverse(args.reference, args, "reference")
-    qry = _load_traverse(args.query, args, "query")
+    ref, qry = _load_pair(args.reference, args.query, args)
     if ref.gt_xyyaw is None:
         raise VprfuseError(f"{args.reference}: the reference has no ground-truth poses; extract it with --gt-topic")
     tol = _tolerance(args, qry, ref)
@@ -441,8 +468,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     needed = layouts_read(args.kind, args.preset, layouts, None)  # an unknown layout is refused before any loading
     pairs = []
     for i, (ref, qry) in enumerate(args.pair):
-        r = _load_traverse(ref, args, "reference")
-        q = _load_traverse(qry, args, "query")
+        r, q = _load_pair(ref, qry, args)
         tol = tols[i if len(tols) > 1 else 0] if tols else q.metadata.get("tolerance_m")
         if not tol:
             raise ConfigError(f"--tolerance is required for pair {ref} {qry} (the traverses do not record one)")
@@ -551,8 +577,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     _check_out_bag(args)
     _check_policies(policies, args.mode, args, "--policies")
     policy_choice.check_monitor_given(policies, args.monitor is not None, "--policies")
-    ref = _load_traverse(args.reference, args, "reference")
-    qry = _load_traverse(args.query, args, "query")
+    ref, qry = _load_pair(args.reference, args.query, args)
     policies, note = policy_choice.adapt_to_query(policies, qry.gt_xyyaw is not None, bool(args.policies), args.query)
     _note(note)
     tolerance = _tolerance(args, qry, ref)
@@ -599,11 +624,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         except argparse.ArgumentTypeError as exc:
             raise VprfuseError(f"--set {ref} {qry} {tol}: TOL must be a tolerance in metres ({exc})") from None
         name = f"set{i + 1}:{Path(qry).stem}"
-        query = _load_traverse(qry, args, "query")
+        reference, query = _load_pair(ref, qry, args)
         reason = unscorable_reason(query.odometer_m, query.gt_xyyaw is not None)
         if reason:  # the experiments score every query against its ground truth
             raise VprfuseError(f"--set {ref} {qry} {tol}: {reason}")
-        sets[name] = ex.ExperimentSet(_load_traverse(ref, args, "reference"), query, tol_m)
+        sets[name] = ex.ExperimentSet(reference, query, tol_m)
     gates = _monitors(args)
     methods = gates
     if args.number == 1:
@@ -674,6 +699,13 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--odom-topic", help="nav_msgs/Odometry wheel-odometry topic")
     g.add_argument("--gt-topic", help="ground truth: Odometry, PoseStamped, PoseWithCovarianceStamped or NavSatFix")
     g.add_argument("--descriptor-topic", help="precomputed descriptors (std_msgs/Float32MultiArray)")
+    g.add_argument(
+        "--datum",
+        type=_datum,
+        metavar="LAT,LON[,ALT]",
+        help="NavSatFix ground truth becomes metres about this point (default: the reference's first fix, which "
+        "its query then shares)",
+    )
     g.add_argument(
         "--descriptor",
         type=_descriptor_name,
@@ -1011,7 +1043,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         parser = build_parser()
         try:
-            args = parser.parse_args(argv)
+            args = parser.parse_args(_joined_datum(sys.argv[1:] if argv is None else list(argv)))
         except SystemExit as exc:  # --help, --version, or a usage error already reported in one line
             return exc.code if isinstance(exc.code, int) else 0 if exc.code is None else 2
         if getattr(args, "func", None) is None:
@@ -1042,6 +1074,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         if sys.stdout is not None:  # flushed while guarded: a reader that left after the last write is no error
             sys.stdout.flush()
         sys.stdout, sys.stderr = streams
+
+
+def _joined_datum(argv: list[str]) -> list[str]:
+    """``--datum -27.4,153.0`` as ``--datum=-27.4,153.0``: argparse takes a southern latitude for a flag."""
+    out = []
+    i = 0
+    while i < len(argv):
+        if argv[i] == "--datum" and i + 1 < len(argv) and argv[i + 1][:1] == "-" and argv[i + 1][1:2].isdigit():
+            out.append(f"--datum={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
 
 
 def _run(args: argparse.Namespace) -> int:

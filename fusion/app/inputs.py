@@ -48,7 +48,8 @@ def bag_settings(topics: Mapping[str, Any], extract: Mapping[str, Any]) -> dict[
     extract : mapping
         ``descriptor`` (image descriptor, default ``"hog"``; used only for an image topic without a descriptor
         topic), ``rate_hz`` (default 10), ``allow_partial`` (default False), ``max_speed`` (m/s) and
-        ``max_yaw_rate`` (rad/s) (defaults of :mod:`vprfuse.datasets.bags.motion`).
+        ``max_yaw_rate`` (rad/s) (defaults of :mod:`vprfuse.datasets.bags.motion`), ``datum`` (lat deg, lon deg,
+        alt m: the origin a NavSatFix ground truth becomes metres about; default its first fix).
     """
     from vprfuse.datasets.bags.motion import MAX_SPEED_MPS, MAX_YAW_RATE_RPS
 
@@ -63,6 +64,7 @@ def bag_settings(topics: Mapping[str, Any], extract: Mapping[str, Any]) -> dict[
         "allow_partial": bool(extract.get("allow_partial", False)),
         "max_speed": extract.get("max_speed", MAX_SPEED_MPS),
         "max_yaw_rate": extract.get("max_yaw_rate", MAX_YAW_RATE_RPS),
+        "datum": extract.get("datum"),
     }
 
 

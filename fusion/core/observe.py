@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from vprfuse.datasets.gt_frame import share_ground_truth_frame
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import ConfigError, DataError
 from vprfuse.fusion.core.observations import VPRObservations
@@ -156,6 +157,7 @@ def observe(
     """
     monitors, tolerance_m = _check_arguments(monitors, tolerance_m, primary, candidates, workers, metadata)
     check_pair(reference, query, need_query_gt=False)
+    query = share_ground_truth_frame(reference, query)
     for name, mon in monitors.items():
         if mon is not None:
             check_monitor_fits(mon, query, name=f"{name} monitor", allow_unrecorded=allow_unrecorded)

@@ -35,13 +35,21 @@ class PoseConverter:
     """A pose type: ``read`` takes one message (None where it carries no pose), ``to_xyyaw`` finishes a series.
 
     ``to_xyyaw`` maps the stacked ``values`` of a topic, shape (N, k), to planar poses (x m, y m, yaw rad), shape
-    (N, 3); it sees the whole series because a fix becomes metres about the first one and a heading of travel.
+    (N, 3); it sees the whole series because a fix becomes metres about a datum and a heading of travel. A geodetic
+    type has ``datum_of`` (the series' default datum, ``(lat deg, lon deg, alt m)``) and its ``to_xyyaw`` takes a
+    ``datum`` as second argument.
     """
 
     msgtype: str
     read: Callable[[Any], PoseReading | None]
-    to_xyyaw: Callable[[np.ndarray], np.ndarray]
+    to_xyyaw: Callable[..., np.ndarray]
     has_covariance: bool
+    datum_of: Callable[[np.ndarray], tuple[float, float, float] | None] | None = None
+
+    @property
+    def geodetic(self) -> bool:
+        """True where the type's positions are geodetic and become metres about a datum."""
+        return self.datum_of is not None
 
 
 @dataclass(frozen=True)
