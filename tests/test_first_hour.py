@@ -190,3 +190,32 @@ def test_datum_flag_sets_the_frame_and_a_bad_one_is_one_line(gnss_drives, tmp_pa
     assert main([*argv, "--datum", "91,0", "--force"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--datum: expected latitude in [-90, 90]" in err
+
+
+# ---- --help and usage errors answer before the heavy imports -----------------------------------------------------
+
+
+@pytest.mark.parametrize("argv", [["--help"], [], ["compare"], ["smooth", "--policy"], ["extract", "x.bag"]])
+def test_help_and_usage_errors_import_no_numerical_library(argv):
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from vprfuse.fusion.app.cli import main\n"
+        f"rc = main({argv!r})\n"
+        "heavy = sorted(m for m in ('numpy', 'torch', 'gtsam', 'rosbags', 'matplotlib', 'scipy') if m in sys.modules)\n"
+        "print('RC', rc, 'HEAVY', ','.join(heavy))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    last = done.stdout.strip().splitlines()[-1]
+    assert last.startswith("RC 0" if argv in (["--help"], []) else "RC 2"), (done.stdout, done.stderr)
+    assert last.endswith("HEAVY"), f"{argv}: imported {last.split('HEAVY')[1]}"
+
+
+def test_compare_help_still_lists_the_default_policies(capsys):
+    from vprfuse.fusion.core.policies import policy_set
+
+    assert main(["compare", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"(default: {', '.join(policy_set('compare'))})".replace("- ", "-") in text.replace("- ", "-")

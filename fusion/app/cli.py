@@ -131,9 +131,12 @@ def _check_tolerance(tol: float, where: str) -> float:
 def _config(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     """The ``--config`` file's tables (``{}`` without one), read and checked once per run."""
     if getattr(args, "config_data", None) is None:
+        if not getattr(args, "config", None):  # no file: no need to import the settings schema (and numpy)
+            args.config_data = {}
+            return args.config_data
         from vprfuse.fusion.app.configfile import load_config
 
-        args.config_data = load_config(getattr(args, "config", None))
+        args.config_data = load_config(args.config)
     return args.config_data
 
 
@@ -401,10 +404,10 @@ def _check_whitening_length(args: argparse.Namespace, whiten_ref: Any, length: i
 
 
 def cmd_extract(args: argparse.Namespace) -> int:
-    from vprfuse.fusion.app.outputs import check_new_output
-
     if not args.out and not args.images_out:
         raise VprfuseError("extract: give --out (a traverse file), --images-out (a folder of frames) or both")
+    from vprfuse.fusion.app.outputs import check_new_output
+
     out = _check_out_file(args, "traverse") if args.out else None
     if args.images_out:
         check_new_output(args.images_out, args.force, inputs=_inputs(args))
@@ -784,8 +787,6 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from vprfuse.fusion.core.policies import policy_set
-
     parser = _Parser(
         prog="vprfuse",
         description="Robot localization that trusts VPR only where a learned integrity monitor verifies it.",
@@ -888,10 +889,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_flags(p)
     p.set_defaults(func=cmd_smooth)
 
-    p = sub.add_parser("compare", help="run several policies on the same data; table, CSV, JSON and figures")
+    p = sub.add_parser(
+        "compare",
+        help="run several policies on the same data; table, CSV, JSON and figures",
+        formatter_class=_LazyHelpFormatter,
+    )
     p.add_argument(
         "--policies",
-        help=f"comma-separated policies (default: {', '.join(policy_set('compare'))}); see 'vprfuse policies'",
+        help=f"comma-separated policies (default: {_DEFAULT_COMPARE}); see 'vprfuse policies'",
     )
     _add_run_flags(p)
     p.set_defaults(func=cmd_compare)
@@ -952,6 +957,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
     p.set_defaults(func=cmd_demo)
     return parser
+
+
+#: Stands in a help text for the default compare policies, filled in only when the help is printed.
+_DEFAULT_COMPARE = "<default compare policies>"
+
+
+class _LazyHelpFormatter(argparse.HelpFormatter):
+    """Fills in :data:`_DEFAULT_COMPARE` when a help text is printed: the policy registry imports numpy and the
+    localizers, which ``--help`` and a usage error should not wait for."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = super()._get_help_string(action)
+        if text and _DEFAULT_COMPARE in text:
+            from vprfuse.fusion.core.policies import policy_set
+
+            text = text.replace(_DEFAULT_COMPARE, ", ".join(policy_set("compare")))
+        return text
 
 
 class _Parser(argparse.ArgumentParser):
