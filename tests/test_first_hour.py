@@ -219,3 +219,54 @@ def test_compare_help_still_lists_the_default_policies(capsys):
     assert main(["compare", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
     assert f"(default: {', '.join(policy_set('compare'))})".replace("- ", "-") in text.replace("- ", "-")
+
+
+# ---- figures a newcomer can read -----------------------------------------------------------------------------------
+
+
+def test_a_panel_draws_at_most_six_policies_chosen_by_role():
+    from vprfuse.fusion.app import plots
+
+    names = list(policy_set("demo"))
+    assert len(names) > plots.MAX_PANEL_CURVES
+    scores = {n: float(i) for i, n in enumerate(reversed(names))}  # later policies score better
+    chosen = plots.choose_by_role(names, scores)
+    assert len(chosen) == plots.MAX_PANEL_CURVES
+    roles = [plots.policy_role(n) for n in chosen]
+    assert chosen[-1] == "oracle" and roles.count("oracle") == 1
+    assert {"ungated", "gated"} <= set(chosen)  # the pair a comparison is about leads its role
+    assert 2 <= roles.count("baseline") <= 3 and 2 <= roles.count("monitor") <= 3
+    assert chosen == sorted(
+        chosen, key=lambda n: (["baseline", "monitor", "other", "oracle"].index(plots.policy_role(n)), names.index(n))
+    )
+    assert plots.choose_by_role(["ungated", "oracle"]) == ["ungated", "oracle"]
+    colours = plots.role_colours(chosen)
+    assert colours["oracle"] == "#000000" and len(set(colours.values())) == len(chosen)
+    assert plots.policy_role("gated: mean 0.1 m") == "monitor" and plots.policy_role("my label") == "other"
+
+
+def test_coverage_is_said_where_a_policy_localizes_fewer_than_all_frames():
+    from vprfuse.fusion.app import plots
+
+    assert plots.with_coverage("gated", 1.0) == "gated"
+    assert plots.with_coverage("gated", 0.53) == "gated (localizes 53%)"
+    assert plots.with_coverage("nr", 0.0) == "nr (no estimate)"
+
+
+def test_comparison_figures_are_written_with_verdicts_and_partial_coverage(tmp_path):
+    from vprfuse.fusion.app import plots
+
+    rng = np.random.default_rng(0)
+    n = 200
+    along = np.linspace(0, 20, n)
+    errs = {p: np.abs(rng.normal(0, 0.3, n)) for p in policy_set("demo")}
+    errs["gated"][: n // 2] = np.nan  # localizes half the frames
+    errs["nr"][:] = np.nan  # localizes none
+    ok = rng.random(n) < 0.6
+    acc = ok & (rng.random(n) < 0.5)
+    out = plots.plot_error_along_path(tmp_path / "a.png", along, errs, 0.5, accepted=acc, in_tolerance=ok)
+    cdf = plots.plot_error_cdf(tmp_path / "c.png", errs, 0.5, evaluated={p: along > 2 for p in errs})
+    rel = plots.plot_reliability(tmp_path / "r.png", {"m": (rng.random(n), ok)})
+    pr = plots.plot_precision_recall(tmp_path / "p.png", rng.random(n), ok, {"nr": np.zeros(n, bool)}, accepted=acc)
+    for f in (out, cdf, rel, pr):
+        assert f.stat().st_size > 10_000

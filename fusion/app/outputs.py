@@ -356,11 +356,31 @@ def write_smooth(
             None if obs.gt_xyyaw is None else obs.gt_xyyaw[:, :2],
         )
         if obs.gt_xyyaw is not None:
-            errs = {name: result.along_track_m}
-            plots.plot_error_along_path(figs / "error_along_path.png", _along_query_m(obs), errs, obs.tolerance_m)
-            plots.plot_error_cdf(figs / "error_cdf.png", errs, obs.tolerance_m)
+            _plot_errors(figs, obs, {name: result})
             _plot_error_trajectories(figs / "error_trajectory.png", obs, {name: result})
     return Path(out_dir)
+
+
+def _plot_errors(figs: Path, obs: VPRObservations, results: Mapping[str, PolicyResult]) -> None:
+    """``error_along_path.png`` (with the monitor's verdicts beneath, where there is a monitor) and
+    ``error_cdf.png`` (over each policy's evaluated frames)."""
+    errs = {p: r.along_track_m for p, r in results.items()}
+    plots.plot_error_along_path(
+        figs / "error_along_path.png",
+        _along_query_m(obs),
+        errs,
+        obs.tolerance_m,
+        accepted=obs.verdicts.get("monitor"),
+        in_tolerance=obs.verdicts.get("oracle"),
+        scores=_scores(results),
+    )
+    evaluated = {p: r.evaluated for p, r in results.items()}
+    plots.plot_error_cdf(figs / "error_cdf.png", errs, obs.tolerance_m, evaluated=evaluated, scores=_scores(results))
+
+
+def _scores(results: Mapping[str, PolicyResult]) -> dict[str, float]:
+    """What ranks policies within a role where a figure draws only some: the mean along-track error (m)."""
+    return {p: float(r.metrics.get("along_track_mean_m", np.nan)) for p, r in results.items()}
 
 
 def _plot_error_trajectories(path: Path, obs: VPRObservations, results: Mapping[str, PolicyResult]) -> None:
@@ -373,6 +393,7 @@ def _plot_error_trajectories(path: Path, obs: VPRObservations, results: Mapping[
         {p: estimate_xy(r.estimate) for p, r in results.items()},
         errs,
         obs.tolerance_m,
+        scores=_scores(results),
     )
 
 
@@ -426,11 +447,10 @@ def write_comparison(
             obs.ref_xyyaw[:, :2],
             {p: estimate_xy(r.estimate) for p, r in comparison.results.items()},
             None if obs.gt_xyyaw is None else obs.gt_xyyaw[:, :2],
+            scores=_scores(comparison.results),
         )
         if obs.gt_xyyaw is not None:
-            errs = {p: r.along_track_m for p, r in comparison.results.items()}
-            plots.plot_error_along_path(figs / "error_along_path.png", _along_query_m(obs), errs, obs.tolerance_m)
-            plots.plot_error_cdf(figs / "error_cdf.png", errs, obs.tolerance_m)
+            _plot_errors(figs, obs, comparison.results)
             _plot_error_trajectories(figs / "error_trajectory.png", obs, comparison.results)
             if obs.probability is not None and "oracle" in obs.verdicts:
                 others = {k: v for k, v in obs.verdicts.items() if k in ("svm", "np", "nr")}

@@ -23,6 +23,100 @@ if TYPE_CHECKING:
 
 #: Most curves (or panels) one figure draws; the rest are chosen by role (:func:`choose_by_role`).
 MAX_PANEL_CURVES = 6
+#: Colours by role: monitor-free baselines warm, policies that read the monitor cool, the oracle black.
+ROLE_COLOURS = {
+    "baseline": ("#d62728", "#ff7f0e", "#8c564b", "#e377c2", "#bcbd22"),
+    "monitor": ("#1f77b4", "#2ca02c", "#9467bd", "#17becf", "#7f7f7f"),
+    "oracle": ("#000000",),
+    "other": ("#7f7f7f", "#c49c94", "#dbdb8d"),
+}
+#: The policies a comparison is about: each leads its role wherever a panel has to choose.
+LEADERS = ("ungated", "gated")
+#: Errors below this (m) are drawn at it on log axes (an estimate exactly on the truth has no logarithm).
+ERROR_FLOOR_M = 1e-3
+#: A policy that localizes fewer than this share of the frames says so in its label.
+FULL_COVERAGE = 0.995
+
+
+def policy_role(label: str) -> str:
+    """``"oracle"`` (gated by ground truth), ``"monitor"`` (reads the learned monitor), ``"baseline"`` (monitor-free
+    back ends and the SVM / threshold baselines' gates) or ``"other"`` (not a registered policy).
+
+    ``label`` is a policy name, optionally followed by ``": ..."`` (a figure label such as ``"gated: mean 0.1 m"``).
+    """
+    from vprfuse.errors import ConfigError
+    from vprfuse.fusion.core.policies import get_policy  # lazy: the registry imports the localizers
+
+    try:
+        policy = get_policy(label.split(": ", 1)[0].strip())
+    except ConfigError:
+        return "other"
+    if policy.needs_query_ground_truth:
+        return "oracle"
+    return "monitor" if policy.needs_monitor else "baseline"
+
+
+def choose_by_role(
+    names: Sequence[str], scores: Mapping[str, float] | None = None, limit: int = MAX_PANEL_CURVES
+) -> list[str]:
+    """At most ``limit`` of ``names`` for one panel, chosen by role (:func:`policy_role`).
+
+    The oracle (one), then the policies that read the monitor and the baselines, about half each (a role with fewer
+    leaves its places to the other); :data:`LEADERS` come first in their role, and within a role lower
+    ``scores`` (e.g. mean error; NaN last) come first, otherwise the given order. Returned in the order baselines,
+    monitor policies, others, oracle.
+    """
+    names = list(names)
+    if len(names) <= limit:
+        return names
+    scores = scores or {}
+
+    def key(n: str) -> tuple[int, float, int]:
+        v = scores.get(n, np.nan)
+        return (0 if n in LEADERS else 1, float(v) if np.isfinite(v) else np.inf, names.index(n))
+
+    by_role = {r: sorted((n for n in names if policy_role(n) == r), key=key) for r in ROLE_COLOURS}
+    oracle = by_role["oracle"][:1]
+    room = limit - len(oracle)
+    monitor, baseline, other = by_role["monitor"], by_role["baseline"], by_role["other"]
+    n_monitor = min(len(monitor), max((room + 1) // 2, room - len(baseline)))  # fewer baselines: more room here
+    n_baseline = min(len(baseline), room - n_monitor)
+    n_other = min(len(other), room - n_monitor - n_baseline)
+    # the given order within a role, so that the same choice gets the same colours in every figure
+    chosen = [
+        n
+        for group in (baseline[:n_baseline], monitor[:n_monitor], other[:n_other])
+        for n in sorted(group, key=names.index)
+    ]
+    return chosen + oracle
+
+
+def role_colours(names: Sequence[str]) -> dict[str, str]:
+    """A colour per name by its role (:data:`ROLE_COLOURS`), distinct within a role."""
+    seen: dict[str, int] = {}
+    out = {}
+    for n in names:
+        role = policy_role(n)
+        palette = ROLE_COLOURS[role]
+        out[n] = palette[seen.get(role, 0) % len(palette)]
+        seen[role] = seen.get(role, 0) + 1
+    return out
+
+
+def with_coverage(name: str, localized_share: float) -> str:
+    """``name`` with the share of frames it localizes where that is below :data:`FULL_COVERAGE`."""
+    if not np.isfinite(localized_share) or localized_share >= FULL_COVERAGE:
+        return name
+    if localized_share == 0:
+        return f"{name} (no estimate)"
+    return f"{name} (localizes {localized_share:.0%})"
+
+
+def _chosen_note(chosen: Sequence[str], names: Sequence[str]) -> str:
+    """A title suffix where a panel draws fewer than all policies."""
+    if len(chosen) == len(names):
+        return ""
+    return f"\n{len(chosen)} of {len(names)} policies, chosen by role (every one is in frames.csv and comparison.csv)"
 
 
 def _save(fig: plt.Figure, path: str | os.PathLike[str]) -> Path:
@@ -41,23 +135,63 @@ def plot_error_along_path(
     errors_m: Mapping[str, np.ndarray],
     tolerance_m: float | None = None,
     title: str = "Along-track error along the route",
+    accepted: np.ndarray | None = None,
+    in_tolerance: np.ndarray | None = None,
+    scores: Mapping[str, float] | None = None,
 ) -> Path:
-    """Per-frame along-track error (m, log scale) against distance travelled along the query (m), one line per policy.
+    """Per-frame along-track error (m, log scale) against distance travelled along the query (m), one line per policy
+    (at most :data:`MAX_PANEL_CURVES`, :func:`choose_by_role`), with the monitor's verdicts beneath.
 
-    Frames that are not localized are NaN in ``errors_m[name]`` and leave gaps.
+    Frames that are not localized are NaN in ``errors_m[name]`` and leave gaps; a policy that localizes fewer than
+    all frames says its share in the legend. ``accepted`` (the monitor's verdict per frame, shape (N,)) adds a strip
+    beneath: with ``in_tolerance`` (the ground-truth labels) accepted/rejected and correct/wrong, else accepted or
+    rejected. ``scores`` (lower is better; default each curve's mean error) rank the policies within a role.
     """
-    fig, ax = plt.subplots(figsize=(10, 4.5))
-    colors = _colors(len(errors_m))
-    for (name, err), c in zip(errors_m.items(), colors, strict=True):
-        ax.plot(along_m, np.maximum(np.asarray(err, float), 1e-3), lw=0.9, label=name, color=c)
+    names = list(errors_m)
+    errs = {n: np.asarray(errors_m[n], float) for n in names}
+    means = {n: float(np.nanmean(e)) if np.isfinite(e).any() else np.nan for n, e in errs.items()}
+    chosen = choose_by_role(names, means if scores is None else scores)
+    colours = role_colours(chosen)
+    if accepted is None:
+        fig, ax = plt.subplots(figsize=(11, 4.5), layout="constrained")
+        strip = None
+    else:
+        fig, (ax, strip) = plt.subplots(
+            2, 1, figsize=(11, 5.8), sharex=True, gridspec_kw={"height_ratios": [4, 1.2]}, layout="constrained"
+        )
+    for n in chosen:
+        e = errs[n]
+        label = with_coverage(n, float(np.isfinite(e).mean()) if len(e) else np.nan)
+        ls = "--" if policy_role(n) == "oracle" else "-"
+        ax.plot(along_m, np.maximum(e, ERROR_FLOOR_M), lw=0.9, ls=ls, label=label, color=colours[n])
     if tolerance_m:
-        ax.axhline(tolerance_m, color="k", ls="--", lw=0.8, label=f"tolerance {tolerance_m:g} m")
+        ax.axhline(tolerance_m, color="0.3", ls=":", lw=1.0, label=f"tolerance {tolerance_m:g} m")
     ax.set_yscale("log")
-    ax.set_xlabel("distance along the query traverse (m)")
-    ax.set_ylabel("along-track error (m)")
-    ax.set_title(title)
+    ax.set_ylabel(f"along-track error (m)\n(below {ERROR_FLOOR_M * 1000:g} mm drawn at {ERROR_FLOOR_M * 1000:g} mm)")
+    ax.set_title(title + _chosen_note(chosen, names), fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, ncol=3)
+    fig.legend(*ax.get_legend_handles_labels(), fontsize=7, loc="outside right upper", frameon=False)
+    if strip is not None:
+        acc = np.asarray(accepted, bool)
+        if in_tolerance is not None:
+            ok = np.asarray(in_tolerance, bool)
+            rows = {
+                "accepted, correct": (acc & ok, "#2ca02c"),
+                "accepted, wrong": (acc & ~ok, "#d62728"),
+                "rejected, correct": (~acc & ok, "#ff7f0e"),
+                "rejected, wrong": (~acc & ~ok, "0.6"),
+            }
+        else:
+            rows = {"accepted": (acc, "#1f77b4"), "rejected": (~acc, "0.6")}
+        for k, (mask, colour) in enumerate(rows.values()):
+            strip.vlines(np.asarray(along_m)[mask], k, k + 0.8, color=colour, lw=0.6)
+        strip.set_yticks(np.arange(len(rows)) + 0.4, [f"{r} ({_share(m.mean())})" for r, (m, _) in rows.items()])
+        strip.tick_params(axis="y", labelsize=7)
+        strip.set_ylim(len(rows), 0)
+        strip.set_title("the monitor's verdict on each frame's VPR match", fontsize=8)
+        strip.set_xlabel("distance along the query traverse (m)")
+    else:
+        ax.set_xlabel("distance along the query traverse (m)")
     return _save(fig, path)
 
 
@@ -67,9 +201,14 @@ def plot_trajectories(
     estimates_xy: Mapping[str, np.ndarray],
     gt_xy: np.ndarray | None = None,
     title: str = "Estimated trajectories over the reference route",
+    scores: Mapping[str, float] | None = None,
 ) -> Path:
-    """Reference route (grey), query ground truth (black dashed) and each policy's estimate (x, y in m)."""
-    names = list(estimates_xy)
+    """Reference route (grey), query ground truth (black dashed) and each policy's estimate (x, y in m), one panel each
+    (at most :data:`MAX_PANEL_CURVES`, :func:`choose_by_role`); a panel title gives the share of frames localized
+    where it is below all, and a policy with no estimate says so in its panel. ``scores`` as
+    :func:`plot_error_along_path`'s (default: the given order)."""
+    every = list(estimates_xy)
+    names = choose_by_role(every, scores)
     ncol = 2 if len(names) == 4 else min(3, max(1, len(names)))
     nrow = int(np.ceil(len(names) / ncol)) or 1
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.8 * nrow), squeeze=False, layout="constrained")
@@ -77,15 +216,18 @@ def plot_trajectories(
         ax.plot(ref_xy[:, 0], ref_xy[:, 1], color="0.75", lw=4, label="reference")
         if gt_xy is not None:
             ax.plot(gt_xy[:, 0], gt_xy[:, 1], "k--", lw=0.8, label="ground truth")
-        xy = np.asarray(estimates_xy[name])
+        xy = np.asarray(estimates_xy[name], float)
+        ok = np.isfinite(xy).all(axis=1)
         ax.plot(xy[:, 0], xy[:, 1], lw=1, color="C3", label="estimate")
-        ax.set_title(name, fontsize=9)
+        ax.set_title(with_coverage(name, float(ok.mean()) if len(ok) else np.nan), fontsize=9)
+        if not ok.any():
+            ax.text(0.5, 0.5, "no estimate: it localized no frame", ha="center", va="center", transform=ax.transAxes)
         ax.set_aspect("equal", adjustable="datalim")
         ax.tick_params(labelsize=7)
     for ax in list(axes.flat)[len(names) :]:
         ax.axis("off")
-    axes.flat[0].legend(fontsize=7)
-    fig.suptitle(title)
+    fig.legend(*axes.flat[0].get_legend_handles_labels(), fontsize=7, loc="outside lower center", ncol=3, frameon=False)
+    fig.suptitle(title + _chosen_note(names, every))
     return _save(fig, path)
 
 
@@ -97,6 +239,7 @@ def plot_error_trajectories(
     errors_m: Mapping[str, np.ndarray],
     tolerance_m: float | None = None,
     title: str = "Estimates coloured by position error",
+    scores: Mapping[str, float] | None = None,
 ) -> Path:
     """Each policy's estimated positions (x, y in m) coloured by their position error (m, log colour scale shared by
     every panel), over the reference route (grey) and the query ground truth (black dashed); frames without an
@@ -112,7 +255,7 @@ def plot_error_trajectories(
     """
     from matplotlib.colors import LogNorm
 
-    names = list(estimates_xy)[:MAX_PANEL_CURVES]
+    names = choose_by_role(list(estimates_xy), scores)
     finite = np.concatenate([np.asarray(errors_m[n], float) for n in names] + [np.empty(0)])
     finite = finite[np.isfinite(finite)]
     lo = max(float(finite.min()) if finite.size else 1e-2, 1e-3)
@@ -143,8 +286,8 @@ def plot_error_trajectories(
         bar.set_label("position error (m)" + (f"; tolerance {tolerance_m:g} m" if tolerance_m else ""))
         if tolerance_m and lo < tolerance_m < hi:
             bar.ax.axhline(tolerance_m, color="w", lw=1.5)
-    axes.flat[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.12), ncol=2, frameon=False)
-    fig.suptitle(title)
+    fig.legend(*axes.flat[0].get_legend_handles_labels(), fontsize=7, loc="outside lower center", ncol=2, frameon=False)
+    fig.suptitle(title + _chosen_note(names, list(estimates_xy)))
     return _save(fig, path)
 
 
@@ -153,23 +296,53 @@ def plot_error_cdf(
     errors_m: Mapping[str, np.ndarray],
     tolerance_m: float | None = None,
     title: str = "Cumulative distribution of along-track error",
+    evaluated: Mapping[str, np.ndarray | None] | None = None,
+    scores: Mapping[str, float] | None = None,
 ) -> Path:
-    """Empirical CDF of the along-track error (m, log x) over localized frames, one curve per policy."""
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    for (name, err), c in zip(errors_m.items(), _colors(len(errors_m)), strict=True):
-        e = np.sort(np.asarray(err, float)[np.isfinite(err)])
-        if len(e) == 0:
+    """Share of *all evaluated frames* whose along-track error (m, log x) is at most a value, one curve per policy (at
+    most :data:`MAX_PANEL_CURVES`, :func:`choose_by_role`).
+
+    A frame a policy did not localize counts as beyond the axis, so its curve ends at the share it localized and a
+    policy that localizes 15 % of frames cannot look as good as one at 100 %. ``evaluated`` gives each policy's
+    scoring window (boolean, shape (N,); default every frame); ``scores`` as :func:`plot_error_along_path`'s.
+    """
+    names = list(errors_m)
+    windows = {n: (evaluated or {}).get(n) for n in names}
+    errs = {}
+    for n in names:
+        e = np.asarray(errors_m[n], float)
+        w = windows[n]
+        errs[n] = e if w is None else e[np.asarray(w, bool)]
+    means = {n: float(np.nanmean(e)) if np.isfinite(e).any() else np.nan for n, e in errs.items()}
+    chosen = choose_by_role(names, means if scores is None else scores)
+    colours = role_colours(chosen)
+    fig, ax = plt.subplots(figsize=(8.5, 4.5), layout="constrained")
+    empty = []
+    for n in chosen:
+        e = errs[n]
+        done = np.sort(e[np.isfinite(e)])
+        if len(e) == 0 or len(done) == 0:
+            empty.append(n)
             continue
-        ax.step(np.maximum(e, 1e-3), np.arange(1, len(e) + 1) / len(e), where="post", label=name, color=c)
+        share = np.arange(1, len(done) + 1) / len(e)
+        ls = "--" if policy_role(n) == "oracle" else "-"
+        label = with_coverage(n, len(done) / len(e))
+        ax.step(np.maximum(done, ERROR_FLOOR_M), share, where="post", label=label, color=colours[n], ls=ls)
     if tolerance_m:
-        ax.axvline(tolerance_m, color="k", ls="--", lw=0.8)
+        ax.axvline(tolerance_m, color="0.3", ls=":", lw=1.0, label=f"tolerance {tolerance_m:g} m")
     ax.set_xscale("log")
-    ax.set_xlabel("along-track error (m)")
-    ax.set_ylabel("fraction of localized frames")
-    ax.set_title(title)
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel(f"along-track error (m; below {ERROR_FLOOR_M * 1000:g} mm drawn at {ERROR_FLOOR_M * 1000:g} mm)")
+    ax.set_ylabel("share of evaluated frames")
+    note = "frames a policy did not localize count as beyond the axis: its curve ends at the share it localized"
+    ax.set_title(f"{title}{_chosen_note(chosen, names)}\n{note}", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
-    if ax.get_legend_handles_labels()[0]:  # no curve where no policy localized a frame
-        ax.legend(fontsize=7)
+    if empty:
+        ax.text(
+            0.02, 0.95, "no estimate (not drawn): " + ", ".join(empty), transform=ax.transAxes, fontsize=7, va="top"
+        )
+    if any(n not in empty for n in chosen):
+        fig.legend(*ax.get_legend_handles_labels(), fontsize=7, loc="outside right upper", frameon=False)
     else:
         ax.text(0.5, 0.5, "no localized frames", ha="center", va="center", transform=ax.transAxes)
     return _save(fig, path)
@@ -192,21 +365,38 @@ def plot_precision_recall(
     y = np.asarray(labels).astype(bool)
     curve = precision_recall_curve(probability, y)
     prec, rec = curve.precision, curve.recall
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    fig, ax = plt.subplots(figsize=(7.5, 4.5), layout="constrained")
     ax.plot(rec, prec, color="C0", label="monitor (threshold sweep)")
     acc = np.asarray(probability) >= 0.5 if accepted is None else np.asarray(accepted, bool)
-    ax.plot(*_point(acc, y), "o", color="C0", ms=8, label="monitor (its threshold)")
+    op_rec, op_prec = _point(acc, y)
+    ax.plot(op_rec, op_prec, "o", color="C0", ms=8, label="monitor (its threshold)")
+    if np.isfinite(op_rec) and np.isfinite(op_prec):
+        # where a held-out precision target sets the threshold, the in-tolerance matches it rejects are its price
+        ax.annotate(
+            f"operating point: precision {op_prec:.2f}, recall {op_rec:.2f}\n"
+            f"accepts {_share(acc.mean())} of matches; the threshold is set for\n"
+            "precision on held-out data, recall is what that costs",
+            (op_rec, op_prec),
+            xytext=(0.45, 0.25),
+            textcoords="axes fraction",
+            fontsize=7,
+            arrowprops={"arrowstyle": "->", "color": "0.4", "lw": 0.8},
+        )
     ax.axhline(y.mean() if len(y) else 0, color="0.5", ls=":", label="accept all (VPR)")
+    lows = []
     for i, (name, gate) in enumerate((operating_points or {}).items()):
-        ax.plot(*_point(np.asarray(gate, bool), y), "s", color=f"C{i + 1}", ms=7, label=name)
+        g_rec, g_prec = _point(np.asarray(gate, bool), y)
+        label = name if np.isfinite(g_prec) else f"{name} (accepts no match: not drawn)"
+        ax.plot(g_rec, g_prec, "s", color=f"C{i + 1}", ms=7, label=label)
+        lows.append(g_prec)
     ax.set_xlabel("recall (accepted in-tolerance / all in-tolerance)")
     ax.set_ylabel("precision (in-tolerance / accepted)")
     ax.set_xlim(0, 1.02)
-    low = np.nanmin(prec, initial=1.0) if prec.size else 1.0
+    low = np.nanmin(np.r_[prec, lows], initial=1.0)
     ax.set_ylim(max(0.0, min(low, y.mean() if len(y) else 1.0) - 0.05), 1.01)
     ax.set_title(title, fontsize=10)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="lower left")
+    fig.legend(*ax.get_legend_handles_labels(), fontsize=7, loc="outside right upper", frameon=False)
     return _save(fig, path)
 
 
@@ -261,25 +451,36 @@ def plot_reliability(
     """Reliability diagram: observed in-tolerance share per bin of predicted probability, one line per entry.
 
     ``curves`` maps a label to ``(probability, labels)``; each label shows its expected calibration error (over
-    every bin). Bins with fewer than ``min_count`` matches are not drawn (their share is mostly noise).
+    every bin). Each drawn bin is labelled with its number of matches; bins with fewer than ``min_count`` are drawn
+    hollow (their share is mostly noise) and left out of the line.
     """
     from vprfuse.integrity.calibration import expected_calibration_error, reliability_curve
 
-    fig, ax = plt.subplots(figsize=(5.0, 5.0))
+    fig, ax = plt.subplots(figsize=(7.5, 5.0), layout="constrained")
     ax.plot([0, 1], [0, 1], color="0.5", ls=":", label="perfectly calibrated")
     for color, (name, (p, y)) in zip(_colors(len(curves)), curves.items(), strict=True):
         conf, freq, count = reliability_curve(p, y, n_bins)
         full = count >= min_count
+        sparse = (count > 0) & ~full
         ece = expected_calibration_error(p, y, n_bins)
         ax.plot(conf[full], freq[full], "o-", color=color, ms=4, label=f"{name} (ECE {ece:.3f})")
+        ax.plot(conf[sparse], freq[sparse], "o", mfc="none", color=color, ms=4)
+        for c, f, k in zip(conf[count > 0], freq[count > 0], count[count > 0], strict=True):
+            ax.annotate(f"{int(k)}", (c, f), xytext=(3, -9), textcoords="offset points", fontsize=6, color=color)
+    ax.plot([], [], "o", mfc="none", color="0.4", ms=4, label=f"hollow: fewer than {min_count} matches in the bin")
     ax.set_xlabel("predicted P(in tolerance)")
     ax.set_ylabel("observed in-tolerance share")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1.02)
-    ax.set_title(title, fontsize=10)
+    ax.set_title(f"{title}\n(numbers: matches in each of the {n_bins} bins)", fontsize=10)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left")
+    fig.legend(*ax.get_legend_handles_labels(), fontsize=7, loc="outside right upper", frameon=False)
     return _save(fig, path)
+
+
+def _share(x: float) -> str:
+    """A share as a percentage, with a decimal where it would read 0 %."""
+    return f"{x:.1%}" if 0 < x < 0.01 else f"{x:.0%}"
 
 
 def _colors(n: int) -> list:
