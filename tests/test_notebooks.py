@@ -16,7 +16,12 @@ from nbclient import NotebookClient
 from nbclient.exceptions import CellExecutionError
 
 NOTEBOOKS_DIR = Path(__file__).resolve().parent.parent / "notebooks"
-EXPECTED = ("01_integrity_monitor.ipynb", "02_gated_vs_ungated.ipynb", "03_paper_experiments.ipynb")
+EXPECTED = (
+    "01_integrity_monitor.ipynb",
+    "02_gated_vs_ungated.ipynb",
+    "03_paper_experiments.ipynb",
+    "04_your_run.ipynb",
+)
 KERNEL = "python3"
 
 
