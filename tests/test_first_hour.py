@@ -270,3 +270,37 @@ def test_comparison_figures_are_written_with_verdicts_and_partial_coverage(tmp_p
     pr = plots.plot_precision_recall(tmp_path / "p.png", rng.random(n), ok, {"nr": np.zeros(n, bool)}, accepted=acc)
     for f in (out, cdf, rel, pr):
         assert f.stat().st_size > 10_000
+
+
+def test_ground_truth_frames_a_pair_can_and_cannot_share():
+    from vprfuse.datasets.gt_frame import reexpress_about, share_ground_truth_frame
+    from vprfuse.datasets.traverse import Traverse
+    from vprfuse.errors import DataError
+
+    n = 20
+    gt = np.c_[np.arange(n, dtype=float), np.zeros(n), np.zeros(n)]  # 1 m steps due east
+
+    def traverse(meta: dict) -> Traverse:
+        return Traverse(np.arange(n) * 0.1, gt.copy(), gt.copy(), metadata=meta)
+
+    navsat = {"topics": {"gt": {"name": "/fix", "type": "sensor_msgs/msg/NavSatFix"}}}
+    here = {**navsat, "gt_datum": {"lat_deg": DATUM[0], "lon_deg": DATUM[1], "alt_m": 0.0, "source": "first fix"}}
+    ref = traverse(here)
+    same = traverse(dict(here))
+    assert share_ground_truth_frame(ref, same) is same  # one datum: nothing to do
+    poses = traverse({"topics": {"gt": {"name": "/gt", "type": "nav_msgs/msg/Odometry"}}})
+    plain = traverse({})
+    assert share_ground_truth_frame(poses, plain) is plain  # pose types are taken as they are
+    with pytest.raises(DataError, match="cannot share one frame.*Odometry"):
+        share_ground_truth_frame(ref, poses)
+    with pytest.raises(DataError, match="metadata.gt_datum' is missing"):
+        share_ground_truth_frame(ref, traverse(navsat))  # a NavSatFix traverse from before datums were recorded
+    # a datum 100 m east: the same places are 100 m further west of it, the heading still due east
+    east = reexpress_about(np.array([[100.0, 0.0, 0.0]]), DATUM, DATUM)
+    np.testing.assert_allclose(east, [[100.0, 0.0, 0.0]], atol=1e-6)
+    from vprfuse.datasets.bags.convert.navsatfix import local_enu_to_geodetic
+
+    lat, lon, alt = local_enu_to_geodetic(np.array([100.0]), np.array([0.0]), DATUM)[0]
+    moved = reexpress_about(gt, DATUM, (lat, lon, alt))
+    np.testing.assert_allclose(moved[:, 0], gt[:, 0] - 100.0, atol=2e-3)
+    np.testing.assert_allclose(moved[:, 1:], 0.0, atol=1e-3)

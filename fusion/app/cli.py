@@ -197,9 +197,13 @@ def _load_pair(ref_path: str, qry_path: str, args: argparse.Namespace):
     become metres about the reference's datum (or ``--datum``), a traverse's are re-expressed about it; a pair whose
     ground truths cannot share a frame is refused."""
     from vprfuse.datasets.gt_frame import datum_of, share_ground_truth_frame
+    from vprfuse.errors import DataError
 
     ref = _load_traverse(ref_path, args, "reference")
-    datum = datum_of(ref) or _topics(args)["extract"].get("datum")
+    try:
+        datum = datum_of(ref) or _topics(args)["extract"].get("datum")
+    except DataError:  # an unrecorded datum matters only where the query has ground truth: refused below then
+        datum = _topics(args)["extract"].get("datum")
     qry = _load_traverse(qry_path, args, "query", datum=datum)
     return ref, share_ground_truth_frame(ref, qry)
 
@@ -691,7 +695,14 @@ def cmd_policies(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from vprfuse.fusion.app.demo import run_demo
 
-    run_demo(args.out, quick=args.quick, seed=args.seed, force=args.force, descriptor=args.descriptor)
+    run_demo(
+        args.out,
+        quick=args.quick,
+        seed=args.seed,
+        force=args.force,
+        descriptor=args.descriptor,
+        select_monitor=True if args.select_monitor else None,
+    )
     return 0
 
 
@@ -953,6 +964,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=_descriptor_name,
         default="hog",
         help="image descriptor: hog (default), sad or cnn (vprfuse[cnn])",
+    )
+    p.add_argument(
+        "--select-monitor",
+        action="store_true",
+        help="choose the MLP's layout, alpha and epochs by held-out validation again (slow; by default the demo "
+        "trains the configuration that selection chose on these worlds)",
     )
     p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
     p.set_defaults(func=cmd_demo)

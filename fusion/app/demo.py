@@ -54,6 +54,11 @@ TRAIN_SETS = (
     ("corridor-train", "normal"),
     ("corridor-train", "adverse"),
 )
+#: The MLP configuration held-out selection chooses on the demo's training worlds (seed 0, HOG: leave one
+#: environment out over every layout x alpha x epochs, mean held-out AP 0.966); the demo trains it directly, which
+#: saves most of the training step, and ``vprfuse demo --select-monitor`` runs the whole selection again. Calibration
+#: and the operating point are still fitted on held-out folds.
+DEMO_MLP: dict[str, Any] = {"layout": "odo", "alpha": 1.0, "epochs": 3}
 #: The policies every test set is compared on: the registry's "demo" set.
 DEMO_POLICIES = policy_set("demo")
 # the comparison columns, with the stricter "estimate within tolerance" precision before the localized fraction
@@ -154,10 +159,12 @@ def train_monitors(
     seed: int,
     epochs: int | None,
     progress: bool,
+    select: bool = True,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Step 3: the monitors through the one training entry point (what ``vprfuse train`` runs), saved in ``out``.
 
-    The MLP is chosen, calibrated and given its operating point by leave-one-environment-out validation; the SVM and
+    The MLP is calibrated and given its operating point by leave-one-environment-out validation, and with ``select``
+    also chosen by it (every layout x alpha x epochs; without, :data:`DEMO_MLP` is trained directly); the SVM and
     the N_P / N_R thresholds are fitted on the same matches. ``epochs`` (quick mode) fixes the epochs and alpha 1.
     Returns the gates ``{"monitor", "svm", "np", "nr"}`` and the training facts for the report.
     """
@@ -165,8 +172,10 @@ def train_monitors(
 
     train = [pairs[k] for k in TRAIN_SETS]
     ts = training_set(train, environments=[preset.split("-")[0] for preset, _ in TRAIN_SETS], progress=progress)
-    quick_kw = {"epochs": epochs, "alpha": 1.0} if epochs else {}
-    mlp, report = train_monitor(ts, "mlp", seed=seed, progress=progress, **quick_kw)
+    kw: dict[str, Any] = {} if select else dict(DEMO_MLP)
+    if epochs:
+        kw |= {"epochs": epochs, "alpha": 1.0}
+    mlp, report = train_monitor(ts, "mlp", seed=seed, progress=progress, **kw)
     _log(str(report))
     svm, _ = train_monitor(ts, "svm", progress=progress)
     n_p, np_report = train_monitor(ts, "np", reference=mlp, progress=progress)
@@ -186,6 +195,7 @@ def train_monitors(
         "n_p": float(cal.n_p),
         "n_r": float(cal.n_r),
         "final_loss": float(mlp.history_["loss"][-1]) if mlp.history_.get("loss") else None,
+        "selected": select,
     }
     return {"monitor": mlp, "svm": svm, "np": n_p, "nr": n_r}, info
 
@@ -262,8 +272,10 @@ def run_demo(
     force: bool = False,
     progress: bool = True,
     descriptor: str = DESCRIPTOR,
+    select_monitor: bool | None = None,
 ) -> dict[str, Any]:
-    """Run the demo; returns ``{"tables": {set: {policy: metrics}}, "experiment_1": ..., "experiment_2": ...}``.
+    """Run the demo; returns ``{"tables": {set: {policy: metrics}}, "experiment_1": ..., "experiment_2": ...,
+    "step_s": {step: wall seconds}}``.
 
     Parameters
     ----------
@@ -275,6 +287,9 @@ def run_demo(
         Seeds the worlds, the training and the missions; the same seed gives the same numbers.
     descriptor : str
         Image descriptor registry name (default ``"hog"``; ``"cnn"`` needs ``vprfuse[cnn]``).
+    select_monitor : bool, optional
+        Choose the MLP's layout, alpha and epochs by held-out validation (the slowest step) instead of training
+        :data:`DEMO_MLP`; default only for a descriptor other than HOG, for which that configuration was chosen.
     """
     from vprfuse.datasets.descriptors import get_descriptor
     from vprfuse.fusion.app.demo_long_route import run_long_route
@@ -284,21 +299,31 @@ def run_demo(
     length_m = 40.0 if quick else None
     epochs = 5 if quick else None
     iterations = 5 if quick else 25
+    select = descriptor != DESCRIPTOR if select_monitor is None else bool(select_monitor)
+    steps: dict[str, float] = {}
+
+    def step(name: str, message: str) -> None:
+        steps[name] = time.perf_counter()
+        _log(message)
+
     with atomic_output_dir(out_dir, force=force) as tmp:
-        _log("[1/6] building synthetic worlds and writing them as bags")
+        step("worlds", "[1/6] building synthetic worlds and writing them as bags")
         manifests = build_worlds(tmp / "bags", seed, length_m, progress)
-        _log(f"[2/6] reading the bags back with rosbags and computing {descriptor.upper()} descriptors")
+        step("extract", f"[2/6] reading the bags back with rosbags and computing {descriptor.upper()} descriptors")
         pairs = read_pairs(tmp / "bags", manifests, tmp / "traverses", progress, descriptor)
-        _log("[3/6] training the monitor (model selection over held-out environments), the SVM and thresholds")
-        monitors, train_info = train_monitors(pairs, tmp / "monitors", seed, epochs, progress)
-        _log("[4/6] comparing localization policies on every test pair")
+        how = "model selection over held-out environments" if select else "the configuration selection chose"
+        step("train", f"[3/6] training the monitor ({how}), the SVM and thresholds")
+        monitors, train_info = train_monitors(pairs, tmp / "monitors", seed, epochs, progress, select)
+        step("compare", "[4/6] comparing localization policies on every test pair")
         tables = compare_sets(pairs, monitors, tmp, progress)
-        _log("[5/6] the paper's Experiments 1 and 2")
+        step("experiments", "[5/6] the paper's Experiments 1 and 2")
         experiments, e1_md, e2_md = run_experiments(pairs, monitors, quick, seed, iterations)
-        _log("[6/6] long routes, most matches wrong: a long synthetic route and, if present, Nordland")
+        step("long_route", "[6/6] long routes, most matches wrong: a long synthetic route and, if present, Nordland")
         long_route = run_long_route(
             tmp / "long_route", monitors["monitor"], quick=quick, seed=seed, progress=progress, descriptor=descriptor
         )
+        ends = [*list(steps.values())[1:], time.perf_counter()]
+        step_s = {k: round(end - start, 1) for (k, start), end in zip(steps.items(), ends, strict=True)}
         result = {
             "tables": tables,
             "long_route": long_route,
@@ -308,12 +333,13 @@ def run_demo(
             "quick": quick,
             "descriptor": descriptor,
             "wall_s": time.perf_counter() - t_start,
+            "step_s": step_s,
         }
         write_json(tmp / "results.json", result)
         (tmp / "report.md").write_text(_report(tables, train_info, e1_md, e2_md, result["wall_s"], quick, descriptor))
     _log(
         f"\nwrote {out_dir}/report.md, compare/<set>/ (metrics, CSV, TUM, figures), monitors/, traverses/, bags/ "
-        f"in {result['wall_s']:.0f} s"
+        f"in {result['wall_s']:.0f} s ({', '.join(f'{k} {v:.0f} s' for k, v in step_s.items())})"
     )
     return result
 
@@ -347,13 +373,21 @@ def _report(
     quick: bool,
     descriptor: str = DESCRIPTOR,
 ) -> str:
+    chosen = (
+        "chosen by held-out validation"
+        if train.get("selected", True)
+        else "the configuration held-out validation chose on these worlds, trained directly (--select-monitor "
+        "reruns the selection)"
+    )
     lines = [
         "# vprfuse demo report",
         "",
         f"Synthetic office, campus and corridor worlds{' (quick mode: 40 m routes)' if quick else ''}; "
         f"{descriptor.upper()} descriptors; "
         f"MLP monitor trained on {train['samples']} fused training samples "
-        f"({train['in_tolerance_share']:.1%} in tolerance; chosen by held-out validation: layout {train['layout']}, "
+        f"({train['in_tolerance_share']:.1%} in tolerance; "
+        f"{chosen}: "
+        f"layout {train['layout']}, "
         f"alpha {train['alpha']:g}, {train['epochs']} epochs, threshold {train['threshold']:.3f}); "
         f"N_P = {train['n_p']:.4f}, N_R = {train['n_r']:.4f}. Run time {wall_s:.0f} s.",
         "",
