@@ -7,7 +7,7 @@ import json
 import pytest
 
 from vprfuse.errors import VprfuseError
-from vprfuse.fusion.app.demo import DEMO_POLICIES, HEADLINE_SET, TEST_SETS, run_demo
+from vprfuse.fusion.app.demo import DEMO_MLP, DEMO_POLICIES, HEADLINE_SET, TEST_SETS, run_demo
 from vprfuse.fusion.core.policies import policy_set
 
 
@@ -40,6 +40,11 @@ def test_quick_demo_writes_the_report_and_every_comparison(tmp_path, capsys):
         assert {"topo", "topo+graph", "gated"} <= set(result["long_route"][key])
         assert (out / "long_route" / key / "metrics.json").exists()
     assert (out / "long_route" / "report.md").exists()
+    # every step timed; the monitor is the configuration selection chose, trained directly (no selection table)
+    steps = ("worlds", "extract", "train", "compare", "experiments", "long_route")
+    assert tuple(result["step_s"]) == steps and all(v >= 0 for v in result["step_s"].values())
+    assert not result["training"]["selected"] and result["training"]["layout"] == DEMO_MLP["layout"]
+    assert "--select-monitor reruns the selection" in report
     with pytest.raises(VprfuseError, match="already exists"):
         run_demo(out, quick=True, progress=False)
 

@@ -249,7 +249,8 @@ def test_coverage_is_said_where_a_policy_localizes_fewer_than_all_frames():
     from vprfuse.fusion.app import plots
 
     assert plots.with_coverage("gated", 1.0) == "gated"
-    assert plots.with_coverage("gated", 0.53) == "gated (localizes 53%)"
+    assert plots.with_coverage("gated", 0.53) == "gated (localizes 53% of frames)"
+    assert plots.with_coverage("gated", 0.49, "evaluated frames") == "gated (localizes 49% of evaluated frames)"
     assert plots.with_coverage("nr", 0.0) == "nr (no estimate)"
 
 

@@ -103,20 +103,21 @@ def role_colours(names: Sequence[str]) -> dict[str, str]:
     return out
 
 
-def with_coverage(name: str, localized_share: float) -> str:
-    """``name`` with the share of frames it localizes where that is below :data:`FULL_COVERAGE`."""
+def with_coverage(name: str, localized_share: float, of: str = "frames") -> str:
+    """``name`` with the share of ``of`` (``"frames"``, ``"evaluated frames"``) it localizes, where that is below
+    :data:`FULL_COVERAGE`."""
     if not np.isfinite(localized_share) or localized_share >= FULL_COVERAGE:
         return name
     if localized_share == 0:
         return f"{name} (no estimate)"
-    return f"{name} (localizes {localized_share:.0%})"
+    return f"{name} (localizes {localized_share:.0%} of {of})"
 
 
 def _chosen_note(chosen: Sequence[str], names: Sequence[str]) -> str:
     """A title suffix where a panel draws fewer than all policies."""
     if len(chosen) == len(names):
         return ""
-    return f"\n{len(chosen)} of {len(names)} policies, chosen by role (every one is in frames.csv and comparison.csv)"
+    return f"\n{len(chosen)} of {len(names)} policies, chosen by role (every one is in frames.csv)"
 
 
 def _save(fig: plt.Figure, path: str | os.PathLike[str]) -> Path:
@@ -326,7 +327,7 @@ def plot_error_cdf(
             continue
         share = np.arange(1, len(done) + 1) / len(e)
         ls = "--" if policy_role(n) == "oracle" else "-"
-        label = with_coverage(n, len(done) / len(e))
+        label = with_coverage(n, len(done) / len(e), "evaluated frames")
         ax.step(np.maximum(done, ERROR_FLOOR_M), share, where="post", label=label, color=colours[n], ls=ls)
     if tolerance_m:
         ax.axvline(tolerance_m, color="0.3", ls=":", lw=1.0, label=f"tolerance {tolerance_m:g} m")
@@ -334,7 +335,7 @@ def plot_error_cdf(
     ax.set_ylim(0, 1.02)
     ax.set_xlabel(f"along-track error (m; below {ERROR_FLOOR_M * 1000:g} mm drawn at {ERROR_FLOOR_M * 1000:g} mm)")
     ax.set_ylabel("share of evaluated frames")
-    note = "frames a policy did not localize count as beyond the axis: its curve ends at the share it localized"
+    note = "unlocalized frames count as beyond the axis: a curve ends at the share localized"
     ax.set_title(f"{title}{_chosen_note(chosen, names)}\n{note}", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     if empty:
@@ -377,7 +378,7 @@ def plot_precision_recall(
             f"accepts {_share(acc.mean())} of matches; the threshold is set for\n"
             "precision on held-out data, recall is what that costs",
             (op_rec, op_prec),
-            xytext=(0.45, 0.25),
+            xytext=(0.03, 0.12),
             textcoords="axes fraction",
             fontsize=7,
             arrowprops={"arrowstyle": "->", "color": "0.4", "lw": 0.8},
