@@ -64,7 +64,8 @@ def bag_settings(topics: Mapping[str, Any], extract: Mapping[str, Any]) -> dict[
         "allow_partial": bool(extract.get("allow_partial", False)),
         "max_speed": extract.get("max_speed", MAX_SPEED_MPS),
         "max_yaw_rate": extract.get("max_yaw_rate", MAX_YAW_RATE_RPS),
-        "datum": extract.get("datum"),
+        # only where given: the settings are part of a sweep's resume keys, which must not change for old runs
+        **({"datum": tuple(extract["datum"])} if extract.get("datum") is not None else {}),
     }
 
 
