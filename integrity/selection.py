@@ -18,6 +18,10 @@
    ``min_inlier_share`` (default :data:`DEFAULT_MIN_INLIER_SHARE`) of its matches were in tolerance where it holds
    more: an environment that was not trained on, with fewer good matches, must still get the target.
 
+6. **Self-calibration.** The monitor judges each log by a threshold re-fitted on that log's own scores, between the
+   paper's 0.5 and the threshold of step 5 (:mod:`vprfuse.integrity.self_calibration`): the ranking transfers to a
+   route it never saw, where the scores as a whole may sit lower than on the training routes.
+
 Held-out scores come from networks trained without the scored environment, so the calibration and the threshold
 describe the monitor on a world it has not seen, which is how it is used: more cautious than in-sample scores.
 """
@@ -39,6 +43,7 @@ from vprfuse.integrity.calibration import (
 )
 from vprfuse.integrity.mlp import MLPMonitor
 from vprfuse.integrity.precision_recall import acceptance_metrics, average_precision
+from vprfuse.integrity.report import TrainingReport
 
 __all__ = [
     "AUTO_ALPHAS",
@@ -97,15 +102,17 @@ def fit_mlp(
     mlp_params: dict[str, Any] | None = None,
     seed: int = 0,
     progress: bool = True,
+    self_calibrate: bool | None = None,
 ) -> tuple[MLPMonitor, Any]:
     """Fit the MLP on a :class:`~vprfuse.integrity.training.TrainingSet` (see the module docstring).
+
+    ``self_calibrate`` (``"auto"`` only; default on): step 6.
 
     Returns
     -------
     monitor : MLPMonitor
     report : TrainingReport
     """
-    from vprfuse.integrity.training import TrainingReport
 
     labels = ts.labels
     report = TrainingReport(kind="mlp", preset=preset, samples=int(labels.size), in_tolerance_share=labels.mean())
@@ -113,15 +120,18 @@ def fit_mlp(
     for key in ("layout", "alpha", "epochs", "seed", "threshold"):
         if key in extra:
             raise ConfigError(f"training: give {key!r} as its own argument, not in mlp_params")
+    from vprfuse.integrity.log_features import LOG_LAYOUTS  # the score-only layouts of matched logs
+
     for name in layouts or ():
-        if name not in AUTO_LAYOUTS:
+        if name not in AUTO_LAYOUTS and name not in LOG_LAYOUTS:
             raise ConfigError(f"training: layout {name!r} is not an MLP layout; expected one of {AUTO_LAYOUTS}")
         if name not in ts.layouts:
             raise ConfigError(f"training: layout {name!r} was not computed for this training set")
     if preset == "paper":
-        if target_precision is not None or min_inlier_share is not None:
+        if target_precision is not None or min_inlier_share is not None or self_calibrate:
             raise ConfigError(
-                "training: --target-precision and --min-inlier-share need the auto preset (the paper accepts at 0.5)"
+                "training: --target-precision, --min-inlier-share and self-calibration need the auto preset "
+                "(the paper accepts at 0.5)"
             )
         params = dict(PAPER_MLP)
         for key, given in (("layout", layouts), ("alpha", alphas), ("epochs", epochs)):
@@ -165,6 +175,8 @@ def fit_mlp(
     monitor.calibration_ = fit_calibration(scores[have], labels[have], calibration)
     report.calibration = _operating_point(monitor, scores, labels, fold, calibration, target, share)
     monitor.threshold = report.calibration["threshold"]
+    monitor.self_calibrate = self_calibrate is not False
+    report.calibration["self_calibrate"] = monitor.self_calibrate
     return monitor, report
 
 

@@ -85,8 +85,12 @@ class PoseCollector:
         values = np.array(self.values, dtype=np.float64)  # (N, k); each converter reshapes its own k
         cov3 = planar_covariance(np.array(self.covs)) if self.converter.has_covariance else None
         conv = self.converter
-        if conv.geodetic:
-            datum = conv.datum_of(values) if datum is None else tuple(float(v) for v in datum)  # type: ignore[misc]
+        if conv.datum_of is not None:  # a geodetic type: metres about the datum
+            if datum is None:
+                datum = conv.datum_of(values)
+            else:
+                lat, lon, alt = (float(v) for v in datum)
+                datum = (lat, lon, alt)
             xyyaw = conv.to_xyyaw(values, datum)
         else:
             datum, xyyaw = None, conv.to_xyyaw(values)

@@ -10,11 +10,13 @@ import numpy as np
 
 from vprfuse.datasets.gt_frame import share_ground_truth_frame
 from vprfuse.datasets.traverse import Traverse
-from vprfuse.errors import ConfigError, DataError
+from vprfuse.errors import ConfigError
 from vprfuse.fusion.core.observations import VPRObservations
-from vprfuse.integrity.matching import ground_truth
+from vprfuse.integrity.checks import check_monitor_fits, check_pair, check_tolerance
+from vprfuse.integrity.gate_report import gate_summary
+from vprfuse.integrity.matching import MatchCandidates, ground_truth
 from vprfuse.integrity.monitor import Monitor
-from vprfuse.integrity.training import check_monitor_fits, check_pair, check_tolerance, pair_features
+from vprfuse.integrity.pair_features import pair_features
 
 #: The verdict key of the primary monitor (the one whose probability drives the soft policies).
 PRIMARY = "monitor"
@@ -25,7 +27,11 @@ DEFAULT_CANDIDATES = 256
 
 
 def accept(
-    monitor: Monitor | None, features: Mapping[str, np.ndarray], match_distance: np.ndarray, comparison: str
+    monitor: Monitor | None,
+    features: Mapping[str, np.ndarray],
+    match_distance: np.ndarray,
+    comparison: str,
+    causal: bool = False,
 ) -> np.ndarray:
     """Verdicts of one monitor on one query set, shape (N,) bool.
 
@@ -38,26 +44,53 @@ def accept(
     match_distance : ndarray, shape (N,)
         Best-match distances.
     comparison : {"strict", "inclusive", "monitor"}
-        For distance-threshold monitors (``kind == "threshold"``): accept ``d < tau`` (the authors' Experiment 1),
-        ``d <= tau`` (their Experiment 2) or the monitor's own rule. Other monitors always use their own
-        :meth:`~vprfuse.integrity.monitor.Monitor.predict` (an SVM decides by its decision function, not its
-        probability).
+        For distance-threshold monitors: accept ``d < tau`` (the authors' Experiment 1), ``d <= tau`` (their
+        Experiment 2) or the monitor's own rule. Each monitor applies its rule itself
+        (:meth:`~vprfuse.integrity.monitor.Monitor.accept`); learned ones ignore ``comparison``.
+    causal : bool
+        A self-calibrating monitor's verdicts from its running fit (frames before each one) instead of its fit over
+        the whole log.
     """
     n = match_distance.shape[0]
     if monitor is None:
         return np.ones(n, dtype=bool)
     if comparison not in ("strict", "inclusive", "monitor"):
         raise ConfigError(f"argument 'comparison' must be strict, inclusive or monitor, got {comparison!r}")
-    if getattr(monitor, "kind", None) == "threshold" and comparison != "monitor":
-        tau = float(monitor.threshold_distance)
-        return match_distance < tau if comparison == "strict" else match_distance <= tau
-    if monitor.layout not in features:
-        raise DataError(f"features of layout {monitor.layout!r} were not computed for this set")
-    return np.asarray(monitor.predict(features[monitor.layout]), dtype=bool)
+    return monitor.accept(features, match_distance, comparison, causal=causal)
 
 
 #: Default lag of the standardised candidates, in tolerances of odometry (``observe(standardise=True)``).
 STANDARDISE_LAG_TOLERANCES = 20.0
+
+
+def judge(
+    monitors: Mapping[str, Monitor | None],
+    features: Mapping[str, np.ndarray],
+    match_distance: np.ndarray,
+    comparison: str,
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, Any]]:
+    """Every monitor's verdicts on one log (:func:`accept`), the causal verdicts of those that self-calibrate, and
+    a :func:`~vprfuse.integrity.gate_report.gate_summary` per monitor (None monitors accept all and get none)."""
+    verdicts = {"vpr": np.ones(len(match_distance), dtype=bool)}
+    causal: dict[str, np.ndarray] = {}
+    gates: dict[str, Any] = {}
+    for name, mon in monitors.items():
+        verdicts[name] = accept(mon, features, match_distance, comparison)
+        if mon is None:
+            continue
+        X = features[mon.layout]
+        selfcal = bool(getattr(mon, "self_calibrate", False))
+        if selfcal:
+            causal[name] = accept(mon, features, match_distance, comparison, causal=True)
+        gates[name] = gate_summary(
+            mon.predict_proba(X),
+            verdicts[name],
+            float(mon.threshold),
+            log_thresholds=mon.log_thresholds(X) if selfcal else None,
+            accepted_causal=causal.get(name),
+            accepted_trained=mon.predict(X) if selfcal else None,
+        )
+    return verdicts, causal, gates
 
 
 def _lag_frames(query: Traverse, tolerance_m: float, lag_m: float | None) -> int:
@@ -174,11 +207,11 @@ def observe(
         standardise=standardise,
         standardise_lag=_lag_frames(query, tolerance_m, standardise_lag_m) if standardise else 0,
     )
-    verdicts = {"vpr": np.ones(len(query), dtype=bool)}
-    for name, mon in monitors.items():
-        verdicts[name] = accept(mon, m.features, m.match_distance, comparison)
+    ref_xyyaw = reference.gt_xyyaw
+    assert ref_xyyaw is not None  # check_pair refused a reference without it
+    verdicts, causal_verdicts, gates = judge(monitors, m.features, m.match_distance, comparison)
     if query.gt_xyyaw is not None:
-        gt = ground_truth(query.gt_xyyaw[:, :2], reference.gt_xyyaw[:, :2], m.match_index, tolerance_m)
+        gt = ground_truth(query.gt_xyyaw[:, :2], ref_xyyaw[:, :2], m.match_index, tolerance_m)
         verdicts.setdefault("oracle", gt.labels.astype(bool))
     prim = monitors.get(primary)
     probability = None if prim is None else prim.predict_proba(m.features[prim.layout])
@@ -187,7 +220,7 @@ def observe(
         odom_xyyaw=query.odom_xyyaw,
         match_index=m.match_index,
         match_distance=m.match_distance,
-        ref_xyyaw=reference.gt_xyyaw,
+        ref_xyyaw=ref_xyyaw,
         tolerance_m=tolerance_m,
         probability=probability,
         verdicts=verdicts,
@@ -199,7 +232,114 @@ def observe(
             "descriptor": query.metadata.get("descriptor"),
             "monitors": {k: (None if v is None else v.kind) for k, v in monitors.items()},
             "candidates": "standardised" if standardise and candidates else "raw",
+            "gates": gates,
             **dict(metadata or {}),
         },
         candidates=m.candidates,
+        causal_verdicts=causal_verdicts,
+    )
+
+
+#: Candidates per frame a matched log passes to the topometric policies (its best by goodness), besides the one
+#: background column every frame gets.
+LOG_CANDIDATES = 32
+
+
+def log_candidates(log: Any, k_max: int = LOG_CANDIDATES) -> MatchCandidates:
+    """A matched log's candidates as :class:`~vprfuse.integrity.matching.MatchCandidates`, shape (N, K + 1).
+
+    The distance of a candidate is its goodness negated (``-score`` for similarities, the score for distances).
+    Frames with fewer than ``K`` candidates are padded, and every frame ends with one background column standing for
+    the references the front end did not return: its distance is the frame's worst one plus the median spread of
+    the log's frames (so a frame with one candidate still points at its place), its reference the one farthest
+    along the reference's rows from the frame's best (a padded column is then neutral in the topometric
+    likelihood). ``row_median`` is that background distance.
+    """
+    n = len(log)
+    start = log.frame_start
+    count = np.diff(start)
+    k = int(min(k_max, count.max()))
+    order = np.lexsort((np.arange(len(log.match_frame)), -log.goodness, log.match_frame))
+    rank0 = np.arange(len(order)) - start[log.match_frame[order]]
+    keep = rank0 < k
+    rows, cols = log.match_frame[order][keep], rank0[keep]
+    dist = np.full((n, k + 1), np.nan)
+    index = np.zeros((n, k + 1), dtype=np.int64)
+    dist[rows, cols] = -log.goodness[order][keep]
+    index[rows, cols] = log.match_ref[order][keep]
+    d_min = dist[:, 0]
+    d_worst = np.nanmax(dist, axis=1)
+    spreads = d_worst - d_min
+    unit = float(np.median(spreads[spreads > 0])) if np.any(spreads > 0) else 1.0
+    background = d_worst + unit
+    n_ref = len(log.ref_xyyaw)
+    far = np.where(index[:, 0] < n_ref // 2, n_ref - 1, 0)
+    empty = np.isnan(dist)
+    dist[empty] = np.broadcast_to(background[:, None], dist.shape)[empty]
+    index[empty] = np.broadcast_to(far[:, None], index.shape)[empty]
+    return MatchCandidates(index, dist, background)
+
+
+def observe_log(
+    log: Any,
+    monitors: Mapping[str, Monitor | None] | None,
+    comparison: str = "monitor",
+    primary: str = PRIMARY,
+    metadata: Mapping[str, Any] | None = None,
+    candidates: int = LOG_CANDIDATES,
+) -> VPRObservations:
+    """A matched log (:class:`~vprfuse.datasets.matched_log.MatchedLog`) as observations: :func:`observe` for place
+    matches a front end made elsewhere.
+
+    Each frame's VPR fix is its best candidate (highest goodness, the front end's choice); ``match_distance`` is
+    its goodness negated; the monitors read the score-only layouts of :mod:`vprfuse.integrity.log_features`; the
+    query's ground truth, where the log has one, adds the ``"oracle"`` gate; the odometry's covariance, where the log
+    has one, becomes the observations'. ``candidates``: per frame for the topometric policies
+    (:func:`log_candidates`; 0 keeps none).
+    """
+    from vprfuse.datasets.matched_log import MatchedLog
+    from vprfuse.integrity.log_features import log_features, log_labels
+    from vprfuse.integrity.log_training import check_log_monitor
+
+    if not isinstance(log, MatchedLog):
+        raise ConfigError(f"observe_log: argument 'log' must be a MatchedLog, got {type(log).__name__}")
+    monitors, tolerance_m = _check_arguments(monitors, log.tolerance_m, primary, candidates, None, metadata)
+    for name, mon in monitors.items():
+        if mon is not None:
+            check_log_monitor(mon, log, name=f"{name} monitor")
+    features = log_features(log, sorted({m.layout for m in monitors.values() if m is not None}))
+    best = log.best
+    match_index = log.match_ref[best]
+    match_distance = -log.goodness[best]
+    verdicts, causal_verdicts, gates = judge(monitors, features, match_distance, comparison)
+    if log.gt_xyyaw is not None:
+        verdicts.setdefault("oracle", log_labels(log).astype(bool))
+    prim = monitors.get(primary)
+    probability = None if prim is None else prim.predict_proba(features[prim.layout])
+    return VPRObservations(
+        times_s=log.times_s,
+        odom_xyyaw=log.odom_xyyaw,
+        match_index=match_index,
+        match_distance=match_distance,
+        ref_xyyaw=log.ref_xyyaw,
+        tolerance_m=tolerance_m,
+        probability=probability,
+        verdicts=verdicts,
+        gt_xyyaw=log.gt_xyyaw,
+        odom_covariance=log.odom_covariance,
+        metadata={
+            "reference": log.source,
+            "query": log.source,
+            "matched_log": log.source,
+            "window_s": log.metadata.get("window_s"),
+            "descriptor": "matched-log scores",
+            "score_direction": log.score_direction,
+            "odometry_noise": log.metadata.get("odometry_noise_read"),
+            "monitors": {k: (None if v is None else v.kind) for k, v in monitors.items()},
+            "candidates": "matched log",
+            "gates": gates,
+            **dict(metadata or {}),
+        },
+        candidates=log_candidates(log, candidates) if candidates else None,
+        causal_verdicts=causal_verdicts,
     )
