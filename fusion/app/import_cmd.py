@@ -14,27 +14,45 @@ from typing import Any
 __all__ = ["add_import_parser", "cmd_import"]
 
 
-def add_import_parser(sub: Any) -> None:
-    """Register ``import`` and one sub-command per importer on the command line's sub-parsers."""
-    from vprfuse.datasets.importers.tuc_slam import DEFAULT_MIN_GAP_S, DEFAULT_MIN_TRAVEL_M
+#: Stands in a help text for the importer's own default of that option, filled in only when the help is printed.
+_IMPORTER_DEFAULT = "<importer default>"
 
+
+class _ImporterDefaults(argparse.HelpFormatter):
+    """Fills in :data:`_IMPORTER_DEFAULT` from the importer module (``DEFAULT_<DEST>``) when a help text is printed:
+    that module imports numpy, which building the parser for ``--help`` or a usage error should not wait for."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = super()._get_help_string(action)
+        if text and _IMPORTER_DEFAULT in text:
+            from vprfuse.datasets.importers import tuc_slam
+
+            text = text.replace(_IMPORTER_DEFAULT, f"{getattr(tuc_slam, 'DEFAULT_' + action.dest.upper()):g}")
+        return text
+
+
+def add_import_parser(sub: Any) -> None:
+    """Register ``import`` and one sub-command per importer on the command line's sub-parsers (an option left out
+    is None and the importer's own default applies)."""
     p = sub.add_parser("import", help="another tool's log (TUC SLAM, ...) as a matched log (docs/matched_logs.md)")
     formats = p.add_subparsers(dest="format", metavar="FORMAT", required=True)
-    t = formats.add_parser("tuc-slam", help="a TUC SLAM sequence, as localization against the robot's earlier path")
+    t = formats.add_parser(
+        "tuc-slam",
+        help="a TUC SLAM sequence, as localization against the robot's earlier path",
+        formatter_class=_ImporterDefaults,
+    )
     t.add_argument("input", metavar="INPUT", help="the sequence's *_Input.txt (odom2 and loop lines)")
     t.add_argument("gt", metavar="GT", help="the sequence's *_GT.txt (point2 and angle lines)")
     t.add_argument("--out", required=True, metavar="DIR", help="matched-log folder to write")
     t.add_argument(
         "--min-gap-s",
         type=float,
-        default=DEFAULT_MIN_GAP_S,
-        help=f"exclude matches closer than this in time (default {DEFAULT_MIN_GAP_S:g} s)",
+        help=f"exclude matches closer than this in time (default {_IMPORTER_DEFAULT} s)",
     )
     t.add_argument(
         "--min-travel-m",
         type=float,
-        default=DEFAULT_MIN_TRAVEL_M,
-        help=f"exclude matches with less wheel odometry travelled between them (default {DEFAULT_MIN_TRAVEL_M:g} m)",
+        help=f"exclude matches with less wheel odometry travelled between them (default {_IMPORTER_DEFAULT} m)",
     )
     t.add_argument(
         "--noise",
@@ -54,7 +72,8 @@ def cmd_import(args: argparse.Namespace) -> int:
 
     imp = get_importer(args.format)
     inputs = [getattr(args, name.lower()) for name in imp.inputs]
-    out = imp(*inputs, args.out, replace=args.force, **{k: getattr(args, k) for k in imp.options})
+    given = {k: getattr(args, k) for k in imp.options if getattr(args, k) is not None}  # others: the importer's
+    out = imp(*inputs, args.out, replace=args.force, **given)
     log = read_matched_log(out)  # what was written reads back
     ex = json.loads((out / META_NAME).read_text()).get("exclusion", {})
     excluded = ", ".join(
