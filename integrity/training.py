@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from vprfuse.datasets.gt_frame import share_ground_truth_frame
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import ConfigError, DataError
 
@@ -109,6 +110,7 @@ def label_pair(
 ) -> LabelledMatches:
     """Match ``query`` against ``reference`` and label each best match against ground truth (docs/paper.md §2)."""
     check_pair(reference, query)
+    query = share_ground_truth_frame(reference, query)  # a geodetic ground truth about the reference's datum
     m = pair_features(reference, query, tolerance_m, layouts, max_elements, progress)
     gt = ground_truth(query.gt_xyyaw[:, :2], reference.gt_xyyaw[:, :2], m.match_index, tolerance_m)
     return LabelledMatches(m, gt.true_index, gt.error_m, gt.labels, float(tolerance_m))

@@ -105,6 +105,16 @@ def _descriptor_name(text: str) -> str:
     return text
 
 
+def _datum(text: str) -> tuple[float, float, float]:
+    """An argparse ``type`` for ``--datum LAT,LON[,ALT]``."""
+    from vprfuse.datasets.gt_frame import parse_datum
+
+    try:
+        return parse_datum(text, where="")
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix(": ")) from None
+
+
 _tolerance_type = _number(float, *TOLERANCE_RANGE_M, " m")
 _SEED = _number(int, 0, 2**32 - 1)
 
@@ -121,9 +131,12 @@ def _check_tolerance(tol: float, where: str) -> float:
 def _config(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     """The ``--config`` file's tables (``{}`` without one), read and checked once per run."""
     if getattr(args, "config_data", None) is None:
+        if not getattr(args, "config", None):  # no file: no need to import the settings schema (and numpy)
+            args.config_data = {}
+            return args.config_data
         from vprfuse.fusion.app.configfile import load_config
 
-        args.config_data = load_config(getattr(args, "config", None))
+        args.config_data = load_config(args.config)
     return args.config_data
 
 
@@ -147,6 +160,8 @@ def _topics(args: argparse.Namespace) -> dict[str, Any]:
         ext["allow_partial"] = True
     if getattr(args, "allow_gaps", False):
         ext["allow_gaps"] = True
+    if getattr(args, "datum", None) is not None:
+        ext["datum"] = args.datum
     return {"topics": topics, "extract": ext}
 
 
@@ -168,8 +183,9 @@ def _warnings_to_stderr(fn, *args, **kwargs):
     return out
 
 
-def _load_traverse(path: str, args: argparse.Namespace, role: str):
-    """A traverse file (.npz) or a bag read with the topic flags/config."""
+def _load_traverse(path: str, args: argparse.Namespace, role: str, datum: tuple | None = None):
+    """A traverse file (.npz) or a bag read with the topic flags/config (a NavSatFix ground truth about ``datum``,
+    default ``--datum`` or the bag's first fix)."""
     from vprfuse.datasets.traverse import Traverse
     from vprfuse.fusion.app.inputs import input_kind
 
@@ -180,7 +196,23 @@ def _load_traverse(path: str, args: argparse.Namespace, role: str):
         ext = _topics(args)["extract"]  # odometry enters here too: the same plausibility limits as at extraction
         check_traverse_motion(tr, ext.get("max_speed"), ext.get("max_yaw_rate"))
         return tr
-    return _read_bag(path, args, role)
+    return _read_bag(path, args, role, datum=datum)
+
+
+def _load_pair(ref_path: str, qry_path: str, args: argparse.Namespace):
+    """A reference and its query, the query's ground truth in the reference's frame: a query bag's NavSatFix fixes
+    become metres about the reference's datum (or ``--datum``), a traverse's are re-expressed about it; a pair whose
+    ground truths cannot share a frame is refused."""
+    from vprfuse.datasets.gt_frame import datum_of, share_ground_truth_frame
+    from vprfuse.errors import DataError
+
+    ref = _load_traverse(ref_path, args, "reference")
+    try:
+        datum = datum_of(ref) or _topics(args)["extract"].get("datum")
+    except DataError:  # an unrecorded datum matters only where the query has ground truth: refused below then
+        datum = _topics(args)["extract"].get("datum")
+    qry = _load_traverse(qry_path, args, "query", datum=datum)
+    return ref, share_ground_truth_frame(ref, qry)
 
 
 def _read_bag(
@@ -189,6 +221,7 @@ def _read_bag(
     role: str = "bag",
     keep_images: bool | None = None,
     compute_descriptors: bool = True,
+    datum: tuple | None = None,
 ):
     """Read a bag into a traverse with the topic flags / config; images become descriptors (HOG by default)."""
     from vprfuse.fusion.app.inputs import bag_settings, read_bag
@@ -204,6 +237,8 @@ def _read_bag(
             "see 'vprfuse inspect'"
         )
     settings = bag_settings(t, e)
+    if datum is not None:
+        settings["datum"] = datum
     if not compute_descriptors:
         settings["descriptor"] = None
         keep_images = bool(keep_images) if t.get("image") else keep_images
@@ -332,8 +367,7 @@ def _observe(args: argparse.Namespace):
 
     if args.matches is not None:
         return _observe_log(args)
-    ref = _load_traverse(args.reference, args, "reference")
-    qry = _load_traverse(args.query, args, "query")
+    ref, qry = _load_pair(args.reference, args.query, args)
     if ref.gt_xyyaw is None:
         raise VprfuseError(f"{args.reference}: the reference has no ground-truth poses; extract it with --gt-topic")
     tol = _tolerance(args, qry, ref)
@@ -436,10 +470,10 @@ def _check_whitening_length(args: argparse.Namespace, whiten_ref: Any, length: i
 
 
 def cmd_extract(args: argparse.Namespace) -> int:
-    from vprfuse.fusion.app.outputs import check_new_output
-
     if not args.out and not args.images_out:
         raise VprfuseError("extract: give --out (a traverse file), --images-out (a folder of frames) or both")
+    from vprfuse.fusion.app.outputs import check_new_output
+
     out = _check_out_file(args, "traverse") if args.out else None
     if args.images_out:
         check_new_output(args.images_out, args.force, inputs=_inputs(args))
@@ -515,8 +549,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     needed = layouts_read(args.kind, args.preset, layouts, None)  # an unknown layout is refused before any loading
     pairs = []
     for i, (ref, qry) in enumerate(args.pair):
-        r = _load_traverse(ref, args, "reference")
-        q = _load_traverse(qry, args, "query")
+        r, q = _load_pair(ref, qry, args)
         tol = tols[i if len(tols) > 1 else 0] if tols else q.metadata.get("tolerance_m")
         if not tol:
             raise ConfigError(f"--tolerance is required for pair {ref} {qry} (the traverses do not record one)")
@@ -680,8 +713,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     policy_choice.check_monitor_given(policies, args.monitor is not None, "--policies")
     if args.matches is not None:
         return _compare_log(args, policies)
-    ref = _load_traverse(args.reference, args, "reference")
-    qry = _load_traverse(args.query, args, "query")
+    ref, qry = _load_pair(args.reference, args.query, args)
     policies, note = policy_choice.adapt_to_query(policies, qry.gt_xyyaw is not None, bool(args.policies), args.query)
     _note(note)
     tolerance = _tolerance(args, qry, ref)
@@ -754,11 +786,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         except argparse.ArgumentTypeError as exc:
             raise VprfuseError(f"--set {ref} {qry} {tol}: TOL must be a tolerance in metres ({exc})") from None
         name = f"set{i + 1}:{Path(qry).stem}"
-        query = _load_traverse(qry, args, "query")
+        reference, query = _load_pair(ref, qry, args)
         reason = unscorable_reason(query.odometer_m, query.gt_xyyaw is not None)
         if reason:  # the experiments score every query against its ground truth
             raise VprfuseError(f"--set {ref} {qry} {tol}: {reason}")
-        sets[name] = ex.ExperimentSet(_load_traverse(ref, args, "reference"), query, tol_m)
+        sets[name] = ex.ExperimentSet(reference, query, tol_m)
     gates = _monitors(args)
     methods = gates
     if args.number == 1:
@@ -818,7 +850,14 @@ def cmd_policies(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from vprfuse.fusion.app.demo import run_demo
 
-    run_demo(args.out, quick=args.quick, seed=args.seed, force=args.force, descriptor=args.descriptor)
+    run_demo(
+        args.out,
+        quick=args.quick,
+        seed=args.seed,
+        force=args.force,
+        descriptor=args.descriptor,
+        select_monitor=True if args.select_monitor else None,
+    )
     return 0
 
 
@@ -829,6 +868,13 @@ def _add_topic_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--odom-topic", help="nav_msgs/Odometry wheel-odometry topic")
     g.add_argument("--gt-topic", help="ground truth: Odometry, PoseStamped, PoseWithCovarianceStamped or NavSatFix")
     g.add_argument("--descriptor-topic", help="precomputed descriptors (std_msgs/Float32MultiArray)")
+    g.add_argument(
+        "--datum",
+        type=_datum,
+        metavar="LAT,LON[,ALT]",
+        help="NavSatFix ground truth becomes metres about this point (default: the reference's first fix, which "
+        "its query then shares)",
+    )
     g.add_argument(
         "--descriptor",
         type=_descriptor_name,
@@ -934,8 +980,6 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from vprfuse.fusion.core.policies import policy_set
-
     parser = _Parser(
         prog="vprfuse",
         description="Robot localization that trusts VPR only where a learned integrity monitor verifies it.",
@@ -1050,10 +1094,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_flags(p)
     p.set_defaults(func=cmd_smooth)
 
-    p = sub.add_parser("compare", help="run several policies on the same data; table, CSV, JSON and figures")
+    p = sub.add_parser(
+        "compare",
+        help="run several policies on the same data; table, CSV, JSON and figures",
+        formatter_class=_LazyHelpFormatter,
+    )
     p.add_argument(
         "--policies",
-        help=f"comma-separated policies (default: {', '.join(policy_set('compare'))}); see 'vprfuse policies'",
+        help=f"comma-separated policies (default: {_DEFAULT_COMPARE}); see 'vprfuse policies'",
     )
     _add_run_flags(p)
     p.set_defaults(func=cmd_compare)
@@ -1111,6 +1159,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="hog",
         help="image descriptor: hog (default), sad or cnn (vprfuse[cnn])",
     )
+    p.add_argument(
+        "--select-monitor",
+        action="store_true",
+        help="choose the MLP's layout, alpha and epochs by held-out validation again (slow; by default the demo "
+        "trains the configuration that selection chose on these worlds)",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
     p.set_defaults(func=cmd_demo)
 
@@ -1118,6 +1172,23 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_import_parser(sub)
     return parser
+
+
+#: Stands in a help text for the default compare policies, filled in only when the help is printed.
+_DEFAULT_COMPARE = "<default compare policies>"
+
+
+class _LazyHelpFormatter(argparse.HelpFormatter):
+    """Fills in :data:`_DEFAULT_COMPARE` when a help text is printed: the policy registry imports numpy and the
+    localizers, which ``--help`` and a usage error should not wait for."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = super()._get_help_string(action)
+        if text and _DEFAULT_COMPARE in text:
+            from vprfuse.fusion.core.policies import policy_set
+
+            text = text.replace(_DEFAULT_COMPARE, ", ".join(policy_set("compare")))
+        return text
 
 
 class _Parser(argparse.ArgumentParser):
@@ -1209,7 +1280,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         parser = build_parser()
         try:
-            args = parser.parse_args(argv)
+            args = parser.parse_args(_joined_datum(sys.argv[1:] if argv is None else list(argv)))
         except SystemExit as exc:  # --help, --version, or a usage error already reported in one line
             return exc.code if isinstance(exc.code, int) else 0 if exc.code is None else 2
         if getattr(args, "func", None) is None:
@@ -1242,6 +1313,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         if sys.stdout is not None:  # flushed while guarded: a reader that left after the last write is no error
             sys.stdout.flush()
         sys.stdout, sys.stderr = streams
+
+
+def _joined_datum(argv: list[str]) -> list[str]:
+    """``--datum -27.4,153.0`` as ``--datum=-27.4,153.0``: argparse takes a southern latitude for a flag."""
+    out = []
+    i = 0
+    while i < len(argv):
+        if argv[i] == "--datum" and i + 1 < len(argv) and argv[i + 1][:1] == "-" and argv[i + 1][1:2].isdigit():
+            out.append(f"--datum={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -57,7 +57,8 @@ def bag_settings(topics: Mapping[str, Any], extract: Mapping[str, Any]) -> dict[
     extract : mapping
         ``descriptor`` (image descriptor, default ``"hog"``; used only for an image topic without a descriptor
         topic), ``rate_hz`` (default 10), ``allow_partial`` and ``allow_gaps`` (default False), ``max_speed`` (m/s) and
-        ``max_yaw_rate`` (rad/s) (defaults of :mod:`vprfuse.datasets.bags.motion`).
+        ``max_yaw_rate`` (rad/s) (defaults of :mod:`vprfuse.datasets.bags.motion`), ``datum`` (lat deg, lon deg,
+        alt m: the origin a NavSatFix ground truth becomes metres about; default its first fix).
     """
     from vprfuse.datasets.bags.motion import MAX_SPEED_MPS, MAX_YAW_RATE_RPS
 
@@ -73,6 +74,8 @@ def bag_settings(topics: Mapping[str, Any], extract: Mapping[str, Any]) -> dict[
         "allow_gaps": bool(extract.get("allow_gaps", False)),
         "max_speed": extract.get("max_speed", MAX_SPEED_MPS),
         "max_yaw_rate": extract.get("max_yaw_rate", MAX_YAW_RATE_RPS),
+        # only where given: the settings are part of a sweep's resume keys, which must not change for old runs
+        **({"datum": tuple(extract["datum"])} if extract.get("datum") is not None else {}),
     }
 
 
