@@ -13,6 +13,7 @@ from vprfuse.datasets.bags import BagTopics, write_bag
 from vprfuse.datasets.synthetic import make_pair
 from vprfuse.fusion.app.cli import main
 from vprfuse.fusion.core.policies import get_policy, policy_set
+from vprfuse.integrity.matching import ground_truth
 
 TOPICS = BagTopics(image="/camera/image_raw/compressed", odom="/odom", gt="/ground_truth")
 
@@ -136,11 +137,15 @@ def test_navsatfix_drives_starting_30_m_apart_share_the_reference_datum_and_get_
 
     tol = 1.0
     want = label_pair(gnss_drives["ref_truth"], gnss_drives["qry_truth"], tol, layouts=("distance",)).labels
-    got = label_pair(ref, shared, tol, layouts=("distance",)).labels
-    trap = label_pair(ref, qry, tol, layouts=("distance",)).labels
+    shared_lm = label_pair(ref, shared, tol, layouts=("distance",))
+    got = shared_lm.labels
+    # each drive about its own first fix, as the query was read: most labels would be wrong
+    trap = ground_truth(qry.gt_xyyaw[:, :2], ref.gt_xyyaw[:, :2], shared_lm.matches.match_index, tol).labels
     assert want.mean() > 0.5  # the drives are matchable at all
     np.testing.assert_array_equal(got, want)
-    assert (trap != want).mean() > 0.5  # each about its own first fix, most labels would be wrong
+    assert (trap != want).mean() > 0.5
+    # the training path shares the frame itself
+    np.testing.assert_array_equal(label_pair(ref, qry, tol, layouts=("distance",)).labels, want)
 
     # a query bag read about the reference's datum gives the same frame as re-expressing the extracted one
     from vprfuse.datasets.bags import read_traverse
