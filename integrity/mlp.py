@@ -413,23 +413,20 @@ class MLPMonitor(Monitor):
         raw = self.raw_proba(X)
         return raw if self.calibration_ is None else self.calibration_(raw)
 
-    def log_thresholds(self, X: np.ndarray, causal: bool = False) -> np.ndarray:
-        """Per-row thresholds of one log in frame order, shape (N,) (see :class:`Monitor`)."""
+    def log_thresholds(self, scores: np.ndarray, causal: bool = False) -> np.ndarray:
+        """Per-frame thresholds of one log from its scores, shape (N,) (see :class:`Monitor`)."""
         if not self.self_calibrate:
-            return super().log_thresholds(X, causal)
-        return self._thresholds_of(self.predict_proba(X), causal)
+            return super().log_thresholds(scores, causal)
+        if causal:
+            return sequence_thresholds(scores, self.threshold)
+        return np.full(np.asarray(scores).shape[0], whole_log_threshold(scores, self.threshold))
 
     def accept_log(self, X: np.ndarray, causal: bool = False) -> np.ndarray:
         """Verdicts on one log's rows in frame order, shape (N,), bool (see :class:`Monitor`)."""
         if not self.self_calibrate:
             return self.predict(X)
         scores = self.predict_proba(X)
-        return scores >= self._thresholds_of(scores, causal)
-
-    def _thresholds_of(self, scores: np.ndarray, causal: bool) -> np.ndarray:
-        if causal:
-            return sequence_thresholds(scores, self.threshold)
-        return np.full(scores.shape[0], whole_log_threshold(scores, self.threshold))
+        return scores >= self.log_thresholds(scores, causal)
 
     # --- persistence ---------------------------------------------------------------------------------------------
     def _is_fitted(self) -> bool:

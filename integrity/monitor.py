@@ -226,12 +226,12 @@ class Monitor(ABC):
         t = self.threshold if threshold is None else check_probability_threshold(threshold)
         return self.predict_proba(X) >= t
 
-    def log_thresholds(self, X: np.ndarray, causal: bool = False) -> np.ndarray:
-        """The threshold on :meth:`predict_proba` that each row of one log (rows in frame order) is judged by,
-        shape (N,): :attr:`threshold` everywhere, unless the monitor self-calibrates
+    def log_thresholds(self, scores: np.ndarray, causal: bool = False) -> np.ndarray:
+        """The threshold each frame of one log is judged by, from the log's :meth:`predict_proba` ``scores`` (shape
+        (N,), frame order), shape (N,): :attr:`threshold` everywhere, unless the monitor self-calibrates
         (:mod:`vprfuse.integrity.self_calibration`): then the log's own fit, over the whole log or, ``causal``,
         over the frames before each one."""
-        return np.full(np.asarray(X).shape[0], float(self.threshold))
+        return np.full(np.asarray(scores).shape[0], float(self.threshold))
 
     def accept_log(self, X: np.ndarray, causal: bool = False) -> np.ndarray:
         """Verdicts on one log's rows in frame order, shape (N,), bool: :meth:`predict` unless the monitor
@@ -262,9 +262,13 @@ class Monitor(ABC):
             A self-calibrating monitor's verdicts from its running fit (the frames before each one) instead of its
             fit over the whole log.
         """
+        return np.asarray(self.accept_log(self.features_of(features), causal=causal), dtype=bool)
+
+    def features_of(self, features: Mapping[str, np.ndarray]) -> np.ndarray:
+        """``features[self.layout]``; :class:`~vprfuse.errors.DataError` where that layout was not computed."""
         if self.layout not in features:
             raise DataError(f"features of layout {self.layout!r} were not computed for this set")
-        return np.asarray(self.accept_log(features[self.layout], causal=causal), dtype=bool)
+        return features[self.layout]
 
     # --- persistence ---------------------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> Path:

@@ -68,29 +68,36 @@ def judge(
     features: Mapping[str, np.ndarray],
     match_distance: np.ndarray,
     comparison: str,
-) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, Any]]:
-    """Every monitor's verdicts on one log (:func:`accept`), the causal verdicts of those that self-calibrate, and
-    a :func:`~vprfuse.integrity.gate_report.gate_summary` per monitor (None monitors accept all and get none)."""
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, Any], dict[str, np.ndarray]]:
+    """Every monitor's verdicts on one log (:func:`accept`), the causal verdicts of those that self-calibrate, a
+    :func:`~vprfuse.integrity.gate_report.gate_summary` per monitor and its ``predict_proba`` scores (None monitors
+    accept all and get neither). Each monitor scores the log once; a self-calibrating one is judged by
+    :meth:`~vprfuse.integrity.monitor.Monitor.log_thresholds` of those scores."""
     verdicts = {"vpr": np.ones(len(match_distance), dtype=bool)}
     causal: dict[str, np.ndarray] = {}
     gates: dict[str, Any] = {}
+    scores: dict[str, np.ndarray] = {}
     for name, mon in monitors.items():
-        verdicts[name] = accept(mon, features, match_distance, comparison)
         if mon is None:
+            verdicts[name] = accept(mon, features, match_distance, comparison)
             continue
-        X = features[mon.layout]
-        selfcal = bool(getattr(mon, "self_calibrate", False))
-        if selfcal:
-            causal[name] = accept(mon, features, match_distance, comparison, causal=True)
+        s = scores[name] = mon.predict_proba(mon.features_of(features))
+        whole = None
+        if getattr(mon, "self_calibrate", False):
+            whole = mon.log_thresholds(s)
+            verdicts[name] = s >= whole
+            causal[name] = s >= mon.log_thresholds(s, causal=True)
+        else:
+            verdicts[name] = accept(mon, features, match_distance, comparison)
         gates[name] = gate_summary(
-            mon.predict_proba(X),
+            s,
             verdicts[name],
             float(mon.threshold),
-            log_thresholds=mon.log_thresholds(X) if selfcal else None,
+            log_thresholds=whole,
             accepted_causal=causal.get(name),
-            accepted_trained=mon.predict(X) if selfcal else None,
+            accepted_trained=None if whole is None else s >= mon.threshold,
         )
-    return verdicts, causal, gates
+    return verdicts, causal, gates, scores
 
 
 def _lag_frames(query: Traverse, tolerance_m: float, lag_m: float | None) -> int:
@@ -209,12 +216,11 @@ def observe(
     )
     ref_xyyaw = reference.gt_xyyaw
     assert ref_xyyaw is not None  # check_pair refused a reference without it
-    verdicts, causal_verdicts, gates = judge(monitors, m.features, m.match_distance, comparison)
+    verdicts, causal_verdicts, gates, scores = judge(monitors, m.features, m.match_distance, comparison)
     if query.gt_xyyaw is not None:
         gt = ground_truth(query.gt_xyyaw[:, :2], ref_xyyaw[:, :2], m.match_index, tolerance_m)
         verdicts.setdefault("oracle", gt.labels.astype(bool))
-    prim = monitors.get(primary)
-    probability = None if prim is None else prim.predict_proba(m.features[prim.layout])
+    probability = scores.get(primary)
     return VPRObservations(
         times_s=query.times_s,
         odom_xyyaw=query.odom_xyyaw,
@@ -313,11 +319,10 @@ def observe_log(
     best = log.best
     match_index = log.match_ref[best]
     match_distance = -log.goodness[best]
-    verdicts, causal_verdicts, gates = judge(monitors, features, match_distance, comparison)
+    verdicts, causal_verdicts, gates, scores = judge(monitors, features, match_distance, comparison)
     if log.gt_xyyaw is not None:
         verdicts.setdefault("oracle", log_labels(log).astype(bool))
-    prim = monitors.get(primary)
-    probability = None if prim is None else prim.predict_proba(features[prim.layout])
+    probability = scores.get(primary)
     return VPRObservations(
         times_s=log.times_s,
         odom_xyyaw=log.odom_xyyaw,
