@@ -13,9 +13,10 @@ Per monitor and test route: AP of the monitor's probability, of the best-match d
 recall of the accepted matches at the trained threshold alone (the rule before self-calibration), self-calibrated over
 the whole log (what ``smooth`` uses), self-calibrated causally (``causal`` mode), and for the paper's preset; the
 accepted share. With fusion (the warehouse routes, ``one route`` office-train/normal and ``demo``): mean along-track
-error (m) and localized share of ``gated``, ``soft``, ``gated+cauchy``, ``topo+graph``, ``robust:cauchy`` and
-``oracle`` (smooth), and whether each monitor policy is within 1.5x the oracle's + 0.2 m on >= 90 % of frames.
-The baseline in the same run: the trained threshold without self-calibration, and the paper's preset.
+error (m) and localized share of ``gated``, ``soft``, ``gated+cauchy``, ``gated:plain`` (the gate without its
+chi-square test), ``topo+graph``, ``robust:cauchy`` and ``oracle`` (smooth and causal), and whether each monitor
+policy is within 1.5x the oracle's + 0.2 m on >= 90 % of frames. The baselines in the same run: the trained
+threshold without self-calibration, the paper's preset, and ``gated:plain``.
 """
 
 from __future__ import annotations
@@ -38,7 +39,8 @@ ONE_ROUTE = (("office-train", "normal", 0), ("campus-train", "normal", 0), ("off
 ONE_ROUTE += (("corridor-train", "adverse", 0),)
 HELD_OUT = tuple(("warehouse", c, s) for s in (1, 2, 3) for c in ("normal", "adverse"))
 DEMO_TEST = tuple((p, c, 1) for p in ("office", "campus", "corridor") for c in ("normal", "adverse"))
-FUSION_POLICIES = ("gated", "soft", "gated+cauchy", "topo+graph", "robust:cauchy", "oracle")
+FUSION_POLICIES = ("gated", "soft", "gated+cauchy", "gated:plain", "topo+graph", "robust:cauchy", "oracle")
+FUSION_MODES = ("smooth", "causal")
 FUSION_MONITORS = ("office-train/normal", "demo")
 
 
@@ -98,19 +100,23 @@ def main(argv: list[str] | None = None) -> int:
             row["paper"] = _pr(paper.predict(lm.matches.features[paper.layout]), y)
             row["accepted_share"] = float(whole.mean())
             if not args.no_fusion and mname in FUSION_MONITORS and row["held_out_look"]:
-                comp = compare_pair(pair.reference, pair.query, {"monitor": auto}, TOL, policies=FUSION_POLICIES)
-                res = comp["smooth"].results
-                oracle = res["oracle"].metrics["along_track_mean_m"]
-                row["fusion"] = {
-                    p: (r.metrics["along_track_mean_m"], r.metrics["localized_fraction"]) for p, r in res.items()
-                }
-                row["fusion_ok"] = {
-                    p: bool(
-                        res[p].metrics["localized_fraction"] >= 0.9
-                        and res[p].metrics["along_track_mean_m"] <= 1.5 * oracle + 0.2
-                    )
-                    for p in ("gated", "soft", "gated+cauchy")
-                }
+                comps = compare_pair(
+                    pair.reference, pair.query, {"monitor": auto}, TOL, policies=FUSION_POLICIES, modes=FUSION_MODES
+                )
+                row["fusion"], row["fusion_ok"] = {}, {}
+                for mode, comp in comps.items():
+                    res = comp.results
+                    oracle = res["oracle"].metrics["along_track_mean_m"]
+                    row["fusion"][mode] = {
+                        p: (r.metrics["along_track_mean_m"], r.metrics["localized_fraction"]) for p, r in res.items()
+                    }
+                    row["fusion_ok"][mode] = {
+                        p: bool(
+                            res[p].metrics["localized_fraction"] >= 0.9
+                            and res[p].metrics["along_track_mean_m"] <= 1.5 * oracle + 0.2
+                        )
+                        for p in ("gated", "soft", "gated+cauchy", "gated:plain")
+                    }
             rows.append(row)
             print(f"  {mname} on {tname}: done", file=sys.stderr, flush=True)
     _print_tables(rows)
@@ -148,19 +154,26 @@ def _print_tables(rows: list[dict[str, Any]]) -> None:
     fused = [r for r in rows if "fusion" in r]
     if not fused:
         return
-    print(
-        "\n## Fusion (smooth): mean along-track error m (localized share); ✗: not within 1.5x oracle + 0.2 m on "
-        ">= 90 % of frames\n"
-    )
-    print("| monitor | route | " + " | ".join(FUSION_POLICIES) + " |")
-    print("|---|---|" + "---|" * len(FUSION_POLICIES))
-    for r in fused:
-        cells = []
-        for p in FUSION_POLICIES:
-            e, loc = r["fusion"][p]
-            bad = " ✗" if p in r["fusion_ok"] and not r["fusion_ok"][p] else ""
-            cells.append(f"{e:.3f} ({loc:.0%}){bad}")
-        print(f"| {r['monitor']} | {r['route']} | " + " | ".join(cells) + " |")
+    for mode in FUSION_MODES:
+        print(
+            f"\n## Fusion ({mode}): mean along-track error m (localized share); ✗: not within 1.5x oracle + 0.2 m on "
+            ">= 90 % of frames\n"
+        )
+        print("| monitor | route | " + " | ".join(FUSION_POLICIES) + " |")
+        print("|---|---|" + "---|" * len(FUSION_POLICIES))
+        for r in fused:
+            cells = []
+            for p in FUSION_POLICIES:
+                e, loc = r["fusion"][mode][p]
+                bad = " ✗" if p in r["fusion_ok"][mode] and not r["fusion_ok"][mode][p] else ""
+                cells.append(f"{e:.3f} ({loc:.0%}){bad}")
+            print(f"| {r['monitor']} | {r['route']} | " + " | ".join(cells) + " |")
+        for p in ("gated", "soft", "gated+cauchy", "gated:plain"):
+            for mname in FUSION_MONITORS:
+                sel = [r for r in fused if r["monitor"] == mname]
+                if sel:
+                    ok = sum(r["fusion_ok"][mode][p] for r in sel)
+                    print(f"{mode} {p} ({mname} monitor): within bounds on {ok} of {len(sel)}")
 
 
 if __name__ == "__main__":

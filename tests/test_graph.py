@@ -62,11 +62,46 @@ def test_gated_beats_ungated_on_mean_and_max(obs: VPRObservations, smooth_result
     e_g = position_errors(smooth_results["gated"], obs)
     assert e_g.mean() < 0.5 * e_un.mean()
     assert e_g.max() < e_un.max()
-    # What is left of the gated error comes from the monitor's few false accepts (Gaussian fixes, docs/libraries.md
-    # §3.3): the same gate without them is within tolerance.
+    # The plain gate's error comes from the monitor's few false accepts (Gaussian fixes, docs/libraries.md §3.3):
+    # the same gate without them is within tolerance, and so is ``gated``, whose chi-square test drops them.
     clean = {**obs.verdicts, "monitor": obs.verdicts["monitor"] & obs.verdicts["oracle"]}
-    e_clean = position_errors(localize(VPRObservations(**{**obs.__dict__, "verdicts": clean}), "gated"), obs)
-    assert e_clean.mean() < 0.5 * obs.tolerance_m < e_g.mean()
+    e_clean = position_errors(localize(VPRObservations(**{**obs.__dict__, "verdicts": clean}), "gated:plain"), obs)
+    e_plain = position_errors(localize(obs, "gated:plain"), obs)
+    assert e_clean.mean() < 0.5 * obs.tolerance_m < e_plain.mean()
+    assert e_g.mean() < 0.5 * obs.tolerance_m
+    assert smooth_results["gated"].info["chi2_rejected"] > 0
+
+
+@pytest.mark.parametrize("mode", ["smooth", "causal"])
+def test_chi2_gate_drops_false_accepts_and_only_them(obs: VPRObservations, mode: str) -> None:
+    # the wrong fixes the monitor accepts are the ones the chi-square test rejects: nearly all of them, few else
+    est = localize(obs, "gated", mode)
+    accepted = np.flatnonzero(obs.verdicts["monitor"])
+    wrong = accepted[~obs.verdicts["oracle"][accepted]]
+    assert len(wrong) >= 10
+    assert 0.8 * len(wrong) <= est.info["chi2_rejected"] <= len(wrong) + 0.02 * len(accepted)
+    if mode == "smooth":
+        assert est.info["n_fixes"] == len(accepted) - est.info["chi2_rejected"]
+    else:
+        assert np.isin(est.info["chi2_rejected_frames"], wrong).mean() > 0.9
+
+
+def test_smooth_mode_backfills_frames_before_the_anchor(obs: VPRObservations) -> None:
+    # a gate that opens late: the smoothed frames before its first fix follow the odometry back from it
+    late = {**obs.verdicts, "monitor": obs.verdicts["monitor"] & (np.arange(len(obs)) >= 300)}
+    late_obs = VPRObservations(**{**obs.__dict__, "verdicts": late})
+    est = localize(late_obs, "gated")
+    off = localize(late_obs, "gated", graph=GraphConfig(backfill=False))
+    f0 = int(off.info["anchor_frame"])
+    assert f0 >= 300 and est.localized.all() and not off.localized[:f0].any()
+    np.testing.assert_allclose(est.xyyaw[f0:], off.xyyaw[f0:], atol=1e-9)
+    e = position_errors(est, obs)
+    sig = est.position_sigma_m
+    # odometry with a scale and heading bias carried back 75 m: metres off at the start, within 3 sigma
+    assert e[0] > 2.0 and np.all(e[:f0] <= 3.0 * sig[:f0])
+    assert np.all(np.diff(sig[:f0]) <= 1e-9)  # the farther back from the anchor, the less certain
+    assert sig[0] > 2 * sig[f0] and np.isfinite(sig).all()
+    assert localize(late_obs, "gated", "causal").localized.sum() == len(obs) - f0
 
 
 def test_robust_and_oracle_are_sane(obs: VPRObservations, smooth_results: dict[str, Estimate]) -> None:
@@ -132,8 +167,8 @@ def test_not_localized_before_first_accepted_fix(obs: VPRObservations) -> None:
     mon[50] = True
     verdicts["monitor"] = mon
     o = VPRObservations(**{**obs.__dict__, "verdicts": verdicts})
-    for mode in ("smooth", "causal"):
-        est = localize(o, "gated", mode)
+    for mode, graph in (("smooth", GraphConfig(backfill=False)), ("causal", None)):
+        est = localize(o, "gated:plain", mode, graph=graph)  # no chi-square test: the anchor stays where it is put
         assert not est.localized[:50].any() and est.localized[50:].all()
         assert np.isnan(est.xyyaw[:50]).all() and np.isfinite(est.xyyaw[50:]).all()
         assert est.info["anchor_frame"] == 50
@@ -411,8 +446,10 @@ def test_the_sigma_is_honest_where_the_model_holds_and_not_for_a_gaussian_fit_to
     obs = simulate_log(3000, step_m=0.1, outlier_fraction=0.25, odometry="drifting", monitor=(0.9, 0.98), seed=0)
     for mode in ("causal", "smooth"):
         assert evaluate(localize_policy(obs, "oracle", mode), obs)["within_3_sigma"] >= 0.95
-    # the Gaussian gate believes the few far wrong matches it accepts: small sigma, large error
-    assert evaluate(localize_policy(obs, "gated", "smooth"), obs)["within_3_sigma"] < 0.5
+    # the plain Gaussian gate believes the few far wrong matches it accepts: small sigma, large error; with the
+    # chi-square test (``gated``) they are gone and the sigma holds again
+    assert evaluate(localize_policy(obs, "gated:plain", "smooth"), obs)["within_3_sigma"] < 0.5
+    assert evaluate(localize_policy(obs, "gated", "smooth"), obs)["within_3_sigma"] >= 0.95
 
 
 @pytest.mark.parametrize(

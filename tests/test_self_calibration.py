@@ -22,6 +22,7 @@ from vprfuse.integrity.self_calibration import (
 )
 from vprfuse.integrity.training import label_pair, train_monitor
 
+MODES = ("smooth", "causal")
 TOL = 0.5
 
 
@@ -106,7 +107,7 @@ def _precision_recall(monitor, pair, causal=False):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("condition", "seed"), [("normal", 1), ("adverse", 2)])
+@pytest.mark.parametrize(("condition", "seed"), [("normal", 1), ("adverse", 2), ("adverse", 3)])
 def test_default_monitor_transfers_to_an_unseen_look(trained, condition, seed, tmp_path):
     auto, paper = trained
     assert auto.self_calibrate and not paper.self_calibrate
@@ -119,14 +120,15 @@ def test_default_monitor_transfers_to_an_unseen_look(trained, condition, seed, t
     assert p >= pp  # no less precise than the paper's recipe, which accepts at 0.5
     pc, rc = _precision_recall(auto, pair, causal=True)
     assert pc >= 0.9 and rc >= 0.3, (pc, rc)
-    comp = compare_pair(
-        pair.reference, pair.query, {"monitor": auto}, TOL, policies=("gated", "soft", "gated+cauchy", "oracle")
-    )["smooth"]
-    oracle = comp.results["oracle"].metrics["along_track_mean_m"]
-    for policy in ("gated", "soft", "gated+cauchy"):
-        m = comp.results[policy].metrics
-        assert m["localized_fraction"] >= 0.9, (policy, m)
-        assert m["along_track_mean_m"] <= 1.5 * oracle + 0.2, (policy, m, oracle)
+    policies = ("gated", "soft", "gated+cauchy", "oracle")
+    comps = compare_pair(pair.reference, pair.query, {"monitor": auto}, TOL, policies=policies, modes=MODES)
+    for mode, comp in comps.items():
+        oracle = comp.results["oracle"].metrics["along_track_mean_m"]
+        for policy in ("gated", "soft", "gated+cauchy"):
+            m = comp.results[policy].metrics
+            assert m["localized_fraction"] >= 0.9, (mode, policy, m)
+            assert m["along_track_mean_m"] <= 1.5 * oracle + 0.2, (mode, policy, m, oracle)
+    comp = comps["smooth"]
     gates = comp.obs.metadata["gates"]["monitor"]
     assert gates["accepted_share"] == pytest.approx(comp.results["gated"].metrics["gate_accepted_share"])
 
@@ -139,7 +141,7 @@ def test_compare_says_when_a_strict_monitor_accepts_almost_nothing(tmp_path):
     for name, tr in (("tr_ref", train.reference), ("tr_qry", train.query), ("ref", other.reference)):
         paths[name] = str(tr.save(tmp_path / f"{name}.npz"))
     paths["qry"] = str(other.query.save(tmp_path / "qry.npz"))
-    cli = [sys.executable, "-m", "vprfuse.fusion.app.cli"]
+    cli = [sys.executable, "-m", "vprfuse"]
     mon = str(tmp_path / "strict.npz")
     args = ["train", "--pair", paths["tr_ref"], paths["tr_qry"], "--tolerance", str(TOL), "--out", mon]
     done = subprocess.run([*cli, *args, "--target-precision", "0.999"], capture_output=True, text=True)

@@ -59,13 +59,14 @@ def test_marginals_of_an_ill_posed_graph_fall_back_to_a_regularised_one(log) -> 
     with pytest.raises(RuntimeError):
         gtsam.Marginals(g, result)
     events: list = []
-    sig = batch_sigma(pb, g, result, 5, events)
+    sig, anchor_cov = batch_sigma(pb, g, result, 5, events)
+    assert anchor_cov is not None and anchor_cov.shape == (3, 3)
     assert np.all(np.isfinite(sig)) and sig == pytest.approx(np.full(5, 1.0), rel=1e-3)
     assert events and events[0]["stage"] == "marginals"
 
 
 @pytest.mark.parametrize(
-    "policy", ["ungated", "gated", "soft", "robust:cauchy", "robust:dcs", "gated+cauchy", "oracle"]
+    "policy", ["ungated", "gated:plain", "soft", "robust:cauchy", "robust:dcs", "gated+cauchy", "oracle"]
 )
 def test_smoothing_is_never_above_its_causal_start(log, policy: str) -> None:
     """The smoothed objective is at most that of the policy's own causal estimate (computed here independently)."""

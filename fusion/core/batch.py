@@ -312,9 +312,10 @@ def batch_sigma(
     result: gtsam.Values,
     n_var: int,
     events: list[dict[str, Any]] | None = None,
-) -> np.ndarray:
-    """Position sigma of frames f0.. (M,), metres, from the marginals (sampled or full, see the module); NaN where
-    the marginals cannot be computed even with a regularising prior (recorded in ``events``)."""
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Position sigma of frames f0.. (M,), metres, from the marginals (sampled or full, see the module), and the
+    anchor frame's marginal covariance (3, 3) in its own frame; NaN and None where the marginals cannot be computed
+    even with a regularising prior (recorded in ``events``)."""
     cfg = pb.config.graph
     events = [] if events is None else events
     if cfg.position_sigma == "full" or n_var <= cfg.sigma_samples:
@@ -325,7 +326,7 @@ def batch_sigma(
     def fn(g: gtsam.NonlinearFactorGraph) -> Callable[[], np.ndarray]:
         def run() -> np.ndarray:
             marg = gtsam.Marginals(g, result)
-            return np.array([position_sigma(marg.marginalCovariance(X(pb.f0 + int(k)))) for k in idx])
+            return np.array([marg.marginalCovariance(X(pb.f0 + int(k))) for k in idx])
 
         return run
 
@@ -343,8 +344,8 @@ def batch_sigma(
     big = n_var >= cfg.big_stack_min_frames
     for make, stage, action in attempts:
         try:
-            vals = run_with_stack(fn(make()), big, cfg.stack_bytes)
-            return np.interp(np.arange(n_var), idx, vals)
+            covs = run_with_stack(fn(make()), big, cfg.stack_bytes)
+            return np.interp(np.arange(n_var), idx, position_sigma(covs)), covs[0]
         except SOLVER_EXCEPTIONS as exc:
             record_solver_event(events, stage, action, exc)
-    return np.full(n_var, np.nan)
+    return np.full(n_var, np.nan), None

@@ -9,6 +9,12 @@ update. Every other frame is the newest optimised keyframe's estimate *as it was
 (vectorised). With a finite lag the old keyframes are marginalised at their linearisation point, and iSAM2 takes one
 Gauss-Newton step per update, so the causal estimate approximates the full-information causal MAP.
 
+Policies with ``chi2`` (the gated Gaussian ones) test each gated fix at arrival against the odometry prediction:
+the squared innovation over (fix variance + the newest run's marginal position variance + the odometry's since) must
+lie within ``GraphConfig.chi2_threshold``; a rejected fix's keyframe stays, without its fix. While more than half of
+the last ``chi2_window`` gated fixes failed the test, failing fixes are used untested: a test against the estimate
+only holds while most fixes agree with it (past that, the estimate rather than the fixes may be wrong).
+
 ``soft`` policies compute each fix's inlier responsibility once, at arrival, from the innovation against the
 odometry prediction (no later revision: that would not be causal).
 
@@ -153,6 +159,12 @@ def solve_causal(
     kf = pb.fix_frames
     match = obs.match_xyyaw
     mixture = pb.policy.weighting == "mixture"
+    chi2 = pb.policy.chi2  # the innovation test on gated fixes
+    chi2_bound = cfg.chi2_threshold
+    pred_var = pb.sigma_m**2  # position variance per axis of the newest run's estimate, m^2
+    recent: list[bool] = []  # of the newest gated fixes, which the test rejected (at most chi2_window)
+    rejected: list[int] = []
+    suspended = 0  # gated fixes used untested while the test had broken down
     prob = obs.probability if obs.probability is not None else np.ones(n)
     rel = se2.between(odom[kf[:-1]], odom[kf[1:]])
     rel_cov = relative_covariance(odom, pb.cum, kf[:-1], kf[1:])
@@ -209,13 +221,23 @@ def solve_causal(
                 pred = prev.compose(rel_pose[m - 1])
                 between = gtsam.BetweenFactorPose2(X(a), X(c), rel_pose[m - 1], covariance_model(rel_cov[m - 1]))
                 factors.append((None, between))
+            pred_var += float(rel_var[m - 1])
+            if chi2:
+                r2 = (match[c, 0] - pred.x()) ** 2 + (match[c, 1] - pred.y()) ** 2
+                fails = bool(r2 / (sig**2 + pred_var) > chi2_bound)
+                if fails and 2 * sum(recent) > cfg.chi2_window:
+                    suspended += 1  # most recent fixes disagree with the estimate: it, not they, may be wrong
+                elif fails:
+                    rejected.append(c)
+                recent = [*recent[-(cfg.chi2_window - 1) :], fails]
             if mixture:
                 # E-step at arrival: innovation against the odometry prediction (the newest odometry only).
                 r2 = (match[c, 0] - pred.x()) ** 2 + (match[c, 1] - pred.y()) ** 2
                 w = float(responsibility(np.array(r2), prob[c], pb.sigma_m**2 + rel_var[m - 1], s_out2))
                 weights[m] = w
                 sig = pb.sigma_m / np.sqrt(max(w, 1e-8))
-        factors.append((c, fix_factor(c, match[c], sig, kernel, cfg)))
+        if not rejected or rejected[-1] != c:
+            factors.append((c, fix_factor(c, match[c], sig, kernel, cfg)))
         v.insert(X(c), pred)
         stamps.append((X(c), float(times[c])))
         if bias_on:
@@ -228,8 +250,10 @@ def solve_causal(
             upd_m.append(m)
             upd_est.append((prev.x(), prev.y(), prev.theta()))
             cov = None
-            if want_sigma:
+            if want_sigma or chi2:
                 cov = smoother.smoother.marginalCovariance(X(c))
+                pred_var = 0.5 * float(cov[0, 0] + cov[1, 1])
+            if want_sigma:
                 upd_cov.append(cov)
             if bias_on:
                 window = smoother.smoother.calculateEstimate()
@@ -288,6 +312,10 @@ def solve_causal(
         info["dropped_fixes"] = smoother.dropped
     if mixture:
         info["mean_inlier_weight"] = float(weights.mean())
+    if chi2:
+        info["chi2_rejected"] = len(rejected)
+        info["chi2_rejected_frames"] = np.asarray(rejected, dtype=np.int64)
+        info["chi2_suspended"] = suspended
     if bias_on:
         info["odometry_bias"] = {"scale": float(bias[0]), "heading_rate_rad_per_m": float(bias[1])}
         info["keyframe_bias"] = keyframe_bias

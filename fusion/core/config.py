@@ -67,6 +67,14 @@ class GraphConfig:
         EM of ``soft:mixture`` stops when no responsibility changes by more than this.
     gnc_inlier_probability : float
         GNC inlier threshold as a chi-square probability (0.99 matches GNC's default).
+    chi2_probability : float
+        Policies with ``chi2`` (the gated Gaussian ones: ``gated``, ``svm``, ``np``, ``nr``) keep a gated fix only
+        where it lies within this chi-square region (df = 2) of its noise about the trajectory: in smooth mode the
+        Cauchy solution over the gated fixes, in causal mode the odometry prediction (innovation test). A gate at
+        0.97 precision still passes clusters of aliased fixes tens of metres off, which a Gaussian solve follows.
+    chi2_window : int
+        Causal mode, ``chi2`` policies: while more than half of the last this many gated fixes failed the test, the
+        test is suspended (the estimate may be what is wrong). Smooth mode drops no fix where more than half fail.
     max_iterations : int
         Levenberg-Marquardt iterations at most.
     relative_error_tol : float
@@ -77,6 +85,9 @@ class GraphConfig:
         Marquardt's damping (lambda times the Hessian's diagonal) instead of GTSAM's lambda I. On a Gaussian graph
         full of wrong fixes the default stops at an objective tens of times above the one this reaches; off by
         default, as on robust graphs it may end in a worse minimum (``benchmarks/nordland_route --solve-further``).
+    backfill : bool
+        Smooth mode: frames before the anchor (the first used fix) get the anchor's posterior carried back along the
+        odometry, instead of being left not localized.
     init : {"auto", "causal", "forward", "dead_reckoning"}
         Where the smooth-mode solve starts. ``causal``: the policy's own causal solution (a smooth-only
         policy: its gate's fixes in a causal pass under a Cauchy kernel); ``forward``: that Cauchy pass with one fix
@@ -126,10 +137,13 @@ class GraphConfig:
     mixture_iterations: int = 8
     mixture_tol: float = 1e-3
     gnc_inlier_probability: float = 0.99
+    chi2_probability: float = 0.999
+    chi2_window: int = 50
     max_iterations: int = 100
     relative_error_tol: float = 1e-5
     ordering: Literal["METIS", "COLAMD"] = "METIS"
     diagonal_damping: bool = False
+    backfill: bool = True
     init: Literal["auto", "causal", "forward", "dead_reckoning"] = "causal"
     warm_start_fix_spacing_m: float = 2.0
     causal_lag_s: float = 5.0
@@ -161,6 +175,8 @@ class GraphConfig:
             raise ConfigError(
                 f"config: graph field 'diagonal_damping' must be True or False, got {self.diagonal_damping!r}"
             )
+        if not isinstance(self.backfill, (bool, np.bool_)):
+            raise ConfigError(f"config: graph field 'backfill' must be True or False, got {self.backfill!r}")
         if self.odometry_bias is not None and not isinstance(self.odometry_bias, (bool, np.bool_)):
             raise ConfigError(
                 f"config: graph field 'odometry_bias' must be True, False or None, got {self.odometry_bias!r}"
@@ -179,6 +195,7 @@ class GraphConfig:
             _number("graph", name, getattr(self, name), low=0.0)
         _number("graph", "soft_min_probability", self.soft_min_probability, low=0.0, low_open=True, high=1.0)
         _number("graph", "gnc_inlier_probability", self.gnc_inlier_probability, 0.0, True, 1.0, high_open=True)
+        _number("graph", "chi2_probability", self.chi2_probability, 0.0, True, 1.0, high_open=True)
         # relinearize_skip = 0 makes GTSAM's iSAM2 divide by zero: the process dies of SIGFPE
         for name, least in (
             ("max_iterations", 1),
@@ -186,6 +203,7 @@ class GraphConfig:
             ("sigma_samples", 1),
             ("stack_bytes", 1),
             ("mixture_iterations", 0),
+            ("chi2_window", 1),
             ("big_stack_min_frames", 0),
         ):
             v = getattr(self, name)
@@ -195,6 +213,11 @@ class GraphConfig:
             raise ConfigError(f"config: graph field 'kernel_params' must be a dict, got {self.kernel_params!r}")
         for kernel, width in self.kernel_params.items():
             _number("graph", f"kernel_params.{kernel}", width, low=0.0, low_open=True)
+
+    @property
+    def chi2_threshold(self) -> float:
+        """Chi-square (df = 2) bound on a fix's whitened squared residual for ``chi2_probability``."""
+        return float(_chi2.ppf(self.chi2_probability, df=2))
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,9 @@
 
 The graph (:mod:`vprfuse.fusion.core.factors`) holds one ``Pose2`` per query frame from the anchor (the first
 trusted fix) on: odometry between-factors, one fix factor per used frame, a weak heading prior on the anchor.
-Frames before the anchor are not localized (``localized`` False, NaN pose).
+Frames before the anchor are not localized in causal mode (``localized`` False, NaN pose); in smooth mode
+(``GraphConfig.backfill``) they get the anchor's posterior carried back along the odometry
+(:func:`back_from_anchor`), which is what the whole log says of them.
 
 * ``smooth`` (:mod:`~vprfuse.fusion.core.batch`): Levenberg-Marquardt (or GNC) over the whole log, started from the
   policy's own causal solution: from dead reckoning LM can converge to a wrong minimum hundreds of metres off on a
@@ -29,7 +31,8 @@ from vprfuse.fusion.core import se2
 from vprfuse.fusion.core.batch import batch_sigma, solve_batch
 from vprfuse.fusion.core.causal import solve_causal
 from vprfuse.fusion.core.config import LocalizerConfig
-from vprfuse.fusion.core.factors import log
+from vprfuse.fusion.core.factors import log, position_sigma
+from vprfuse.fusion.core.noise import relative_covariance
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.policies import Policy
 from vprfuse.fusion.core.problem import (
@@ -41,7 +44,7 @@ from vprfuse.fusion.core.problem import (
     not_localized,
 )
 
-__all__ = ["localize_graph", "solve_problem"]
+__all__ = ["back_from_anchor", "consistent_fixes", "localize_graph", "solve_problem"]
 
 
 def localize_graph(
@@ -95,34 +98,33 @@ def solve_problem(pb: GraphProblem, mode: str, t_start: float | None = None) -> 
         xyyaw[pb.f0 :], sigma[pb.f0 :] = est[pb.f0 :], sig[pb.f0 :]
         info.update(cinfo)
     else:
+        if policy.chi2:
+            t0 = time.perf_counter()
+            pb, kept = consistent_fixes(pb, events)
+            info.update(kept, n_fixes=int(len(pb.fix_frames)), anchor_frame=pb.f0)
+            info["chi2_s"] = time.perf_counter() - t0
         n_var = n - pb.f0
-        t0 = time.perf_counter()
-        starts, bias = _smooth_starts(pb, events)
-        info["init_s"] = time.perf_counter() - t0
-        # one odometry model for every start (the causal pass's bias, where estimated), so their costs compare
-        solved = {
-            k: solve_batch(pb, poses, events, warm=k != "dead_reckoning", init_bias=bias) for k, poses in starts.items()
-        }
-        if pb.estimates_bias:
-            info["odometry_bias_from"] = "causal pass" if bias is not None else "none (no causal start)"
-        if len(solved) > 1:
-            info["final_costs"] = {k: r[3]["final_cost"] for k, r in solved.items()}
-        init = min(solved, key=lambda k: _finite(solved[k][3]["final_cost"]))
-        est, graph, result, sinfo = solved[init]
-        info["init"] = init
+        est, graph, result, sinfo = _solve_smooth(pb, events, info)
+        info["init_s"] = sinfo.pop("init_s")
         info.update(sinfo)
         xyyaw[pb.f0 :] = est
+        anchor_cov = None
         if want_sigma:
             t0 = time.perf_counter()
-            sigma[pb.f0 :] = batch_sigma(pb, graph, result, n_var, events)
+            sigma[pb.f0 :], anchor_cov = batch_sigma(pb, graph, result, n_var, events)
             info["sigma_s"] = time.perf_counter() - t0
+        if config.graph.backfill and pb.f0 > 0:
+            xyyaw[: pb.f0], sigma[: pb.f0] = back_from_anchor(pb, xyyaw[pb.f0], anchor_cov)
+            info["backfilled_frames"] = pb.f0
     if events:
         info["solver_events"] = events
     xyyaw[:, 2] = se2.wrap_angle(xyyaw[:, 2])
     ff = pb.fix_frames
+    if mode == "causal" and policy.chi2:
+        ff = np.setdiff1d(ff, info["chi2_rejected_frames"])  # the fixes it used
     info["fixes_outside_bound"] = fixes_outside_bound(xyyaw[ff, :2], obs.match_xyyaw[ff, :2], pb.sigma_m)
     localized = np.zeros(n, dtype=bool)
-    localized[pb.f0 :] = True
+    localized[0 if "backfilled_frames" in info else pb.f0 :] = True
     info["total_s"] = time.perf_counter() - t_start
     return Estimate(
         times_s=obs.times_s.copy(),
@@ -134,6 +136,75 @@ def solve_problem(pb: GraphProblem, mode: str, t_start: float | None = None) -> 
         mode=mode,
         info=info,
     )
+
+
+def _solve_smooth(
+    pb: GraphProblem, events: list[dict[str, Any]], info: dict[str, Any]
+) -> tuple[np.ndarray, Any, Any, dict[str, Any]]:
+    """The batch solve of ``pb`` from its start(s) (``GraphConfig.init``), the lowest final cost kept: poses of
+    frames f0.. (M, 3), the graph, the GTSAM values and the solver's diagnostics (with ``init`` and ``init_s``)."""
+    t0 = time.perf_counter()
+    starts, bias = _smooth_starts(pb, events)
+    init_s = time.perf_counter() - t0
+    # one odometry model for every start (the causal pass's bias, where estimated), so their costs compare
+    solved = {
+        k: solve_batch(pb, poses, events, warm=k != "dead_reckoning", init_bias=bias) for k, poses in starts.items()
+    }
+    if pb.estimates_bias:
+        info["odometry_bias_from"] = "causal pass" if bias is not None else "none (no causal start)"
+    if len(solved) > 1:
+        info["final_costs"] = {k: r[3]["final_cost"] for k, r in solved.items()}
+    init = min(solved, key=lambda k: _finite(solved[k][3]["final_cost"]))
+    est, graph, result, sinfo = solved[init]
+    return est, graph, result, {"init": init, "init_s": init_s, **sinfo}
+
+
+def consistent_fixes(pb: GraphProblem, events: list[dict[str, Any]]) -> tuple[GraphProblem, dict[str, Any]]:
+    """``pb`` with only the fixes that agree with the robust trajectory, for a ``chi2`` policy in smooth mode.
+
+    The trajectory is the smooth solution of the same fixes under a Cauchy kernel; a fix stays where its whitened
+    squared residual there is within ``GraphConfig.chi2_threshold``. The anchor moves to the first fix kept. Where
+    the test would reject more than half the fixes (``chi2_breakdown``), none is dropped and the problem is solved as
+    without the test: a robust solution is only a reference while most of its data agree with it.
+
+    Returns
+    -------
+    GraphProblem, dict
+        The problem; ``chi2_rejected`` (count) and ``chi2_threshold``.
+    """
+    cfg = pb.config.graph
+    robust = replace(pb, policy=replace(pb.policy, kernel="cauchy", chi2=False))
+    poses = _solve_smooth(robust, events, {})[0]
+    ff = pb.fix_frames
+    r2 = np.sum((poses[ff - pb.f0, :2] - pb.obs.match_xyyaw[ff, :2]) ** 2, axis=1) / pb.fix_sigma[ff] ** 2
+    keep = r2 <= cfg.chi2_threshold
+    if 2 * np.sum(~keep) > len(keep):
+        # past the kernel's breakdown point: most fixes disagree with the robust solution, which is then no
+        # reference to test them against; the gate's fixes stand as they are, solved as without the test
+        plain = replace(pb, policy=replace(pb.policy, chi2=False))
+        return plain, {"chi2_rejected": 0, "chi2_breakdown": True, "chi2_threshold": cfg.chi2_threshold}
+    kept = {"chi2_rejected": int(np.sum(~keep)), "chi2_breakdown": False, "chi2_threshold": cfg.chi2_threshold}
+    return replace(pb, fix_frames=ff[keep], f0=int(ff[keep][0])), kept
+
+
+def back_from_anchor(
+    pb: GraphProblem, anchor_pose: np.ndarray, anchor_cov: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Smoothed poses (f0, 3) and position sigma (f0,) of the frames before the anchor ``pb.f0``.
+
+    No fix constrains them, so their smoothing posterior is the anchor's, carried back along the odometry: pose_k =
+    anchor o S_k^-1 with S_k the odometry from k to f0, covariance Ad(S_k) (anchor_cov + cov S_k) Ad(S_k)^T. Sigma is
+    NaN where ``anchor_cov`` (the anchor's marginal, its own frame) is None.
+    """
+    odom, f0 = pb.obs.odom_xyyaw, pb.f0
+    frames = np.arange(f0)
+    s_k = se2.between(odom[frames], odom[f0])  # (f0, 3)
+    poses = se2.compose(anchor_pose, se2.inverse(s_k))
+    if anchor_cov is None:
+        return poses, np.full(f0, np.nan)
+    c_s = relative_covariance(odom, pb.cum, frames, np.full(f0, f0))
+    cov = se2.transform_covariance(se2.adjoint(s_k), anchor_cov + c_s)
+    return poses, position_sigma(cov)
 
 
 def _finite(x: float) -> float:

@@ -89,7 +89,8 @@ class Policy:
     solver : {"lm", "gnc"}
         Graph back end: Levenberg-Marquardt or graduated non-convexity (TLS).
     chi2 : bool
-        EKF back end: a fix must also pass the chi-square innovation gate.
+        A gated fix must also pass a chi-square test: EKF back end, the innovation gate; graph back end, agreement
+        with the robust trajectory (smooth) or the odometry prediction (causal), ``GraphConfig.chi2_probability``.
     rts : bool
         EKF back end: run the RTS smoother after the forward pass.
     odometry_bias : bool
@@ -250,8 +251,15 @@ def _registry() -> list[Policy]:
         Policy(
             "gated",
             gate="monitor",
+            chi2=True,
             sets=both | stress | long,
-            description="fixes the integrity monitor accepts, Gaussian",
+            description="fixes the integrity monitor accepts that agree with the trajectory (chi-square), Gaussian",
+        ),
+        Policy(
+            "gated:plain",
+            gate="monitor",
+            sets=stress,
+            description="every fix the integrity monitor accepts, Gaussian (no chi-square test)",
         ),
         Policy(
             "soft",
@@ -293,9 +301,27 @@ def _registry() -> list[Policy]:
             sets=stress,
             description="monitor gate, then GNC-TLS",
         ),
-        Policy("svm", gate="svm", sets=demo, description="fixes the SVM baseline accepts, Gaussian"),
-        Policy("np", gate="np", sets=demo, description="fixes under the naive precision-matched threshold N_P"),
-        Policy("nr", gate="nr", sets=demo, description="fixes under the naive recall-matched threshold N_R"),
+        Policy(
+            "svm",
+            gate="svm",
+            chi2=True,
+            sets=demo,
+            description="fixes the SVM baseline accepts, Gaussian (chi-square, as gated)",
+        ),
+        Policy(
+            "np",
+            gate="np",
+            chi2=True,
+            sets=demo,
+            description="fixes under the naive precision-matched threshold N_P (chi-square, as gated)",
+        ),
+        Policy(
+            "nr",
+            gate="nr",
+            chi2=True,
+            sets=demo,
+            description="fixes under the naive recall-matched threshold N_R (chi-square, as gated)",
+        ),
         Policy(
             "hoq",
             backend="hoq",
