@@ -74,7 +74,7 @@ def serial_loop(
     root: Path, monitor: Path, pairs: list[tuple[str, str, str]], modes: list[str], processes: bool
 ) -> tuple[float, float]:
     """``vprfuse compare`` on each pair in turn: a new process each (a shell loop), or calls in this process."""
-    from vprfuse.fusion.app.cli import main
+    from vprfuse.app.cli import main
 
     flags = [x for k, v in TOPICS.items() for x in (f"--{k}-topic", v)]
     t0, c0 = time.perf_counter(), _cpu_s()
@@ -85,7 +85,7 @@ def serial_loop(
                 args += ["--policies", ",".join(POLICIES), "--tolerance", "0.5", *flags]
                 args += ["--out", str(root / name / mode)]
                 if processes:
-                    cmd = [sys.executable, "-m", "vprfuse.fusion.app.cli", *args]
+                    cmd = [sys.executable, "-m", "vprfuse.app.cli", *args]
                     rc = subprocess.call(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
                 else:
                     rc = main(args)
@@ -95,7 +95,7 @@ def serial_loop(
 
 
 def run_sweep(manifest: Path, out: Path, workers: int) -> tuple[float, float, dict]:
-    from vprfuse.fusion.app.sweep import sweep
+    from vprfuse.app.sweep import sweep
 
     t0, c0 = time.perf_counter(), _cpu_s()
     rows = sweep(manifest, out, workers=workers, progress=False)
@@ -107,10 +107,10 @@ def run_sweep(manifest: Path, out: Path, workers: int) -> tuple[float, float, di
 
 def per_log_costs(root: Path, minutes: float, monitor: Path, modes: list[str]) -> dict[str, float]:
     """Seconds of each step of one pair of ``minutes``-long logs (reference and query), in this process."""
+    from vprfuse.app.inputs import bag_settings, load_monitors, read_bag
+    from vprfuse.app.outputs import write_comparison
     from vprfuse.datasets.bags import write_bag
     from vprfuse.datasets.synthetic import make_pair
-    from vprfuse.fusion.app.inputs import bag_settings, load_monitors, read_bag
-    from vprfuse.fusion.app.outputs import write_comparison
     from vprfuse.fusion.core.observe import observe
     from vprfuse.fusion.evaluation.compare import Comparison, run_policy
 

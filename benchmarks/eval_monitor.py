@@ -146,7 +146,7 @@ def print_tables(name: str, monitor: Any, report: Any, rows: dict[str, dict[str,
 
 def write_figures(out: Path, name: str, rows: dict[str, dict[str, Any]]) -> None:
     """PR curve per test set; one reliability diagram (raw vs calibrated) over the synthetic sets and Nordland."""
-    from vprfuse.fusion.app import plots
+    from vprfuse.app import plots
 
     out.mkdir(parents=True, exist_ok=True)
     for s, r in rows.items():

@@ -169,9 +169,9 @@ def case_force_file(d):
 def _child(code: str, args: list[str]) -> subprocess.Popen:
     prog = (
         "import sys, time\n"
-        "import vprfuse.fusion.app.outputs as o\n"
+        "import vprfuse.app.outputs as o\n"
         f"{code}\n"
-        "from vprfuse.fusion.app.cli import main\n"
+        "from vprfuse.app.cli import main\n"
         f"sys.exit(main({args!r}))\n"
     )
     return subprocess.Popen([PY, "-c", prog], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

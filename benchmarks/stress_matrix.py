@@ -27,11 +27,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from vprfuse.app import plots
+from vprfuse.app.outputs import write_json, write_table_csv
 from vprfuse.datasets.synthetic import make_pair
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.fileio import atomic_file
-from vprfuse.fusion.app import plots
-from vprfuse.fusion.app.outputs import write_json, write_table_csv
 from vprfuse.fusion.core.observations import VPRObservations
 from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.core.policies import get_policy

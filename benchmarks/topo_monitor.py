@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.stress_matrix import DEFAULT_ROWS, add_world_arguments, world_arguments, world_observations
+from vprfuse.app.outputs import write_json
 from vprfuse.fileio import atomic_file
-from vprfuse.fusion.app.outputs import write_json
 from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.evaluation.compare import run_policy
 from vprfuse.fusion.evaluation.stress import ODOMETRY, RATES_HZ, cell_observations

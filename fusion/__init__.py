@@ -52,25 +52,25 @@ _EXPORTS = {
     "stress_matrix": "vprfuse.fusion.evaluation.stress",
     "stress_table": "vprfuse.fusion.evaluation.stress",
     "with_odometry": "vprfuse.fusion.evaluation.stress",
-    "plots": "vprfuse.fusion.app.plots:",
-    "write_comparison": "vprfuse.fusion.app.outputs",
-    "write_smooth": "vprfuse.fusion.app.outputs",
-    "write_tum": "vprfuse.fusion.app.outputs",
-    "write_result_bag": "vprfuse.fusion.app.result_bag",
-    "sweep": "vprfuse.fusion.app.sweep",
-    "load_manifest": "vprfuse.fusion.app.manifest",
-    "SWEEP_COLUMNS": "vprfuse.fusion.app.sweep",
+    "plots": "vprfuse.app.plots:",
+    "write_comparison": "vprfuse.app.outputs",
+    "write_smooth": "vprfuse.app.outputs",
+    "write_tum": "vprfuse.app.outputs",
+    "write_result_bag": "vprfuse.app.result_bag",
+    "sweep": "vprfuse.app.sweep",
+    "load_manifest": "vprfuse.app.manifest",
+    "SWEEP_COLUMNS": "vprfuse.app.sweep",
 }
 
 if TYPE_CHECKING:  # the names for type checkers and IDEs; at run time they load on first use
-    from vprfuse.fusion.app import plots as plots
-    from vprfuse.fusion.app.manifest import load_manifest as load_manifest
-    from vprfuse.fusion.app.outputs import write_comparison as write_comparison
-    from vprfuse.fusion.app.outputs import write_smooth as write_smooth
-    from vprfuse.fusion.app.outputs import write_tum as write_tum
-    from vprfuse.fusion.app.result_bag import write_result_bag as write_result_bag
-    from vprfuse.fusion.app.sweep import SWEEP_COLUMNS as SWEEP_COLUMNS
-    from vprfuse.fusion.app.sweep import sweep as sweep
+    from vprfuse.app import plots as plots
+    from vprfuse.app.manifest import load_manifest as load_manifest
+    from vprfuse.app.outputs import write_comparison as write_comparison
+    from vprfuse.app.outputs import write_smooth as write_smooth
+    from vprfuse.app.outputs import write_tum as write_tum
+    from vprfuse.app.result_bag import write_result_bag as write_result_bag
+    from vprfuse.app.sweep import SWEEP_COLUMNS as SWEEP_COLUMNS
+    from vprfuse.app.sweep import sweep as sweep
     from vprfuse.fusion.core.config import EKFConfig as EKFConfig
     from vprfuse.fusion.core.config import GraphConfig as GraphConfig
     from vprfuse.fusion.core.config import HoQConfig as HoQConfig

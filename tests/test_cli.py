@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vprfuse.app.cli import main
 from vprfuse.datasets.bags import BagTopics, write_bag
 from vprfuse.datasets.synthetic import make_pair
 from vprfuse.datasets.traverse import Traverse
-from vprfuse.fusion.app.cli import main
 
 TOPICS = BagTopics(image="/robot/front_cam/image", odom="/wheels/odometry", gt="/mocap/odom")
 
@@ -208,7 +208,7 @@ def test_compare_reads_bags_directly(bags, monitor, tmp_path, capsys):
 
 
 def _run(args: list[str]) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "vprfuse.fusion.app.cli", *args], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "vprfuse.app.cli", *args], capture_output=True, text=True)
 
 
 def test_user_errors_exit_2_with_one_line(bags, extracted, monitor, tmp_path):

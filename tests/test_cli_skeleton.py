@@ -2,7 +2,7 @@ import subprocess
 import sys
 
 from vprfuse import __version__
-from vprfuse.fusion.app.cli import main
+from vprfuse.app.cli import main
 
 
 def test_version_flag(capsys):
@@ -15,6 +15,6 @@ def test_version_flag(capsys):
 
 def test_help_runs_as_console_script():
     out = subprocess.run(
-        [sys.executable, "-m", "vprfuse.fusion.app.cli", "--help"], capture_output=True, text=True, check=True
+        [sys.executable, "-m", "vprfuse.app.cli", "--help"], capture_output=True, text=True, check=True
     ).stdout
     assert "vprfuse" in out

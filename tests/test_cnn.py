@@ -80,7 +80,7 @@ def test_missing_packages_give_the_install_line(tmp_path):
     """Without the optional packages: one line naming the install command, exit 2."""
     code = (
         "import sys; sys.modules['efficientnet_lite_pytorch'] = None\n"
-        "from vprfuse.fusion.app.cli import main\n"
+        "from vprfuse.app.cli import main\n"
         f"sys.exit(main(['demo', '--descriptor', 'cnn', '--out', {str(tmp_path / 'd')!r}]))\n"
     )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
+from vprfuse.app.demo import DEMO_MLP, DEMO_POLICIES, HEADLINE_SET, TEST_SETS, run_demo
 from vprfuse.errors import VprfuseError
-from vprfuse.fusion.app.demo import DEMO_MLP, DEMO_POLICIES, HEADLINE_SET, TEST_SETS, run_demo
 from vprfuse.fusion.core.policies import policy_set
 
 
@@ -51,8 +51,8 @@ def test_quick_demo_writes_the_report_and_every_comparison(tmp_path, capsys):
 
 def test_the_long_route_step_describes_its_routes_with_the_demos_descriptor(tmp_path):
     """``vprfuse demo --descriptor X``: the long-route step must use X too (its monitor was trained on X)."""
+    from vprfuse.app.demo_long_route import run_long_route
     from vprfuse.datasets.synthetic import make_pair
-    from vprfuse.fusion.app.demo_long_route import run_long_route
     from vprfuse.fusion.evaluation.routes import train_route_monitor
 
     train = make_pair("campus-train", "adverse", seed=1, length_m=40.0, descriptor="sad")

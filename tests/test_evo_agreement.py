@@ -11,8 +11,8 @@ from evo.core import metrics as evo_metrics
 from evo.core import sync
 from evo.tools import file_interface
 
+from vprfuse.app.outputs import write_comparison
 from vprfuse.datasets.synthetic import make_pair
-from vprfuse.fusion.app.outputs import write_comparison
 from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.evaluation.compare import compare
 

@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vprfuse.app.cli import main
 from vprfuse.datasets.bags import BagTopics, ns_to_seconds, write_bag
 from vprfuse.datasets.descriptors import get_descriptor
 from vprfuse.datasets.external import attach_descriptors, read_descriptors, read_frames_csv
 from vprfuse.datasets.synthetic import make_pair
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import DataError, VprfuseError
-from vprfuse.fusion.app.cli import main
 from vprfuse.integrity.training import check_monitor_fits
 
 TOPICS = BagTopics(image="/cam/image", odom="/wheel/odom", gt="/gt/odom")
@@ -187,7 +187,7 @@ def test_whitening_lengths_are_checked_before_the_log_is_read(bag, tmp_path, mon
     def unread(*args, **kwargs):
         raise AssertionError("the bag was read")
 
-    monkeypatch.setattr("vprfuse.fusion.app.inputs.read_bag", unread)
+    monkeypatch.setattr("vprfuse.app.inputs.read_bag", unread)
     hog_dim = get_descriptor("hog").dim
     assert main(["extract", str(bag), *FLAGS, "--whiten", "100000", "--out", str(tmp_path / "x.npz")]) == 2
     err = capsys.readouterr().err

@@ -25,10 +25,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from vprfuse.app.cli import main
 from vprfuse.datasets import bags
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import BagError
-from vprfuse.fusion.app.cli import main
 
 N_FRAMES = 30
 T0_NS = 1_700_000_000 * 10**9

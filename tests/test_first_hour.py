@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vprfuse.app.cli import main
 from vprfuse.datasets.bags import BagTopics, write_bag
 from vprfuse.datasets.synthetic import make_pair
-from vprfuse.fusion.app.cli import main
 from vprfuse.fusion.core.policies import get_policy, policy_set
 from vprfuse.integrity.matching import ground_truth
 
@@ -207,7 +207,7 @@ def test_help_and_usage_errors_import_no_numerical_library(argv):
 
     code = (
         "import sys\n"
-        "from vprfuse.fusion.app.cli import main\n"
+        "from vprfuse.app.cli import main\n"
         f"rc = main({argv!r})\n"
         "heavy = sorted(m for m in ('numpy', 'torch', 'gtsam', 'rosbags', 'matplotlib', 'scipy') if m in sys.modules)\n"
         "print('RC', rc, 'HEAVY', ','.join(heavy))\n"
@@ -230,7 +230,7 @@ def test_compare_help_still_lists_the_default_policies(capsys):
 
 
 def test_a_panel_draws_at_most_six_policies_chosen_by_role():
-    from vprfuse.fusion.app import plots
+    from vprfuse.app import plots
 
     names = list(policy_set("demo"))
     assert len(names) > plots.MAX_PANEL_CURVES
@@ -251,7 +251,7 @@ def test_a_panel_draws_at_most_six_policies_chosen_by_role():
 
 
 def test_coverage_is_said_where_a_policy_localizes_fewer_than_all_frames():
-    from vprfuse.fusion.app import plots
+    from vprfuse.app import plots
 
     assert plots.with_coverage("gated", 1.0) == "gated"
     assert plots.with_coverage("gated", 0.53) == "gated (localizes 53% of frames)"
@@ -260,7 +260,7 @@ def test_coverage_is_said_where_a_policy_localizes_fewer_than_all_frames():
 
 
 def test_comparison_figures_are_written_with_verdicts_and_partial_coverage(tmp_path):
-    from vprfuse.fusion.app import plots
+    from vprfuse.app import plots
 
     rng = np.random.default_rng(0)
     n = 200

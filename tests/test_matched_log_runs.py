@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vprfuse.app.cli import main
 from vprfuse.datasets.matched_log import read_matched_log, write_matched_log
 from vprfuse.errors import ConfigError, MonitorFileError
-from vprfuse.fusion.app.cli import main
 from vprfuse.fusion.core.observe import log_candidates, observe_log
 from vprfuse.fusion.evaluation.compare import run_policy
 from vprfuse.integrity.log_features import LOG_LAYOUTS, candidate_support, log_features, log_labels
@@ -178,8 +178,8 @@ def test_cli_a_damaged_log_is_one_line_naming_file_row_and_field(tmp_path: Path,
 
 
 def test_a_sweep_manifest_takes_a_matched_log(loop_log: Path, tmp_path: Path) -> None:
-    from vprfuse.fusion.app.manifest import load_manifest
-    from vprfuse.fusion.app.sweep import prepare_input, run_pair
+    from vprfuse.app.manifest import load_manifest
+    from vprfuse.app.sweep import prepare_input, run_pair
 
     mon = tmp_path / "mon.npz"
     monitor, _ = train_log_monitor([read_matched_log(loop_log)], epochs=(20,), layout="scores+odo")

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from evo.tools import file_interface
 
+from vprfuse.app.outputs import write_tum
 from vprfuse.errors import VprfuseError
-from vprfuse.fusion.app.outputs import write_tum
 from vprfuse.fusion.core.hoq import localize_hoq_reference
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.evaluation.metrics import (

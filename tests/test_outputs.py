@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from vprfuse.app.outputs import atomic_output_dir, write_csv, write_json
 from vprfuse.errors import VprfuseError
 from vprfuse.fileio import MARKER
-from vprfuse.fusion.app.outputs import atomic_output_dir, write_csv, write_json
 from vprfuse.fusion.evaluation.compare import markdown_table
 
 
@@ -57,7 +57,7 @@ def comparison():
 def test_compare_folder_holds_every_policys_frames_and_the_ground_truth(comparison, tmp_path):
     import csv
 
-    from vprfuse.fusion.app.outputs import FRAMES_COLUMNS, write_comparison
+    from vprfuse.app.outputs import FRAMES_COLUMNS, write_comparison
 
     out = write_comparison(tmp_path / "cmp", comparison)
 
@@ -86,7 +86,7 @@ def test_compare_folder_holds_every_policys_frames_and_the_ground_truth(comparis
 
 
 def test_smooth_folder_holds_the_ground_truth_and_its_window(comparison, tmp_path):
-    from vprfuse.fusion.app.outputs import write_smooth
+    from vprfuse.app.outputs import write_smooth
 
     result = comparison.results["ungated"]
     out = write_smooth(tmp_path / "run", comparison.obs, result)

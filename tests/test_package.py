@@ -57,7 +57,7 @@ def test_notebooks_use_only_the_public_faces() -> None:
 def test_the_core_never_imports_the_application() -> None:
     for folder in ("core", "evaluation"):
         for path in (ROOT / "fusion" / folder).glob("*.py"):
-            bad = [m for m in _imports(ast.parse(path.read_text())) if m.startswith("vprfuse.fusion.app")]
+            bad = [m for m in _imports(ast.parse(path.read_text())) if m.startswith("vprfuse.app")]
             assert not bad, f"fusion/{folder}/{path.name} imports {bad}"
 
 

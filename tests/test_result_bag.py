@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vprfuse.app.result_bag import UNKNOWN_VARIANCE, ros_name, write_result_bag
 from vprfuse.errors import ConfigError
-from vprfuse.fusion.app.result_bag import UNKNOWN_VARIANCE, ros_name, write_result_bag
 from vprfuse.fusion.core.localize import localize
 from vprfuse.fusion.evaluation.simulation import simulate_log
 

@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vprfuse.app.cli import main
+from vprfuse.app.outputs import vprfuse_file_format, write_csv
 from vprfuse.datasets.bags import BagTopics, seconds_to_ns, write_bag
 from vprfuse.datasets.synthetic import make_pair
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.fileio import MARKER
-from vprfuse.fusion.app.cli import main
-from vprfuse.fusion.app.outputs import vprfuse_file_format, write_csv
 
 TOPICS = BagTopics(image="/cam/image", odom="/wheel/odom", gt="/gt/odom")
 WORK = "VPR matching"  # the progress line of the matching step: present only once the heavy work started
@@ -167,7 +167,7 @@ def test_force_on_single_files_replaces_only_a_vprfuse_file_of_the_same_kind(dat
 # ---------------------------------------------------------------------------------------------------------------
 # signals and litter (subprocesses: a hook in the child pauses the real CLI mid-write until the signal comes)
 def _child(hook: str, argv: list[str]) -> subprocess.Popen:
-    prog = f"import sys, time\n{hook}\nfrom vprfuse.fusion.app.cli import main\nsys.exit(main({argv!r}))\n"
+    prog = f"import sys, time\n{hook}\nfrom vprfuse.app.cli import main\nsys.exit(main({argv!r}))\n"
     return subprocess.Popen([sys.executable, "-c", prog], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -198,7 +198,7 @@ def _signal_child(ch: subprocess.Popen, sig: int) -> tuple[int, str]:
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
 def test_sigterm_and_sighup_mid_write_clean_up_and_exit_128_plus_n(data, tmp_path, sig):
     out = tmp_path / "run"
-    ch = _child(_pause_after("vprfuse.fusion.app.outputs", "write_tum"), _run_args(data, out))
+    ch = _child(_pause_after("vprfuse.app.outputs", "write_tum"), _run_args(data, out))
     rc, err = _signal_child(ch, sig)
     assert rc == 128 + sig, err
     lines = [ln for ln in err.splitlines() if ln.startswith("vprfuse:")]
@@ -209,7 +209,7 @@ def test_sigterm_and_sighup_mid_write_clean_up_and_exit_128_plus_n(data, tmp_pat
 
 def test_an_interrupt_between_the_folder_and_the_bag_says_which_was_written(data, tmp_path):
     out, bag = tmp_path / "run", tmp_path / "run.mcap"
-    ch = _child(_pause_after("vprfuse.fusion.app.outputs", "write_smooth"), _run_args(data, out, "--out-bag", str(bag)))
+    ch = _child(_pause_after("vprfuse.app.outputs", "write_smooth"), _run_args(data, out, "--out-bag", str(bag)))
     rc, err = _signal_child(ch, signal.SIGINT)
     assert rc == 130 and f"{out} holds the complete new output; {bag} was not written" in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
@@ -232,7 +232,7 @@ def test_force_interrupted_says_truthfully_what_is_on_disk(data, tmp_path, when)
     assert main(_run_args(data, out, "--policy", "ungated")) == 0
     old = _tree(out)
     if when == "before_swap":
-        hook = _pause_after("vprfuse.fusion.app.outputs", "write_tum")
+        hook = _pause_after("vprfuse.app.outputs", "write_tum")
     else:  # pause inside the removal of the old output, after half of it is gone
         hook = (
             "import shutil, os\n_real = shutil.rmtree\n_done = []\n"
@@ -262,7 +262,7 @@ def test_force_interrupted_says_truthfully_what_is_on_disk(data, tmp_path, when)
 
 def test_leftovers_of_a_killed_run_are_swept_by_the_next_run(data, tmp_path):
     out = tmp_path / "run"
-    ch = _child(_pause_after("vprfuse.fusion.app.outputs", "write_tum"), _run_args(data, out))
+    ch = _child(_pause_after("vprfuse.app.outputs", "write_tum"), _run_args(data, out))
     assert "PAUSE" in ch.stdout.readline()
     ch.kill()
     ch.communicate(timeout=60)

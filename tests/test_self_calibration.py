@@ -139,7 +139,7 @@ def test_compare_says_when_a_strict_monitor_accepts_almost_nothing(tmp_path):
     for name, tr in (("tr_ref", train.reference), ("tr_qry", train.query), ("ref", other.reference)):
         paths[name] = str(tr.save(tmp_path / f"{name}.npz"))
     paths["qry"] = str(other.query.save(tmp_path / "qry.npz"))
-    cli = [sys.executable, "-m", "vprfuse.fusion.app.cli"]
+    cli = [sys.executable, "-m", "vprfuse.app.cli"]
     mon = str(tmp_path / "strict.npz")
     args = ["train", "--pair", paths["tr_ref"], paths["tr_qry"], "--tolerance", str(TOL), "--out", mon]
     done = subprocess.run([*cli, *args, "--target-precision", "0.999"], capture_output=True, text=True)

@@ -11,15 +11,15 @@ from pathlib import Path
 
 import pytest
 
+from vprfuse.app.cli import _localizer_config, build_parser, main
+from vprfuse.app.configfile import load_config
+from vprfuse.app.inputs import load_monitors
+from vprfuse.app.manifest import load_manifest
+from vprfuse.app.settings_doc import settings_document
+from vprfuse.app.sweep import prepare_input, run_pair, sweep
 from vprfuse.datasets.synthetic import make_pair
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import ConfigError
-from vprfuse.fusion.app.cli import _localizer_config, build_parser, main
-from vprfuse.fusion.app.configfile import load_config
-from vprfuse.fusion.app.inputs import load_monitors
-from vprfuse.fusion.app.manifest import load_manifest
-from vprfuse.fusion.app.settings_doc import settings_document
-from vprfuse.fusion.app.sweep import prepare_input, run_pair, sweep
 from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig, OdometryNoise
 from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.core.settings import config_from_dict, config_to_dict, settings_of

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
+from vprfuse.app import plots
 from vprfuse.datasets.synthetic import make_pair
 from vprfuse.datasets.traverse import path_length_m
 from vprfuse.errors import ConfigError, VprfuseError
-from vprfuse.fusion.app import plots
 from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.core.policies import POLICIES, policy_set
 from vprfuse.fusion.evaluation.stress import (

@@ -20,13 +20,13 @@ from pathlib import Path
 
 import pytest
 
+from vprfuse.app.cli import main
+from vprfuse.app.inputs import load_monitors
+from vprfuse.app.manifest import load_manifest
+from vprfuse.app.sweep import SWEEP_COLUMNS, prepare_input, run_pair, sweep
 from vprfuse.datasets.synthetic import make_pair, write_world
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.errors import ConfigError
-from vprfuse.fusion.app.cli import main
-from vprfuse.fusion.app.inputs import load_monitors
-from vprfuse.fusion.app.manifest import load_manifest
-from vprfuse.fusion.app.sweep import SWEEP_COLUMNS, prepare_input, run_pair, sweep
 from vprfuse.fusion.core.config import GraphConfig, LocalizerConfig
 from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, compare_pair
 from vprfuse.integrity.training import train_monitor
@@ -174,7 +174,7 @@ def test_resume_after_an_interrupted_sweep_recomputes_nothing_that_finished(worl
     ]
     manifest = _manifest(world, "resume", pairs, ["ungated", "gated"], ["smooth"])
     out = tmp_path / "sweep"
-    cmd = [sys.executable, "-m", "vprfuse.fusion.app.cli", "sweep", str(manifest), "--out", str(out), "--workers", "1"]
+    cmd = [sys.executable, "-m", "vprfuse.app.cli", "sweep", str(manifest), "--out", str(out), "--workers", "1"]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 300
@@ -233,7 +233,7 @@ def test_a_signal_to_the_whole_process_group_gives_one_line_and_no_worker_left(w
     pairs = [(f"p{i}", "office_reference.bag", "office_normal_query.bag") for i in range(6)]
     manifest = _manifest(world, f"group-{sig}", pairs, ["ungated", "gated"], ["smooth"])
     out = tmp_path / "sweep"
-    cmd = [sys.executable, "-m", "vprfuse.fusion.app.cli", "sweep", str(manifest), "--out", str(out), "--workers", "2"]
+    cmd = [sys.executable, "-m", "vprfuse.app.cli", "sweep", str(manifest), "--out", str(out), "--workers", "2"]
     with _port_taken(8787):  # Dask's default HTTP port, often a notebook's own cluster: taking it warned
         proc = subprocess.Popen(
             cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
@@ -271,7 +271,7 @@ def test_worker_preload_leaves_no_semaphore_for_a_killed_worker_to_leak():
         "from multiprocessing import resource_tracker as rt\n"
         "seen = []\n"
         "rt.register = lambda name, rtype: seen.append(name)\n"
-        "from vprfuse.fusion.app.sweep import dask_setup\n"
+        "from vprfuse.app.sweep import dask_setup\n"
         "dask_setup(None)\n"
         "for _ in tqdm.tqdm(range(3), disable=False): pass\n"
         "assert seen == [], seen\n"
@@ -353,7 +353,7 @@ def test_bad_manifests_fail_before_any_work(world, tmp_path):
         load_manifest(path)
     out = tmp_path / "never"
     p = subprocess.run(
-        [sys.executable, "-m", "vprfuse.fusion.app.cli", "sweep", str(path), "--out", str(out)],
+        [sys.executable, "-m", "vprfuse.app.cli", "sweep", str(path), "--out", str(out)],
         capture_output=True,
         text=True,
     )

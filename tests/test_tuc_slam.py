@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vprfuse.app.cli import main
 from vprfuse.datasets.importers import IMPORTERS, get_importer
 from vprfuse.datasets.importers.tuc_slam import import_tuc_slam
 from vprfuse.datasets.matched_log import META_NAME, read_matched_log
 from vprfuse.errors import ConfigError, DataError
-from vprfuse.fusion.app.cli import main
 
 RADIUS_M, SPEED_MPS = 5.0, 0.5
 

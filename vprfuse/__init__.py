@@ -49,12 +49,13 @@ _EXPORTS = {
     # evaluation and outputs
     "compare": "vprfuse.fusion.evaluation.compare",
     "evaluate": "vprfuse.fusion.evaluation.metrics",
-    "write_comparison": "vprfuse.fusion.app.outputs",
+    "write_comparison": "vprfuse.app.outputs",
     # errors
     "VprfuseError": "vprfuse.errors",
 }
 
 if TYPE_CHECKING:  # the names for type checkers and IDEs; at run time they load on first use
+    from vprfuse.app.outputs import write_comparison as write_comparison
     from vprfuse.datasets.bags import inspect as inspect_bag  # noqa: F401  (exported lazily under this name)
     from vprfuse.datasets.bags import read_traverse as read_traverse
     from vprfuse.datasets.descriptors import get_descriptor as get_descriptor
@@ -62,7 +63,6 @@ if TYPE_CHECKING:  # the names for type checkers and IDEs; at run time they load
     from vprfuse.datasets.synthetic import make_pair as make_pair
     from vprfuse.datasets.traverse import Traverse as Traverse
     from vprfuse.errors import VprfuseError as VprfuseError
-    from vprfuse.fusion.app.outputs import write_comparison as write_comparison
     from vprfuse.fusion.core.config import LocalizerConfig as LocalizerConfig
     from vprfuse.fusion.core.localize import localize as localize
     from vprfuse.fusion.core.observations import Estimate as Estimate

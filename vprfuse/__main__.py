@@ -2,6 +2,6 @@
 
 import sys
 
-from vprfuse.fusion.app.cli import main
+from vprfuse.app.cli import main
 
 sys.exit(main())

@@ -11,7 +11,7 @@ def lazy_exports(package: str, exports: Mapping[str, str]) -> tuple[Callable[[st
     """``__getattr__`` and ``__dir__`` for ``package`` whose public name ``k`` lives in module ``exports[k]``.
 
     ``exports[k]`` is ``"module"`` (the attribute ``k`` of that module) or ``"module:attr"``; a module named by
-    itself (``"vprfuse.fusion.app.plots:"``) exports the module.
+    itself (``"vprfuse.app.plots:"``) exports the module.
     """
 
     def __getattr__(name: str) -> Any:

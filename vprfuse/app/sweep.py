@@ -59,6 +59,8 @@ import numpy as np
 from tqdm import tqdm
 
 from vprfuse import __version__
+from vprfuse.app.inputs import content_digest, load_monitors, read_bag
+from vprfuse.app.manifest import InputSpec, PairSpec, SweepManifest, load_manifest, localizer_config
 from vprfuse.errors import ConfigError, VprfuseError
 from vprfuse.fileio import (
     INTERRUPT_SIGNALS,
@@ -72,8 +74,6 @@ from vprfuse.fileio import (
     not_output_reason,
     write_marker,
 )
-from vprfuse.fusion.app.inputs import content_digest, load_monitors, read_bag
-from vprfuse.fusion.app.manifest import InputSpec, PairSpec, SweepManifest, load_manifest, localizer_config
 from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, markdown_table
 
 __all__ = ["ALLOWED_FAILURES", "INSTALL_HINT", "SWEEP_COLUMNS", "Prepared", "prepare_input", "run_pair", "sweep"]
@@ -223,7 +223,7 @@ def run_pair(
         (a line per monitor that accepted almost none of the query's matches,
         :func:`~vprfuse.integrity.gate_report.empty_gate_lines`).
     """
-    from vprfuse.fusion.app.outputs import write_comparison, write_json
+    from vprfuse.app.outputs import write_comparison, write_json
     from vprfuse.fusion.evaluation.compare import compare_pair
 
     t0 = time.perf_counter()
@@ -241,7 +241,7 @@ def run_pair(
     threads = _worker_threads()  # one core per task: the cluster runs pairs side by side
     config = localizer_config(pair.localizer, odometry_bias)
     if pair.matches:
-        from vprfuse.fusion.app.inputs import read_log
+        from vprfuse.app.inputs import read_log
         from vprfuse.fusion.evaluation.compare import compare_log
 
         log = read_log(reference.path, tolerance_m=pair.tolerance_m)
@@ -516,7 +516,7 @@ def sweep(
     Parameters
     ----------
     manifest : path-like or SweepManifest
-        The TOML manifest (:mod:`vprfuse.fusion.app.manifest`), checked entirely before any work.
+        The TOML manifest (:mod:`vprfuse.app.manifest`), checked entirely before any work.
     out_dir : path-like
         ``results.csv``, ``summary.md``, ``heatmap.png``, ``sweep.json``, ``pairs/<name>/<mode>/`` (what
         ``vprfuse compare`` writes) and ``traverses/`` (the extraction cache).
@@ -695,7 +695,7 @@ def _own_settings(pair: PairSpec, m: SweepManifest) -> dict[str, Any]:
 
 
 def _write_run_record(out: Path, m: SweepManifest, info: Mapping[str, Any]) -> None:
-    from vprfuse.fusion.app.outputs import write_json
+    from vprfuse.app.outputs import write_json
     from vprfuse.fusion.core.settings import config_to_dict
 
     write_json(
@@ -715,8 +715,8 @@ def _write_run_record(out: Path, m: SweepManifest, info: Mapping[str, Any]) -> N
 
 def _write_outputs(out: Path, m: SweepManifest, rows: list[dict[str, Any]]) -> None:
     """``results.csv``, ``summary.md`` and ``heatmap.png``, each written whole or not at all."""
-    from vprfuse.fusion.app import plots
-    from vprfuse.fusion.app.outputs import write_csv
+    from vprfuse.app import plots
+    from vprfuse.app.outputs import write_csv
 
     write_csv(out / "results.csv", {c: [r[c] for r in rows] for c in SWEEP_COLUMNS})
     names = [p.name for p in m.pairs]

@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 
 from vprfuse import fileio
+from vprfuse.app import plots
 from vprfuse.datasets.traverse import path_length_m
 from vprfuse.errors import ConfigError, DataError
 from vprfuse.fileio import atomic_file
-from vprfuse.fusion.app import plots
 from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.settings import config_to_dict
@@ -265,8 +265,8 @@ FRAMES_COLUMNS = {
 def frames_columns(obs: VPRObservations, result: PolicyResult) -> dict[str, Any]:
     """The per-frame table of ``frames.csv`` (:data:`FRAMES_COLUMNS`): ``time_s`` (float seconds) with ``stamp_ns``
     (integer ns) beside it."""
+    from vprfuse.app.result_bag import accepted_fixes
     from vprfuse.datasets.bags import seconds_to_ns
-    from vprfuse.fusion.app.result_bag import accepted_fixes
 
     est = result.estimate
     n = len(obs)

@@ -1,11 +1,11 @@
-"""The ``vprfuse`` command line: a thin layer over the library (:mod:`vprfuse`, :mod:`vprfuse.fusion.app.demo`).
+"""The ``vprfuse`` command line: a thin layer over the library (:mod:`vprfuse`, :mod:`vprfuse.app.demo`).
 
 Exit codes: 0 success; 2 a user error (one line on stderr saying what and how to fix it; checked before any heavy
 work where it can be); 3 ``smooth``/``compare`` ran and wrote their outputs but nothing could be scored
 (``metrics.json`` field ``not_scored`` and stderr say why; ``--allow-unscored`` makes that 0); 128+n interrupted by
 signal n (SIGINT, SIGTERM, SIGHUP: temporaries removed, one line saying what is on disk); 1 an internal error.
 Topic names and other defaults may come from a TOML file given with ``--config`` (checked against
-:data:`vprfuse.fusion.app.configfile.SCHEMA`)::
+:data:`vprfuse.app.configfile.SCHEMA`)::
 
     [topics]
     image = "/camera/image_raw/compressed"
@@ -97,7 +97,7 @@ def _list_of(item: Callable[[str], Any]) -> Callable[[str], tuple]:
 
 def _descriptor_name(text: str) -> str:
     """An argparse ``type`` accepting a registered image descriptor name (the ``--config`` file's check)."""
-    from vprfuse.fusion.app.configfile import descriptor_name
+    from vprfuse.app.configfile import descriptor_name
 
     expected = descriptor_name(text)
     if expected:
@@ -134,7 +134,7 @@ def _config(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
         if not getattr(args, "config", None):  # no file: no need to import the settings schema (and numpy)
             args.config_data = {}
             return args.config_data
-        from vprfuse.fusion.app.configfile import load_config
+        from vprfuse.app.configfile import load_config
 
         args.config_data = load_config(args.config)
     return args.config_data
@@ -186,8 +186,8 @@ def _warnings_to_stderr(fn, *args, **kwargs):
 def _load_traverse(path: str, args: argparse.Namespace, role: str, datum: tuple | None = None):
     """A traverse file (.npz) or a bag read with the topic flags/config (a NavSatFix ground truth about ``datum``,
     default ``--datum`` or the bag's first fix)."""
+    from vprfuse.app.inputs import input_kind
     from vprfuse.datasets.traverse import Traverse
-    from vprfuse.fusion.app.inputs import input_kind
 
     if input_kind(path, role) == "traverse":
         from vprfuse.datasets.bags.motion import check_traverse_motion
@@ -224,7 +224,7 @@ def _read_bag(
     datum: tuple | None = None,
 ):
     """Read a bag into a traverse with the topic flags / config; images become descriptors (HOG by default)."""
-    from vprfuse.fusion.app.inputs import bag_settings, read_bag
+    from vprfuse.app.inputs import bag_settings, read_bag
 
     cfg = _topics(args)
     t, e = cfg["topics"], cfg["extract"]
@@ -263,7 +263,7 @@ def _inputs(args: argparse.Namespace) -> list[str]:
 
 def _check_out_file(args: argparse.Namespace, file_format: str) -> Path:
     """Fail before any work when the output file cannot be written (or replaced, with --force)."""
-    from vprfuse.fusion.app.outputs import check_new_output
+    from vprfuse.app.outputs import check_new_output
 
     return check_new_output(args.out, args.force, what="file", inputs=_inputs(args), file_format=file_format)
 
@@ -290,14 +290,14 @@ def _baselines(args: argparse.Namespace) -> dict[str, str]:
 
 
 def _monitors(args: argparse.Namespace) -> dict[str, Any]:
-    from vprfuse.fusion.app.inputs import load_monitors
+    from vprfuse.app.inputs import load_monitors
 
     return load_monitors(args.monitor, _baselines(args))
 
 
 def _check_out_dir(args: argparse.Namespace) -> None:
     """Fail before any expensive work when the output directory cannot be written (or replaced, with --force)."""
-    from vprfuse.fusion.app.outputs import check_new_output
+    from vprfuse.app.outputs import check_new_output
 
     check_new_output(args.out, args.force, inputs=_inputs(args))
 
@@ -342,7 +342,7 @@ def _check_pair_or_log(args: argparse.Namespace) -> None:
 
 def _read_log(path: str, args: argparse.Namespace):
     """The matched log of ``--matches`` with ``--odometry-noise``, ``--window`` and ``--tolerance``."""
-    from vprfuse.fusion.app.inputs import parse_window, read_log
+    from vprfuse.app.inputs import parse_window, read_log
 
     return read_log(path, args.odometry_noise, parse_window(args.window), args.tolerance)
 
@@ -442,8 +442,8 @@ def _whitening_source(args: argparse.Namespace):
 def _known_descriptor_length(args: argparse.Namespace, external: Any) -> int | None:
     """The length of the descriptors ``extract`` will write, where it is known before the log is read (None: from a
     descriptor topic, or a model that says only when run)."""
+    from vprfuse.app.inputs import bag_settings
     from vprfuse.datasets.descriptors import get_descriptor
-    from vprfuse.fusion.app.inputs import bag_settings
 
     if external is not None:
         return int(external.descriptors.shape[1])
@@ -472,7 +472,7 @@ def _check_whitening_length(args: argparse.Namespace, whiten_ref: Any, length: i
 def cmd_extract(args: argparse.Namespace) -> int:
     if not args.out and not args.images_out:
         raise VprfuseError("extract: give --out (a traverse file), --images-out (a folder of frames) or both")
-    from vprfuse.fusion.app.outputs import check_new_output
+    from vprfuse.app.outputs import check_new_output
 
     out = _check_out_file(args, "traverse") if args.out else None
     if args.images_out:
@@ -578,7 +578,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def _train_on_logs(args: argparse.Namespace, out: Path) -> int:
     """``vprfuse train --matches DIR ...``: the score-only MLP monitor (vprfuse.integrity.log_training)."""
-    from vprfuse.fusion.app.inputs import parse_window, read_log
+    from vprfuse.app.inputs import parse_window, read_log
     from vprfuse.integrity.log_training import train_log_monitor
 
     if args.pair:
@@ -617,8 +617,8 @@ def _train_on_logs(args: argparse.Namespace, out: Path) -> int:
 
 def _check_out_bag(args: argparse.Namespace) -> None:
     if args.out_bag:
+        from vprfuse.app.result_bag import check_result_bag_path
         from vprfuse.fileio import check_writable
-        from vprfuse.fusion.app.result_bag import check_result_bag_path
 
         bag, out = Path(os.path.abspath(args.out_bag)), Path(os.path.abspath(args.out))
         if bag == out or out in bag.parents:
@@ -634,7 +634,7 @@ def _check_out_bag(args: argparse.Namespace) -> None:
 
 def _write_out_bag(args: argparse.Namespace, obs, estimates) -> None:
     if args.out_bag:
-        from vprfuse.fusion.app.result_bag import write_result_bag
+        from vprfuse.app.result_bag import write_result_bag
 
         write_result_bag(args.out_bag, obs, estimates, force=args.force)
         print(f"wrote {args.out_bag}: /vprfuse/<policy>/odometry, vpr_fix, path; monitor probability; reference path")
@@ -651,21 +651,21 @@ def _localizer_config(args: argparse.Namespace):
 
 
 def cmd_config(args: argparse.Namespace) -> int:
-    from vprfuse.fusion.app.settings_doc import settings_document
+    from vprfuse.app.settings_doc import settings_document
 
     print(settings_document(_localizer_config(args), source=args.config), end="")
     return 0
 
 
 def cmd_smooth(args: argparse.Namespace) -> int:
-    from vprfuse.fusion.app.outputs import write_smooth
+    from vprfuse.app.outputs import write_smooth
     from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, run_policy
 
     _check_pair_or_log(args)
     _check_out_dir(args)
     _check_out_bag(args)
     _check_policies([args.policy], args.mode, args, "--policy")
-    from vprfuse.fusion.app.policy_choice import check_monitor_given
+    from vprfuse.app.policy_choice import check_monitor_given
 
     check_monitor_given([args.policy], args.monitor is not None, "--policy")
     obs = _observe(args)
@@ -697,8 +697,8 @@ def _warn_fix_model(policy: str, est) -> None:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from vprfuse.fusion.app import policy_choice
-    from vprfuse.fusion.app.outputs import write_comparison
+    from vprfuse.app import policy_choice
+    from vprfuse.app.outputs import write_comparison
     from vprfuse.fusion.evaluation.compare import compare_pair
 
     if args.policies:
@@ -744,8 +744,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def _compare_log(args: argparse.Namespace, policies: list[str]) -> int:
     """``vprfuse compare --matches DIR``: the same comparison on a matched log's observations."""
-    from vprfuse.fusion.app import policy_choice
-    from vprfuse.fusion.app.outputs import write_comparison
+    from vprfuse.app import policy_choice
+    from vprfuse.app.outputs import write_comparison
     from vprfuse.fusion.evaluation.compare import compare
 
     obs = _observe(args)
@@ -773,7 +773,7 @@ def _warn(warning: str | None) -> None:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    from vprfuse.fusion.app.outputs import atomic_output_dir, write_json
+    from vprfuse.app.outputs import atomic_output_dir, write_json
     from vprfuse.fusion.evaluation import experiments as ex
     from vprfuse.fusion.evaluation.metrics import unscorable_reason
 
@@ -814,8 +814,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from vprfuse.fusion.app.manifest import load_manifest
-    from vprfuse.fusion.app.sweep import sweep
+    from vprfuse.app.manifest import load_manifest
+    from vprfuse.app.sweep import sweep
 
     manifest = load_manifest(args.manifest)  # every problem before any work
     try:
@@ -848,7 +848,7 @@ def cmd_policies(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from vprfuse.fusion.app.demo import run_demo
+    from vprfuse.app.demo import run_demo
 
     run_demo(
         args.out,
@@ -1168,7 +1168,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an existing output directory that vprfuse wrote")
     p.set_defaults(func=cmd_demo)
 
-    from vprfuse.fusion.app.import_cmd import add_import_parser
+    from vprfuse.app.import_cmd import add_import_parser
 
     add_import_parser(sub)
     return parser

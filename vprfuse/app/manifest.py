@@ -51,9 +51,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from vprfuse.app.configfile import SCHEMA
+from vprfuse.app.inputs import BASELINE_KINDS
 from vprfuse.errors import ConfigError, VprfuseError
-from vprfuse.fusion.app.configfile import SCHEMA
-from vprfuse.fusion.app.inputs import BASELINE_KINDS
 from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.settings import ROOT, config_from_dict, merge_settings
 
@@ -84,7 +84,7 @@ _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
 class InputSpec:
     """One input of a pair: where it is and, for a bag, how to read it.
 
-    ``label`` is the path as the manifest writes it; ``settings`` the :func:`vprfuse.fusion.app.inputs.bag_settings`
+    ``label`` is the path as the manifest writes it; ``settings`` the :func:`vprfuse.app.inputs.bag_settings`
     of a bag (None for a traverse file).
     """
 
@@ -166,8 +166,8 @@ def load_manifest(path: str | os.PathLike[str]) -> SweepManifest:
     ConfigError
         One line: the file, the first problem's field and what was expected, and how many other problems exist.
     """
+    from vprfuse.app.inputs import bag_settings, input_kind
     from vprfuse.datasets.descriptors import available_descriptors
-    from vprfuse.fusion.app.inputs import bag_settings, input_kind
     from vprfuse.fusion.core.policies import MODES, get_policy, policy_set
 
     p = Path(path)

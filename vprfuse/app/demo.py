@@ -29,7 +29,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from vprfuse.fusion.app.outputs import atomic_output_dir, estimate_xy, write_json
+from vprfuse.app.outputs import atomic_output_dir, estimate_xy, write_json
 from vprfuse.fusion.core.policies import policy_set
 from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, markdown_table
 
@@ -210,7 +210,7 @@ def compare_sets(
 
     Prints each set's table and draws the headline figure (``out/headline.png``); returns ``{set: {policy: metrics}}``.
     """
-    from vprfuse.fusion.app.outputs import write_comparison
+    from vprfuse.app.outputs import write_comparison
     from vprfuse.fusion.core.observe import observe
     from vprfuse.fusion.evaluation.compare import compare
 
@@ -291,8 +291,8 @@ def run_demo(
         Choose the MLP's layout, alpha and epochs by held-out validation (the slowest step) instead of training
         :data:`DEMO_MLP`; default only for a descriptor other than HOG, for which that configuration was chosen.
     """
+    from vprfuse.app.demo_long_route import run_long_route
     from vprfuse.datasets.descriptors import get_descriptor
-    from vprfuse.fusion.app.demo_long_route import run_long_route
 
     get_descriptor(descriptor)  # an unknown name or a missing optional package fails before any work
     t_start = time.perf_counter()
@@ -346,7 +346,7 @@ def run_demo(
 
 def _headline_figure(path: Path, comp: Any, name: str) -> None:
     """The headline policies' trajectories over the reference: what verification does, in one picture (README)."""
-    from vprfuse.fusion.app import plots
+    from vprfuse.app import plots
 
     est = {}
     for p in HEADLINE_POLICIES:

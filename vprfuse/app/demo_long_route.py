@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from vprfuse.fusion.app.outputs import write_comparison
+from vprfuse.app.outputs import write_comparison
 from vprfuse.fusion.core.policies import policy_set
 from vprfuse.fusion.evaluation.compare import compare, markdown_table
 
