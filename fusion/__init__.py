@@ -1,5 +1,6 @@
-"""The localizer: core (observations, policies, graph, filter, HoQ), evaluation (metrics, comparisons, the
-paper's experiments) and the application (command line, demo, outputs, figures)."""
+"""The localizer: core (observations, policies, graph, filter, HoQ) and evaluation (metrics, comparisons, the
+paper's experiments). The application's writers, figures and sweep (:mod:`vprfuse.app`) are named here too, loaded
+only when used; neither the core nor the evaluation imports the application."""
 
 from __future__ import annotations
 

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from vprfuse.app.cli import _localizer_config, build_parser, main
+from vprfuse.app.cli import build_parser, main
+from vprfuse.app.commands.common import localizer_config
 from vprfuse.app.configfile import load_config
 from vprfuse.app.inputs import load_monitors
 from vprfuse.app.manifest import load_manifest
@@ -200,7 +201,7 @@ def test_smooth_records_its_settings_and_the_flag_overrides_the_file(world, tmp_
     assert m["localizer"]["graph"]["causal_lag_s"] == 3.0 and m["localizer"]["fix_sigma_m"] == 3.0
     assert set(m["solver"]["odometry_bias"]) == {"scale", "heading_rate_rad_per_m"}  # and the bias was estimated
     without = build_parser().parse_args(["smooth", *_run_args(world, out, "--config", str(cfg))])
-    assert _localizer_config(without).graph.odometry_bias is False  # no flag: the file's value
+    assert localizer_config(without).graph.odometry_bias is False  # no flag: the file's value
 
 
 def test_config_command_shows_a_files_settings(world, tmp_path, capsys):

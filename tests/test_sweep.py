@@ -271,7 +271,7 @@ def test_worker_preload_leaves_no_semaphore_for_a_killed_worker_to_leak():
         "from multiprocessing import resource_tracker as rt\n"
         "seen = []\n"
         "rt.register = lambda name, rtype: seen.append(name)\n"
-        "from vprfuse.app.sweep import dask_setup\n"
+        "from vprfuse.app.sweep_cluster import dask_setup\n"
         "dask_setup(None)\n"
         "for _ in tqdm.tqdm(range(3), disable=False): pass\n"
         "assert seen == [], seen\n"

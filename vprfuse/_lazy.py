@@ -1,9 +1,15 @@
-"""Lazy public faces: a package names its public objects, and each module is imported on first use."""
+"""Lazy public faces: a package names its public objects, and each module is imported on first use; and the shims
+that keep a moved module's old name working."""
 
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable, Mapping
+import importlib.abc
+import importlib.machinery
+import sys
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from types import ModuleType
 from typing import Any
 
 
@@ -52,3 +58,47 @@ def refuse_bare_import(name: str, package: str, folder: str) -> None:
             f"{name!r} here is vprfuse's source folder {folder}, found because the repository root is on sys.path; "
             f"import {package!r} instead (to import another {short!r}, run from outside the repository root)"
         )
+
+
+def moved(old: str, new: str, folder: str | None = None) -> ModuleType:
+    """Warn that module ``old`` moved to ``new`` and make ``old`` name the very module ``new`` in ``sys.modules``.
+
+    Called by a shim file left at the old path for a release: importing either name gives the same object, so that
+    setting an attribute (a test's monkeypatch) under one name sets it under both.
+
+    Parameters
+    ----------
+    old, new : str
+        Dotted module names.
+    folder : str, optional
+        For a package: the folder of the old shim files. Once ``old`` names the new package, Python would look for
+        ``old.<module>`` along the new package's path and load a second copy of each new module; the old names are
+        looked up in ``folder`` instead.
+
+    Returns
+    -------
+    module
+        The module ``new``.
+    """
+    warnings.warn(f"{old} moved to {new}; import {new} instead", DeprecationWarning, stacklevel=3)
+    module = importlib.import_module(new)
+    if folder is not None:
+        _ShimFinder.folders[old] = folder
+        if not any(isinstance(f, _ShimFinder) for f in sys.meta_path):
+            sys.meta_path.insert(0, _ShimFinder())
+    sys.modules[old] = module
+    return module
+
+
+class _ShimFinder(importlib.abc.MetaPathFinder):
+    """Finds the submodules of a moved package in its old folder of shim files (see :func:`moved`)."""
+
+    folders: dict[str, str] = {}
+
+    def find_spec(
+        self, fullname: str, path: Sequence[str] | None = None, target: ModuleType | None = None
+    ) -> importlib.machinery.ModuleSpec | None:
+        parent = fullname.rpartition(".")[0]
+        if parent not in self.folders:
+            return None
+        return importlib.machinery.PathFinder.find_spec(fullname, [self.folders[parent]])

@@ -1,5 +1,6 @@
-"""Figures: error along the path, trajectories, error CDFs, the monitor's PR curve and reliability diagram, the
-stress-matrix heat map.
+"""Figures: error along the path, trajectories, error CDFs, the monitor's PR curve and reliability diagram; the
+grid heat maps (:mod:`vprfuse.app.plot_grids`) and the roles and colours every figure shares
+(:mod:`vprfuse.app.plot_roles`) are named here too.
 
 Every function draws on a fresh figure and writes a PNG (atomically); none needs a display (matplotlib falls back
 to Agg without one, and the Makefile sets ``MPLBACKEND=Agg``). Importing this module does not change the backend,
@@ -9,125 +10,46 @@ so notebooks keep inline plotting.
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
 
 import matplotlib.pyplot as plt
 import numpy as np
 
-from vprfuse.fileio import atomic_file
+from vprfuse.app.plot_grids import plot_heatmap, plot_stress_matrix
+from vprfuse.app.plot_roles import (
+    ERROR_FLOOR_M,
+    FULL_COVERAGE,
+    LEADERS,
+    MAX_PANEL_CURVES,
+    ROLE_COLOURS,
+    choose_by_role,
+    chosen_note,
+    policy_role,
+    role_colours,
+    save_figure,
+    with_coverage,
+)
 
-if TYPE_CHECKING:
-    from vprfuse.fusion.evaluation.stress import StressCell
-
-#: Most curves (or panels) one figure draws; the rest are chosen by role (:func:`choose_by_role`).
-MAX_PANEL_CURVES = 6
-#: Colours by role: monitor-free baselines warm, policies that read the monitor cool, the oracle black.
-ROLE_COLOURS = {
-    "baseline": ("#d62728", "#ff7f0e", "#8c564b", "#e377c2", "#bcbd22"),
-    "monitor": ("#1f77b4", "#2ca02c", "#9467bd", "#17becf", "#7f7f7f"),
-    "oracle": ("#000000",),
-    "other": ("#7f7f7f", "#c49c94", "#dbdb8d"),
-}
-#: The policies a comparison is about: each leads its role wherever a panel has to choose.
-LEADERS = ("ungated", "gated")
-#: Errors below this (m) are drawn at it on log axes (an estimate exactly on the truth has no logarithm).
-ERROR_FLOOR_M = 1e-3
-#: A policy that localizes fewer than this share of the frames says so in its label.
-FULL_COVERAGE = 0.995
-
-
-def policy_role(label: str) -> str:
-    """``"oracle"`` (gated by ground truth), ``"monitor"`` (reads the learned monitor), ``"baseline"`` (monitor-free
-    back ends and the SVM / threshold baselines' gates) or ``"other"`` (not a registered policy).
-
-    ``label`` is a policy name, optionally followed by ``": ..."`` (a figure label such as ``"gated: mean 0.1 m"``).
-    """
-    from vprfuse.errors import ConfigError
-    from vprfuse.fusion.core.policies import get_policy  # lazy: the registry imports the localizers
-
-    try:
-        policy = get_policy(label.split(": ", 1)[0].strip())
-    except ConfigError:
-        return "other"
-    if policy.needs_query_ground_truth:
-        return "oracle"
-    return "monitor" if policy.needs_monitor else "baseline"
-
-
-def choose_by_role(
-    names: Sequence[str], scores: Mapping[str, float] | None = None, limit: int = MAX_PANEL_CURVES
-) -> list[str]:
-    """At most ``limit`` of ``names`` for one panel, chosen by role (:func:`policy_role`).
-
-    The oracle (one), then the policies that read the monitor and the baselines, about half each (a role with fewer
-    leaves its places to the other); :data:`LEADERS` come first in their role, and within a role lower
-    ``scores`` (e.g. mean error; NaN last) come first, otherwise the given order. Returned in the order baselines,
-    monitor policies, others, oracle.
-    """
-    names = list(names)
-    if len(names) <= limit:
-        return names
-    scores = scores or {}
-
-    def key(n: str) -> tuple[int, float, int]:
-        v = scores.get(n, np.nan)
-        return (0 if n in LEADERS else 1, float(v) if np.isfinite(v) else np.inf, names.index(n))
-
-    by_role = {r: sorted((n for n in names if policy_role(n) == r), key=key) for r in ROLE_COLOURS}
-    oracle = by_role["oracle"][:1]
-    room = limit - len(oracle)
-    monitor, baseline, other = by_role["monitor"], by_role["baseline"], by_role["other"]
-    n_monitor = min(len(monitor), max((room + 1) // 2, room - len(baseline)))  # fewer baselines: more room here
-    n_baseline = min(len(baseline), room - n_monitor)
-    n_other = min(len(other), room - n_monitor - n_baseline)
-    # the given order within a role, so that the same choice gets the same colours in every figure
-    chosen = [
-        n
-        for group in (baseline[:n_baseline], monitor[:n_monitor], other[:n_other])
-        for n in sorted(group, key=names.index)
-    ]
-    return chosen + oracle
-
-
-def role_colours(names: Sequence[str]) -> dict[str, str]:
-    """A colour per name by its role (:data:`ROLE_COLOURS`), distinct within a role."""
-    seen: dict[str, int] = {}
-    out = {}
-    for n in names:
-        role = policy_role(n)
-        palette = ROLE_COLOURS[role]
-        out[n] = palette[seen.get(role, 0) % len(palette)]
-        seen[role] = seen.get(role, 0) + 1
-    return out
-
-
-def with_coverage(name: str, localized_share: float, of: str = "frames") -> str:
-    """``name`` with the share of ``of`` (``"frames"``, ``"evaluated frames"``) it localizes, where that is below
-    :data:`FULL_COVERAGE`."""
-    if not np.isfinite(localized_share) or localized_share >= FULL_COVERAGE:
-        return name
-    if localized_share == 0:
-        return f"{name} (no estimate)"
-    return f"{name} (localizes {localized_share:.0%} of {of})"
-
-
-def _chosen_note(chosen: Sequence[str], names: Sequence[str]) -> str:
-    """A title suffix where a panel draws fewer than all policies."""
-    if len(chosen) == len(names):
-        return ""
-    return f"\n{len(chosen)} of {len(names)} policies, chosen by role (every one is in frames.csv)"
-
-
-def _save(fig: plt.Figure, path: str | os.PathLike[str]) -> Path:
-    path = Path(path)
-    try:
-        with atomic_file(path) as tmp:
-            fig.savefig(tmp, dpi=120, bbox_inches="tight", format="png")
-    finally:
-        plt.close(fig)
-    return path
+__all__ = [
+    "ERROR_FLOOR_M",
+    "FULL_COVERAGE",
+    "LEADERS",
+    "MAX_PANEL_CURVES",
+    "ROLE_COLOURS",
+    "choose_by_role",
+    "plot_error_along_path",
+    "plot_error_cdf",
+    "plot_error_trajectories",
+    "plot_heatmap",
+    "plot_precision_recall",
+    "plot_reliability",
+    "plot_stress_matrix",
+    "plot_trajectories",
+    "policy_role",
+    "role_colours",
+    "with_coverage",
+]
 
 
 def plot_error_along_path(
@@ -169,7 +91,7 @@ def plot_error_along_path(
         ax.axhline(tolerance_m, color="0.3", ls=":", lw=1.0, label=f"tolerance {tolerance_m:g} m")
     ax.set_yscale("log")
     ax.set_ylabel(f"along-track error (m)\n(below {ERROR_FLOOR_M * 1000:g} mm drawn at {ERROR_FLOOR_M * 1000:g} mm)")
-    ax.set_title(title + _chosen_note(chosen, names), fontsize=10)
+    ax.set_title(title + chosen_note(chosen, names), fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     fig.legend(*ax.get_legend_handles_labels(), fontsize=7, loc="outside right upper", frameon=False)
     if strip is not None:
@@ -193,7 +115,7 @@ def plot_error_along_path(
         strip.set_xlabel("distance along the query traverse (m)")
     else:
         ax.set_xlabel("distance along the query traverse (m)")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_trajectories(
@@ -228,8 +150,8 @@ def plot_trajectories(
     for ax in list(axes.flat)[len(names) :]:
         ax.axis("off")
     fig.legend(*axes.flat[0].get_legend_handles_labels(), fontsize=7, loc="outside lower center", ncol=3, frameon=False)
-    fig.suptitle(title + _chosen_note(names, every))
-    return _save(fig, path)
+    fig.suptitle(title + chosen_note(names, every))
+    return save_figure(fig, path)
 
 
 def plot_error_trajectories(
@@ -288,8 +210,8 @@ def plot_error_trajectories(
         if tolerance_m and lo < tolerance_m < hi:
             bar.ax.axhline(tolerance_m, color="w", lw=1.5)
     fig.legend(*axes.flat[0].get_legend_handles_labels(), fontsize=7, loc="outside lower center", ncol=2, frameon=False)
-    fig.suptitle(title + _chosen_note(names, list(estimates_xy)))
-    return _save(fig, path)
+    fig.suptitle(title + chosen_note(names, list(estimates_xy)))
+    return save_figure(fig, path)
 
 
 def plot_error_cdf(
@@ -336,7 +258,7 @@ def plot_error_cdf(
     ax.set_xlabel(f"along-track error (m; below {ERROR_FLOOR_M * 1000:g} mm drawn at {ERROR_FLOOR_M * 1000:g} mm)")
     ax.set_ylabel("share of evaluated frames")
     note = "unlocalized frames count as beyond the axis: a curve ends at the share localized"
-    ax.set_title(f"{title}{_chosen_note(chosen, names)}\n{note}", fontsize=9)
+    ax.set_title(f"{title}{chosen_note(chosen, names)}\n{note}", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     if empty:
         ax.text(
@@ -346,7 +268,7 @@ def plot_error_cdf(
         fig.legend(*ax.get_legend_handles_labels(), fontsize=7, loc="outside right upper", frameon=False)
     else:
         ax.text(0.5, 0.5, "no localized frames", ha="center", va="center", transform=ax.transAxes)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_precision_recall(
@@ -398,48 +320,7 @@ def plot_precision_recall(
     ax.set_title(title, fontsize=10)
     ax.grid(True, alpha=0.3)
     fig.legend(*ax.get_legend_handles_labels(), fontsize=7, loc="outside right upper", frameon=False)
-    return _save(fig, path)
-
-
-def plot_heatmap(
-    path: str | os.PathLike[str],
-    panels: Mapping[str, np.ndarray],
-    row_labels: list[str],
-    col_labels: list[str],
-    label: str = "mean along-track error (m)",
-    title: str = "Mean along-track error, policy x pair",
-) -> Path:
-    """One heat map per panel (e.g. per mode) of ``values[row, col]`` on a shared log colour scale.
-
-    NaN cells (a failed pair) are grey with a cross; values are written in the cells while they fit.
-    """
-    from matplotlib.colors import LogNorm
-
-    arrays = {k: np.asarray(v, float) for k, v in panels.items()}
-    finite = np.concatenate([a[np.isfinite(a) & (a > 0)] for a in arrays.values()] + [np.empty(0)])
-    lo, hi = (finite.min(), finite.max()) if finite.size else (1e-2, 1.0)
-    norm = LogNorm(vmin=lo, vmax=max(hi, lo * 1.01))
-    n_r, n_c = len(row_labels), len(col_labels)
-    w = min(max(5.0, 0.55 * n_c + 2.5), 40.0)
-    h = min(max(2.0, 0.32 * n_r + 1.4), 12.0)
-    fig, axes = plt.subplots(len(arrays), 1, figsize=(w, h * len(arrays)), squeeze=False, layout="constrained")
-    cmap = plt.get_cmap("viridis").with_extremes(bad="0.85")
-    im: Any = None  # the last axes' image, for the shared colour bar
-    for ax, (name, a) in zip(axes[:, 0], arrays.items(), strict=True):
-        im = ax.imshow(np.where(a > 0, a, np.nan), cmap=cmap, norm=norm, aspect="auto", interpolation="nearest")
-        ax.set_yticks(range(n_r), row_labels, fontsize=7)
-        ax.set_xticks(range(n_c), col_labels if n_c <= 80 else [""] * n_c, fontsize=7, rotation=60, ha="right")
-        ax.set_title(name, fontsize=9)
-        for r, c in zip(*np.nonzero(~np.isfinite(a)), strict=True):
-            ax.plot(c, r, "x", color="0.4", ms=5)
-        if n_r * n_c <= 400:
-            for (r, c), v in np.ndenumerate(a):
-                if np.isfinite(v):
-                    dark = norm(max(v, lo)) < 0.6
-                    ax.text(c, r, f"{v:.2g}", ha="center", va="center", fontsize=6, color="w" if dark else "k")
-    fig.colorbar(im, ax=axes[:, 0].tolist(), label=label, shrink=0.9)
-    fig.suptitle(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_reliability(
@@ -476,7 +357,7 @@ def plot_reliability(
     ax.set_title(f"{title}\n(numbers: matches in each of the {n_bins} bins)", fontsize=10)
     ax.grid(True, alpha=0.3)
     fig.legend(*ax.get_legend_handles_labels(), fontsize=7, loc="outside right upper", frameon=False)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _share(x: float) -> str:
@@ -496,54 +377,3 @@ def _point(accepted: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
     m = acceptance_metrics(accepted, y)
     return m["recall"], m["precision"]
-
-
-def plot_stress_matrix(
-    path: str | os.PathLike[str],
-    cells: Sequence[StressCell],
-    title: str = "Where the integrity monitor pays: best monitor-free vs best monitor-aware policy",
-) -> Path:
-    """Heat map of :func:`vprfuse.fusion.evaluation.stress.stress_matrix` cells, one panel per mode.
-
-    Rows are the worlds (by falling inlier share), columns fix rate x odometry quality. The colour is
-    log10(best monitor-free error / best monitor-aware error) of the mean along-track error: red where the monitor
-    pays, blue where a monitor-free policy is better, white where they tie. Each cell is annotated with the two
-    errors (m), the winning policies and the oracle's error (with the share of frames localized where it is below
-    99 %); hatched cells are those where both winners miss the oracle by more than the tolerance.
-    """
-    from matplotlib.patches import Rectangle
-
-    modes = list(dict.fromkeys(c.mode for c in cells))
-    rows = sorted(dict.fromkeys(c.row for c in cells), key=lambda r: -next(c.inlier_share for c in cells if c.row == r))
-    cols = list(dict.fromkeys(c.column for c in cells))
-    share = {c.row: c.inlier_share for c in cells}
-    fig, axes = plt.subplots(
-        len(modes), 1, figsize=(2.0 * len(cols) + 2.5, 1.0 * len(rows) * len(modes) + 1.6), squeeze=False
-    )
-    limit = 2.0  # colour saturates at a factor of 100
-    image: Any = None  # the last axes' image, for the shared colour bar
-    for ax, mode in zip(axes[:, 0], modes, strict=True):
-        grid = np.full((len(rows), len(cols)), np.nan)
-        for c in cells:
-            if c.mode != mode:
-                continue
-            i, j = rows.index(c.row), cols.index(c.column)
-            ratio = float(np.clip(np.log10(max(c.free_m, 1e-3) / max(c.aware_m, 1e-3)), -limit, limit))
-            grid[i, j] = ratio
-            lines = []
-            for p, err in ((c.best_free, c.free_m), (c.best_aware, c.aware_m), ("oracle", c.oracle_m)):
-                loc = c.error_m(p, "localized_fraction") if p in c.metrics else 1.0
-                lines.append(f"{p} {err:.2f}" + (f" ({loc:.0%} loc.)" if loc < 0.99 else ""))
-            text = "\n".join(lines)
-            ax.text(j, i, text, ha="center", va="center", fontsize=6.5, color="w" if abs(ratio) > 1.2 else "k")
-            if c.misses(c.best_free) and c.misses(c.best_aware):
-                ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="///", edgecolor="0.45", lw=0))
-        image = ax.imshow(grid, cmap="RdBu_r", vmin=-limit, vmax=limit, aspect="auto")
-        ax.set_xticks(range(len(cols)), cols, fontsize=7)
-        ax.set_yticks(range(len(rows)), [f"{r}\n({share[r]:.0%} in tol.)" for r in rows], fontsize=7)
-        note = "hatched: both miss the oracle by more than the tolerance"
-        ax.set_title(f"{mode} mode (mean along-track error, m; {note})", fontsize=9)
-    bar = fig.colorbar(image, ax=axes[:, 0].tolist(), shrink=0.8)
-    bar.set_label("log10(monitor-free / monitor-aware error)", fontsize=8)
-    fig.suptitle(title, fontsize=10)
-    return _save(fig, path)

@@ -1,8 +1,8 @@
 """``vprfuse import FORMAT INPUT... --out DIR``: another tool's log as a matched log
 (:mod:`vprfuse.datasets.importers`).
 
-Kept apart from the rest of the command line: it only parses the arguments, calls the importer and says what it
-wrote.
+Kept apart from the rest of the command line: it registers its own sub-commands on the parser, calls the importer
+and says what it wrote.
 """
 
 from __future__ import annotations
