@@ -1,5 +1,6 @@
 """The package others adopt: ``vprfuse.*`` names, public faces that resolve, notebooks on the public faces only,
-the core apart from the application, and an install beside HuggingFace ``datasets``."""
+the library apart from the application (and the application's old path kept for a release), and an install beside
+HuggingFace ``datasets``."""
 
 from __future__ import annotations
 
@@ -54,11 +55,81 @@ def test_notebooks_use_only_the_public_faces() -> None:
         assert not deep, f"{nb.name} imports below the public faces: {deep}"
 
 
-def test_the_core_never_imports_the_application() -> None:
-    for folder in ("core", "evaluation"):
-        for path in (ROOT / "fusion" / folder).glob("*.py"):
-            bad = [m for m in _imports(ast.parse(path.read_text())) if m.startswith("vprfuse.app")]
-            assert not bad, f"fusion/{folder}/{path.name} imports {bad}"
+def test_the_library_never_imports_the_application() -> None:
+    """``vprfuse.app`` may use every layer; ``datasets``, ``integrity`` and the localizer's core and evaluation
+    never import it (under its new name or the old ``vprfuse.fusion.app``)."""
+    for folder in ("datasets", "integrity", "fusion/core", "fusion/evaluation"):
+        for path in (ROOT / folder).rglob("*.py"):
+            imported = _imports(ast.parse(path.read_text()))
+            bad = [m for m in imported if m.startswith(("vprfuse.app", "vprfuse.fusion.app"))]
+            assert not bad, f"{path.relative_to(ROOT)} imports {bad}"
+
+
+#: The modules of the application's old home, ``vprfuse.fusion.app``, each kept for a release as a shim.
+OLD_APP_MODULES = (
+    "cli",
+    "configfile",
+    "demo",
+    "demo_long_route",
+    "import_cmd",
+    "inputs",
+    "manifest",
+    "outputs",
+    "plots",
+    "policy_choice",
+    "result_bag",
+    "settings_doc",
+    "sweep",
+)
+
+
+def test_the_old_application_path_warns_and_gives_the_very_new_modules() -> None:
+    shims = sorted(p.stem for p in (ROOT / "fusion" / "app").glob("*.py") if p.stem != "__init__")
+    assert shims == sorted(OLD_APP_MODULES)
+    code = (
+        "import importlib, sys, warnings\n"
+        f"names = {list(OLD_APP_MODULES)!r}\n"
+        "for name in [None, *names]:\n"
+        "    old = 'vprfuse.fusion.app' + ('.' + name if name else '')\n"
+        "    with warnings.catch_warnings(record=True) as caught:\n"
+        "        warnings.simplefilter('always')\n"
+        "        mod = importlib.import_module(old)\n"
+        "    new = mod.__name__\n"
+        "    assert sys.modules[old] is mod is importlib.import_module(new), old\n"
+        "    said = [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)]\n"
+        "    assert any(f'import {new} instead' in s for s in said), (old, said)\n"
+        "    print(old, new)\n"
+        "import vprfuse.fusion.app.outputs as old_outputs, vprfuse.app.outputs as new_outputs\n"
+        "old_outputs.patched = 1\n"
+        "assert new_outputs.patched == 1\n"
+        "copies = [m for m in list(sys.modules.values()) if getattr(m, '__file__', None) == new_outputs.__file__]\n"
+        "assert len({id(m) for m in copies}) == 1, 'a second copy of a new module was loaded'\n"
+    )
+    run = _python(code, cwd=ROOT.parent)
+    assert run.returncode == 0, run.stderr
+    moved = dict(line.split() for line in run.stdout.splitlines())
+    assert moved["vprfuse.fusion.app"] == "vprfuse.app"
+    assert moved["vprfuse.fusion.app.cli"] == "vprfuse.app.cli"
+    assert moved["vprfuse.fusion.app.import_cmd"] == "vprfuse.app.commands.import_cmd"
+
+
+def test_nothing_in_the_repository_uses_the_old_application_path() -> None:
+    """Only the shims themselves, the test above and pyproject.toml (which installs the shims) name
+    ``vprfuse.fusion.app``."""
+    listed = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True)
+    if listed.returncode != 0:
+        pytest.skip("not a git checkout: the tracked files are unknown")
+    allowed = {"tests/test_package.py", "pyproject.toml"}
+    old = "vprfuse.fusion" + ".app"
+    found = [
+        rel
+        for rel in listed.stdout.splitlines()
+        if not rel.startswith("fusion/app/")
+        and rel not in allowed
+        and (ROOT / rel).is_file()
+        and old in (ROOT / rel).read_text(errors="replace")
+    ]
+    assert not found, f"{old} is still named in {found}"
 
 
 def test_layers_import_one_way() -> None:
