@@ -13,10 +13,10 @@ import pytest
 
 from vprfuse.app.cli import build_parser, main
 from vprfuse.app.commands.common import localizer_config
-from vprfuse.app.configfile import load_config
+from vprfuse.app.configfile import SCHEMA, load_config
 from vprfuse.app.inputs import load_monitors
 from vprfuse.app.manifest import load_manifest
-from vprfuse.app.settings_doc import settings_document
+from vprfuse.app.settings_doc import PAGE_BEGIN, PAGE_END, settings_document, settings_page
 from vprfuse.app.sweep import prepare_input, run_pair, sweep
 from vprfuse.datasets.synthetic import make_pair
 from vprfuse.datasets.traverse import Traverse
@@ -211,6 +211,44 @@ def test_config_command_shows_a_files_settings(world, tmp_path, capsys):
     text = capsys.readouterr().out
     assert str(cfg) in text.splitlines()[0]
     assert config_from_dict(tomllib.loads(text)["localizer"]) == config_from_dict(tomllib.loads(SETTINGS)["localizer"])
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# docs/settings.md
+SETTINGS_PAGE = Path(__file__).resolve().parents[1] / "docs" / "settings.md"
+
+
+def test_the_settings_page_holds_what_config_defaults_prints(capsys):
+    page = SETTINGS_PAGE.read_text()
+    block = page.partition(PAGE_BEGIN)[2].partition(PAGE_END)[0]
+    assert main(["config", "--defaults"]) == 0
+    printed = capsys.readouterr().out
+    # the page leaves out the first line, which names the version
+    assert block == "\n```toml\n" + printed.split("\n", 1)[1] + "```\n", (
+        "docs/settings.md is out of date: run python -c "
+        '"from vprfuse.app.settings_doc import refresh_settings_page as r; r()"'
+    )
+    assert settings_page(page) == page
+    for s in settings_of():  # every key, under its own table
+        table = block.partition(f"[{s.table}]\n")[2].partition("\n[")[0]
+        assert f"\n{s.key} = " in table or f"# {s.key} = ...  (unset)" in table, s
+
+
+def test_the_settings_page_names_every_config_file_key():
+    page = SETTINGS_PAGE.read_text()
+    other = page.partition("## The `--config` file's other tables")[2].partition("\n## ")[0]
+    for table, keys in SCHEMA.items():
+        assert f"`[{table}]`" in other, table
+        for key in keys:
+            assert f"| `{key}` |" in other, (table, key)
+
+
+def test_the_settings_page_needs_its_markers():
+    with pytest.raises(ValueError, match="needs the lines"):
+        settings_page("# Settings\n\nno block here\n")
+    page = settings_page(f"# Settings\n{PAGE_BEGIN}\nSTALE BLOCK\n{PAGE_END}\nafter\n")
+    assert page.startswith("# Settings\n") and page.endswith(f"{PAGE_END}\nafter\n")
+    assert "STALE BLOCK" not in page and "[localizer.topo]" in page
 
 
 # ---------------------------------------------------------------------------------------------------------------

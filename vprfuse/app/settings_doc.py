@@ -3,22 +3,26 @@
 Each key appears under its table with its value and, above it, the one-line meaning the dataclass docstring gives it
 and the kind of value it takes (:mod:`vprfuse.fusion.core.settings`); a setting that is unset by default is a
 commented-out line. The document parses with :mod:`tomllib` and loads back to the settings it was written from.
+docs/settings.md holds the same document (:func:`settings_page` writes it there; a test keeps the two equal).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import textwrap
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 from vprfuse import __version__
+from vprfuse.fileio import atomic_file
 from vprfuse.fusion.core.config import LocalizerConfig
 from vprfuse.fusion.core.settings import config_to_dict, describe, section_meaning, sections_of, settings_of
 
-__all__ = ["settings_document", "toml_value"]
+__all__ = ["PAGE_BEGIN", "PAGE_END", "refresh_settings_page", "settings_document", "settings_page", "toml_value"]
 
 _WIDTH = 118
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
@@ -86,3 +90,42 @@ def settings_document(config: LocalizerConfig | None = None, source: str | None 
             else:
                 lines.append(f"{s.key} = {toml_value(value)}")
     return "\n".join(lines) + "\n"
+
+
+#: The lines of docs/settings.md between which :func:`settings_page` writes every default setting.
+PAGE_BEGIN = "<!-- the settings: written by vprfuse.app.settings_doc.settings_page from the code; do not edit -->"
+PAGE_END = "<!-- end of the settings -->"
+
+
+def settings_page(page: str) -> str:
+    """``page`` (the text of docs/settings.md) with its settings block written anew from the code.
+
+    The block, between :data:`PAGE_BEGIN` and :data:`PAGE_END`, is what ``vprfuse config --defaults`` prints
+    (:func:`settings_document`) less its first line, which names the version, as a fenced TOML block.
+
+    Raises
+    ------
+    ValueError
+        ``page`` lacks one of the two marker lines.
+    """
+    head, begin, rest = page.partition(PAGE_BEGIN)
+    _, end, tail = rest.partition(PAGE_END)
+    if not (begin and end):
+        raise ValueError(f"settings_page: the page needs the lines {PAGE_BEGIN!r} and {PAGE_END!r}")
+    body = settings_document().split("\n", 1)[1]
+    return f"{head}{PAGE_BEGIN}\n```toml\n{body}```\n{PAGE_END}{tail}"
+
+
+def refresh_settings_page(path: str | os.PathLike[str] = "docs/settings.md") -> bool:
+    """Write the settings block of the page at ``path`` anew (:func:`settings_page`); whether it changed.
+
+    For a maintainer who added or changed a setting: ``python -c "from vprfuse.app.settings_doc import
+    refresh_settings_page as r; r()"`` from the repository root.
+    """
+    path = Path(path)
+    old = path.read_text()
+    new = settings_page(old)
+    if new != old:
+        with atomic_file(path) as tmp:
+            tmp.write_text(new)
+    return new != old
