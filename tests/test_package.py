@@ -12,6 +12,7 @@ import os
 import shutil
 import subprocess
 import sys
+import textwrap
 import venv
 from pathlib import Path
 
@@ -86,24 +87,25 @@ OLD_APP_MODULES = (
 def test_the_old_application_path_warns_and_gives_the_very_new_modules() -> None:
     shims = sorted(p.stem for p in (ROOT / "fusion" / "app").glob("*.py") if p.stem != "__init__")
     assert shims == sorted(OLD_APP_MODULES)
-    code = (
-        "import importlib, sys, warnings\n"
-        f"names = {list(OLD_APP_MODULES)!r}\n"
-        "for name in [None, *names]:\n"
-        "    old = 'vprfuse.fusion.app' + ('.' + name if name else '')\n"
-        "    with warnings.catch_warnings(record=True) as caught:\n"
-        "        warnings.simplefilter('always')\n"
-        "        mod = importlib.import_module(old)\n"
-        "    new = mod.__name__\n"
-        "    assert sys.modules[old] is mod is importlib.import_module(new), old\n"
-        "    said = [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)]\n"
-        "    assert any(f'import {new} instead' in s for s in said), (old, said)\n"
-        "    print(old, new)\n"
-        "import vprfuse.fusion.app.outputs as old_outputs, vprfuse.app.outputs as new_outputs\n"
-        "old_outputs.patched = 1\n"
-        "assert new_outputs.patched == 1\n"
-        "copies = [m for m in list(sys.modules.values()) if getattr(m, '__file__', None) == new_outputs.__file__]\n"
-        "assert len({id(m) for m in copies}) == 1, 'a second copy of a new module was loaded'\n"
+    code = textwrap.dedent(
+        f"""
+        import importlib, sys, warnings
+        for name in [None, *{list(OLD_APP_MODULES)!r}]:
+            old = 'vprfuse.fusion.app' + ('.' + name if name else '')
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter('always')
+                mod = importlib.import_module(old)
+            new = mod.__name__
+            assert sys.modules[old] is mod is importlib.import_module(new), old
+            said = [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)]
+            assert any(f'import {{new}} instead' in s for s in said), (old, said)
+            print(old, new)
+        import vprfuse.fusion.app.outputs as old_outputs, vprfuse.app.outputs as new_outputs
+        old_outputs.patched = 1
+        assert new_outputs.patched == 1
+        copies = {{id(m) for m in list(sys.modules.values()) if getattr(m, '__file__', None) == new_outputs.__file__}}
+        assert len(copies) == 1, 'a second copy of a new module was loaded'
+        """
     )
     run = _python(code, cwd=ROOT.parent)
     assert run.returncode == 0, run.stderr

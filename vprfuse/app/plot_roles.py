@@ -13,20 +13,6 @@ import numpy as np
 
 from vprfuse.fileio import atomic_file
 
-__all__ = [
-    "ERROR_FLOOR_M",
-    "FULL_COVERAGE",
-    "LEADERS",
-    "MAX_PANEL_CURVES",
-    "ROLE_COLOURS",
-    "choose_by_role",
-    "chosen_note",
-    "policy_role",
-    "role_colours",
-    "save_figure",
-    "with_coverage",
-]
-
 #: Most curves (or panels) one figure draws; the rest are chosen by role (:func:`choose_by_role`).
 MAX_PANEL_CURVES = 6
 #: Colours by role: monitor-free baselines warm, policies that read the monitor cool, the oracle black.

@@ -22,6 +22,7 @@ from vprfuse.errors import ConfigError, VprfuseError
 
 
 def check_tolerance(tol: float, where: str) -> float:
+    """``tol`` (m) as a float, refused unless a number within :data:`~vprfuse.app.parser.TOLERANCE_RANGE_M`."""
     lo, hi = TOLERANCE_RANGE_M
     if isinstance(tol, bool) or not isinstance(tol, (int, float)):
         raise ConfigError(f"{where}: tolerance {tol!r} is not a number of metres; give --tolerance")
@@ -171,6 +172,7 @@ def check_out_file(args: argparse.Namespace, file_format: str) -> Path:
 
 
 def tolerance(args: argparse.Namespace, *traverses) -> float:
+    """The localization tolerance (m): ``--tolerance``, else the first one a traverse records."""
     if getattr(args, "tolerance", None) is not None:
         return float(args.tolerance)
     for tr in traverses:
@@ -192,6 +194,7 @@ def baselines(args: argparse.Namespace) -> dict[str, str]:
 
 
 def monitors(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``--monitor`` file and the ``--baseline`` files, loaded, by gate name."""
     from vprfuse.app.inputs import load_monitors
 
     return load_monitors(args.monitor, baselines(args))
@@ -250,6 +253,7 @@ def _read_log(path: str, args: argparse.Namespace):
 
 
 def _observe_log(args: argparse.Namespace):
+    """The observations of the matched log ``--matches``, refused where it cannot be scored."""
     from vprfuse.datasets.traverse import path_length_m
     from vprfuse.fusion.core.observe import observe_log
     from vprfuse.fusion.evaluation.metrics import unscorable_reason
@@ -264,6 +268,7 @@ def _observe_log(args: argparse.Namespace):
 
 
 def observations(args: argparse.Namespace):
+    """The observations of ``--reference``/``--query`` or ``--matches``, judged by every monitor given."""
     from vprfuse.fusion.core.observe import observe
     from vprfuse.fusion.evaluation.metrics import unscorable_reason
 
@@ -308,6 +313,7 @@ def report_unscored(args: argparse.Namespace, reasons: dict[str, str | None]) ->
 
 
 def check_out_bag(args: argparse.Namespace) -> None:
+    """Fail before any work when ``--out-bag`` is inside ``--out`` or cannot be written (or replaced)."""
     if args.out_bag:
         from vprfuse.app.result_bag import check_result_bag_path
         from vprfuse.fileio import check_writable
@@ -325,6 +331,7 @@ def check_out_bag(args: argparse.Namespace) -> None:
 
 
 def write_out_bag(args: argparse.Namespace, obs, estimates) -> None:
+    """The results as a bag at ``--out-bag``, where given."""
     if args.out_bag:
         from vprfuse.app.result_bag import write_result_bag
 

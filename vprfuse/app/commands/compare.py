@@ -8,6 +8,7 @@ from vprfuse.app.commands import common
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
+    """Run ``--policies`` on one pair or log and write the comparison to ``--out``; 0, or 3 where none was scored."""
     from vprfuse.app import policy_choice
     from vprfuse.app.outputs import write_comparison
     from vprfuse.fusion.evaluation.compare import compare_pair

@@ -6,6 +6,7 @@ import argparse
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    """Run the demo into ``--out``; exit code 0."""
     from vprfuse.app.demo import run_demo
 
     run_demo(

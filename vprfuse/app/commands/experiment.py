@@ -11,6 +11,7 @@ from vprfuse.errors import VprfuseError
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
+    """Run the paper's Experiment 1 or 2 on the ``--set`` test sets and print (and write) its tables; 0."""
     from vprfuse.app.outputs import atomic_output_dir, write_json
     from vprfuse.fusion.evaluation import experiments as ex
     from vprfuse.fusion.evaluation.metrics import unscorable_reason
@@ -32,13 +33,16 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     gates = common.monitors(args)
     methods = gates
     if args.number == 1:
-        result = ex.experiment_1(sets, methods, iterations=args.iterations, seed=args.seed)
-        tables = {"table_I": ex.exp1_table(result, by="aggregate"), "by_length": ex.exp1_table(result, by="length")}
-    else:
-        result = ex.experiment_2(sets, methods)
+        missions = ex.experiment_1(sets, methods, iterations=args.iterations, seed=args.seed)
         tables = {
-            "tables_II_III": ex.exp2_table(result, which="both", by="aggregate"),
-            "by_set": ex.exp2_table(result, which="both", by="set"),
+            "table_I": ex.exp1_table(missions, by="aggregate"),
+            "by_length": ex.exp1_table(missions, by="length"),
+        }
+    else:
+        hoq = ex.experiment_2(sets, methods)
+        tables = {
+            "tables_II_III": ex.exp2_table(hoq, which="both", by="aggregate"),
+            "by_set": ex.exp2_table(hoq, which="both", by="set"),
         }
     text = "\n\n".join(f"### {k}\n\n{ex.format_markdown(v)}" for k, v in tables.items())
     if args.out:  # written before printing, so that a closed stdout cannot cost the tables

@@ -60,6 +60,7 @@ def _check_whitening_length(args: argparse.Namespace, whiten_ref: Any, length: i
 
 
 def cmd_extract(args: argparse.Namespace) -> int:
+    """Read the bag into ``--out`` (a traverse) and/or ``--images-out`` (frames); exit code 0."""
     if not args.out and not args.images_out:
         raise VprfuseError("extract: give --out (a traverse file), --images-out (a folder of frames) or both")
     from vprfuse.app.outputs import check_new_output

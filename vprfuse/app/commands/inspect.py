@@ -8,6 +8,7 @@ from vprfuse.app.commands import common
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
+    """Print the bag's summary and the topic flags it suggests; exit code 0."""
     from vprfuse.datasets.bags import inspect
 
     info = common.warnings_to_stderr(inspect, args.bag, allow_partial=args.allow_partial)

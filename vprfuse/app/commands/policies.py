@@ -6,6 +6,7 @@ import argparse
 
 
 def cmd_policies(args: argparse.Namespace) -> int:
+    """Print one line per registered policy; exit code 0."""
     from vprfuse.fusion.core.policies import POLICIES
 
     width = max(map(len, POLICIES))

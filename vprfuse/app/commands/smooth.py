@@ -12,6 +12,7 @@ FIX_MODEL_WARNING_SHARE = 0.1
 
 
 def cmd_smooth(args: argparse.Namespace) -> int:
+    """Localize with ``--policy`` and write its outputs to ``--out``; 0, or 3 where nothing could be scored."""
     from vprfuse.app.outputs import write_smooth
     from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, run_policy
 

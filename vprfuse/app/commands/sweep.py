@@ -11,6 +11,7 @@ from vprfuse.app import process
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    """Run the manifest's sweep into ``--out``; 0, 4 where some pairs failed, 128+n when interrupted."""
     from vprfuse.app.manifest import load_manifest
     from vprfuse.app.sweep import sweep
 

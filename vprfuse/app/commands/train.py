@@ -10,6 +10,7 @@ from vprfuse.errors import ConfigError
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    """Train a monitor on ``--pair`` or ``--matches`` inputs and write it to ``--out``; exit code 0."""
     from vprfuse.integrity.training import layouts_read, train_monitor, training_set
 
     out = common.check_out_file(args, "monitor")
