@@ -61,10 +61,10 @@ DEFAULT_POSTERIOR = 0.99
 DEFAULT_SHARE = 0.4
 #: The lowest threshold self-calibration may set (the paper's operating point).
 DEFAULT_FLOOR = 0.5
-#: Scores seen before the first fit (at 10 Hz, 30 s).
-DEFAULT_MIN_FRAMES = 300
+#: Scores seen before the first fit (at 10 Hz, 20 s).
+DEFAULT_MIN_FRAMES = 200
 #: Frames between refits.
-DEFAULT_REFIT_EVERY = 100
+DEFAULT_REFIT_EVERY = 50
 #: A causal fit is adopted once two successive fits' thresholds differ by at most this.
 DEFAULT_STABLE = 0.02
 

@@ -15,6 +15,7 @@ from vprfuse.fusion.evaluation.compare import compare_pair
 from vprfuse.integrity.gate_report import empty_gate_line, gate_summary
 from vprfuse.integrity.monitor import load_monitor
 from vprfuse.integrity.self_calibration import (
+    DEFAULT_MIN_FRAMES,
     fit_mixture,
     log_threshold,
     sequence_thresholds,
@@ -68,7 +69,7 @@ def test_running_fit_reads_only_the_past():
     later[1200:] = rng.uniform(0, 1, later.size - 1200)  # another future
     th2 = sequence_thresholds(later, 0.9999)
     assert np.array_equal(th[:1200], th2[:1200])
-    assert np.all(th[:300] == 0.9999)  # nothing is fitted before min_frames
+    assert np.all(th[:DEFAULT_MIN_FRAMES] == 0.9999)  # nothing is fitted before min_frames
     assert th[-1] < 0.9999  # ... and once the log's modes have settled, it is
     with pytest.raises(ConfigError):
         sequence_thresholds(p, 0.9, posterior=1.0)
