@@ -86,12 +86,12 @@ def test_chi2_gate_drops_false_accepts_and_only_them(obs: VPRObservations, mode:
         assert np.isin(est.info["chi2_rejected_frames"], wrong).mean() > 0.9
 
 
-def test_smooth_mode_backfills_frames_before_the_anchor(obs: VPRObservations) -> None:
+def test_smooth_mode_can_backfill_frames_before_the_anchor(obs: VPRObservations) -> None:
     # a gate that opens late: the smoothed frames before its first fix follow the odometry back from it
     late = {**obs.verdicts, "monitor": obs.verdicts["monitor"] & (np.arange(len(obs)) >= 300)}
     late_obs = VPRObservations(**{**obs.__dict__, "verdicts": late})
-    est = localize(late_obs, "gated")
-    off = localize(late_obs, "gated", graph=GraphConfig(backfill=False))
+    est = localize(late_obs, "gated", graph=GraphConfig(backfill=True))
+    off = localize(late_obs, "gated")  # off by default
     f0 = int(off.info["anchor_frame"])
     assert f0 >= 300 and est.localized.all() and not off.localized[:f0].any()
     np.testing.assert_allclose(est.xyyaw[f0:], off.xyyaw[f0:], atol=1e-9)
@@ -167,8 +167,8 @@ def test_not_localized_before_first_accepted_fix(obs: VPRObservations) -> None:
     mon[50] = True
     verdicts["monitor"] = mon
     o = VPRObservations(**{**obs.__dict__, "verdicts": verdicts})
-    for mode, graph in (("smooth", GraphConfig(backfill=False)), ("causal", None)):
-        est = localize(o, "gated:plain", mode, graph=graph)  # no chi-square test: the anchor stays where it is put
+    for mode in ("smooth", "causal"):
+        est = localize(o, "gated:plain", mode)  # no chi-square test: the anchor stays where it is put
         assert not est.localized[:50].any() and est.localized[50:].all()
         assert np.isnan(est.xyyaw[:50]).all() and np.isfinite(est.xyyaw[50:]).all()
         assert est.info["anchor_frame"] == 50

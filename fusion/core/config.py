@@ -87,7 +87,8 @@ class GraphConfig:
         default, as on robust graphs it may end in a worse minimum (``benchmarks/nordland_route --solve-further``).
     backfill : bool
         Smooth mode: frames before the anchor (the first used fix) get the anchor's posterior carried back along the
-        odometry, instead of being left not localized.
+        odometry, instead of being left not localized. Off by default: it is only as good as the odometry's noise
+        model, and on a real log (TUC Corridor) 33 keyframes carried back were 8.8 m off where their sigma said 2.7.
     init : {"auto", "causal", "forward", "dead_reckoning"}
         Where the smooth-mode solve starts. ``causal``: the policy's own causal solution (a smooth-only
         policy: its gate's fixes in a causal pass under a Cauchy kernel); ``forward``: that Cauchy pass with one fix
@@ -143,7 +144,7 @@ class GraphConfig:
     relative_error_tol: float = 1e-5
     ordering: Literal["METIS", "COLAMD"] = "METIS"
     diagonal_damping: bool = False
-    backfill: bool = True
+    backfill: bool = False
     init: Literal["auto", "causal", "forward", "dead_reckoning"] = "causal"
     warm_start_fix_spacing_m: float = 2.0
     causal_lag_s: float = 5.0

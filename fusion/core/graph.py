@@ -2,9 +2,8 @@
 
 The graph (:mod:`vprfuse.fusion.core.factors`) holds one ``Pose2`` per query frame from the anchor (the first
 trusted fix) on: odometry between-factors, one fix factor per used frame, a weak heading prior on the anchor.
-Frames before the anchor are not localized in causal mode (``localized`` False, NaN pose); in smooth mode
-(``GraphConfig.backfill``) they get the anchor's posterior carried back along the odometry
-(:func:`back_from_anchor`), which is what the whole log says of them.
+Frames before the anchor are not localized (``localized`` False, NaN pose); smooth mode can give them the anchor's
+posterior carried back along the odometry (``GraphConfig.backfill``, :func:`back_from_anchor`).
 
 * ``smooth`` (:mod:`~vprfuse.fusion.core.batch`): Levenberg-Marquardt (or GNC) over the whole log, started from the
   policy's own causal solution: from dead reckoning LM can converge to a wrong minimum hundreds of metres off on a
