@@ -17,21 +17,11 @@ from vprfuse.datasets.synthetic import preset_spec
 from vprfuse.datasets.traverse import Traverse
 from vprfuse.fusion.core.observe import observe
 from vprfuse.fusion.core.policies import available_policies
-from vprfuse.fusion.evaluation.compare import markdown_table, run_policy
+from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS, markdown_table, run_policy
 from vprfuse.integrity.monitor import load_monitor
 from vprfuse.integrity.precision_recall import acceptance_metrics
 
-COLUMNS = (
-    "along_track_mean_m",
-    "along_track_median_m",
-    "along_track_max_m",
-    "ape_rmse_m",
-    "precision",
-    "recall",
-    "strict_precision",
-    "localized_fraction",
-    "wall_s",
-)
+COLUMNS = (*METRIC_COLUMNS[:-1], "strict_precision", "localized_fraction", "wall_s")
 # GTSAM has no incremental GNC, and HoQ / EKF policies carry their own time semantics
 CAUSAL_SKIP = ("gnc", "gated+gnc", "hoq", "hoq-reference")
 

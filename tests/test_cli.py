@@ -15,6 +15,7 @@ from vprfuse.app.cli import main
 from vprfuse.datasets.bags import BagTopics, write_bag
 from vprfuse.datasets.synthetic import make_pair
 from vprfuse.datasets.traverse import Traverse
+from vprfuse.fusion.evaluation.compare import METRIC_COLUMNS
 
 TOPICS = BagTopics(image="/robot/front_cam/image", odom="/wheels/odometry", gt="/mocap/odom")
 
@@ -189,15 +190,7 @@ def test_compare_reads_bags_directly(bags, monitor, tmp_path, capsys):
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics) == set(policies.split(","))
     for m in metrics.values():
-        assert {
-            "along_track_mean_m",
-            "along_track_median_m",
-            "along_track_max_m",
-            "ape_rmse_m",
-            "precision",
-            "recall",
-            "localized_fraction",
-        } <= set(m)
+        assert set(METRIC_COLUMNS) <= set(m)
     # the graph policies carry the fix-model check: a share of their fixes
     for p in ("ungated", "gated"):
         assert 0.0 <= metrics[p]["solver"]["fixes_outside_bound"] <= 1.0
