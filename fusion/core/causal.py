@@ -251,10 +251,11 @@ def solve_causal(
             upd_est.append((prev.x(), prev.y(), prev.theta()))
             cov = None
             if want_sigma or chi2:
-                cov = smoother.smoother.marginalCovariance(X(c))
-                pred_var = 0.5 * float(cov[0, 0] + cov[1, 1])
-            if want_sigma:
-                upd_cov.append(cov)
+                marginal = np.asarray(smoother.smoother.marginalCovariance(X(c)))
+                pred_var = 0.5 * float(marginal[0, 0] + marginal[1, 1])
+                cov = marginal
+                if want_sigma:
+                    upd_cov.append(marginal)
             if bias_on:
                 window = smoother.smoother.calculateEstimate()
                 for k in pending:  # one already past the lag keeps the value it was added with
