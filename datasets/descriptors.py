@@ -32,6 +32,9 @@ Wrap any torch module with :class:`TorchDescriptor` and, optionally, make it ava
     desc = get_descriptor("mynet")
 
 vprfuse downloads no weights; ``"cnn"``'s come from an installed package.
+
+One module, over 500 lines, because it is one registry: each descriptor is a few dozen lines and they share the
+normalisation and the checks.
 """
 
 from __future__ import annotations

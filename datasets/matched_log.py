@@ -16,6 +16,8 @@ odometry and ground truth are interpolated to those stamps (odometry velocities 
 stamps its keyframes on neither the odometry's nor the ground truth's clock grid. Every file is checked as it is
 read; a damaged or inconsistent file raises one :class:`~vprfuse.errors.DataError` naming the file, the row and the
 field.
+
+One module, over 500 lines, because reader, writer and checks share one schema: split, they would drift apart.
 """
 
 from __future__ import annotations

@@ -9,6 +9,8 @@ the two differ; :func:`statistical_features` lists every difference (``docs/pape
 
 Everything is vectorised over leading batch dimensions: one call handles any number of vectors of the same length
 with one sort per vector, reused for the percentiles, the smallest and largest values and the median.
+
+One module, just over 500 lines: the authors' feature code in their order, which a split would scatter.
 """
 
 from __future__ import annotations

@@ -16,6 +16,9 @@ the monitor features and so every trained monitor would move between machines; f
 the square root are float64 too; the best match's distance is recomputed directly (exact where the GEMM form
 cancels). :func:`match` runs BLAS on one thread; :func:`distance_matrix` and :func:`iter_distance_chunks` on BLAS's
 own threads, so their products may differ from :func:`match`'s in the last bit.
+
+One module, over 500 lines, because distances, best matches, labels and features share one chunked pass and its
+memory bound.
 """
 
 from __future__ import annotations

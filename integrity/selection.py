@@ -206,9 +206,11 @@ def _cross_validate(
         X = features[lay]
         train, test = fold != f, fold == f
 
-        def record(epoch: int, mon: MLPMonitor, key=(lay, alpha), test=test, X_test=X[test]) -> None:
+        def record(
+            epoch: int, mon: MLPMonitor, key: tuple[str, float] = (lay, alpha), test=test, X_test=X[test]
+        ) -> None:
             if epoch + 1 in epoch_list:
-                out[(*key, epoch + 1)][test] = mon.raw_proba(X_test)
+                out[(key[0], key[1], epoch + 1)][test] = mon.raw_proba(X_test)
 
         mon = MLPMonitor(layout=lay, alpha=alpha, epochs=epoch_list[-1], **settings, seed=seed, progress=False)
         mon.fit(X[train], labels[train], on_epoch=record)
@@ -258,6 +260,7 @@ def _operating_point(
         rest = have & (fold != f)
         if _both_classes(labels[rest], 2):
             cross[have & (fold == f)] = fit_calibration(scores[rest], labels[rest], method)(scores[have & (fold == f)])
+    assert monitor.calibration_ is not None  # fitted above
     calibrated = monitor.calibration_(np.where(have, scores, 0.0))
     per_fold, thresholds, reached = [], [], True
     for f in np.unique(fold):

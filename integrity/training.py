@@ -112,6 +112,7 @@ def label_pair(
     check_pair(reference, query)
     query = share_ground_truth_frame(reference, query)  # a geodetic ground truth about the reference's datum
     m = pair_features(reference, query, tolerance_m, layouts, max_elements, progress)
+    assert query.gt_xyyaw is not None and reference.gt_xyyaw is not None  # check_pair refuses a pair without
     gt = ground_truth(query.gt_xyyaw[:, :2], reference.gt_xyyaw[:, :2], m.match_index, tolerance_m)
     return LabelledMatches(m, gt.true_index, gt.error_m, gt.labels, float(tolerance_m))
 
@@ -264,7 +265,12 @@ def train_monitor(
 
     if reference is not None and not isinstance(reference, Monitor):
         raise ConfigError(f"training: 'reference' must be a fitted monitor, got {type(reference).__name__}")
-    mlp_only = {"layout": layout, "alpha": alpha, "epochs": epochs, "target_precision": target_precision}
+    mlp_only: dict[str, Any] = {
+        "layout": layout,
+        "alpha": alpha,
+        "epochs": epochs,
+        "target_precision": target_precision,
+    }
     mlp_only |= {"min_inlier_share": min_inlier_share, "mlp_params": mlp_params, "self_calibrate": self_calibrate}
     given = [k for k, v in mlp_only.items() if v is not None]
     if kind != "mlp" and given:
@@ -313,10 +319,11 @@ def layouts_read(kind: str, preset: str, layout: str | Sequence[str] | None, ref
         return ("distance",) if reference is None else tuple(dict.fromkeys(("distance", reference.layout)))
     if layout is None:
         return (PAPER_MLP["layout"],) if preset == "paper" else AUTO_LAYOUTS
-    unknown = [name for name in _as_tuple(layout) if name not in AUTO_LAYOUTS]
+    names = tuple(str(name) for name in (_as_tuple(layout) or ()))
+    unknown = [name for name in names if name not in AUTO_LAYOUTS]
     if unknown:  # refused here, before the training set's matching
         raise ConfigError(f"training: unknown MLP layout {unknown[0]!r}; expected some of {', '.join(AUTO_LAYOUTS)}")
-    return _as_tuple(layout)
+    return names
 
 
 def _fit_baseline(ts: TrainingSet, kind: str, reference: Any) -> tuple[Any, TrainingReport]:
@@ -370,8 +377,8 @@ def check_training_labels(labels: np.ndarray) -> None:
 
 
 def _check_same_descriptor(pairs: list[tuple[Traverse, Traverse, float]]) -> None:
-    names = {q.metadata.get("descriptor") for _, q, _ in pairs} | {r.metadata.get("descriptor") for r, _, _ in pairs}
-    names.discard(None)
+    named = {q.metadata.get("descriptor") for _, q, _ in pairs} | {r.metadata.get("descriptor") for r, _, _ in pairs}
+    names = {str(n) for n in named if n is not None}
     dims = {tr.descriptors.shape[1] for r, q, _ in pairs for tr in (r, q) if tr.descriptors is not None}
     if len(names) > 1 or len(dims) > 1:
         raise DataError(
@@ -387,6 +394,7 @@ def descriptor_context(
 ) -> dict:
     """What a monitor must be applied consistently with: descriptor name and dimension, layout, pairs, tolerances."""
     ref = pairs[0][0]
+    assert ref.descriptors is not None  # checked by the callers (check_pair)
     name = ref.metadata.get("descriptor") or pairs[0][1].metadata.get("descriptor")
     return {
         "descriptor": name,

@@ -10,6 +10,9 @@ there. No folder is ever replaced that is the working directory, the home direct
 parents. Old and new are exchanged in one rename (Linux ``renameat2(RENAME_EXCHANGE)``; elsewhere two renames with
 the interrupt signals held back), so the path always holds one complete output, and the old one is removed only
 after the swap. Outputs get the modes the umask allows (``mkdtemp``/``mkstemp`` would leave them 0700/0600).
+
+One module, over 500 lines, because it is the one place vprfuse writes: atomic writes, locks and output markers
+depend on each other.
 """
 
 from __future__ import annotations

@@ -17,6 +17,9 @@ of emptying rows.
 
 Stamps are header stamps in integer nanoseconds, falling back to the receive time where the header stamp is zero
 (or the message has no header, as ``std_msgs/Float32MultiArray``).
+
+One module, over 500 lines, because it is one streaming pass over a bag: the topic resolution, sampling and
+association share that pass's state.
 """
 
 from __future__ import annotations

@@ -149,7 +149,7 @@ def _alias_segments(rng: np.random.Generator, spec: PresetSpec, length_m: float)
     n_pairs = int(round(spec.alias_fraction * length_m / (2 * seg)))
     min_sep = min(spec.alias_min_separation_m, 0.3 * length_m)
     taken: list[tuple[float, float]] = []
-    pairs = []
+    pairs: list[tuple[float, float, float]] = []
 
     def free(a: float) -> bool:
         for b, ln in taken:

@@ -26,6 +26,9 @@ is the half-width of the interval centred there that holds 68.3 % of the belief 
 more than 32 % of it), and
 ``info["confidence"]`` the mass within one tolerance. Poses are read off the reference at the estimated arc length
 (its position and heading), so a query that drives beside the reference is reported on the reference line.
+
+One module, over 500 lines, because the filter and the smoother share the grid, the motion model and the
+measurement model.
 """
 
 from __future__ import annotations

@@ -18,6 +18,8 @@ so the factor-graph and Kalman localizers sit in the same tables as HoQ.
 Deviations from the authors' code, all deliberate: missions are drawn from a seeded :class:`numpy.random.Generator`
 (the authors' were unseeded); a mission that never flags arrival stores NaN (the code stores -1) and is excluded
 from the error statistics as in the code.
+
+One module, over 500 lines, because the two experiments share their test sets, methods and table shapes.
 """
 
 from __future__ import annotations

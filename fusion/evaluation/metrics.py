@@ -19,6 +19,9 @@ Conventions (docs/paper.md §2, §6.8, §8; ``docs/libraries.md`` §4):
 * Every statistic is over the *evaluated* frames: the HoQ decision frames, i.e. from
   :func:`~vprfuse.fusion.core.hoq.first_decision_index`
   on (the first ≈``start_m`` of odometry is skipped, as in the paper).
+
+One module, over 500 lines, because it holds the one definition of every metric, so that every output and
+benchmark scores alike.
 """
 
 from __future__ import annotations
