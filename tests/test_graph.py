@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -14,6 +16,7 @@ from vprfuse.fusion.core.localize import localize as localize_policy
 from vprfuse.fusion.core.noise import relative_covariance, step_covariance
 from vprfuse.fusion.core.observations import Estimate, VPRObservations
 from vprfuse.fusion.core.policies import Policy, available_policies
+from vprfuse.fusion.evaluation.compare import solver_info
 from vprfuse.fusion.evaluation.metrics import evaluate
 from vprfuse.fusion.evaluation.simulation import simulate_log
 
@@ -84,6 +87,14 @@ def test_chi2_gate_drops_false_accepts_and_only_them(obs: VPRObservations, mode:
         assert est.info["n_fixes"] == len(accepted) - est.info["chi2_rejected"]
     else:
         assert np.isin(est.info["chi2_rejected_frames"], wrong).mean() > 0.9
+
+
+def test_metrics_record_what_the_chi2_test_did(obs: VPRObservations) -> None:
+    for mode in ("smooth", "causal"):
+        solver = solver_info(localize(obs, "gated", mode))
+        assert solver["chi2_rejected"] > 0
+        json.dumps(solver)  # metrics.json carries it: counts, not frame arrays
+    assert "chi2_rejected" not in solver_info(localize(obs, "gated:plain"))
 
 
 def test_smooth_mode_can_backfill_frames_before_the_anchor(obs: VPRObservations) -> None:

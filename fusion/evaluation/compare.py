@@ -74,6 +74,10 @@ SOLVER_KEYS = (
     "segments",
     "fixes_outside_bound",
     "odometry_bias",
+    "chi2_rejected",
+    "chi2_breakdown",
+    "chi2_suspended",
+    "backfilled_frames",
 )
 
 
