@@ -11,9 +11,10 @@ Gauss-Newton step per update, so the causal estimate approximates the full-infor
 
 Policies with ``chi2`` (the gated Gaussian ones) test each gated fix at arrival against the odometry prediction:
 the squared innovation over (fix variance + the newest run's marginal position variance + the odometry's since) must
-lie within ``GraphConfig.chi2_threshold``; a rejected fix's keyframe stays, without its fix. While more than half of
-the last ``chi2_window`` gated fixes failed the test, failing fixes are used untested: a test against the estimate
-only holds while most fixes agree with it (past that, the estimate rather than the fixes may be wrong).
+lie within ``GraphConfig.chi2_threshold``; a rejected fix's keyframe stays, without its fix. A test against the estimate
+holds only where the estimate is confirmed: a fix is rejected only once ``chi2_min_agreeing`` of the last
+``chi2_window`` gated fixes passed and while no more than half of them failed (otherwise the estimate rather than the
+fixes may be wrong, and failing fixes are used untested).
 
 ``soft`` policies compute each fix's inlier responsibility once, at arrival, from the innovation against the
 odometry prediction (no later revision: that would not be causal).
@@ -225,8 +226,10 @@ def solve_causal(
             if chi2:
                 r2 = (match[c, 0] - pred.x()) ** 2 + (match[c, 1] - pred.y()) ** 2
                 fails = bool(r2 / (sig**2 + pred_var) > chi2_bound)
-                if fails and 2 * sum(recent) > cfg.chi2_window:
-                    suspended += 1  # most recent fixes disagree with the estimate: it, not they, may be wrong
+                agreed = len(recent) - sum(recent)
+                if fails and (agreed < cfg.chi2_min_agreeing or 2 * sum(recent) > cfg.chi2_window):
+                    # the estimate is not yet confirmed, or most recent fixes disagree with it: it may be what is wrong
+                    suspended += 1
                 elif fails:
                     rejected.append(c)
                 recent = [*recent[-(cfg.chi2_window - 1) :], fails]

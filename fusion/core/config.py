@@ -73,8 +73,13 @@ class GraphConfig:
         Cauchy solution over the gated fixes, in causal mode the odometry prediction (innovation test). A gate at
         0.97 precision still passes clusters of aliased fixes tens of metres off, which a Gaussian solve follows.
     chi2_window : int
-        Causal mode, ``chi2`` policies: while more than half of the last this many gated fixes failed the test, the
-        test is suspended (the estimate may be what is wrong). Smooth mode drops no fix where more than half fail.
+        Causal mode, ``chi2`` policies: a fix is rejected only while no more than half of the last this many gated
+        fixes failed the test (once most fail, the estimate may be what is wrong). Smooth mode drops no fix where
+        more than half would fail.
+    chi2_min_agreeing : int
+        Causal mode, ``chi2`` policies: a fix is rejected only once this many of the last ``chi2_window`` gated
+        fixes passed (an estimate no fix has confirmed is no reference). Chosen on the graph tests' synthetic log and
+        the Nordland route: 0 let Nordland's early wrong estimate reject right fixes, 10 let a wrong fix through.
     max_iterations : int
         Levenberg-Marquardt iterations at most.
     relative_error_tol : float
@@ -140,6 +145,7 @@ class GraphConfig:
     gnc_inlier_probability: float = 0.99
     chi2_probability: float = 0.999
     chi2_window: int = 50
+    chi2_min_agreeing: int = 5
     max_iterations: int = 100
     relative_error_tol: float = 1e-5
     ordering: Literal["METIS", "COLAMD"] = "METIS"
@@ -205,11 +211,17 @@ class GraphConfig:
             ("stack_bytes", 1),
             ("mixture_iterations", 0),
             ("chi2_window", 1),
+            ("chi2_min_agreeing", 0),
             ("big_stack_min_frames", 0),
         ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
                 raise ConfigError(f"config: graph field '{name}' must be an int >= {least}, got {v!r}")
+        if self.chi2_min_agreeing > self.chi2_window:
+            raise ConfigError(
+                f"config: graph field 'chi2_min_agreeing' {self.chi2_min_agreeing} exceeds 'chi2_window' "
+                f"{self.chi2_window}: the test would never reject"
+            )
         if not isinstance(self.kernel_params, dict):
             raise ConfigError(f"config: graph field 'kernel_params' must be a dict, got {self.kernel_params!r}")
         for kernel, width in self.kernel_params.items():
