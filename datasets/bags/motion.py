@@ -75,6 +75,27 @@ def check_motion_limits(max_speed: float | None, max_yaw_rate: float | None) -> 
     return out[0], out[1]
 
 
+def _first_too_fast(
+    dt: np.ndarray, dist: np.ndarray, turn: np.ndarray, max_speed: float, max_yaw_rate: float, say_counted: bool
+) -> tuple[int, str] | None:
+    """The first step (index into the (K,) arrays) faster than either limit and what it did, or None.
+
+    ``dt`` s, ``dist`` m and ``turn`` rad per step; a step shorter than :data:`MIN_STEP_S` counts as that long
+    (``say_counted``: the description says so).
+    """
+    span = np.maximum(dt, MIN_STEP_S)
+    fast = (dist / span > max_speed) | (turn / span > max_yaw_rate)
+    if not fast.any():
+        return None
+    i = int(np.argmax(fast))
+    counted = f"counted as {MIN_STEP_S:g} s: " if say_counted and dt[i] < MIN_STEP_S else ""
+    if dist[i] / span[i] > max_speed:
+        rate = f"{dist[i] / span[i]:.4g} m/s; limit max_speed = {max_speed:g}"
+        return i, f"moves {dist[i]:.3f} m in {dt[i]:.3f} s ({counted}{rate})"
+    rate = f"{turn[i] / span[i]:.4g} rad/s; limit max_yaw_rate = {max_yaw_rate:g}"
+    return i, f"turns {turn[i]:.3f} rad in {dt[i]:.3f} s ({counted}{rate})"
+
+
 def check_motion(path: object, series: PoseSeries, max_speed: float, max_yaw_rate: float) -> None:
     """Raise a DataError naming the first message of ``series`` that moves faster than either limit.
 
@@ -96,21 +117,13 @@ def check_motion(path: object, series: PoseSeries, max_speed: float, max_yaw_rat
     # each message against the latest one at least MIN_STEP_S earlier (the first message near the start)
     back = np.maximum(np.searchsorted(t, t - int(round(MIN_STEP_S * NS)), side="right") - 1, 0)[1:]
     dt = (t[1:] - t[back]) / NS
-    span = np.maximum(dt, MIN_STEP_S)
     dist = np.hypot(xyyaw[1:, 0] - xyyaw[back, 0], xyyaw[1:, 1] - xyyaw[back, 1])
     turn = np.abs(wrap_angle(xyyaw[1:, 2] - xyyaw[back, 2]))
-    fast = (dist / span > max_speed) | (turn / span > max_yaw_rate)
-    if not fast.any():
+    found = _first_too_fast(dt, dist, turn, max_speed, max_yaw_rate, say_counted=True)
+    if found is None:
         return
-    i = int(np.argmax(fast))
+    i, what = found
     k, j = i + 1, int(back[i])
-    counted = f"counted as {MIN_STEP_S:g} s: " if dt[i] < MIN_STEP_S else ""
-    if dist[i] / span[i] > max_speed:
-        rate = f"{dist[i] / span[i]:.4g} m/s; limit max_speed = {max_speed:g}"
-        what = f"moves {dist[i]:.3f} m in {dt[i]:.3f} s ({counted}{rate})"
-    else:
-        rate = f"{turn[i] / span[i]:.4g} rad/s; limit max_yaw_rate = {max_yaw_rate:g}"
-        what = f"turns {turn[i]:.3f} rad in {dt[i]:.3f} s ({counted}{rate})"
     raise DataError(
         f"{path}: topic {series.topic!r} message {k} (stamp {int(t[k]) / NS:.9f} s) {what} since "
         f"message {j}; a glitch or a reset of the odometry frame? Split the log there, or raise the limit if "
@@ -145,20 +158,13 @@ def check_row_motion(
         return
     t = np.asarray(used_ns, dtype=np.int64)
     dt = np.diff(t) / NS
-    span = np.maximum(dt, MIN_STEP_S)
     d = np.diff(xyyaw, axis=0)
     dist = np.hypot(d[:, 0], d[:, 1])
-    turn = np.abs(np.angle(np.exp(1j * d[:, 2])))
-    fast = (dist / span > max_speed) | (turn / span > max_yaw_rate)
-    if not fast.any():
+    turn = np.abs(wrap_angle(d[:, 2]))
+    found = _first_too_fast(dt, dist, turn, max_speed, max_yaw_rate, say_counted=False)
+    if found is None:
         return
-    i = int(np.argmax(fast))
-    if dist[i] / span[i] > max_speed:
-        rate = f"{dist[i] / span[i]:.4g} m/s; limit max_speed = {max_speed:g}"
-        what_moves = f"moves {dist[i]:.3f} m in {dt[i]:.3f} s ({rate})"
-    else:
-        rate = f"{turn[i] / span[i]:.4g} rad/s; limit max_yaw_rate = {max_yaw_rate:g}"
-        what_moves = f"turns {turn[i]:.3f} rad in {dt[i]:.3f} s ({rate})"
+    i, what_moves = found
     raise DataError(
         f"{source}: {what} at row {i + 1} (stamp {int(t[i + 1]) / NS:.9f} s) {what_moves} since row {i}; a glitch, a "
         "reset of the odometry frame or a gap? Split the log there, or raise the limit if the robot really moves "
