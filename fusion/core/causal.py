@@ -30,6 +30,7 @@ pending fixes are dropped (odometry kept). Each step goes to ``info["solver_even
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -163,7 +164,7 @@ def solve_causal(
     chi2 = pb.policy.chi2  # the innovation test on gated fixes
     chi2_bound = cfg.chi2_threshold
     pred_var = pb.sigma_m**2  # position variance per axis of the newest run's estimate, m^2
-    recent: list[bool] = []  # of the newest gated fixes, which the test rejected (at most chi2_window)
+    recent: deque[bool] = deque(maxlen=cfg.chi2_window)  # of the newest gated fixes, which failed the test
     rejected: list[int] = []
     suspended = 0  # gated fixes used untested while the test had broken down
     prob = obs.probability if obs.probability is not None else np.ones(n)
@@ -205,6 +206,7 @@ def solve_causal(
     for m, c in enumerate(kf.tolist()):
         t_kf = time.perf_counter()
         sig = float(pb.fix_sigma[c])
+        use_fix = True  # False where the chi-square test rejects this keyframe's fix
         if m == 0:
             pred = prev
             factors.append((None, anchor_factor(c, match[c], cfg)))
@@ -223,23 +225,23 @@ def solve_causal(
                 between = gtsam.BetweenFactorPose2(X(a), X(c), rel_pose[m - 1], covariance_model(rel_cov[m - 1]))
                 factors.append((None, between))
             pred_var += float(rel_var[m - 1])
+            r2 = (match[c, 0] - pred.x()) ** 2 + (match[c, 1] - pred.y()) ** 2  # squared innovation, m^2
             if chi2:
-                r2 = (match[c, 0] - pred.x()) ** 2 + (match[c, 1] - pred.y()) ** 2
                 fails = bool(r2 / (sig**2 + pred_var) > chi2_bound)
-                agreed = len(recent) - sum(recent)
-                if fails and (agreed < cfg.chi2_min_agreeing or 2 * sum(recent) > cfg.chi2_window):
+                failed = sum(recent)
+                if fails and (len(recent) - failed < cfg.chi2_min_agreeing or 2 * failed > cfg.chi2_window):
                     # the estimate is not yet confirmed, or most recent fixes disagree with it: it may be what is wrong
                     suspended += 1
                 elif fails:
                     rejected.append(c)
-                recent = [*recent[-(cfg.chi2_window - 1) :], fails]
+                    use_fix = False
+                recent.append(fails)
             if mixture:
                 # E-step at arrival: innovation against the odometry prediction (the newest odometry only).
-                r2 = (match[c, 0] - pred.x()) ** 2 + (match[c, 1] - pred.y()) ** 2
                 w = float(responsibility(np.array(r2), prob[c], pb.sigma_m**2 + rel_var[m - 1], s_out2))
                 weights[m] = w
                 sig = pb.sigma_m / np.sqrt(max(w, 1e-8))
-        if not rejected or rejected[-1] != c:
+        if use_fix:
             factors.append((c, fix_factor(c, match[c], sig, kernel, cfg)))
         v.insert(X(c), pred)
         stamps.append((X(c), float(times[c])))

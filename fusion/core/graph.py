@@ -96,6 +96,7 @@ def solve_problem(pb: GraphProblem, mode: str, t_start: float | None = None) -> 
         events += cinfo.pop("solver_events", [])
         xyyaw[pb.f0 :], sigma[pb.f0 :] = est[pb.f0 :], sig[pb.f0 :]
         info.update(cinfo)
+        first_localized = pb.f0
     else:
         if policy.chi2:
             t0 = time.perf_counter()
@@ -108,6 +109,7 @@ def solve_problem(pb: GraphProblem, mode: str, t_start: float | None = None) -> 
         info.update(sinfo)
         xyyaw[pb.f0 :] = est
         anchor_cov = None
+        first_localized = pb.f0
         if want_sigma:
             t0 = time.perf_counter()
             sigma[pb.f0 :], anchor_cov = batch_sigma(pb, graph, result, n_var, events)
@@ -115,6 +117,7 @@ def solve_problem(pb: GraphProblem, mode: str, t_start: float | None = None) -> 
         if config.graph.backfill and pb.f0 > 0:
             xyyaw[: pb.f0], sigma[: pb.f0] = back_from_anchor(pb, xyyaw[pb.f0], anchor_cov)
             info["backfilled_frames"] = pb.f0
+            first_localized = 0
     if events:
         info["solver_events"] = events
     xyyaw[:, 2] = se2.wrap_angle(xyyaw[:, 2])
@@ -123,7 +126,7 @@ def solve_problem(pb: GraphProblem, mode: str, t_start: float | None = None) -> 
         ff = np.setdiff1d(ff, info["chi2_rejected_frames"])  # the fixes it used
     info["fixes_outside_bound"] = fixes_outside_bound(xyyaw[ff, :2], obs.match_xyyaw[ff, :2], pb.sigma_m)
     localized = np.zeros(n, dtype=bool)
-    localized[0 if "backfilled_frames" in info else pb.f0 :] = True
+    localized[first_localized:] = True
     info["total_s"] = time.perf_counter() - t_start
     return Estimate(
         times_s=obs.times_s.copy(),
